@@ -1,0 +1,1 @@
+//! Frame and HDR file I/O.

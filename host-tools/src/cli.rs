@@ -1,0 +1,17 @@
+//! Command-line interface.
+use clap::{Parser, Subcommand};
+
+/// spherefit: relightable textures (Ward BRDFs + material weight map) from reference spheres.
+#[derive(Parser, Debug)]
+#[command(name = "spherefit", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {}
+
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {}
+}

@@ -1,0 +1,2 @@
+//! spherefit desktop tools: the subcommands of the `spherefit` binary.
+pub mod cli;

@@ -1,0 +1,1 @@
+//! (hdr: filled in by its stage; see docs/ARCHITECTURE.md.)

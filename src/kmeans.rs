@@ -1,0 +1,1 @@
+//! (kmeans: filled in by its stage; see docs/ARCHITECTURE.md.)

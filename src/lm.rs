@@ -1,0 +1,1 @@
+//! (lm: filled in by its stage; see docs/ARCHITECTURE.md.)

@@ -1,0 +1,1 @@
+//! (response: filled in by its stage; see docs/ARCHITECTURE.md.)
