@@ -5,5 +5,6 @@
 //! here asks which one it has.
 #![forbid(unsafe_code)]
 
+pub mod devices;
 pub mod imageio;
 pub mod recording;

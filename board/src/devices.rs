@@ -1,0 +1,72 @@
+//! The two devices a session drives: a camera and a light arm.
+//!
+//! The rig plugs in V4L2 and GRBL/GPIO; replay plugs in a recording on disk. The session
+//! never asks which. Who owns what: the camera owns its frame buffers and *lends* each
+//! accepted frame to the closure given to [`Camera::capture`] (like smoltcp's `Device`
+//! tokens); the consumer folds it into the HDR accumulators and the recording before it
+//! returns, and keeps no reference.
+
+use spherefit::{FrameView, HdrImage};
+
+/// Boxed error type the session carries from any device.
+pub type DeviceError = Box<dyn std::error::Error + Send + Sync + 'static>;
+
+/// What a camera delivers and how.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CameraInfo {
+    /// Pixel format as the driver names it (`YUYV`, `GREY`, `RGB3`, `Y16 `, `BA81`, ... or
+    /// `replay`/`synthetic`).
+    pub pixel_format: String,
+    /// Frame width in pixels.
+    pub width: u32,
+    /// Frame height in pixels.
+    pub height: u32,
+    /// Channels of the frames handed to the session after conversion: 1 or 3.
+    pub channels: u8,
+    /// Bits per sample after conversion (8 or 16, or 10/12 for raw sensors).
+    pub bit_depth: u8,
+}
+
+/// The image content of one accepted frame.
+#[derive(Debug, Clone, Copy)]
+pub enum FrameData<'a> {
+    /// One LDR exposure of a bracket, already converted to grey or RGB samples.
+    Ldr(FrameView<'a>),
+    /// A merged HDR image (recordings that carry HDR per light instead of brackets).
+    Hdr(&'a HdrImage),
+}
+
+/// One accepted frame, lent to the consumer for the duration of a closure.
+#[derive(Debug, Clone, Copy)]
+pub struct Frame<'a> {
+    /// The pixels.
+    pub data: FrameData<'a>,
+    /// Driver frame sequence number.
+    pub sequence: u64,
+    /// Capture timestamp in microseconds on the camera's clock.
+    pub timestamp_us: u64,
+    /// Exposure time the driver reports for this frame, seconds.
+    pub exposure_s: f64,
+}
+
+/// A camera that can bracket exposures.
+pub trait Camera {
+    /// Size and format of what [`Camera::capture`] delivers.
+    fn info(&self) -> CameraInfo;
+    /// Requests a manual exposure time; returns the time the driver actually set.
+    fn set_exposure(&mut self, seconds: f64) -> Result<f64, DeviceError>;
+    /// Waits for the next frame taken with the current exposure (frames started before the
+    /// exposure took effect are dropped), and lends it to `consume`.
+    fn capture(&mut self, consume: &mut dyn FnMut(&Frame<'_>)) -> Result<(), DeviceError>;
+}
+
+/// The motorised arm that carries the light.
+pub trait Arm {
+    /// Brings the arm to a known state and its reference position.
+    fn home(&mut self) -> Result<(), DeviceError>;
+    /// Moves to `position` (configured units: degrees or mm) and returns once motion has
+    /// finished, with the position the controller reports.
+    fn move_to(&mut self, position: f64) -> Result<f64, DeviceError>;
+    /// Stops motion now (feed hold / disable); used on abort.
+    fn stop(&mut self) -> Result<(), DeviceError>;
+}
