@@ -1,1 +1,341 @@
-//! Frame and HDR file I/O.
+//! Image files: frames as 8/16-bit PNG, HDR images and weight maps as EXR.
+//!
+//! Every error names the file. Writers go through a temporary file in the same directory,
+//! fsync and rename, so a crash never leaves a half-written image under the final name and
+//! never replaces a good one with a torn one.
+
+use std::fmt;
+use std::fs::File;
+use std::io::{BufReader, BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use spherefit::HdrImage;
+
+/// An LDR image as read from or written to PNG: interleaved samples, 1 or 3 channels
+/// (alpha is dropped, palettes expanded), 8 or 16 bits per sample.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LdrImage {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// 1 (grey) or 3 (RGB).
+    pub channels: u8,
+    /// 8 or 16.
+    pub bit_depth: u8,
+    /// Samples, row-major, interleaved.
+    pub data: Vec<u16>,
+}
+
+impl LdrImage {
+    /// A borrowed, checked view for the core.
+    pub fn view(&self) -> Result<spherefit::FrameView<'_>, spherefit::image::ImageError> {
+        spherefit::FrameView::new_checked(
+            &self.data,
+            self.width,
+            self.height,
+            self.channels,
+            self.bit_depth,
+        )
+    }
+}
+
+/// An image file could not be read or written.
+#[derive(Debug)]
+pub struct ImageIoError {
+    /// The file.
+    pub path: PathBuf,
+    /// What went wrong.
+    pub message: String,
+}
+
+impl fmt::Display for ImageIoError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}: {}", self.path.display(), self.message)
+    }
+}
+
+impl std::error::Error for ImageIoError {}
+
+fn err(path: &Path, message: impl fmt::Display) -> ImageIoError {
+    ImageIoError {
+        path: path.to_path_buf(),
+        message: message.to_string(),
+    }
+}
+
+/// Reads an 8- or 16-bit PNG (grey, grey+alpha, RGB, RGBA or palette).
+pub fn read_png(path: &Path) -> Result<LdrImage, ImageIoError> {
+    let file = File::open(path).map_err(|e| err(path, e))?;
+    let mut decoder = png::Decoder::new(BufReader::new(file));
+    decoder.set_transformations(png::Transformations::EXPAND);
+    let mut reader = decoder.read_info().map_err(|e| err(path, e))?;
+    let mut buf = vec![0u8; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).map_err(|e| err(path, e))?;
+    let (width, height) = (info.width, info.height);
+    let (src_ch, channels) = match info.color_type {
+        png::ColorType::Grayscale => (1usize, 1u8),
+        png::ColorType::GrayscaleAlpha => (2, 1),
+        png::ColorType::Rgb => (3, 3),
+        png::ColorType::Rgba => (4, 3),
+        png::ColorType::Indexed => return Err(err(path, "palette PNG was not expanded")),
+    };
+    let bit_depth = match info.bit_depth {
+        png::BitDepth::Sixteen => 16u8,
+        png::BitDepth::Eight => 8,
+        other => return Err(err(path, format!("unsupported PNG bit depth {other:?}"))),
+    };
+    let n = width as usize * height as usize;
+    let bytes = if bit_depth == 16 { 2 } else { 1 };
+    let line = info.line_size;
+    let mut data = Vec::with_capacity(n * channels as usize);
+    for y in 0..height as usize {
+        let row = &buf[y * line..y * line + width as usize * src_ch * bytes];
+        for x in 0..width as usize {
+            for c in 0..channels as usize {
+                let o = (x * src_ch + c) * bytes;
+                let v = if bytes == 2 {
+                    u16::from_be_bytes([row[o], row[o + 1]])
+                } else {
+                    row[o] as u16
+                };
+                data.push(v);
+            }
+        }
+    }
+    Ok(LdrImage {
+        width,
+        height,
+        channels,
+        bit_depth,
+        data,
+    })
+}
+
+/// Writes `tmp` with `write`, fsyncs it and renames it over `path`.
+pub fn write_atomically(
+    path: &Path,
+    write: impl FnOnce(&mut BufWriter<&File>) -> Result<(), String>,
+) -> Result<(), ImageIoError> {
+    let tmp = tmp_path(path);
+    let file = File::create(&tmp).map_err(|e| err(&tmp, e))?;
+    {
+        let mut w = BufWriter::new(&file);
+        write(&mut w).map_err(|e| err(path, e))?;
+        w.flush().map_err(|e| err(path, e))?;
+    }
+    file.sync_all().map_err(|e| err(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| err(path, e))?;
+    Ok(())
+}
+
+fn tmp_path(path: &Path) -> PathBuf {
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(".tmp");
+    path.with_file_name(name)
+}
+
+/// Writes an 8- or 16-bit grey or RGB PNG (fsynced, atomic rename).
+pub fn write_png(path: &Path, img: &LdrImage) -> Result<(), ImageIoError> {
+    let n = img.width as usize * img.height as usize * img.channels as usize;
+    if img.data.len() != n {
+        return Err(err(
+            path,
+            format!("image holds {} samples, size needs {n}", img.data.len()),
+        ));
+    }
+    let color = match img.channels {
+        1 => png::ColorType::Grayscale,
+        3 => png::ColorType::Rgb,
+        c => return Err(err(path, format!("{c} channels: only 1 or 3"))),
+    };
+    let (depth, bytes): (png::BitDepth, Vec<u8>) = match img.bit_depth {
+        8 => (
+            png::BitDepth::Eight,
+            img.data.iter().map(|&v| v.min(255) as u8).collect(),
+        ),
+        16 => (
+            png::BitDepth::Sixteen,
+            img.data.iter().flat_map(|v| v.to_be_bytes()).collect(),
+        ),
+        b => return Err(err(path, format!("bit depth {b}: only 8 or 16"))),
+    };
+    write_atomically(path, |w| {
+        let mut enc = png::Encoder::new(w, img.width, img.height);
+        enc.set_color(color);
+        enc.set_depth(depth);
+        // Fast compression: frames are written during capture.
+        enc.set_compression(png::Compression::Fast);
+        let mut wr = enc.write_header().map_err(|e| e.to_string())?;
+        wr.write_image_data(&bytes).map_err(|e| e.to_string())?;
+        wr.finish().map_err(|e| e.to_string())
+    })
+}
+
+/// Writes f32 channels of one size to an EXR file (fsynced, atomic rename). Channel
+/// names are written as given; EXR readers sort them alphabetically.
+pub fn write_exr_channels(
+    path: &Path,
+    width: u32,
+    height: u32,
+    channels: &[(&str, &[f32])],
+) -> Result<(), ImageIoError> {
+    use exr::prelude::*;
+    let n = width as usize * height as usize;
+    if n == 0 {
+        return Err(err(path, "image has zero width or height"));
+    }
+    for (name, data) in channels {
+        if data.len() != n {
+            return Err(err(
+                path,
+                format!("channel {name} holds {} values, size needs {n}", data.len()),
+            ));
+        }
+    }
+    let list: SmallVec<[AnyChannel<FlatSamples>; 4]> = channels
+        .iter()
+        .map(|(name, data)| AnyChannel::new(*name, FlatSamples::F32(data.to_vec())))
+        .collect();
+    let layer = Layer::new(
+        (width as usize, height as usize),
+        LayerAttributes::default(),
+        Encoding::FAST_LOSSLESS,
+        AnyChannels::sort(list),
+    );
+    let image = Image::from_layer(layer);
+    write_atomically(path, |w| {
+        image
+            .write()
+            .non_parallel()
+            .to_buffered(w)
+            .map_err(|e| e.to_string())
+    })
+}
+
+/// Reads every f32 (or f16, widened) channel of the first layer of an EXR file.
+pub fn read_exr_channels(path: &Path) -> Result<(u32, u32, Vec<(String, Vec<f32>)>), ImageIoError> {
+    use exr::prelude::*;
+    let image = read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .all_channels()
+        .first_valid_layer()
+        .all_attributes()
+        .non_parallel()
+        .from_file(path)
+        .map_err(|e| err(path, e))?;
+    let size = image.layer_data.size;
+    let channels = image
+        .layer_data
+        .channel_data
+        .list
+        .iter()
+        .map(|c| {
+            let values: Vec<f32> = match &c.sample_data {
+                FlatSamples::F32(v) => v.clone(),
+                FlatSamples::F16(v) => v.iter().map(|h| h.to_f32()).collect(),
+                FlatSamples::U32(v) => v.iter().map(|&u| u as f32).collect(),
+            };
+            (c.name.to_string(), values)
+        })
+        .collect();
+    Ok((size.0 as u32, size.1 as u32, channels))
+}
+
+/// Writes an HDR image as EXR with channels R, G, B (f32 radiance, 0 where invalid) and
+/// `valid` (1.0 or 0.0).
+pub fn write_hdr_exr(path: &Path, img: &HdrImage) -> Result<(), ImageIoError> {
+    let n = img.pixels();
+    let mut planes = vec![Vec::with_capacity(n); 3];
+    for p in &img.rgb {
+        for c in 0..3 {
+            planes[c].push(p[c]);
+        }
+    }
+    let valid: Vec<f32> = img.valid.iter().map(|&v| v as u8 as f32).collect();
+    write_exr_channels(
+        path,
+        img.width,
+        img.height,
+        &[
+            ("R", &planes[0]),
+            ("G", &planes[1]),
+            ("B", &planes[2]),
+            ("valid", &valid),
+        ],
+    )
+}
+
+/// Reads an EXR written by [`write_hdr_exr`]. A file without a `valid` channel counts as
+/// valid wherever all three channels are finite.
+pub fn read_hdr_exr(path: &Path) -> Result<HdrImage, ImageIoError> {
+    let (w, h, channels) = read_exr_channels(path)?;
+    let find = |name: &str| channels.iter().find(|(n, _)| n == name).map(|(_, v)| v);
+    let (r, g, b) = match (find("R"), find("G"), find("B")) {
+        (Some(r), Some(g), Some(b)) => (r, g, b),
+        _ => return Err(err(path, "EXR has no R, G and B channels")),
+    };
+    let valid_ch = find("valid");
+    let n = w as usize * h as usize;
+    let mut rgb = Vec::with_capacity(n);
+    let mut valid = Vec::with_capacity(n);
+    for i in 0..n {
+        let px = [r[i], g[i], b[i]];
+        let ok = match valid_ch {
+            Some(v) => v[i] > 0.5,
+            None => px.iter().all(|x| x.is_finite()),
+        };
+        rgb.push(if ok { px } else { [0.0; 3] });
+        valid.push(ok);
+    }
+    HdrImage::from_parts(w, h, rgb, valid).map_err(|e| err(path, e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn png_round_trips_8_and_16_bit() {
+        let dir = tempfile::tempdir().unwrap();
+        for (bits, ch) in [(8u8, 3u8), (16, 3), (16, 1), (8, 1)] {
+            let max = if bits == 8 { 255u32 } else { 65535 };
+            let data: Vec<u16> = (0..5 * 3 * ch as u32)
+                .map(|i| (i * 977 % (max + 1)) as u16)
+                .collect();
+            let img = LdrImage {
+                width: 5,
+                height: 3,
+                channels: ch,
+                bit_depth: bits,
+                data,
+            };
+            let p = dir.path().join(format!("f{bits}-{ch}.png"));
+            write_png(&p, &img).unwrap();
+            assert_eq!(read_png(&p).unwrap(), img);
+            assert!(!tmp_path(&p).exists());
+        }
+    }
+
+    #[test]
+    fn hdr_exr_round_trips_with_validity() {
+        let dir = tempfile::tempdir().unwrap();
+        let img = HdrImage::from_parts(
+            2,
+            2,
+            vec![[1.0, 2.0, 3.0], [0.0; 3], [1e-3, 5e3, 0.5], [7.0, 8.0, 9.0]],
+            vec![true, false, true, true],
+        )
+        .unwrap();
+        let p = dir.path().join("x.exr");
+        write_hdr_exr(&p, &img).unwrap();
+        assert_eq!(read_hdr_exr(&p).unwrap(), img);
+    }
+
+    #[test]
+    fn errors_name_the_file() {
+        let e = read_png(Path::new("/nonexistent/frame.png")).unwrap_err();
+        assert!(e.to_string().contains("/nonexistent/frame.png"), "{e}");
+    }
+}
