@@ -13,6 +13,7 @@ pub type DeviceError = Box<dyn std::error::Error + Send + Sync + 'static>;
 
 /// What a camera delivers and how.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct CameraInfo {
     /// Pixel format as the driver names it (`YUYV`, `GREY`, `RGB3`, `Y16 `, `BA81`, ... or
     /// `replay`/`synthetic`).

@@ -1,1 +1,575 @@
-//! The recording format.
+//! The recording: the directory the rig writes while it captures and replay reads.
+//!
+//! Layout (see `docs/recording.md`):
+//!
+//! ```text
+//! DIR/manifest.json            versioned manifest, rewritten atomically at each commit
+//! DIR/frames/light-NN/exp-MM.png   one LDR exposure (8- or 16-bit PNG)
+//! DIR/hdr/light-NN.exr         or: a merged HDR image per light (R, G, B, valid)
+//! ```
+//!
+//! Guarantees: append-only. A light position counts only once all its frames are on disk
+//! (each fsynced) and the manifest that lists it has been fsynced under a temporary name and
+//! renamed over `manifest.json` (then the directory is fsynced). A crash therefore loses at
+//! most the position in flight; its stray frame files are ignored by readers and removed by
+//! [`RecordingWriter::resume`]. [`RecordingWriter::create`] refuses a directory that
+//! already holds a manifest: recorded data is never overwritten.
+
+use std::fmt;
+use std::fs::{self, File};
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::devices::{CameraInfo, Frame, FrameData};
+use crate::imageio::{self, LdrImage};
+
+/// Format name in every manifest.
+pub const FORMAT: &str = "spherefit-recording";
+/// The manifest version this code writes and reads.
+pub const VERSION: u32 = 1;
+/// File name of the manifest inside a recording directory.
+pub const MANIFEST: &str = "manifest.json";
+
+/// Pinhole intrinsics and distortion (OpenCV conventions: k1 k2 p1 p2 k3), pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Intrinsics {
+    /// Focal length in x, pixels.
+    pub fx: f64,
+    /// Focal length in y, pixels.
+    pub fy: f64,
+    /// Principal point x, pixels (pixel centres at i + 0.5).
+    pub cx: f64,
+    /// Principal point y, pixels.
+    pub cy: f64,
+    /// Distortion k1 k2 p1 p2 k3.
+    #[serde(default)]
+    pub dist: [f64; 5],
+}
+
+/// A circle in the image, pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CircleHint {
+    /// Centre x.
+    pub cx: f64,
+    /// Centre y.
+    pub cy: f64,
+    /// Radius.
+    pub r: f64,
+}
+
+/// The gray card's pose, camera frame, millimetres.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CardHint {
+    /// Centre of the card.
+    pub center: [f64; 3],
+    /// Unit normal (toward the camera side).
+    pub normal: [f64; 3],
+    /// Side length of the square card.
+    pub size: f64,
+    /// Diffuse albedo (0.18 for an 18% gray card).
+    #[serde(default = "default_albedo")]
+    pub albedo: f64,
+}
+
+fn default_albedo() -> f64 {
+    0.18
+}
+
+/// What the rig knows about its geometry. Everything is optional: what is missing is found
+/// from the images; what is given overrides detection.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GeometryHints {
+    /// Physical radius of the target sphere, mm (places it in depth for a pinhole camera).
+    #[serde(default)]
+    pub target_radius_mm: Option<f64>,
+    /// Physical radius of each calibration ball, mm.
+    #[serde(default)]
+    pub ball_radius_mm: Option<f64>,
+    /// The gray card's pose.
+    #[serde(default)]
+    pub card: Option<CardHint>,
+    /// Override: the target sphere's image circle.
+    #[serde(default)]
+    pub target_circle: Option<CircleHint>,
+    /// Override: the calibration balls' image circles.
+    #[serde(default)]
+    pub ball_circles: Vec<CircleHint>,
+}
+
+/// The part of the manifest fixed when the recording is created.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Header {
+    /// Camera format and size.
+    pub camera: CameraInfo,
+    /// Pinhole intrinsics; `None` means an orthographic (telecentric) view.
+    #[serde(default)]
+    pub intrinsics: Option<Intrinsics>,
+    /// Rig geometry.
+    #[serde(default)]
+    pub geometry: GeometryHints,
+    /// The bracket planned at each position, seconds.
+    pub exposures_s: Vec<f64>,
+    /// Units of arm positions (`deg` or `mm`).
+    #[serde(default = "default_units")]
+    pub arm_units: String,
+}
+
+fn default_units() -> String {
+    "deg".into()
+}
+
+/// One exposure as recorded.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FrameRecord {
+    /// Frame file, relative to the recording directory.
+    pub file: String,
+    /// Exposure the session asked for, seconds.
+    pub exposure_requested_s: f64,
+    /// Exposure the driver reported for this frame, seconds.
+    pub exposure_reported_s: f64,
+    /// Driver sequence number.
+    pub sequence: u64,
+    /// Capture timestamp, microseconds, camera clock.
+    pub timestamp_us: u64,
+}
+
+/// One committed light position.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PositionRecord {
+    /// Arm position the session commanded.
+    pub commanded: f64,
+    /// Arm position the controller reported after the move.
+    pub reported: f64,
+    /// The bracket, in capture order (empty when `hdr` is set).
+    #[serde(default)]
+    pub frames: Vec<FrameRecord>,
+    /// A merged HDR image instead of a bracket, relative path.
+    #[serde(default)]
+    pub hdr: Option<String>,
+}
+
+/// The whole manifest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Manifest {
+    /// Always [`FORMAT`].
+    pub format: String,
+    /// Always [`VERSION`] for what this code writes.
+    pub version: u32,
+    /// Fixed part.
+    pub header: Header,
+    /// Committed positions, in capture order.
+    pub positions: Vec<PositionRecord>,
+}
+
+/// A recording could not be read or written.
+#[derive(Debug)]
+pub struct RecordingError {
+    /// The file or directory concerned.
+    pub path: PathBuf,
+    /// What went wrong (names the field where there is one).
+    pub message: String,
+}
+
+impl fmt::Display for RecordingError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}: {}", self.path.display(), self.message)
+    }
+}
+
+impl std::error::Error for RecordingError {}
+
+fn rerr(path: &Path, message: impl fmt::Display) -> RecordingError {
+    RecordingError {
+        path: path.to_path_buf(),
+        message: message.to_string(),
+    }
+}
+
+impl From<imageio::ImageIoError> for RecordingError {
+    fn from(e: imageio::ImageIoError) -> Self {
+        RecordingError {
+            path: e.path,
+            message: e.message,
+        }
+    }
+}
+
+/// Reads and validates `DIR/manifest.json`: format, version, camera and every position's
+/// fields. Errors name the file, and the line/column or the field.
+pub fn read_manifest(dir: &Path) -> Result<Manifest, RecordingError> {
+    let path = dir.join(MANIFEST);
+    let text = fs::read_to_string(&path).map_err(|e| rerr(&path, e))?;
+    let m: Manifest = serde_json::from_str(&text).map_err(|e| rerr(&path, e))?;
+    validate(&m).map_err(|msg| rerr(&path, msg))?;
+    Ok(m)
+}
+
+fn validate(m: &Manifest) -> Result<(), String> {
+    if m.format != FORMAT {
+        return Err(format!(
+            "field `format`: {:?}, expected {FORMAT:?}",
+            m.format
+        ));
+    }
+    if m.version != VERSION {
+        return Err(format!(
+            "field `version`: {} not supported (this build reads version {VERSION})",
+            m.version
+        ));
+    }
+    let c = &m.header.camera;
+    if c.width == 0 || c.height == 0 {
+        return Err("field `camera.width`/`camera.height`: must be > 0".into());
+    }
+    if c.channels != 1 && c.channels != 3 {
+        return Err(format!(
+            "field `camera.channels`: {} (only 1 or 3)",
+            c.channels
+        ));
+    }
+    if c.bit_depth == 0 || c.bit_depth > 16 {
+        return Err(format!(
+            "field `camera.bit_depth`: {} (only 1..=16)",
+            c.bit_depth
+        ));
+    }
+    for (i, t) in m.header.exposures_s.iter().enumerate() {
+        if !(t.is_finite() && *t > 0.0) {
+            return Err(format!(
+                "field `exposures_s[{i}]`: {t} is not a positive time"
+            ));
+        }
+    }
+    for (k, p) in m.positions.iter().enumerate() {
+        if p.frames.is_empty() && p.hdr.is_none() {
+            return Err(format!("field `positions[{k}]`: neither frames nor hdr"));
+        }
+        for (j, f) in p.frames.iter().enumerate() {
+            if !(f.exposure_reported_s.is_finite() && f.exposure_reported_s > 0.0) {
+                return Err(format!(
+                    "field `positions[{k}].frames[{j}].exposure_reported_s`: {} is not a positive time",
+                    f.exposure_reported_s
+                ));
+            }
+            check_relative(&f.file)
+                .map_err(|e| format!("field `positions[{k}].frames[{j}].file`: {e}"))?;
+        }
+        if let Some(h) = &p.hdr {
+            check_relative(h).map_err(|e| format!("field `positions[{k}].hdr`: {e}"))?;
+        }
+    }
+    Ok(())
+}
+
+/// Frame paths must stay inside the recording.
+fn check_relative(file: &str) -> Result<(), String> {
+    let p = Path::new(file);
+    if p.is_absolute()
+        || p.components()
+            .any(|c| !matches!(c, std::path::Component::Normal(_)))
+    {
+        return Err(format!(
+            "{file:?} must be a relative path inside the recording"
+        ));
+    }
+    Ok(())
+}
+
+/// Reads one recorded frame file and checks it against the manifest's camera.
+pub fn read_frame(
+    dir: &Path,
+    header: &Header,
+    rec: &FrameRecord,
+) -> Result<LdrImage, RecordingError> {
+    let path = dir.join(&rec.file);
+    let mut img = imageio::read_png(&path)?;
+    let c = &header.camera;
+    if img.width != c.width || img.height != c.height || img.channels != c.channels {
+        return Err(rerr(
+            &path,
+            format!(
+                "frame is {}x{}x{}, manifest camera is {}x{}x{}",
+                img.width, img.height, img.channels, c.width, c.height, c.channels
+            ),
+        ));
+    }
+    // 10/12-bit sensors are stored in 16-bit PNGs; the manifest says how many bits count.
+    if c.bit_depth < img.bit_depth {
+        img.bit_depth = c.bit_depth;
+    }
+    Ok(img)
+}
+
+/// Writes a recording, one committed position at a time.
+#[derive(Debug)]
+pub struct RecordingWriter {
+    dir: PathBuf,
+    manifest: Manifest,
+    pending: Option<PositionRecord>,
+}
+
+impl RecordingWriter {
+    /// Starts a new recording in `dir` (created if missing). Refuses a directory that
+    /// already holds a manifest.
+    pub fn create(dir: &Path, header: Header) -> Result<Self, RecordingError> {
+        fs::create_dir_all(dir).map_err(|e| rerr(dir, e))?;
+        let path = dir.join(MANIFEST);
+        if path.exists() {
+            return Err(rerr(
+                &path,
+                "a recording already exists here; use --resume to continue it or choose another directory",
+            ));
+        }
+        let manifest = Manifest {
+            format: FORMAT.into(),
+            version: VERSION,
+            header,
+            positions: Vec::new(),
+        };
+        validate(&manifest).map_err(|m| rerr(&path, m))?;
+        let w = RecordingWriter {
+            dir: dir.to_path_buf(),
+            manifest,
+            pending: None,
+        };
+        w.write_manifest()?;
+        Ok(w)
+    }
+
+    /// Reopens an interrupted recording: keeps every committed position and removes the
+    /// frame files of the position that was in flight (never committed).
+    pub fn resume(dir: &Path) -> Result<Self, RecordingError> {
+        let manifest = read_manifest(dir)?;
+        let k = manifest.positions.len();
+        let stray = dir.join("frames").join(light_dir(k));
+        if stray.exists() {
+            fs::remove_dir_all(&stray).map_err(|e| rerr(&stray, e))?;
+        }
+        Ok(RecordingWriter {
+            dir: dir.to_path_buf(),
+            manifest,
+            pending: None,
+        })
+    }
+
+    /// The manifest as committed so far.
+    pub fn manifest(&self) -> &Manifest {
+        &self.manifest
+    }
+
+    /// The recording directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Starts the next position (index = number committed so far). A position begun and
+    /// not committed is discarded.
+    pub fn begin_position(&mut self, commanded: f64) -> Result<usize, RecordingError> {
+        self.discard_position()?;
+        let k = self.manifest.positions.len();
+        let d = self.dir.join("frames").join(light_dir(k));
+        fs::create_dir_all(&d).map_err(|e| rerr(&d, e))?;
+        self.pending = Some(PositionRecord {
+            commanded,
+            reported: f64::NAN,
+            frames: Vec::new(),
+            hdr: None,
+        });
+        Ok(k)
+    }
+
+    /// Writes one frame of the position in flight (fsynced before this returns).
+    pub fn write_frame(
+        &mut self,
+        frame: &Frame<'_>,
+        requested_s: f64,
+    ) -> Result<(), RecordingError> {
+        let k = self.manifest.positions.len();
+        let pending = self
+            .pending
+            .as_mut()
+            .ok_or_else(|| rerr(&self.dir, "write_frame before begin_position"))?;
+        let rel = format!("frames/{}/exp-{:02}", light_dir(k), pending.frames.len());
+        let path = self.dir.join(&rel);
+        match frame.data {
+            FrameData::Ldr(view) => {
+                let img = LdrImage {
+                    width: view.width(),
+                    height: view.height(),
+                    channels: view.channels(),
+                    bit_depth: if view.bit_depth() <= 8 { 8 } else { 16 },
+                    data: view.samples().to_vec(),
+                };
+                let file = format!("{rel}.png");
+                imageio::write_png(&path.with_extension("png"), &img)?;
+                pending.frames.push(FrameRecord {
+                    file,
+                    exposure_requested_s: requested_s,
+                    exposure_reported_s: frame.exposure_s,
+                    sequence: frame.sequence,
+                    timestamp_us: frame.timestamp_us,
+                });
+            }
+            FrameData::Hdr(img) => {
+                let file = format!("hdr/{}.exr", light_dir(k));
+                let p = self.dir.join(&file);
+                fs::create_dir_all(p.parent().unwrap_or(&self.dir)).map_err(|e| rerr(&p, e))?;
+                imageio::write_hdr_exr(&p, img)?;
+                pending.hdr = Some(file);
+            }
+        }
+        Ok(())
+    }
+
+    /// Commits the position in flight: the manifest listing it is fsynced and renamed into
+    /// place. After this returns the position survives a crash.
+    pub fn commit_position(&mut self, reported: f64) -> Result<usize, RecordingError> {
+        let mut p = self
+            .pending
+            .take()
+            .ok_or_else(|| rerr(&self.dir, "commit_position before begin_position"))?;
+        p.reported = reported;
+        self.manifest.positions.push(p);
+        if let Err(e) = self.write_manifest() {
+            // Not committed: keep the in-memory manifest equal to the one on disk.
+            self.manifest.positions.pop();
+            return Err(e);
+        }
+        Ok(self.manifest.positions.len())
+    }
+
+    /// Drops the position in flight and its frame files.
+    pub fn discard_position(&mut self) -> Result<(), RecordingError> {
+        if self.pending.take().is_some() {
+            let k = self.manifest.positions.len();
+            let d = self.dir.join("frames").join(light_dir(k));
+            if d.exists() {
+                fs::remove_dir_all(&d).map_err(|e| rerr(&d, e))?;
+            }
+        }
+        Ok(())
+    }
+
+    fn write_manifest(&self) -> Result<(), RecordingError> {
+        let path = self.dir.join(MANIFEST);
+        let text = serde_json::to_string_pretty(&self.manifest).map_err(|e| rerr(&path, e))?;
+        imageio::write_atomically(&path, |w| {
+            use std::io::Write;
+            w.write_all(text.as_bytes()).map_err(|e| e.to_string())?;
+            w.write_all(b"\n").map_err(|e| e.to_string())
+        })?;
+        // The rename is durable only once the directory entry is.
+        File::open(&self.dir)
+            .and_then(|d| d.sync_all())
+            .map_err(|e| rerr(&self.dir, e))
+    }
+}
+
+/// `light-NN` for position index `k`.
+pub fn light_dir(k: usize) -> String {
+    format!("light-{k:02}")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use spherefit::FrameView;
+
+    fn header() -> Header {
+        Header {
+            camera: CameraInfo {
+                pixel_format: "synthetic".into(),
+                width: 4,
+                height: 2,
+                channels: 3,
+                bit_depth: 8,
+            },
+            intrinsics: None,
+            geometry: GeometryHints::default(),
+            exposures_s: vec![0.01, 0.04],
+            arm_units: "deg".into(),
+        }
+    }
+
+    fn frame(data: &[u16], t: f64, seq: u64) -> Frame<'_> {
+        Frame {
+            data: FrameData::Ldr(FrameView::new_checked(data, 4, 2, 3, 8).unwrap()),
+            sequence: seq,
+            timestamp_us: seq * 1000,
+            exposure_s: t,
+        }
+    }
+
+    #[test]
+    fn write_commit_read_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let data: Vec<u16> = (0..24).map(|i| i * 10).collect();
+        let mut w = RecordingWriter::create(dir.path(), header()).unwrap();
+        w.begin_position(10.0).unwrap();
+        w.write_frame(&frame(&data, 0.0101, 1), 0.01).unwrap();
+        w.write_frame(&frame(&data, 0.0399, 2), 0.04).unwrap();
+        w.commit_position(10.02).unwrap();
+        let m = read_manifest(dir.path()).unwrap();
+        assert_eq!(m.positions.len(), 1);
+        assert_eq!(m.positions[0].frames[1].exposure_reported_s, 0.0399);
+        assert_eq!(m.positions[0].reported, 10.02);
+        let img = read_frame(dir.path(), &m.header, &m.positions[0].frames[0]).unwrap();
+        assert_eq!(img.data, data);
+    }
+
+    #[test]
+    fn crash_loses_only_the_position_in_flight() {
+        let dir = tempfile::tempdir().unwrap();
+        let data = vec![7u16; 24];
+        {
+            let mut w = RecordingWriter::create(dir.path(), header()).unwrap();
+            w.begin_position(0.0).unwrap();
+            w.write_frame(&frame(&data, 0.01, 1), 0.01).unwrap();
+            w.commit_position(0.0).unwrap();
+            w.begin_position(20.0).unwrap();
+            w.write_frame(&frame(&data, 0.01, 2), 0.01).unwrap();
+            // dropped here without commit: a crash
+        }
+        assert!(dir.path().join("frames/light-01/exp-00.png").exists());
+        assert_eq!(read_manifest(dir.path()).unwrap().positions.len(), 1);
+        // Creating over it is refused; resuming cleans the stray frames.
+        let e = RecordingWriter::create(dir.path(), header()).unwrap_err();
+        assert!(e.to_string().contains("already exists"), "{e}");
+        let mut w = RecordingWriter::resume(dir.path()).unwrap();
+        assert!(!dir.path().join("frames/light-01").exists());
+        w.begin_position(20.0).unwrap();
+        w.write_frame(&frame(&data, 0.01, 3), 0.01).unwrap();
+        assert_eq!(w.commit_position(20.0).unwrap(), 2);
+        assert!(dir.path().join("frames/light-00/exp-00.png").exists());
+    }
+
+    #[test]
+    fn invalid_manifests_name_the_field() {
+        let dir = tempfile::tempdir().unwrap();
+        RecordingWriter::create(dir.path(), header()).unwrap();
+        let path = dir.path().join(MANIFEST);
+        let good = fs::read_to_string(&path).unwrap();
+        for (from, to, expect) in [
+            ("\"version\": 1", "\"version\": 9", "version"),
+            ("\"channels\": 3", "\"channels\": 2", "camera.channels"),
+            ("0.04", "-0.04", "exposures_s[1]"),
+            ("\"width\": 4", "\"widht\": 4", "widht"),
+        ] {
+            fs::write(&path, good.replace(from, to)).unwrap();
+            let e = read_manifest(dir.path()).unwrap_err().to_string();
+            assert!(e.contains(expect), "{e}");
+        }
+        fs::write(&path, "{ not json").unwrap();
+        let e = read_manifest(dir.path()).unwrap_err().to_string();
+        assert!(e.contains("line 1"), "{e}");
+    }
+}
