@@ -1,6 +1,6 @@
 //! The capture session shared by the rig (`spherefit-rig`) and replay (`spherefit replay`).
 //!
-//! One pipeline, two sets of devices: a [`session`] drives a camera and a light arm through
+//! One pipeline, two sets of devices: a [`session`] (see `pipeline`) drives a camera and a light arm through
 //! traits; the rig plugs in V4L2 and GRBL/GPIO, replay plugs in a recording on disk. Nothing
 //! here asks which one it has.
 #![forbid(unsafe_code)]
@@ -8,3 +8,4 @@
 pub mod devices;
 pub mod imageio;
 pub mod recording;
+pub mod session;
