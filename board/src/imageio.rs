@@ -213,8 +213,11 @@ pub fn write_exr_channels(
     })
 }
 
+/// Width, height and named f32 planes of an EXR layer.
+pub type ExrChannels = (u32, u32, Vec<(String, Vec<f32>)>);
+
 /// Reads every f32 (or f16, widened) channel of the first layer of an EXR file.
-pub fn read_exr_channels(path: &Path) -> Result<(u32, u32, Vec<(String, Vec<f32>)>), ImageIoError> {
+pub fn read_exr_channels(path: &Path) -> Result<ExrChannels, ImageIoError> {
     use exr::prelude::*;
     let image = read()
         .no_deep_data()
@@ -247,7 +250,7 @@ pub fn read_exr_channels(path: &Path) -> Result<(u32, u32, Vec<(String, Vec<f32>
 /// `valid` (1.0 or 0.0).
 pub fn write_hdr_exr(path: &Path, img: &HdrImage) -> Result<(), ImageIoError> {
     let n = img.pixels();
-    let mut planes = vec![Vec::with_capacity(n); 3];
+    let mut planes: Vec<Vec<f32>> = (0..3).map(|_| Vec::with_capacity(n)).collect();
     for p in &img.rgb {
         for c in 0..3 {
             planes[c].push(p[c]);

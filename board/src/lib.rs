@@ -8,4 +8,5 @@
 pub mod devices;
 pub mod imageio;
 pub mod recording;
+pub mod replay;
 pub mod session;
