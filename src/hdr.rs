@@ -1,1 +1,470 @@
-//! (hdr: filled in by its stage; see docs/ARCHITECTURE.md.)
+//! Streaming HDR merge: each LDR frame of a bracket folds into per-pixel accumulators as it
+//! arrives, so no stack of frames is ever kept.
+//!
+//! The merge is Debevec–Malik's weighted mean in the log domain: for every pixel and
+//! channel, `ln E = Σ_j w(Z_j)·(g(Z_j) − ln t_j) / Σ_j w(Z_j)`, with `g` and `w` from a
+//! [`Response`]. The accumulators are two f32 sums per channel (24 bytes per pixel).
+//!
+//! Guarantees:
+//! - Clipped and black codes have weight exactly 0 ([`Response::weight`]), so they never
+//!   pull a pixel (unlike OpenCV's MergeDebevec, which gives them weight 1: opencv#24966).
+//! - A pixel is valid in [`HdrAccumulator::finish`] only if every channel got some weight
+//!   > 0 from at least one frame and the pixel never showed the invalid colour (if one is
+//!   set). Invalid pixels carry radiance 0: they are never filled with a guess.
+//! - [`HdrAccumulator::push`] validates the frame once, then runs a loop with no allocation
+//!   and no per-pixel transcendental: a per-code table of `w` and `w·(g − ln t)` for each
+//!   channel is built once per frame (the buffer is reused across frames).
+//!
+//! Units: exposure times in seconds; radiance in the response's relative units per second
+//! (for [`Response::Linear`], full-scale code per second).
+
+use crate::image::{FrameView, HdrImage, ImageError};
+use crate::response::Response;
+use alloc::vec;
+use alloc::vec::Vec;
+use core::fmt;
+
+/// Why a frame could not be merged or a response could not be recovered.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
+pub enum HdrError {
+    /// The frame itself is malformed.
+    Image(ImageError),
+    /// The frame's size differs from the accumulator's or sampler's.
+    SizeMismatch {
+        /// (width, height) expected.
+        expected: (u32, u32),
+        /// (width, height) of the frame.
+        got: (u32, u32),
+    },
+    /// The frame's channel count differs from earlier frames of the bracket.
+    ChannelMismatch {
+        /// Channels of the first frame.
+        expected: u8,
+        /// Channels of this frame.
+        got: u8,
+    },
+    /// The frame's bit depth differs from the response's or from earlier frames.
+    BitDepthMismatch {
+        /// Bit depth expected.
+        expected: u8,
+        /// Bit depth of the frame.
+        got: u8,
+    },
+    /// Exposure time not finite or not > 0 (seconds).
+    Exposure(f64),
+    /// A tabulated response is only recovered for codes of at most
+    /// [`crate::response::MAX_TABLE_BITS`] bits; use a linear response for deeper data.
+    UnsupportedBitDepth(u8),
+    /// A parameter (λ, sample count, table) is out of range.
+    InvalidParameter,
+    /// Response recovery needs at least two frames with different exposures.
+    TooFewFrames(usize),
+    /// Too few sample pixels are well exposed in two or more frames.
+    TooFewSamples(usize),
+    /// The least-squares system was singular (e.g. all exposures equal).
+    Singular,
+    /// A supplied response table is not monotonic non-decreasing.
+    NotMonotonic,
+}
+
+impl From<ImageError> for HdrError {
+    fn from(e: ImageError) -> Self {
+        HdrError::Image(e)
+    }
+}
+
+impl fmt::Display for HdrError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            HdrError::Image(e) => write!(f, "bad frame: {e}"),
+            HdrError::SizeMismatch { expected, got } => write!(
+                f,
+                "frame is {}x{}, expected {}x{}",
+                got.0, got.1, expected.0, expected.1
+            ),
+            HdrError::ChannelMismatch { expected, got } => {
+                write!(f, "frame has {got} channels, earlier frames {expected}")
+            }
+            HdrError::BitDepthMismatch { expected, got } => {
+                write!(f, "frame is {got}-bit, expected {expected}-bit")
+            }
+            HdrError::Exposure(t) => write!(f, "exposure time {t} s: must be finite and > 0"),
+            HdrError::UnsupportedBitDepth(b) => write!(
+                f,
+                "{b}-bit codes: response recovery supports at most {} bits; use a linear response",
+                crate::response::MAX_TABLE_BITS
+            ),
+            HdrError::InvalidParameter => write!(f, "parameter out of range"),
+            HdrError::TooFewFrames(n) => {
+                write!(f, "{n} frame(s): response recovery needs at least 2 exposures")
+            }
+            HdrError::TooFewSamples(n) => write!(
+                f,
+                "only {n} sample pixel(s) are well exposed in two or more frames"
+            ),
+            HdrError::Singular => write!(f, "least-squares system is singular"),
+            HdrError::NotMonotonic => write!(f, "response table is not monotonic"),
+        }
+    }
+}
+
+impl core::error::Error for HdrError {}
+
+/// Checks an exposure time once: finite and > 0.
+pub(crate) fn check_exposure(t: f64) -> Result<f64, HdrError> {
+    if t.is_finite() && t > 0.0 {
+        Ok(t)
+    } else {
+        Err(HdrError::Exposure(t))
+    }
+}
+
+/// True if pixel `px` (its interleaved samples) equals the invalid colour.
+#[inline]
+pub(crate) fn is_invalid_colour(px: &[u16], colour: [u16; 3]) -> bool {
+    match px {
+        [r, g, b] => [*r, *g, *b] == colour,
+        [v] => *v == colour[0] && *v == colour[1] && *v == colour[2],
+        _ => false,
+    }
+}
+
+/// Entries per channel in the lookup table: every `u16` code, so indexing by a code can
+/// never go out of bounds (codes above the frame's maximum stay at weight 0).
+const LUT_LEN: usize = 1 << 16;
+
+/// Per-pixel accumulators for one bracket; see the module doc.
+#[derive(Debug, Clone)]
+pub struct HdrAccumulator {
+    width: u32,
+    height: u32,
+    /// Per pixel: Σw for R, G, B, then Σw·(g − ln t) for R, G, B.
+    acc: Vec<[f32; 6]>,
+    /// Pixels that showed the invalid colour in some frame.
+    masked: Vec<bool>,
+    invalid_colour: Option<[u16; 3]>,
+    frames: usize,
+    /// (channels, bit depth) of the first frame since the last reset.
+    format: Option<(u8, u8)>,
+    /// Per channel `LUT_LEN` entries of [w, w·(g − ln t)]; allocated on the first push.
+    lut: Vec<[f32; 2]>,
+}
+
+impl HdrAccumulator {
+    /// Accumulators for a `width × height` bracket, all zero.
+    pub fn new(width: u32, height: u32) -> Self {
+        let n = width as usize * height as usize;
+        HdrAccumulator {
+            width,
+            height,
+            acc: vec![[0.0; 6]; n],
+            masked: vec![false; n],
+            invalid_colour: None,
+            frames: 0,
+            format: None,
+            lut: Vec::new(),
+        }
+    }
+
+    /// Pixels whose samples equal `colour` exactly (grey frames: all three components
+    /// equal to the sample) are invalid input: a pixel that shows it in any frame gets
+    /// weight 0 in every frame and is invalid in [`finish`](Self::finish). `None` (the
+    /// default) turns this off.
+    pub fn set_invalid_colour(&mut self, colour: Option<[u16; 3]>) {
+        self.invalid_colour = colour;
+    }
+
+    /// Folds one frame, exposed for `exposure_s` seconds, into the accumulators. The
+    /// frame is not kept. All frames of a bracket must share size, channels and bit
+    /// depth, and the bit depth must be the response's.
+    pub fn push(
+        &mut self,
+        frame: &FrameView,
+        exposure_s: f64,
+        response: &Response,
+    ) -> Result<(), HdrError> {
+        let t = check_exposure(exposure_s)?;
+        if (frame.width(), frame.height()) != (self.width, self.height) {
+            return Err(HdrError::SizeMismatch {
+                expected: (self.width, self.height),
+                got: (frame.width(), frame.height()),
+            });
+        }
+        if frame.bit_depth() != response.bit_depth() {
+            return Err(HdrError::BitDepthMismatch {
+                expected: response.bit_depth(),
+                got: frame.bit_depth(),
+            });
+        }
+        let channels = frame.channels();
+        if let Some((c, b)) = self.format {
+            if c != channels {
+                return Err(HdrError::ChannelMismatch {
+                    expected: c,
+                    got: channels,
+                });
+            }
+            if b != frame.bit_depth() {
+                return Err(HdrError::BitDepthMismatch {
+                    expected: b,
+                    got: frame.bit_depth(),
+                });
+            }
+        }
+        self.format = Some((channels, frame.bit_depth()));
+        self.build_lut(frame.max_code(), t, response);
+
+        let (l0, rest) = self.lut.split_at(LUT_LEN);
+        let (l1, l2) = rest.split_at(LUT_LEN);
+        // Fixed-length views: indexing them with a u16 code needs no bounds check.
+        let l0: &[[f32; 2]; LUT_LEN] = l0.try_into().map_err(|_| HdrError::Singular)?;
+        let l1: &[[f32; 2]; LUT_LEN] = l1.try_into().map_err(|_| HdrError::Singular)?;
+        let l2: &[[f32; 2]; LUT_LEN] = l2.try_into().map_err(|_| HdrError::Singular)?;
+        let samples = frame.samples();
+        match (channels, self.invalid_colour) {
+            (3, None) => {
+                for (px, a) in samples.chunks_exact(3).zip(self.acc.iter_mut()) {
+                    let r = l0[px[0] as usize];
+                    let g = l1[px[1] as usize];
+                    let b = l2[px[2] as usize];
+                    a[0] += r[0];
+                    a[1] += g[0];
+                    a[2] += b[0];
+                    a[3] += r[1];
+                    a[4] += g[1];
+                    a[5] += b[1];
+                }
+            }
+            (1, None) => {
+                for (&v, a) in samples.iter().zip(self.acc.iter_mut()) {
+                    let e = l0[v as usize];
+                    a[0] += e[0];
+                    a[1] += e[0];
+                    a[2] += e[0];
+                    a[3] += e[1];
+                    a[4] += e[1];
+                    a[5] += e[1];
+                }
+            }
+            (c, colour) => {
+                // Slower path: the invalid-colour test per pixel (or a future channel count).
+                let c = c as usize;
+                for ((px, a), m) in samples
+                    .chunks_exact(c)
+                    .zip(self.acc.iter_mut())
+                    .zip(self.masked.iter_mut())
+                {
+                    if let Some(colour) = colour {
+                        if is_invalid_colour(px, colour) {
+                            *m = true;
+                        }
+                    }
+                    if *m {
+                        continue;
+                    }
+                    let (r, g, b) = if c == 3 {
+                        (l0[px[0] as usize], l1[px[1] as usize], l2[px[2] as usize])
+                    } else {
+                        let e = l0[px[0] as usize];
+                        (e, e, e)
+                    };
+                    a[0] += r[0];
+                    a[1] += g[0];
+                    a[2] += b[0];
+                    a[3] += r[1];
+                    a[4] += g[1];
+                    a[5] += b[1];
+                }
+            }
+        }
+        self.frames += 1;
+        Ok(())
+    }
+
+    /// Fills the per-code table for one frame: channel c's entry z is
+    /// [w(z), w(z)·(g_c(z) − ln t)], computed in f64 and stored as f32.
+    fn build_lut(&mut self, max: u16, t: f64, response: &Response) {
+        if self.lut.len() != 3 * LUT_LEN {
+            self.lut = vec![[0.0; 2]; 3 * LUT_LEN];
+        }
+        let ln_t = libm::log(t);
+        for c in 0..3 {
+            let table = &mut self.lut[c * LUT_LEN..c * LUT_LEN + max as usize + 1];
+            for (z, e) in table.iter_mut().enumerate() {
+                let w = response.weight(z as u16);
+                let g = response.log_exposure(c, z as u16) as f64;
+                *e = if w > 0.0 {
+                    [w, (w as f64 * (g - ln_t)) as f32]
+                } else {
+                    [0.0, 0.0]
+                };
+            }
+        }
+    }
+
+    /// Frames folded in since creation or the last [`reset`](Self::reset).
+    pub fn frames(&self) -> usize {
+        self.frames
+    }
+
+    /// Width in pixels.
+    pub fn width(&self) -> u32 {
+        self.width
+    }
+
+    /// Height in pixels.
+    pub fn height(&self) -> u32 {
+        self.height
+    }
+
+    /// The merged radiance map so far. A pixel is valid only if every channel got weight
+    /// > 0 and it never showed the invalid colour; invalid pixels are radiance 0.
+    pub fn finish(&self) -> HdrImage {
+        let mut out = HdrImage::new(self.width, self.height);
+        for ((a, m), (rgb, valid)) in self
+            .acc
+            .iter()
+            .zip(self.masked.iter())
+            .zip(out.rgb.iter_mut().zip(out.valid.iter_mut()))
+        {
+            if *m || !(a[0] > 0.0 && a[1] > 0.0 && a[2] > 0.0) {
+                continue;
+            }
+            *rgb = [
+                libm::expf(a[3] / a[0]),
+                libm::expf(a[4] / a[1]),
+                libm::expf(a[5] / a[2]),
+            ];
+            *valid = true;
+        }
+        out
+    }
+
+    /// Clears the accumulators for the next bracket (same size); keeps the invalid colour
+    /// and the table buffer.
+    pub fn reset(&mut self) {
+        self.acc.iter_mut().for_each(|a| *a = [0.0; 6]);
+        self.masked.iter_mut().for_each(|m| *m = false);
+        self.frames = 0;
+        self.format = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::XorShift64;
+
+    /// f32 accumulation of a handful of frames against an f64 reference: a few ulps.
+    const TOL_REL_FAST_VS_NAIVE: f64 = 1e-5;
+
+    /// The scalar reference: Debevec's formula per pixel, in f64, straight from the response.
+    fn naive(frames: &[(Vec<u16>, f64)], n: usize, resp: &Response) -> Vec<Option<[f64; 3]>> {
+        (0..n)
+            .map(|i| {
+                let mut out = [0.0; 3];
+                for (c, o) in out.iter_mut().enumerate() {
+                    let (mut sw, mut swg) = (0.0, 0.0);
+                    for (data, t) in frames {
+                        let z = data[i * 3 + c];
+                        let w = resp.weight(z) as f64;
+                        sw += w;
+                        swg += w * (resp.log_exposure(c, z) as f64 - libm::log(*t));
+                    }
+                    if sw <= 0.0 {
+                        return None;
+                    }
+                    *o = libm::exp(swg / sw);
+                }
+                Some(out)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn fast_path_matches_naive_reference() {
+        let (w, h) = (17u32, 5u32);
+        let n = (w * h) as usize;
+        let mut rng = XorShift64::new(7);
+        let resp = Response::linear(12);
+        let frames: Vec<(Vec<u16>, f64)> = [0.01, 0.04, 0.16]
+            .iter()
+            .map(|&t| ((0..n * 3).map(|_| rng.below(4096) as u16).collect(), t))
+            .collect();
+        let mut acc = HdrAccumulator::new(w, h);
+        for (d, t) in &frames {
+            let f = FrameView::new_checked(d, w, h, 3, 12).unwrap();
+            acc.push(&f, *t, &resp).unwrap();
+        }
+        assert_eq!(acc.frames(), 3);
+        let img = acc.finish();
+        for (i, r) in naive(&frames, n, &resp).iter().enumerate() {
+            match r {
+                None => assert!(!img.valid[i] && img.rgb[i] == [0.0; 3]),
+                Some(r) => {
+                    assert!(img.valid[i]);
+                    for c in 0..3 {
+                        let rel = (img.rgb[i][c] as f64 - r[c]).abs() / r[c];
+                        assert!(rel < TOL_REL_FAST_VS_NAIVE, "pixel {i} c {c}: {rel}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn clipped_everywhere_is_invalid_and_zero() {
+        let resp = Response::linear(8);
+        let data = [255u16, 255, 255, 100, 255, 100, 0, 0, 0];
+        let f = FrameView::new_checked(&data, 3, 1, 3, 8).unwrap();
+        let mut acc = HdrAccumulator::new(3, 1);
+        acc.push(&f, 1.0, &resp).unwrap();
+        acc.push(&f, 2.0, &resp).unwrap();
+        let img = acc.finish();
+        assert_eq!(img.valid, [false, false, false]);
+        assert_eq!(img.rgb, [[0.0; 3]; 3]);
+    }
+
+    #[test]
+    fn invalid_colour_masks_pixel_in_all_frames() {
+        let resp = Response::linear(8);
+        let a = [0u16, 0, 255, 100, 100, 100];
+        let b = [100u16, 100, 100, 50, 50, 50];
+        let mut acc = HdrAccumulator::new(2, 1);
+        acc.set_invalid_colour(Some([0, 0, 255]));
+        acc.push(&FrameView::new_checked(&b, 2, 1, 3, 8).unwrap(), 1.0, &resp)
+            .unwrap();
+        acc.push(&FrameView::new_checked(&a, 2, 1, 3, 8).unwrap(), 2.0, &resp)
+            .unwrap();
+        let img = acc.finish();
+        assert_eq!(img.valid, [false, true]);
+        acc.reset();
+        assert_eq!(acc.frames(), 0);
+        assert_eq!(acc.finish().valid, [false, false]);
+    }
+
+    #[test]
+    fn rejects_mismatched_frames() {
+        let resp = Response::linear(8);
+        let d = [10u16; 6];
+        let mut acc = HdrAccumulator::new(2, 1);
+        let f = FrameView::new_checked(&d, 1, 2, 3, 8).unwrap();
+        assert!(matches!(
+            acc.push(&f, 1.0, &resp),
+            Err(HdrError::SizeMismatch { .. })
+        ));
+        let f = FrameView::new_checked(&d, 2, 1, 3, 8).unwrap();
+        assert_eq!(acc.push(&f, 0.0, &resp), Err(HdrError::Exposure(0.0)));
+        assert!(matches!(
+            acc.push(&f, 1.0, &Response::linear(16)),
+            Err(HdrError::BitDepthMismatch { .. })
+        ));
+        let g = FrameView::new_checked(&d[..2], 2, 1, 1, 8).unwrap();
+        acc.push(&f, 1.0, &resp).unwrap();
+        assert!(matches!(
+            acc.push(&g, 1.0, &resp),
+            Err(HdrError::ChannelMismatch { .. })
+        ));
+    }
+}

@@ -1,1 +1,612 @@
-//! (response: filled in by its stage; see docs/ARCHITECTURE.md.)
+//! Camera response: the map from a pixel code `Z` to log exposure `g(Z) = ln(E·t)`, and the
+//! weight each code gets in a merge.
+//!
+//! Two kinds ([`Response`]):
+//! - **Linear** (raw or linear cameras, 16-bit linear PNGs): `g(Z) = ln((Z − black) /
+//!   (max − black))`, i.e. exposure in full-scale units. The weight rises with the code
+//!   (in the log domain a shot-noise-limited sample's variance falls as 1/Z), then falls to 0
+//!   over the top 1/16 of the range, where real sensors stop being linear.
+//! - **Table** (any monotonic camera curve): `g` tabulated per channel for every code,
+//!   recovered by [`ResponseSampler`] with Debevec & Malik's least squares (SIGGRAPH 1997):
+//!   data rows `w(Z_ij)·(g(Z_ij) − ln E_i − ln t_j)`, smoothness rows
+//!   `λ·w(z)·g''(z)`, and `g(mid) = 0` to fix the arbitrary offset. Hat weights.
+//!
+//! Guarantees: [`Response::weight`] is exactly 0 for the black code(s) and the clipped code
+//! (the maximum), so clipped and black pixels never count. A recovered table is monotonic
+//! non-decreasing (enforced by pooling adjacent violators, then verified), and
+//! `g(mid) = 0` exactly.
+//!
+//! The sampler is streaming: it records the codes of a fixed set of candidate pixels as each
+//! frame arrives (a few kilobytes per frame), never the frames. At solve time it picks, per
+//! channel, samples that span the radiance range (stratified by the sum of a candidate's
+//! codes over the bracket, which is monotonic in scene radiance), preferring candidates in
+//! smooth neighbourhoods. The normal equations are reduced to the `g` unknowns with a Schur
+//! complement (each sample's `ln E_i` couples only to its own rows), so the solve is one
+//! `(max+1)²` Cholesky whatever the number of samples.
+
+use crate::hdr::{check_exposure, is_invalid_colour, HdrError};
+use crate::image::FrameView;
+use crate::rng::XorShift64;
+use alloc::vec;
+use alloc::vec::Vec;
+
+/// Deepest code for which a table is recovered: the solve is a dense `(2^bits)²` system.
+pub const MAX_TABLE_BITS: u8 = 10;
+
+/// A camera response; see the module doc.
+#[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
+pub enum Response {
+    /// Linear codes with a black level.
+    Linear {
+        /// Bits per sample (1..=16).
+        bit_depth: u8,
+        /// Code of zero exposure; codes at or below it have weight 0.
+        black: u16,
+    },
+    /// Tabulated `g` per channel (R, G, B), one entry per code `0..=max`.
+    Table {
+        /// Bits per sample (1..=[`MAX_TABLE_BITS`]).
+        bit_depth: u8,
+        /// `g[c][z]` = ln exposure of code `z` in channel `c`.
+        g: [Vec<f32>; 3],
+    },
+}
+
+impl Response {
+    /// A linear response with black level 0.
+    pub fn linear(bit_depth: u8) -> Self {
+        Response::Linear {
+            bit_depth: bit_depth.clamp(1, 16),
+            black: 0,
+        }
+    }
+
+    /// A tabulated response, checked: bit depth 1..=[`MAX_TABLE_BITS`], `2^bits` finite
+    /// entries per channel, monotonic non-decreasing.
+    pub fn from_table(bit_depth: u8, g: [Vec<f32>; 3]) -> Result<Self, HdrError> {
+        if bit_depth == 0 || bit_depth > MAX_TABLE_BITS {
+            return Err(HdrError::UnsupportedBitDepth(bit_depth));
+        }
+        let n = 1usize << bit_depth;
+        for t in &g {
+            if t.len() != n || t.iter().any(|v| !v.is_finite()) {
+                return Err(HdrError::InvalidParameter);
+            }
+            if t.windows(2).any(|p| p[1] < p[0]) {
+                return Err(HdrError::NotMonotonic);
+            }
+        }
+        Ok(Response::Table { bit_depth, g })
+    }
+
+    /// Bits per sample of the codes this response reads.
+    pub fn bit_depth(&self) -> u8 {
+        match self {
+            Response::Linear { bit_depth, .. } | Response::Table { bit_depth, .. } => *bit_depth,
+        }
+    }
+
+    /// Largest code: `2^bit_depth − 1`.
+    pub fn max_code(&self) -> u16 {
+        ((1u32 << self.bit_depth().clamp(1, 16)) - 1) as u16
+    }
+
+    /// `g(Z)`: ln exposure (relative units × seconds) of `code` in `channel` (0 = R, 1 = G,
+    /// 2 = B; grey frames use 0). Codes above the maximum read as the maximum. Defined
+    /// (finite) for every code, including those of weight 0, which a merge ignores: for
+    /// a linear response, codes at or below black read as half a code above black.
+    pub fn log_exposure(&self, channel: usize, code: u16) -> f32 {
+        let max = self.max_code();
+        let z = code.min(max);
+        match self {
+            Response::Linear { black, .. } => {
+                let black = (*black).min(max - 1);
+                let range = (max - black) as f64;
+                let v = if z > black {
+                    (z - black) as f64
+                } else {
+                    0.5
+                };
+                libm::log(v / range) as f32
+            }
+            Response::Table { g, .. } => g
+                .get(channel.min(2))
+                .and_then(|t| t.get(z as usize))
+                .copied()
+                .unwrap_or(0.0),
+        }
+    }
+
+    /// Merge weight of `code`, in [0, 1]: exactly 0 for black and clipped codes.
+    /// Table: the hat `min(z, max − z) / (max / 2)`. Linear: see the module doc.
+    pub fn weight(&self, code: u16) -> f32 {
+        let max = self.max_code();
+        match self {
+            Response::Table { .. } => hat(code, max),
+            Response::Linear { black, .. } => {
+                let black = (*black).min(max - 1);
+                if code <= black || code >= max {
+                    return 0.0;
+                }
+                let range = (max - black) as f32;
+                let x = (code - black) as f32 / range;
+                // Knee: the top 1/16 of the range ramps down to 0 at the clipped code.
+                let knee = 15.0 / 16.0;
+                if x <= knee {
+                    x
+                } else {
+                    knee * (1.0 - x) / (1.0 - knee)
+                }
+            }
+        }
+    }
+
+    /// `g` for every code `0..=max` of `channel`, for export (CSV, plots).
+    pub fn table(&self, channel: usize) -> Vec<f32> {
+        (0..=self.max_code())
+            .map(|z| self.log_exposure(channel, z))
+            .collect()
+    }
+
+    /// True if `g` is non-decreasing in every channel.
+    pub fn is_monotonic(&self) -> bool {
+        (0..3).all(|c| self.table(c).windows(2).all(|p| p[1] >= p[0]))
+    }
+}
+
+/// The Debevec–Malik hat weight, normalised to [0, 1]; 0 at codes 0 and `max` (and above).
+fn hat(code: u16, max: u16) -> f32 {
+    if code == 0 || code >= max {
+        return 0.0;
+    }
+    let lo = code as f32;
+    let hi = (max - code) as f32;
+    lo.min(hi) / (max as f32 * 0.5)
+}
+
+/// Candidate pixels recorded per requested sample: enough that every part of the range
+/// finds a smooth candidate, few enough that the per-frame record stays small.
+const CANDIDATES_PER_SAMPLE: usize = 32;
+
+/// Collects samples for response recovery from frames as they arrive; see the module doc.
+#[derive(Debug, Clone)]
+pub struct ResponseSampler {
+    width: u32,
+    height: u32,
+    samples: usize,
+    /// Row-major pixel index of each candidate.
+    candidates: Vec<u32>,
+    /// Per frame, per candidate, 3 codes (grey repeated).
+    codes: Vec<u16>,
+    /// Per candidate and channel, Σ over frames of |4·z − neighbours| / max: edges score high.
+    rough: Vec<[f32; 3]>,
+    /// Candidates that showed the invalid colour.
+    masked: Vec<bool>,
+    ln_t: Vec<f64>,
+    /// (channels, bit depth) of the first frame.
+    format: Option<(u8, u8)>,
+    invalid_colour: Option<[u16; 3]>,
+}
+
+impl ResponseSampler {
+    /// A sampler for `width × height` frames that will solve with about `samples` pixels
+    /// per channel (Debevec & Malik need `samples × (frames − 1) > max code`; 50–200 is
+    /// typical). Candidate positions are a deterministic jittered grid.
+    pub fn new(width: u32, height: u32, samples: usize) -> Self {
+        let n = width as usize * height as usize;
+        let want = samples.saturating_mul(CANDIDATES_PER_SAMPLE).clamp(1, n.max(1));
+        // Jittered grid of about `want` cells over the image.
+        let aspect = width.max(1) as f64 / height.max(1) as f64;
+        let gx = (libm::sqrt(want as f64 * aspect) as usize).clamp(1, width.max(1) as usize);
+        let gy = want.div_ceil(gx).clamp(1, height.max(1) as usize);
+        let mut rng = XorShift64::new(0x5EED_D0B5);
+        let mut candidates = Vec::with_capacity(gx * gy);
+        if n > 0 {
+            for j in 0..gy {
+                let y0 = j * height as usize / gy;
+                let y1 = ((j + 1) * height as usize / gy).max(y0 + 1);
+                for i in 0..gx {
+                    let x0 = i * width as usize / gx;
+                    let x1 = ((i + 1) * width as usize / gx).max(x0 + 1);
+                    let x = x0 + rng.below((x1 - x0) as u64) as usize;
+                    let y = y0 + rng.below((y1 - y0) as u64) as usize;
+                    candidates.push((y * width as usize + x) as u32);
+                }
+            }
+        }
+        let m = candidates.len();
+        ResponseSampler {
+            width,
+            height,
+            samples: samples.max(1),
+            candidates,
+            codes: Vec::new(),
+            rough: vec![[0.0; 3]; m],
+            masked: vec![false; m],
+            ln_t: Vec::new(),
+            format: None,
+            invalid_colour: None,
+        }
+    }
+
+    /// Pixels of exactly this colour are invalid input and are never sampled (see
+    /// [`crate::hdr::HdrAccumulator::set_invalid_colour`]).
+    pub fn set_invalid_colour(&mut self, colour: Option<[u16; 3]>) {
+        self.invalid_colour = colour;
+    }
+
+    /// Frames added so far.
+    pub fn frames(&self) -> usize {
+        self.ln_t.len()
+    }
+
+    /// Records the candidates' codes in one frame exposed for `exposure_s` seconds.
+    pub fn add(&mut self, frame: &FrameView, exposure_s: f64) -> Result<(), HdrError> {
+        let t = check_exposure(exposure_s)?;
+        if (frame.width(), frame.height()) != (self.width, self.height) {
+            return Err(HdrError::SizeMismatch {
+                expected: (self.width, self.height),
+                got: (frame.width(), frame.height()),
+            });
+        }
+        if let Some((c, b)) = self.format {
+            if c != frame.channels() {
+                return Err(HdrError::ChannelMismatch {
+                    expected: c,
+                    got: frame.channels(),
+                });
+            }
+            if b != frame.bit_depth() {
+                return Err(HdrError::BitDepthMismatch {
+                    expected: b,
+                    got: frame.bit_depth(),
+                });
+            }
+        }
+        self.format = Some((frame.channels(), frame.bit_depth()));
+        let (w, h) = (self.width as usize, self.height as usize);
+        let ch = frame.channels() as usize;
+        let s = frame.samples();
+        let inv_max = 1.0 / frame.max_code() as f32;
+        self.codes.reserve(self.candidates.len() * 3);
+        for (k, &p) in self.candidates.iter().enumerate() {
+            let p = p as usize;
+            let (x, y) = (p % w, p / w);
+            let px = &s[p * ch..p * ch + ch];
+            if let Some(colour) = self.invalid_colour {
+                if is_invalid_colour(px, colour) {
+                    self.masked[k] = true;
+                }
+            }
+            let at = |q: usize, c: usize| s[q * ch + c.min(ch - 1)] as f32;
+            let left = if x > 0 { p - 1 } else { p };
+            let right = if x + 1 < w { p + 1 } else { p };
+            let up = if y > 0 { p - w } else { p };
+            let down = if y + 1 < h { p + w } else { p };
+            for c in 0..3 {
+                let z = at(p, c);
+                self.codes.push(z as u16);
+                let lap = 4.0 * z - at(left, c) - at(right, c) - at(up, c) - at(down, c);
+                self.rough[k][c] += libm::fabsf(lap) * inv_max;
+            }
+        }
+        self.ln_t.push(libm::log(t));
+        Ok(())
+    }
+
+    /// Recovers a tabulated response (Debevec–Malik per channel, smoothness `lambda` in
+    /// Debevec's units, hat weights, `g(mid) = 0`), monotonic non-decreasing.
+    pub fn solve(&self, lambda: f64) -> Result<Response, HdrError> {
+        if !(lambda.is_finite() && lambda >= 0.0) {
+            return Err(HdrError::InvalidParameter);
+        }
+        let Some((channels, bit_depth)) = self.format else {
+            return Err(HdrError::TooFewFrames(0));
+        };
+        if bit_depth > MAX_TABLE_BITS {
+            return Err(HdrError::UnsupportedBitDepth(bit_depth));
+        }
+        let frames = self.ln_t.len();
+        if frames < 2 {
+            return Err(HdrError::TooFewFrames(frames));
+        }
+        if self.ln_t.iter().all(|&l| l == self.ln_t[0]) {
+            return Err(HdrError::Singular);
+        }
+        let max = ((1u32 << bit_depth) - 1) as u16;
+        let solve_channels = if channels == 1 { 1 } else { 3 };
+        let mut g: [Vec<f32>; 3] = [Vec::new(), Vec::new(), Vec::new()];
+        for c in 0..solve_channels {
+            let chosen = self.choose_samples(c, max);
+            if chosen.len() < 2 {
+                return Err(HdrError::TooFewSamples(chosen.len()));
+            }
+            g[c] = self.gsolve(c, &chosen, max, lambda)?;
+        }
+        if solve_channels == 1 {
+            g[1] = g[0].clone();
+            g[2] = g[0].clone();
+        }
+        Response::from_table(bit_depth, g)
+    }
+
+    fn code(&self, frame: usize, cand: usize, c: usize) -> u16 {
+        self.codes[(frame * self.candidates.len() + cand) * 3 + c]
+    }
+
+    /// Per channel: candidates well exposed (hat weight > 0) in at least two frames,
+    /// stratified into `samples` bins by Σ_j Z_ij, the smoothest one from each bin.
+    fn choose_samples(&self, c: usize, max: u16) -> Vec<usize> {
+        let frames = self.ln_t.len();
+        let mut usable: Vec<(u32, usize)> = (0..self.candidates.len())
+            .filter(|&k| !self.masked[k])
+            .filter_map(|k| {
+                let mut sum = 0u32;
+                let mut good = 0;
+                for j in 0..frames {
+                    let z = self.code(j, k, c);
+                    sum += z as u32;
+                    if hat(z, max) > 0.0 {
+                        good += 1;
+                    }
+                }
+                (good >= 2).then_some((sum, k))
+            })
+            .collect();
+        if usable.is_empty() {
+            return Vec::new();
+        }
+        usable.sort_unstable();
+        let lo = usable[0].0 as f64;
+        let hi = usable[usable.len() - 1].0 as f64;
+        let bins = self.samples;
+        let mut chosen = Vec::with_capacity(bins);
+        let mut start = 0;
+        for b in 0..bins {
+            let edge = lo + (hi - lo) * (b + 1) as f64 / bins as f64;
+            let mut end = start;
+            while end < usable.len() && (usable[end].0 as f64 <= edge || b + 1 == bins) {
+                end += 1;
+            }
+            if let Some(&(_, k)) = usable[start..end].iter().min_by(|a, b| {
+                self.rough[a.1][c]
+                    .partial_cmp(&self.rough[b.1][c])
+                    .unwrap_or(core::cmp::Ordering::Equal)
+            }) {
+                chosen.push(k);
+            }
+            start = end;
+        }
+        chosen
+    }
+
+    /// Debevec–Malik least squares for one channel, reduced to the `g` unknowns.
+    fn gsolve(
+        &self,
+        c: usize,
+        chosen: &[usize],
+        max: u16,
+        lambda: f64,
+    ) -> Result<Vec<f32>, HdrError> {
+        let n = max as usize + 1;
+        // S = G − Σ_i b_i b_iᵀ / D_i and r = rhs_g − Σ_i b_i rhs_e,i / D_i (module doc).
+        let mut s = vec![0.0f64; n * n];
+        let mut r = vec![0.0f64; n];
+        let mut b: Vec<(usize, f64)> = Vec::with_capacity(self.ln_t.len());
+        for &k in chosen {
+            b.clear();
+            let (mut d, mut rhs_e) = (0.0, 0.0);
+            for (j, &lt) in self.ln_t.iter().enumerate() {
+                let z = self.code(j, k, c).min(max) as usize;
+                let w = hat(z as u16, max) as f64;
+                let w2 = w * w;
+                if w2 == 0.0 {
+                    continue;
+                }
+                s[z * n + z] += w2;
+                r[z] += w2 * lt;
+                d += w2;
+                rhs_e -= w2 * lt;
+                match b.iter_mut().find(|e| e.0 == z) {
+                    Some(e) => e.1 -= w2,
+                    None => b.push((z, -w2)),
+                }
+            }
+            if d == 0.0 {
+                continue;
+            }
+            for &(z1, v1) in &b {
+                r[z1] -= v1 * rhs_e / d;
+                for &(z2, v2) in &b {
+                    s[z1 * n + z2] -= v1 * v2 / d;
+                }
+            }
+        }
+        // Smoothness: λ·w(z)·(g[z−1] − 2g[z] + g[z+1]) for interior codes.
+        for z in 1..n - 1 {
+            let a = lambda * hat(z as u16, max) as f64;
+            let a2 = a * a;
+            let idx = [z - 1, z, z + 1];
+            let coef = [1.0, -2.0, 1.0];
+            for p in 0..3 {
+                for q in 0..3 {
+                    s[idx[p] * n + idx[q]] += a2 * coef[p] * coef[q];
+                }
+            }
+        }
+        // g(mid) = 0 fixes the offset.
+        let mid = n / 2;
+        s[mid * n + mid] += 1.0;
+        let mut g = cholesky_solve(&mut s, &mut r, n).ok_or(HdrError::Singular)?;
+        let offset = g[mid];
+        g.iter_mut().for_each(|v| *v -= offset);
+        let weights: Vec<f64> = (0..n)
+            .map(|z| hat(z as u16, max) as f64 + 1e-3)
+            .collect();
+        pool_adjacent_violators(&mut g, &weights);
+        let offset = g[mid];
+        let out: Vec<f32> = g.iter().map(|v| (v - offset) as f32).collect();
+        if out.iter().any(|v| !v.is_finite()) || out.windows(2).any(|p| p[1] < p[0]) {
+            return Err(HdrError::Singular);
+        }
+        Ok(out)
+    }
+}
+
+/// Solves `S x = r` for symmetric positive-definite `S` (row-major `n × n`, overwritten by
+/// its Cholesky factor); `None` if `S` is not positive definite.
+fn cholesky_solve(s: &mut [f64], r: &mut [f64], n: usize) -> Option<Vec<f64>> {
+    for j in 0..n {
+        let mut d = s[j * n + j];
+        for k in 0..j {
+            d -= s[j * n + k] * s[j * n + k];
+        }
+        if !(d > 0.0) || !d.is_finite() {
+            return None;
+        }
+        let d = libm::sqrt(d);
+        s[j * n + j] = d;
+        for i in j + 1..n {
+            let (ri, rj) = (i * n, j * n);
+            let mut v = s[ri + j];
+            for k in 0..j {
+                v -= s[ri + k] * s[rj + k];
+            }
+            s[ri + j] = v / d;
+        }
+    }
+    // L y = r, then Lᵀ x = y.
+    for i in 0..n {
+        let mut v = r[i];
+        for k in 0..i {
+            v -= s[i * n + k] * r[k];
+        }
+        r[i] = v / s[i * n + i];
+    }
+    for i in (0..n).rev() {
+        let mut v = r[i];
+        for k in i + 1..n {
+            v -= s[k * n + i] * r[k];
+        }
+        r[i] = v / s[i * n + i];
+    }
+    Some(r.to_vec())
+}
+
+/// Weighted isotonic regression in place: the closest non-decreasing sequence (pool
+/// adjacent violators). A no-op on a sequence that is already monotonic.
+fn pool_adjacent_violators(v: &mut [f64], w: &[f64]) {
+    // Blocks of (mean, weight, length).
+    let mut blocks: Vec<(f64, f64, usize)> = Vec::with_capacity(v.len());
+    for (&x, &wx) in v.iter().zip(w) {
+        blocks.push((x, wx, 1));
+        while blocks.len() >= 2 {
+            let (m2, w2, l2) = blocks[blocks.len() - 1];
+            let (m1, w1, l1) = blocks[blocks.len() - 2];
+            if m1 <= m2 {
+                break;
+            }
+            blocks.pop();
+            let wt = w1 + w2;
+            let last = blocks.len() - 1;
+            blocks[last] = ((m1 * w1 + m2 * w2) / wt, wt, l1 + l2);
+        }
+    }
+    let mut i = 0;
+    for (m, _, l) in blocks {
+        for x in &mut v[i..i + l] {
+            *x = m;
+        }
+        i += l;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Recovered ln-exposure error on an exactly invertible 8-bit curve without noise.
+    const TOL_G_NOISELESS: f64 = 0.02;
+
+    #[test]
+    fn weights_are_zero_at_black_and_clip() {
+        for r in [Response::linear(8), Response::linear(16)] {
+            let max = r.max_code();
+            assert_eq!(r.weight(0), 0.0);
+            assert_eq!(r.weight(max), 0.0);
+            assert!(r.weight(max / 2) > 0.0);
+        }
+        let t = Response::from_table(8, [(0..256).map(|z| z as f32).collect(), vec![0.0; 256], vec![0.0; 256]])
+            .unwrap();
+        assert_eq!(t.weight(0), 0.0);
+        assert_eq!(t.weight(255), 0.0);
+        assert_eq!(t.weight(128), 127.0 / 127.5);
+        assert!(t.is_monotonic());
+        assert_eq!(
+            Response::from_table(8, [vec![1.0, 0.0], vec![], vec![]]),
+            Err(HdrError::InvalidParameter)
+        );
+    }
+
+    #[test]
+    fn linear_g_is_log_full_scale() {
+        let r = Response::linear(16);
+        assert_eq!(r.log_exposure(0, 65535), 0.0);
+        assert!((r.log_exposure(2, 32768) as f64 - libm::log(32768.0 / 65535.0)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn pav_makes_monotonic() {
+        let mut v = [0.0, 2.0, 1.0, 3.0];
+        pool_adjacent_violators(&mut v, &[1.0; 4]);
+        assert_eq!(v, [0.0, 1.5, 1.5, 3.0]);
+    }
+
+    #[test]
+    fn gsolve_recovers_gamma_curve() {
+        // Z = 255·(E·t)^(1/2.2), a ramp of radiances, 6 exposures one stop apart.
+        let (w, h) = (64u32, 16u32);
+        let n = (w * h) as usize;
+        let mut sampler = ResponseSampler::new(w, h, 100);
+        let times = [1.0 / 64.0, 1.0 / 32.0, 1.0 / 16.0, 1.0 / 8.0, 1.0 / 4.0, 1.0 / 2.0];
+        for &t in &times {
+            let data: Vec<u16> = (0..n)
+                .flat_map(|i| {
+                    let e = libm::exp(-6.0 + 8.0 * i as f64 / n as f64);
+                    let z = (255.0 * libm::pow((e * t).min(1.0), 1.0 / 2.2)).round() as u16;
+                    [z, z, z]
+                })
+                .collect();
+            let f = FrameView::new_checked(&data, w, h, 3, 8).unwrap();
+            sampler.add(&f, t).unwrap();
+        }
+        let r = sampler.solve(10.0).unwrap();
+        assert!(r.is_monotonic());
+        assert_eq!(r.log_exposure(0, 128), 0.0);
+        let truth = |z: f64| 2.2 * libm::log(z / 255.0);
+        for z in 40..220u16 {
+            let want = truth(z as f64) - truth(128.0);
+            let got = r.log_exposure(1, z) as f64;
+            assert!((got - want).abs() < TOL_G_NOISELESS, "z {z}: {got} vs {want}");
+        }
+    }
+
+    #[test]
+    fn solve_needs_two_distinct_exposures() {
+        let data = [100u16; 3 * 16];
+        let f = FrameView::new_checked(&data, 4, 4, 3, 8).unwrap();
+        let mut s = ResponseSampler::new(4, 4, 10);
+        assert_eq!(s.solve(10.0), Err(HdrError::TooFewFrames(0)));
+        s.add(&f, 1.0).unwrap();
+        assert_eq!(s.solve(10.0), Err(HdrError::TooFewFrames(1)));
+        s.add(&f, 1.0).unwrap();
+        assert_eq!(s.solve(10.0), Err(HdrError::Singular));
+        assert_eq!(s.solve(f64::NAN), Err(HdrError::InvalidParameter));
+        let f16 = FrameView::new_checked(&data, 4, 4, 3, 16).unwrap();
+        let mut s = ResponseSampler::new(4, 4, 10);
+        s.add(&f16, 1.0).unwrap();
+        s.add(&f16, 2.0).unwrap();
+        assert_eq!(s.solve(10.0), Err(HdrError::UnsupportedBitDepth(16)));
+    }
+}
