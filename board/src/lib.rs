@@ -7,6 +7,7 @@
 
 pub mod devices;
 pub mod imageio;
+pub mod pipeline;
 pub mod recording;
 pub mod replay;
 pub mod session;

@@ -10,8 +10,13 @@ pub struct Cli {
 }
 
 #[derive(Subcommand, Debug)]
-pub enum Command {}
+pub enum Command {
+    /// Run the pipeline over a recording (HDR per light, lights, fit) and write OUT/.
+    Replay(crate::replaycmd::ReplayArgs),
+}
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
-    match cli.command {}
+    match cli.command {
+        Command::Replay(a) => crate::replaycmd::run(&a),
+    }
 }

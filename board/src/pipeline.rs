@@ -1,0 +1,654 @@
+//! The one pipeline: what the rig does while it captures and what replay does with a
+//! recording, stage by stage, per light position.
+//!
+//! ```text
+//! for each position k:  arm.move_to → for each exposure: camera.set_exposure, capture
+//!                        └─ each frame: journal.write_frame + HDR accumulators (streaming)
+//!                       journal.commit_position (the position is safe from here on)
+//!                       HDR_k → OUT/hdr/light-NN.exr → lights stage → fit.update → Event::Fit
+//! at the end:           outputs (OUT/material.json, weights, references, residuals)
+//! ```
+//!
+//! The devices ([`Camera`], [`Arm`]) and the [`Journal`] are plugged in by the caller: V4L2 +
+//! GRBL/GPIO + a [`RecordingWriter`] on the rig; a recording's replay devices + [`NoJournal`]
+//! in `spherefit replay`. The pipeline never asks which it has.
+//!
+//! Streaming, with one documented exception: when the response must be recovered
+//! ([`ResponsePlan::Recover`]), the first position's bracket is held in memory until the
+//! response is solved from it, then merged and dropped. Every later frame folds straight
+//! into the accumulators and is not kept.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use spherefit::hdr::{HdrAccumulator, HdrError};
+use spherefit::response::{Response, ResponseSampler};
+use spherefit::HdrImage;
+
+use crate::devices::{Arm, Camera, DeviceError, Frame, FrameData};
+use crate::imageio::{self, ImageIoError};
+use crate::recording::{light_dir, Header, RecordingError, RecordingWriter};
+use crate::session::{Control, Event, Observer, State};
+
+/// How the camera response is obtained.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ResponsePlan {
+    /// Linear (raw sensors, linear 16-bit): no recovery.
+    Linear,
+    /// Debevec–Malik recovery from the first position's bracket.
+    Recover {
+        /// Smoothness weight λ.
+        lambda: f64,
+        /// Samples per channel.
+        samples: usize,
+    },
+    /// A response known beforehand (e.g. from `spherefit hdr` on a calibration bracket).
+    Given(Response),
+}
+
+impl ResponsePlan {
+    /// The default for a camera: recovery for 8-bit (and other ≤ 10-bit) codes, linear
+    /// above, where codes are raw sensor values.
+    pub fn default_for(bit_depth: u8) -> Self {
+        if bit_depth <= spherefit::response::MAX_TABLE_BITS {
+            ResponsePlan::Recover {
+                lambda: DEFAULT_LAMBDA,
+                samples: DEFAULT_SAMPLES,
+            }
+        } else {
+            ResponsePlan::Linear
+        }
+    }
+}
+
+/// Default Debevec–Malik smoothness.
+pub const DEFAULT_LAMBDA: f64 = 50.0;
+/// Default samples per channel for response recovery.
+pub const DEFAULT_SAMPLES: usize = 150;
+
+/// What to capture and how.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// Arm positions, in capture order.
+    pub positions: Vec<f64>,
+    /// The bracket at every position, seconds.
+    pub exposures_s: Vec<f64>,
+    /// Camera response.
+    pub response: ResponsePlan,
+}
+
+/// Where frames go as they are accepted: the rig's recording, or nowhere when the source
+/// already is a recording.
+pub trait Journal {
+    /// A new position begins.
+    fn begin_position(&mut self, commanded: f64) -> Result<(), SessionError>;
+    /// A frame of the position in flight.
+    fn write_frame(&mut self, frame: &Frame<'_>, requested_s: f64) -> Result<(), SessionError>;
+    /// The position is complete: make it durable.
+    fn commit_position(&mut self, reported: f64) -> Result<(), SessionError>;
+    /// The position in flight is abandoned.
+    fn discard_position(&mut self) -> Result<(), SessionError>;
+}
+
+impl Journal for RecordingWriter {
+    fn begin_position(&mut self, commanded: f64) -> Result<(), SessionError> {
+        RecordingWriter::begin_position(self, commanded)?;
+        Ok(())
+    }
+    fn write_frame(&mut self, frame: &Frame<'_>, requested_s: f64) -> Result<(), SessionError> {
+        Ok(RecordingWriter::write_frame(self, frame, requested_s)?)
+    }
+    fn commit_position(&mut self, reported: f64) -> Result<(), SessionError> {
+        RecordingWriter::commit_position(self, reported)?;
+        Ok(())
+    }
+    fn discard_position(&mut self) -> Result<(), SessionError> {
+        Ok(RecordingWriter::discard_position(self)?)
+    }
+}
+
+/// A journal that keeps nothing: for sources that are recordings already.
+#[derive(Debug, Default)]
+pub struct NoJournal;
+
+impl Journal for NoJournal {
+    fn begin_position(&mut self, _: f64) -> Result<(), SessionError> {
+        Ok(())
+    }
+    fn write_frame(&mut self, _: &Frame<'_>, _: f64) -> Result<(), SessionError> {
+        Ok(())
+    }
+    fn commit_position(&mut self, _: f64) -> Result<(), SessionError> {
+        Ok(())
+    }
+    fn discard_position(&mut self) -> Result<(), SessionError> {
+        Ok(())
+    }
+}
+
+/// Why a session stopped early.
+#[derive(Debug)]
+#[non_exhaustive]
+pub enum SessionError {
+    /// A camera or arm failed; `during` says at which step.
+    Device {
+        /// Step, e.g. "position 3: move to 40".
+        during: String,
+        /// The device's error.
+        source: DeviceError,
+    },
+    /// The recording could not be written or read.
+    Recording(RecordingError),
+    /// An output file could not be written.
+    Output(ImageIoError),
+    /// HDR merge or response recovery failed at position `k`.
+    Hdr {
+        /// Position index.
+        k: usize,
+        /// What failed.
+        source: HdrError,
+    },
+    /// A stage could not use what it got (names the position and the reason).
+    Stage(String),
+}
+
+impl fmt::Display for SessionError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            SessionError::Device { during, source } => write!(f, "{during}: {source}"),
+            SessionError::Recording(e) => write!(f, "recording: {e}"),
+            SessionError::Output(e) => write!(f, "output: {e}"),
+            SessionError::Hdr { k, source } => write!(f, "position {k}: HDR: {source}"),
+            SessionError::Stage(s) => f.write_str(s),
+        }
+    }
+}
+
+impl std::error::Error for SessionError {}
+
+impl From<RecordingError> for SessionError {
+    fn from(e: RecordingError) -> Self {
+        SessionError::Recording(e)
+    }
+}
+
+impl From<ImageIoError> for SessionError {
+    fn from(e: ImageIoError) -> Self {
+        SessionError::Output(e)
+    }
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// Every planned position was processed.
+    Completed,
+    /// Stopped at a checkpoint; positions before `next` are committed.
+    Aborted {
+        /// First position not committed.
+        next: usize,
+    },
+}
+
+/// A bracket held only while the response is being recovered from it.
+#[derive(Debug)]
+struct HeldFrame {
+    width: u32,
+    height: u32,
+    channels: u8,
+    bit_depth: u8,
+    data: Vec<u16>,
+    exposure_s: f64,
+}
+
+/// The pipeline state that persists across positions.
+#[derive(Debug)]
+pub struct Pipeline {
+    header: Header,
+    plan: Plan,
+    out: PathBuf,
+    response: Option<Response>,
+    acc: HdrAccumulator,
+    sampler: Option<ResponseSampler>,
+    held: Vec<HeldFrame>,
+    /// A merged HDR delivered as such by the source, for the position in flight.
+    pending_hdr: Option<HdrImage>,
+    /// Merged HDR per processed position.
+    hdrs: Vec<HdrImage>,
+}
+
+impl Pipeline {
+    /// A pipeline for frames described by `header`, writing results under `out`.
+    pub fn new(header: Header, plan: Plan, out: &Path) -> Result<Self, SessionError> {
+        if plan.positions.is_empty() {
+            return Err(SessionError::Stage(
+                "the plan has no light positions".into(),
+            ));
+        }
+        if plan.exposures_s.is_empty() {
+            return Err(SessionError::Stage("the plan has no exposures".into()));
+        }
+        let hdr_dir = out.join("hdr");
+        std::fs::create_dir_all(&hdr_dir).map_err(|e| {
+            SessionError::Stage(format!("{}: cannot create: {e}", hdr_dir.display()))
+        })?;
+        let (w, h) = (header.camera.width, header.camera.height);
+        let (response, sampler) = match &plan.response {
+            ResponsePlan::Linear => (Some(Response::linear(header.camera.bit_depth)), None),
+            ResponsePlan::Given(r) => (Some(r.clone()), None),
+            ResponsePlan::Recover { samples, .. } => {
+                (None, Some(ResponseSampler::new(w, h, *samples)))
+            }
+        };
+        Ok(Pipeline {
+            acc: HdrAccumulator::new(w, h),
+            header,
+            plan,
+            out: out.to_path_buf(),
+            response,
+            sampler,
+            held: Vec::new(),
+            pending_hdr: None,
+            hdrs: Vec::new(),
+        })
+    }
+
+    /// Positions processed so far.
+    pub fn processed(&self) -> usize {
+        self.hdrs.len()
+    }
+
+    /// The response in use (once known).
+    pub fn response(&self) -> Option<&Response> {
+        self.response.as_ref()
+    }
+
+    /// The merged HDR images so far, one per processed position.
+    pub fn hdrs(&self) -> &[HdrImage] {
+        &self.hdrs
+    }
+
+    /// Runs positions `self.processed()..plan.positions.len()` on the given devices.
+    pub fn run(
+        &mut self,
+        camera: &mut dyn Camera,
+        arm: &mut dyn Arm,
+        journal: &mut dyn Journal,
+        observer: &mut dyn Observer,
+    ) -> Result<Outcome, SessionError> {
+        let n = self.plan.positions.len();
+        self.run_to(n, camera, arm, journal, observer)
+    }
+
+    /// Runs positions `self.processed()..end`. Resuming an interrupted recording is two
+    /// calls: the committed prefix from the recording's replay devices (with
+    /// [`NoJournal`]), then the rest from the live devices (with the reopened writer).
+    pub fn run_to(
+        &mut self,
+        end: usize,
+        camera: &mut dyn Camera,
+        arm: &mut dyn Arm,
+        journal: &mut dyn Journal,
+        observer: &mut dyn Observer,
+    ) -> Result<Outcome, SessionError> {
+        let n = self.plan.positions.len();
+        let end = end.min(n);
+        if self.processed() >= end {
+            return Ok(Outcome::Completed);
+        }
+        observer.event(&Event::State(State::Homing));
+        arm.home().map_err(|e| dev("homing the arm", e))?;
+        while self.processed() < end {
+            let k = self.processed();
+            if let Some(outcome) = self.checkpoint(k, arm, journal, observer)? {
+                return Ok(outcome);
+            }
+            let commanded = self.plan.positions[k];
+            observer.event(&Event::State(State::Moving));
+            observer.event(&Event::Position { k, n, commanded });
+            let reported = arm
+                .move_to(commanded)
+                .map_err(|e| dev(&format!("position {k}: move to {commanded}"), e))?;
+            journal.begin_position(commanded)?;
+            observer.event(&Event::State(State::Capturing));
+            let count = self.plan.exposures_s.len();
+            for index in 0..count {
+                if let Some(outcome) = self.checkpoint(k, arm, journal, observer)? {
+                    return Ok(outcome);
+                }
+                let t = self.plan.exposures_s[index];
+                camera
+                    .set_exposure(t)
+                    .map_err(|e| dev(&format!("position {k}: set exposure {t} s"), e))?;
+                let mut result: Result<f64, SessionError> = Ok(0.0);
+                camera
+                    .capture(&mut |frame| {
+                        result = journal
+                            .write_frame(frame, t)
+                            .and_then(|()| self.fold(k, frame))
+                            .map(|()| frame.exposure_s);
+                    })
+                    .map_err(|e| dev(&format!("position {k}: capture at {t} s"), e))?;
+                let exposure_s = result?;
+                observer.event(&Event::Exposure {
+                    k,
+                    index,
+                    count,
+                    exposure_s,
+                });
+            }
+            observer.event(&Event::State(State::Committing));
+            journal.commit_position(reported)?;
+            observer.event(&Event::Committed { k, n, reported });
+            observer.event(&Event::State(State::Fitting));
+            let hdr = self.finish_position(k)?;
+            let path = self.out.join("hdr").join(format!("{}.exr", light_dir(k)));
+            imageio::write_hdr_exr(&path, &hdr)?;
+            self.hdrs.push(hdr);
+        }
+        Ok(Outcome::Completed)
+    }
+
+    /// At a checkpoint: on abort, stop the arm and drop the position in flight.
+    fn checkpoint(
+        &mut self,
+        k: usize,
+        arm: &mut dyn Arm,
+        journal: &mut dyn Journal,
+        observer: &mut dyn Observer,
+    ) -> Result<Option<Outcome>, SessionError> {
+        if observer.checkpoint() == Control::Continue {
+            return Ok(None);
+        }
+        let stopped = arm.stop();
+        journal.discard_position()?;
+        self.acc.reset();
+        self.pending_hdr = None;
+        if k == 0 {
+            self.held.clear();
+        }
+        observer.event(&Event::State(State::Aborted));
+        stopped.map_err(|e| dev("stopping the arm on abort", e))?;
+        Ok(Some(Outcome::Aborted { next: k }))
+    }
+
+    /// Folds one accepted frame into the position's accumulators.
+    fn fold(&mut self, k: usize, frame: &Frame<'_>) -> Result<(), SessionError> {
+        let hdr_err = |source| SessionError::Hdr { k, source };
+        match frame.data {
+            FrameData::Hdr(img) => {
+                // A recording that carries merged HDR: nothing to merge.
+                self.pending_hdr = Some(img.clone());
+                Ok(())
+            }
+            FrameData::Ldr(view) => match &self.response {
+                Some(r) => self.acc.push(&view, frame.exposure_s, r).map_err(hdr_err),
+                None => {
+                    let sampler = self
+                        .sampler
+                        .as_mut()
+                        .ok_or_else(|| SessionError::Stage("no response and no sampler".into()))?;
+                    sampler.add(&view, frame.exposure_s).map_err(hdr_err)?;
+                    self.held.push(HeldFrame {
+                        width: view.width(),
+                        height: view.height(),
+                        channels: view.channels(),
+                        bit_depth: view.bit_depth(),
+                        data: view.samples().to_vec(),
+                        exposure_s: frame.exposure_s,
+                    });
+                    Ok(())
+                }
+            },
+        }
+    }
+}
+
+impl Pipeline {
+    /// Merges the position's bracket: solves the response first if this is the
+    /// calibration bracket, then folds the held frames.
+    fn finish_position(&mut self, k: usize) -> Result<HdrImage, SessionError> {
+        if let Some(img) = self.pending_hdr.take() {
+            return Ok(img);
+        }
+        let hdr_err = |source| SessionError::Hdr { k, source };
+        if self.response.is_none() {
+            let lambda = match self.plan.response {
+                ResponsePlan::Recover { lambda, .. } => lambda,
+                _ => DEFAULT_LAMBDA,
+            };
+            let sampler = self
+                .sampler
+                .take()
+                .ok_or_else(|| SessionError::Stage("no response and no sampler".into()))?;
+            let response = sampler.solve(lambda).map_err(hdr_err)?;
+            write_response_csv(&self.out.join("response.csv"), &response)?;
+            for f in std::mem::take(&mut self.held) {
+                let view = spherefit::FrameView::new_checked(
+                    &f.data,
+                    f.width,
+                    f.height,
+                    f.channels,
+                    f.bit_depth,
+                )
+                .map_err(|e| hdr_err(e.into()))?;
+                self.acc
+                    .push(&view, f.exposure_s, &response)
+                    .map_err(hdr_err)?;
+            }
+            self.response = Some(response);
+        }
+        if self.acc.frames() == 0 {
+            return Err(SessionError::Stage(format!(
+                "position {k}: no frames were accepted"
+            )));
+        }
+        let hdr = self.acc.finish();
+        self.acc.reset();
+        Ok(hdr)
+    }
+
+    /// The camera description this pipeline was built for.
+    pub fn header(&self) -> &Header {
+        &self.header
+    }
+
+    /// Where outputs go.
+    pub fn out_dir(&self) -> &Path {
+        &self.out
+    }
+}
+
+/// Writes `code,g_r,g_g,g_b` (g = ln exposure, g(mid) = 0) for every code.
+pub fn write_response_csv(path: &Path, response: &Response) -> Result<(), SessionError> {
+    let tables = [response.table(0), response.table(1), response.table(2)];
+    let mut text = String::from("code,g_r,g_g,g_b\n");
+    for z in 0..tables[0].len() {
+        text.push_str(&format!(
+            "{z},{},{},{}\n",
+            tables[0][z], tables[1][z], tables[2][z]
+        ));
+    }
+    imageio::write_atomically(path, |w| {
+        use std::io::Write;
+        w.write_all(text.as_bytes()).map_err(|e| e.to_string())
+    })?;
+    Ok(())
+}
+
+fn dev(during: &str, source: DeviceError) -> SessionError {
+    SessionError::Device {
+        during: during.to_string(),
+        source,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::devices::CameraInfo;
+    use crate::recording::{read_manifest, GeometryHints};
+    use crate::replay;
+    use crate::session::Quiet;
+    use spherefit::FrameView;
+
+    /// Relative tolerance of a linear merge of unclipped 16-bit codes: quantisation of the
+    /// brightest exposure that is still under the shoulder.
+    const TOL_LINEAR_MERGE: f32 = 2e-3;
+
+    fn header(w: u32, h: u32) -> Header {
+        Header {
+            camera: CameraInfo {
+                pixel_format: "synthetic".into(),
+                width: w,
+                height: h,
+                channels: 1,
+                bit_depth: 16,
+            },
+            intrinsics: None,
+            geometry: GeometryHints::default(),
+            exposures_s: vec![0.001, 0.004, 0.016],
+            arm_units: "deg".into(),
+        }
+    }
+
+    /// A linear 16-bit recording of a ramp scene under `lights` positions.
+    fn record(dir: &Path, lights: usize) -> Vec<Vec<f32>> {
+        let (w, h) = (16u32, 4u32);
+        let hd = header(w, h);
+        let mut wr = RecordingWriter::create(dir, hd.clone()).unwrap();
+        let mut truth = Vec::new();
+        for k in 0..lights {
+            let radiance: Vec<f32> = (0..w * h)
+                .map(|i| 1000.0 * (1.0 + i as f32) * (1.0 + k as f32))
+                .collect();
+            wr.begin_position(10.0 * k as f64).unwrap();
+            for (j, &t) in hd.exposures_s.iter().enumerate() {
+                let data: Vec<u16> = radiance
+                    .iter()
+                    .map(|&r| (r * t as f32).round().min(65535.0) as u16)
+                    .collect();
+                let frame = Frame {
+                    data: FrameData::Ldr(FrameView::new_checked(&data, w, h, 1, 16).unwrap()),
+                    sequence: j as u64,
+                    timestamp_us: 0,
+                    exposure_s: t,
+                };
+                wr.write_frame(&frame, t).unwrap();
+            }
+            wr.commit_position(10.0 * k as f64).unwrap();
+            truth.push(radiance);
+        }
+        truth
+    }
+
+    fn plan_for(dir: &Path) -> (Header, Plan) {
+        let m = read_manifest(dir).unwrap();
+        let (positions, exposures_s) = replay::plan_of(&m);
+        (
+            m.header.clone(),
+            Plan {
+                positions,
+                exposures_s,
+                response: ResponsePlan::Linear,
+            },
+        )
+    }
+
+    #[test]
+    fn replay_merges_each_position_and_rerecording_is_lossless() {
+        let rec = tempfile::tempdir().unwrap();
+        let truth = record(rec.path(), 3);
+        let out = tempfile::tempdir().unwrap();
+        let (header, plan) = plan_for(rec.path());
+        let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
+        let mut p = Pipeline::new(header.clone(), plan.clone(), out.path()).unwrap();
+        let outcome = p
+            .run(&mut cam, &mut arm, &mut NoJournal, &mut Quiet)
+            .unwrap();
+        assert_eq!(outcome, Outcome::Completed);
+        assert_eq!(p.processed(), 3);
+        // Linear response in full-scale units: radiance = code / max / t.
+        for (k, img) in p.hdrs().iter().enumerate() {
+            for (i, px) in img.rgb.iter().enumerate() {
+                let want = truth[k][i] / 65535.0;
+                let rel = (px[0] - want).abs() / want;
+                assert!(
+                    img.valid[i] && rel < TOL_LINEAR_MERGE,
+                    "k={k} i={i} rel={rel}"
+                );
+            }
+            let on_disk =
+                imageio::read_hdr_exr(&out.path().join(format!("hdr/light-{k:02}.exr"))).unwrap();
+            assert_eq!(&on_disk, img);
+        }
+        // The rig's path: the same pipeline, a recording journal. Its recording replays to
+        // the same bits.
+        let rec2 = tempfile::tempdir().unwrap();
+        let out2 = tempfile::tempdir().unwrap();
+        let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
+        let mut writer = RecordingWriter::create(rec2.path(), header.clone()).unwrap();
+        let mut p2 = Pipeline::new(header, plan, out2.path()).unwrap();
+        p2.run(&mut cam, &mut arm, &mut writer, &mut Quiet).unwrap();
+        assert_eq!(p2.hdrs(), p.hdrs());
+        assert_eq!(read_manifest(rec2.path()).unwrap().positions.len(), 3);
+    }
+
+    struct AbortAfter(usize);
+    impl Observer for AbortAfter {
+        fn event(&mut self, _: &Event<'_>) {}
+        fn checkpoint(&mut self) -> Control {
+            if self.0 == 0 {
+                Control::Abort
+            } else {
+                self.0 -= 1;
+                Control::Continue
+            }
+        }
+    }
+
+    #[test]
+    fn abort_discards_the_position_in_flight_and_resume_completes() {
+        let rec = tempfile::tempdir().unwrap();
+        record(rec.path(), 3);
+        let (header, plan) = plan_for(rec.path());
+        let rig = tempfile::tempdir().unwrap();
+        let out = tempfile::tempdir().unwrap();
+        let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
+        let mut writer = RecordingWriter::create(rig.path(), header.clone()).unwrap();
+        let mut p = Pipeline::new(header.clone(), plan.clone(), out.path()).unwrap();
+        // Checkpoints: one before each move and each exposure (4 per position): abort in
+        // the middle of the second position's bracket.
+        let outcome = p
+            .run(&mut cam, &mut arm, &mut writer, &mut AbortAfter(6))
+            .unwrap();
+        assert_eq!(outcome, Outcome::Aborted { next: 1 });
+        assert_eq!(read_manifest(rig.path()).unwrap().positions.len(), 1);
+        assert!(!rig.path().join("frames/light-01").exists());
+        drop(writer);
+
+        // --resume: a fresh pipeline replays the committed prefix from the rig's own
+        // recording, then continues on the live devices into the reopened recording.
+        let out2 = tempfile::tempdir().unwrap();
+        let mut writer = RecordingWriter::resume(rig.path()).unwrap();
+        let committed = writer.manifest().positions.len();
+        let (mut pcam, mut parm, _) = replay::open(rig.path()).unwrap();
+        let mut p2 = Pipeline::new(header.clone(), plan.clone(), out2.path()).unwrap();
+        p2.run_to(committed, &mut pcam, &mut parm, &mut NoJournal, &mut Quiet)
+            .unwrap();
+        // The live arm is still where the abort left it; the live camera continues.
+        let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
+        arm.move_to(plan.positions[0]).unwrap();
+        let outcome = p2.run(&mut cam, &mut arm, &mut writer, &mut Quiet).unwrap();
+        assert_eq!(outcome, Outcome::Completed);
+        assert_eq!(read_manifest(rig.path()).unwrap().positions.len(), 3);
+
+        // Same result as an uninterrupted run.
+        let out3 = tempfile::tempdir().unwrap();
+        let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
+        let mut p3 = Pipeline::new(header, plan, out3.path()).unwrap();
+        p3.run(&mut cam, &mut arm, &mut NoJournal, &mut Quiet)
+            .unwrap();
+        assert_eq!(p2.hdrs(), p3.hdrs());
+    }
+}

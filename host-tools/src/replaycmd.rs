@@ -1,0 +1,145 @@
+//! `spherefit replay DIR --out OUT`: runs the pipeline over a recording, with the
+//! recording's replay devices plugged in where the rig plugs in its camera and arm.
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+use spherefit_board::pipeline::{NoJournal, Outcome, Pipeline, Plan, ResponsePlan};
+use spherefit_board::replay;
+use spherefit_board::session::{Event, Observer};
+
+/// Arguments of `spherefit replay`.
+#[derive(Args, Debug)]
+pub struct ReplayArgs {
+    /// Recording directory (with manifest.json), as the rig or `spherefit synth` wrote it.
+    pub recording: PathBuf,
+    /// Output directory (created; existing files of the same names are replaced).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Camera response: `recover` (Debevec–Malik from the first bracket), `linear`, or
+    /// `auto` (recover for ≤ 10-bit codes, linear above).
+    #[arg(long, default_value = "auto")]
+    pub response: String,
+    /// Smoothness λ for response recovery.
+    #[arg(long, default_value_t = spherefit_board::pipeline::DEFAULT_LAMBDA)]
+    pub lambda: f64,
+}
+
+/// Prints each estimate as a `key=value` line on stdout (the sequence the rig's console
+/// shows) and drives a progress bar on stderr when stderr is a terminal.
+pub struct Reporter {
+    bar: Option<indicatif::ProgressBar>,
+}
+
+impl Reporter {
+    /// A reporter for `positions × exposures` frames.
+    pub fn new(total_frames: u64) -> Self {
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let b = indicatif::ProgressBar::new(total_frames);
+            b.set_style(
+                indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames {msg}")
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            b
+        });
+        Reporter { bar }
+    }
+
+    fn line(&self, s: String) {
+        match &self.bar {
+            Some(b) => b.println(s),
+            None => println!("{s}"),
+        }
+    }
+}
+
+impl Observer for Reporter {
+    fn event(&mut self, event: &Event<'_>) {
+        match event {
+            Event::Exposure { .. } => {
+                if let Some(b) = &self.bar {
+                    b.inc(1);
+                }
+            }
+            Event::Position { k, n, .. } => {
+                if let Some(b) = &self.bar {
+                    b.set_message(format!("light {}/{n}", k + 1));
+                }
+            }
+            Event::Fit {
+                k,
+                n,
+                objective,
+                iterations,
+            } => self.line(format!(
+                "light={}/{n} objective={objective:.6e} iterations={iterations}",
+                k + 1
+            )),
+            Event::Warning(w) => self.line(format!("warning={w:?}")),
+            _ => {}
+        }
+    }
+}
+
+impl Drop for Reporter {
+    fn drop(&mut self) {
+        if let Some(b) = &self.bar {
+            b.finish_and_clear();
+        }
+    }
+}
+
+/// Parses `--response`.
+pub fn response_plan(name: &str, lambda: f64, bit_depth: u8) -> anyhow::Result<ResponsePlan> {
+    Ok(match name {
+        "auto" => match ResponsePlan::default_for(bit_depth) {
+            ResponsePlan::Recover { samples, .. } => ResponsePlan::Recover { lambda, samples },
+            other => other,
+        },
+        "linear" => ResponsePlan::Linear,
+        "recover" => ResponsePlan::Recover {
+            lambda,
+            samples: spherefit_board::pipeline::DEFAULT_SAMPLES,
+        },
+        other => anyhow::bail!("--response {other:?}: expected auto, linear or recover"),
+    })
+}
+
+/// Runs `spherefit replay`.
+pub fn run(args: &ReplayArgs) -> anyhow::Result<()> {
+    let (mut camera, mut arm, manifest) = replay::open(&args.recording)?;
+    if manifest.positions.is_empty() {
+        anyhow::bail!(
+            "{}: the recording has no committed light positions",
+            args.recording.display()
+        );
+    }
+    let (positions, exposures_s) = replay::plan_of(&manifest);
+    let plan = Plan {
+        response: response_plan(
+            &args.response,
+            args.lambda,
+            manifest.header.camera.bit_depth,
+        )?,
+        positions,
+        exposures_s,
+    };
+    let frames = (plan.positions.len() * plan.exposures_s.len()) as u64;
+    let mut pipeline = Pipeline::new(manifest.header.clone(), plan, &args.out)
+        .with_context(|| format!("output directory {}", args.out.display()))?;
+    let mut reporter = Reporter::new(frames);
+    match pipeline.run(&mut camera, &mut arm, &mut NoJournal, &mut reporter)? {
+        Outcome::Completed => {}
+        Outcome::Aborted { next } => anyhow::bail!("replay stopped at position {next}"),
+    }
+    drop(reporter);
+    println!(
+        "replayed {} positions from {} into {}",
+        pipeline.processed(),
+        args.recording.display(),
+        args.out.display()
+    );
+    Ok(())
+}
