@@ -1,1 +1,456 @@
-//! (lights: filled in by its stage; see docs/ARCHITECTURE.md.)
+//! Lights from calibration objects: directions and positions from highlights on shiny
+//! balls, intensities from an 18 % Lambertian gray card (paper section 3).
+//!
+//! - [`highlight_peak`]: the sub-pixel highlight on one ball. Pixels above half the peak
+//!   that are connected to it form the blob; its centroid weighted by (value − threshold)
+//!   is the peak. Clipped pixels (invalid in the HDR image) all count as the peak value, so
+//!   a clipped highlight gives the plain centroid of the clipped blob.
+//! - [`light_from_balls`]: each highlight's mirror ray `r = 2(n·v)n − v` from the ball
+//!   surface. One ball, or an orthographic camera: a direction. Two or more balls under a
+//!   pinhole camera: the least-squares point closest to all rays, with their RMS
+//!   closest-approach distance as the residual (same unit as the spheres).
+//! - [`card_irradiance`], [`light_intensity`]: the card's radiance `L = 0.18/π · E · cos θ`
+//!   gives the irradiance `E` per channel; a point light's intensity is `I = E · r²`
+//!   (radiance units × length²), a distant light's is `E`.
+//!
+//! Errors are [`LightError`] values, one per decision; the caller names the light.
+
+use core::fmt;
+
+use crate::geometry::{add, dot, normalize, scale, solve3, sub, surface, Camera, Circle, Sphere};
+use crate::image::HdrImage;
+use alloc::vec;
+use alloc::vec::Vec;
+
+/// Albedo of the standard photographic gray card.
+pub const GRAY_CARD_ALBEDO: f64 = 0.18;
+
+/// One light as calibrated.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Light {
+    /// Unit direction toward the light: from the scene (the balls' centroid) for a point
+    /// light, the common direction for a distant one.
+    pub direction: [f64; 3],
+    /// Position of a near point light (camera frame), if triangulated.
+    pub position: Option<[f64; 3]>,
+    /// Intensity per channel, if a gray card measured it.
+    pub intensity: Option<[f64; 3]>,
+    /// RMS closest-approach distance of the mirror rays to `position`.
+    pub residual: Option<f64>,
+}
+
+/// Why a light could not be calibrated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum LightError {
+    /// No highlight on ball `ball` (nothing brighter than the ball's surroundings).
+    HighlightMissing {
+        /// Index of the ball.
+        ball: usize,
+    },
+    /// The highlight of ball `ball` is off the sphere's image.
+    HighlightOffBall {
+        /// Index of the ball.
+        ball: usize,
+    },
+    /// No balls given, or the ball and highlight counts differ.
+    BallCount,
+    /// The mirror rays are nearly parallel: the position is not determined.
+    RaysParallel,
+    /// The least-squares point lies behind the balls (rays diverge).
+    LightBehind,
+    /// The card is lit at grazing incidence (or from behind): cos θ too small.
+    CardGrazing,
+    /// The card region holds no valid pixel.
+    CardEmpty,
+}
+
+impl fmt::Display for LightError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            LightError::HighlightMissing { ball } => write!(f, "no highlight found on ball {ball}"),
+            LightError::HighlightOffBall { ball } => {
+                write!(f, "highlight on ball {ball} is off the sphere")
+            }
+            LightError::BallCount => write!(f, "need one highlight per ball and at least one ball"),
+            LightError::RaysParallel => {
+                write!(
+                    f,
+                    "reflected rays are nearly parallel: light position undetermined"
+                )
+            }
+            LightError::LightBehind => write!(f, "reflected rays meet behind the balls"),
+            LightError::CardGrazing => write!(f, "gray card lit at grazing incidence"),
+            LightError::CardEmpty => write!(f, "gray card region has no valid pixel"),
+        }
+    }
+}
+
+impl core::error::Error for LightError {}
+
+/// Fraction of the peak that bounds the highlight blob.
+const BLOB_FRACTION: f32 = 0.5;
+/// A highlight must be this many times brighter than the ball's median.
+const MIN_CONTRAST: f32 = 2.0;
+
+/// Sub-pixel highlight peak on the ball imaged as `ball` (see the module doc). `ball` is
+/// the index reported in errors.
+pub fn highlight_peak_on(
+    hdr: &HdrImage,
+    ball: &Circle,
+    index: usize,
+) -> Result<[f64; 2], LightError> {
+    let (w, h) = (hdr.width as i64, hdr.height as i64);
+    let x0 = ((ball.cx - ball.r).floor() as i64).clamp(0, w);
+    let x1 = ((ball.cx + ball.r).ceil() as i64).clamp(0, w);
+    let y0 = ((ball.cy - ball.r).floor() as i64).clamp(0, h);
+    let y1 = ((ball.cy + ball.r).ceil() as i64).clamp(0, h);
+    let (bw, bh) = ((x1 - x0) as usize, (y1 - y0) as usize);
+    if bw == 0 || bh == 0 {
+        return Err(LightError::HighlightOffBall { ball: index });
+    }
+    // Values inside the disc (slightly shrunk so the dark limb and background stay out);
+    // None outside; invalid pixels are +inf (clipped).
+    let r_in = ball.r * 0.98;
+    let mut vals: Vec<Option<f32>> = vec![None; bw * bh];
+    let mut valid_max = 0.0f32;
+    let mut any_clipped = false;
+    let mut inside_vals = Vec::new();
+    for yy in 0..bh {
+        for xx in 0..bw {
+            let (px, py) = (x0 + xx as i64, y0 + yy as i64);
+            let (cxp, cyp) = (px as f64 + 0.5, py as f64 + 0.5);
+            if libm::hypot(cxp - ball.cx, cyp - ball.cy) > r_in {
+                continue;
+            }
+            let i = (py * w + px) as usize;
+            let v = if hdr.valid[i] {
+                let c = hdr.rgb[i];
+                let l = (c[0] + c[1] + c[2]) / 3.0;
+                if !l.is_finite() {
+                    continue;
+                }
+                valid_max = valid_max.max(l);
+                inside_vals.push(l);
+                l
+            } else {
+                any_clipped = true;
+                f32::INFINITY
+            };
+            vals[yy * bw + xx] = Some(v);
+        }
+    }
+    if inside_vals.is_empty() && !any_clipped {
+        return Err(LightError::HighlightMissing { ball: index });
+    }
+    inside_vals.sort_unstable_by(|a, b| a.total_cmp(b));
+    let median = inside_vals
+        .get(inside_vals.len() / 2)
+        .copied()
+        .unwrap_or(0.0);
+    // Peak value: +inf means clipped; its blob is the clipped pixels.
+    let (peak, thr) = if any_clipped {
+        (f32::INFINITY, f32::INFINITY)
+    } else {
+        if !(valid_max > MIN_CONTRAST * median.max(0.0)) || valid_max <= 0.0 {
+            return Err(LightError::HighlightMissing { ball: index });
+        }
+        (valid_max, valid_max * BLOB_FRACTION)
+    };
+    // Seed: a pixel at the peak; among clipped pixels, the largest clipped blob wins.
+    let mut label = vec![0u32; bw * bh];
+    let mut best: Option<(f64, f64, f64, usize)> = None; // (sx, sy, sw, count)
+    let mut stack = Vec::new();
+    let mut id = 0u32;
+    for start in 0..bw * bh {
+        let Some(v) = vals[start] else { continue };
+        if label[start] != 0 || !(v >= thr) || (!any_clipped && v < peak) {
+            continue;
+        }
+        id += 1;
+        label[start] = id;
+        stack.push(start);
+        let (mut sx, mut sy, mut sw, mut count) = (0.0f64, 0.0f64, 0.0f64, 0usize);
+        while let Some(i) = stack.pop() {
+            let (xx, yy) = (i % bw, i / bw);
+            let v = vals[i].unwrap_or(0.0);
+            let wgt = if any_clipped {
+                1.0
+            } else {
+                (v.min(peak) - thr) as f64 + 1e-12
+            };
+            sx += wgt * (x0 as f64 + xx as f64 + 0.5);
+            sy += wgt * (y0 as f64 + yy as f64 + 0.5);
+            sw += wgt;
+            count += 1;
+            let mut nb = |j: usize| {
+                if label[j] == 0 && vals[j].is_some_and(|u| u >= thr) {
+                    label[j] = id;
+                    stack.push(j);
+                }
+            };
+            if xx > 0 {
+                nb(i - 1);
+            }
+            if xx + 1 < bw {
+                nb(i + 1);
+            }
+            if yy > 0 {
+                nb(i - bw);
+            }
+            if yy + 1 < bh {
+                nb(i + bw);
+            }
+        }
+        if best.is_none_or(|b| count > b.3) {
+            best = Some((sx, sy, sw, count));
+        }
+    }
+    let Some((sx, sy, sw, _)) = best else {
+        return Err(LightError::HighlightMissing { ball: index });
+    };
+    Ok([sx / sw, sy / sw])
+}
+
+/// [`highlight_peak_on`] for a single ball (index 0 in errors).
+pub fn highlight_peak(hdr: &HdrImage, ball: &Circle) -> Result<[f64; 2], LightError> {
+    highlight_peak_on(hdr, ball, 0)
+}
+
+/// Mirror ray of a highlight: surface point and unit reflected direction (toward the light).
+pub fn mirror_ray(
+    camera: &Camera,
+    ball: &Sphere,
+    highlight: [f64; 2],
+    index: usize,
+) -> Result<([f64; 3], [f64; 3]), LightError> {
+    let hit = surface(camera, ball, highlight[0], highlight[1])
+        .ok_or(LightError::HighlightOffBall { ball: index })?;
+    let nv = dot(hit.normal, hit.view);
+    let r = sub(scale(hit.normal, 2.0 * nv), hit.view);
+    Ok((hit.point, normalize(r)))
+}
+
+/// Smallest eigenvalue of Σ(I − r rᵀ)/N below which the rays count as parallel: the rays'
+/// directions must span at least ~1.5° for a position.
+const MIN_RAY_SPREAD: f64 = 1e-3;
+
+/// The light from highlights on `balls` (one highlight per ball, image points): see the
+/// module doc. Orthographic cameras and a single ball give a direction only.
+pub fn light_from_balls(
+    camera: &Camera,
+    balls: &[Sphere],
+    highlights: &[[f64; 2]],
+) -> Result<Light, LightError> {
+    if balls.is_empty() || balls.len() != highlights.len() {
+        return Err(LightError::BallCount);
+    }
+    let mut rays = Vec::with_capacity(balls.len());
+    for (i, (b, h)) in balls.iter().zip(highlights).enumerate() {
+        rays.push(mirror_ray(camera, b, *h, i)?);
+    }
+    let mean_dir = normalize(rays.iter().fold([0.0; 3], |a, (_, r)| add(a, *r)));
+    if matches!(camera, Camera::Orthographic) || rays.len() == 1 {
+        return Ok(Light {
+            direction: mean_dir,
+            position: None,
+            intensity: None,
+            residual: None,
+        });
+    }
+    // min_x Σ |(I − r rᵀ)(x − p)|²  ⇒  Σ(I − r rᵀ) x = Σ(I − r rᵀ) p.
+    let mut a = [[0.0f64; 3]; 3];
+    let mut b = [0.0f64; 3];
+    for (p, r) in &rays {
+        for i in 0..3 {
+            for j in 0..3 {
+                let m = if i == j { 1.0 } else { 0.0 } - r[i] * r[j];
+                a[i][j] += m;
+                b[i] += m * p[j];
+            }
+        }
+    }
+    let n = rays.len() as f64;
+    if smallest_eigen_sym3(a) / n < MIN_RAY_SPREAD {
+        return Err(LightError::RaysParallel);
+    }
+    let x = solve3(a, b).ok_or(LightError::RaysParallel)?;
+    // Every ray must reach the point going forward.
+    let mut ss = 0.0;
+    for (p, r) in &rays {
+        let t = dot(sub(x, *p), *r);
+        if t <= 0.0 {
+            return Err(LightError::LightBehind);
+        }
+        let q = add(*p, scale(*r, t));
+        let d = sub(x, q);
+        ss += dot(d, d);
+    }
+    let centroid = scale(
+        balls.iter().fold([0.0; 3], |a, s| add(a, s.center)),
+        1.0 / n,
+    );
+    Ok(Light {
+        direction: normalize(sub(x, centroid)),
+        position: Some(x),
+        intensity: None,
+        residual: Some(libm::sqrt(ss / n)),
+    })
+}
+
+/// Smallest eigenvalue of a symmetric 3×3 matrix (closed form, Smith 1961).
+fn smallest_eigen_sym3(a: [[f64; 3]; 3]) -> f64 {
+    let p1 = a[0][1] * a[0][1] + a[0][2] * a[0][2] + a[1][2] * a[1][2];
+    let q = (a[0][0] + a[1][1] + a[2][2]) / 3.0;
+    if p1 <= 1e-300 {
+        return a[0][0].min(a[1][1]).min(a[2][2]);
+    }
+    let p2 = (a[0][0] - q).powi(2) + (a[1][1] - q).powi(2) + (a[2][2] - q).powi(2) + 2.0 * p1;
+    let p = libm::sqrt(p2 / 6.0);
+    let mut bm = a;
+    for (i, row) in bm.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = (*v - if i == j { q } else { 0.0 }) / p;
+        }
+    }
+    let det = bm[0][0] * (bm[1][1] * bm[2][2] - bm[1][2] * bm[2][1])
+        - bm[0][1] * (bm[1][0] * bm[2][2] - bm[1][2] * bm[2][0])
+        + bm[0][2] * (bm[1][0] * bm[2][1] - bm[1][1] * bm[2][0]);
+    let r = (det / 2.0).clamp(-1.0, 1.0);
+    let phi = libm::acos(r) / 3.0;
+    q + 2.0 * p * libm::cos(phi + 2.0 * core::f64::consts::PI / 3.0)
+}
+
+/// Mean radiance of the valid pixels in the pixel rectangle `[x0, y0, x1, y1)` (clamped to
+/// the image): the gray card's measured radiance.
+pub fn card_radiance(hdr: &HdrImage, rect: [u32; 4]) -> Result<[f64; 3], LightError> {
+    let [x0, y0, x1, y1] = rect;
+    let (mut s, mut n) = ([0.0f64; 3], 0usize);
+    for y in y0..y1.min(hdr.height) {
+        for x in x0..x1.min(hdr.width) {
+            let i = y as usize * hdr.width as usize + x as usize;
+            if hdr.valid[i] {
+                for c in 0..3 {
+                    s[c] += hdr.rgb[i][c] as f64;
+                }
+                n += 1;
+            }
+        }
+    }
+    if n == 0 {
+        return Err(LightError::CardEmpty);
+    }
+    Ok(s.map(|v| v / n as f64))
+}
+
+/// Smallest cos θ accepted on the card (θ = 84°): below it the cosine amplifies errors.
+const MIN_CARD_COS: f64 = 0.1;
+
+/// Irradiance per channel at the card from its radiance: `E = π L / (0.18 cos θ)`, θ the
+/// angle between the card normal and the direction to the light.
+pub fn card_irradiance(radiance: [f64; 3], cos_theta: f64) -> Result<[f64; 3], LightError> {
+    if !(cos_theta >= MIN_CARD_COS) {
+        return Err(LightError::CardGrazing);
+    }
+    Ok(radiance.map(|l| core::f64::consts::PI * l / (GRAY_CARD_ALBEDO * cos_theta)))
+}
+
+/// The light's intensity from a gray card with unit normal `card_normal` whose measured
+/// region is centred at `card_point`: a point light (position known) gets `E · r²`, a
+/// distant light gets `E`.
+pub fn light_intensity(
+    light: &Light,
+    radiance: [f64; 3],
+    card_point: [f64; 3],
+    card_normal: [f64; 3],
+) -> Result<[f64; 3], LightError> {
+    match light.position {
+        Some(q) => {
+            let d = sub(q, card_point);
+            let r2 = dot(d, d);
+            let cos = dot(normalize(card_normal), normalize(d));
+            Ok(card_irradiance(radiance, cos)?.map(|e| e * r2))
+        }
+        None => card_irradiance(
+            radiance,
+            dot(normalize(card_normal), normalize(light.direction)),
+        ),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::sphere_from_circle;
+
+    /// Exact rays meet exactly: numerical noise only.
+    const TOL_EXACT: f64 = 1e-8;
+
+    #[test]
+    fn orthographic_direction_from_highlight() {
+        // Highlight at normal n = (0.3, 0.4, √0.75): light = 2 n_z n − v.
+        let cam = Camera::Orthographic;
+        let c = Circle {
+            cx: 100.0,
+            cy: 100.0,
+            r: 50.0,
+        };
+        let s = sphere_from_circle(&cam, &c, 1.0);
+        let l = light_from_balls(&cam, &[s], &[[115.0, 80.0]]).unwrap();
+        let nz = libm::sqrt(0.75);
+        let want = [2.0 * nz * 0.3, 2.0 * nz * 0.4, 2.0 * nz * nz - 1.0];
+        for k in 0..3 {
+            assert!(
+                (l.direction[k] - want[k]).abs() < TOL_EXACT,
+                "{:?}",
+                l.direction
+            );
+        }
+        assert!(l.position.is_none());
+    }
+
+    #[test]
+    fn parallel_rays_are_an_error() {
+        let cam = Camera::Orthographic;
+        let s = sphere_from_circle(
+            &cam,
+            &Circle {
+                cx: 10.0,
+                cy: 10.0,
+                r: 5.0,
+            },
+            1.0,
+        );
+        // Orthographic never triangulates; a pinhole with identical rays must refuse.
+        assert!(light_from_balls(&cam, &[s, s], &[[10.0, 10.0]]).is_err());
+        let k = crate::geometry::Intrinsics {
+            fx: 1000.0,
+            fy: 1000.0,
+            cx: 500.0,
+            cy: 500.0,
+            dist: [0.0; 5],
+        };
+        let pin = Camera::Pinhole(k);
+        let b = Sphere {
+            center: [0.0, 0.0, -1000.0],
+            radius: 20.0,
+        };
+        let h = pin.project([0.0, 0.0, -980.0]).unwrap();
+        assert_eq!(
+            light_from_balls(&pin, &[b, b], &[h, h]),
+            Err(LightError::RaysParallel)
+        );
+    }
+
+    #[test]
+    fn card_inverts_lambert() {
+        let e = [2.0, 3.0, 4.0];
+        let cos = 0.6;
+        let rad = e.map(|v| GRAY_CARD_ALBEDO / core::f64::consts::PI * v * cos);
+        let got = card_irradiance(rad, cos).unwrap();
+        for k in 0..3 {
+            assert!((got[k] - e[k]).abs() < TOL_EXACT);
+        }
+        assert_eq!(card_irradiance(rad, 0.01), Err(LightError::CardGrazing));
+    }
+}
