@@ -488,12 +488,51 @@ fn bilinear(lum: &[f32], w: usize, h: usize, px: f64, py: f64) -> f64 {
         + (g(x0, y1) * (1.0 - fx) + g(x1, y1) * fx) * fy
 }
 
+/// Edge radius along the ray from `c0`'s centre in direction (`ux`, `uy`): see
+/// [`find_circles`]. `None` if the profile does not drop.
+fn radial_edge(lum: &[f32], w: usize, h: usize, c0: &Circle, ux: f64, uy: f64) -> Option<f64> {
+    const REACH: f64 = 6.0;
+    const STEP: f64 = 0.1;
+    const SIDE: f64 = 1.5;
+    let at = |rr: f64| bilinear(lum, w, h, c0.cx + rr * ux, c0.cy + rr * uy);
+    let steps = (2.0 * REACH / STEP) as usize;
+    let (mut best, mut best_r) = (0.0f64, None);
+    for s in 0..=steps {
+        let rr = (c0.r - REACH + s as f64 * STEP).max(0.5);
+        let drop = at(rr - 0.5) - at(rr + 0.5);
+        if drop > best {
+            best = drop;
+            best_r = Some(rr);
+        }
+    }
+    let re = best_r?;
+    let (inside, outside) = (at(re - SIDE), at(re + SIDE));
+    if !(inside > outside) {
+        return None;
+    }
+    let level = 0.5 * (inside + outside);
+    let n = (2.0 * SIDE / STEP * 4.0) as usize;
+    let fine = STEP / 4.0;
+    let mut prev = inside;
+    let mut found = None;
+    for s in 1..=n {
+        let rr = re - SIDE + s as f64 * fine;
+        let v = at(rr);
+        if prev >= level && v < level {
+            found = Some(rr - fine + (prev - level) / (prev - v) * fine);
+        }
+        prev = v;
+    }
+    found
+}
+
 /// Finds bright discs (spheres, balls) in `image`, typically the maximum over all lights.
 ///
-/// Otsu threshold on luminance, 4-connected blobs, a first circle from each blob's pixel
-/// boundary, then a sub-pixel edge along `rays` radial profiles: where the profile crosses
-/// half-way between its values 3 px inside and 3 px outside the first circle (a local
-/// half-maximum, so shading that falls toward the limb does not bias it). Blobs whose edge
+/// Otsu threshold on log luminance, 4-connected blobs, a first circle from each blob's
+/// pixel boundary, then a sub-pixel edge along `rays` radial profiles: the steepest drop
+/// within 6 px of the first circle, refined to where the profile crosses half-way between
+/// its values 1.5 px either side (a local half-maximum, so shading that falls toward the
+/// limb does not bias it). Blobs whose edge
 /// points are not round to `max_rms_fraction` are dropped. Sorted by radius, largest first.
 pub fn find_circles(image: &HdrImage, params: &DetectParams) -> Vec<DetectedCircle> {
     let (w, h) = (image.width as usize, image.height as usize);
@@ -506,8 +545,16 @@ pub fn find_circles(image: &HdrImage, params: &DetectParams) -> Vec<DetectedCirc
     let mut sorted: Vec<f32> = lum.iter().copied().filter(|v| v.is_finite()).collect();
     sorted.sort_unstable_by(|a, b| a.total_cmp(b));
     let hi = sorted[(sorted.len() - 1) * 995 / 1000].max(f32::MIN_POSITIVE);
-    let t = otsu(&lum, hi);
-    let mask: Vec<bool> = lum.iter().map(|&v| v > t).collect();
+    // Otsu in the log domain: a shaded sphere spans decades, its background sits at the
+    // floor, and the log keeps the dim limb on the sphere's side of the threshold.
+    let floor = hi * 1e-4;
+    let logs: Vec<f32> = lum
+        .iter()
+        .map(|&v| libm::logf(v.clamp(floor, hi) / floor))
+        .collect();
+    let top = libm::logf(hi / floor);
+    let t = otsu(&logs, top);
+    let mask: Vec<bool> = logs.iter().map(|&v| v > t).collect();
     let (label, sizes) = components(&mask, image.width, image.height);
     let min_area = (core::f64::consts::PI * params.min_radius * params.min_radius * 0.5) as usize;
     let mut out = Vec::new();
@@ -521,34 +568,13 @@ pub fn find_circles(image: &HdrImage, params: &DetectParams) -> Vec<DetectedCirc
         if c0.r < params.min_radius {
             continue;
         }
-        // Sub-pixel edges along radial profiles.
+        // Sub-pixel edges along radial profiles: the steepest drop near the first circle,
+        // then the half-way crossing between the values 1.5 px either side of it.
         let mut edge = Vec::with_capacity(params.rays);
-        const REACH: f64 = 3.0;
-        const STEP: f64 = 0.05;
         for k in 0..params.rays {
             let a = 2.0 * core::f64::consts::PI * k as f64 / params.rays as f64;
             let (ux, uy) = (libm::cos(a), libm::sin(a));
-            let at = |rr: f64| bilinear(&lum, w, h, c0.cx + rr * ux, c0.cy + rr * uy);
-            let inside = at(c0.r - REACH);
-            let outside = at(c0.r + REACH);
-            if !(inside > outside) {
-                continue;
-            }
-            let level = 0.5 * (inside + outside);
-            // Walk outward; take the last crossing from above to below the level.
-            let steps = (2.0 * REACH / STEP) as usize;
-            let mut prev = inside;
-            let mut found = None;
-            for s in 1..=steps {
-                let rr = c0.r - REACH + s as f64 * STEP;
-                let v = at(rr);
-                if prev >= level && v < level {
-                    let frac = (prev - level) / (prev - v);
-                    found = Some(rr - STEP + frac * STEP);
-                }
-                prev = v;
-            }
-            if let Some(rr) = found {
+            if let Some(rr) = radial_edge(&lum, w, h, &c0, ux, uy) {
                 let (ex, ey) = (c0.cx + rr * ux, c0.cy + rr * uy);
                 if ex > 0.0 && ey > 0.0 && ex < w as f64 && ey < h as f64 {
                     edge.push([ex, ey]);

@@ -101,10 +101,10 @@ pub fn highlight_peak_on(
     index: usize,
 ) -> Result<[f64; 2], LightError> {
     let (w, h) = (hdr.width as i64, hdr.height as i64);
-    let x0 = ((ball.cx - ball.r).floor() as i64).clamp(0, w);
-    let x1 = ((ball.cx + ball.r).ceil() as i64).clamp(0, w);
-    let y0 = ((ball.cy - ball.r).floor() as i64).clamp(0, h);
-    let y1 = ((ball.cy + ball.r).ceil() as i64).clamp(0, h);
+    let x0 = (libm::floor(ball.cx - ball.r) as i64).clamp(0, w);
+    let x1 = (libm::ceil(ball.cx + ball.r) as i64).clamp(0, w);
+    let y0 = (libm::floor(ball.cy - ball.r) as i64).clamp(0, h);
+    let y1 = (libm::ceil(ball.cy + ball.r) as i64).clamp(0, h);
     let (bw, bh) = ((x1 - x0) as usize, (y1 - y0) as usize);
     if bw == 0 || bh == 0 {
         return Err(LightError::HighlightOffBall { ball: index });
@@ -305,7 +305,8 @@ fn smallest_eigen_sym3(a: [[f64; 3]; 3]) -> f64 {
     if p1 <= 1e-300 {
         return a[0][0].min(a[1][1]).min(a[2][2]);
     }
-    let p2 = (a[0][0] - q).powi(2) + (a[1][1] - q).powi(2) + (a[2][2] - q).powi(2) + 2.0 * p1;
+    let sq = |v: f64| v * v;
+    let p2 = sq(a[0][0] - q) + sq(a[1][1] - q) + sq(a[2][2] - q) + 2.0 * p1;
     let p = libm::sqrt(p2 / 6.0);
     let mut bm = a;
     for (i, row) in bm.iter_mut().enumerate() {

@@ -1,5 +1,6 @@
 //! Command-line interface.
 use clap::{Parser, Subcommand};
+use std::path::PathBuf;
 
 /// spherefit: relightable textures (Ward BRDFs + material weight map) from reference spheres.
 #[derive(Parser, Debug)]
@@ -10,8 +11,23 @@ pub struct Cli {
 }
 
 #[derive(Subcommand, Debug)]
-pub enum Command {}
+pub enum Command {
+    /// Light directions from one mirror ball under distant lights (orthographic view).
+    Lights {
+        /// PNG marking the ball (non-zero inside).
+        #[arg(long)]
+        mask: PathBuf,
+        /// Output lights.json.
+        #[arg(long)]
+        out: PathBuf,
+        /// One image per light, in order.
+        #[arg(required = true)]
+        images: Vec<PathBuf>,
+    },
+}
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
-    match cli.command {}
+    match cli.command {
+        Command::Lights { mask, out, images } => crate::lightscmd::run(&mask, &out, &images),
+    }
 }

@@ -1,2 +1,5 @@
 //! spherefit desktop tools: the subcommands of the `spherefit` binary.
+pub mod calib;
 pub mod cli;
+pub mod lightscmd;
+pub mod photometric;
