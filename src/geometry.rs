@@ -490,21 +490,39 @@ fn bilinear(lum: &[f32], w: usize, h: usize, px: f64, py: f64) -> f64 {
 
 /// Edge radius along the ray from `c0`'s centre in direction (`ux`, `uy`): see
 /// [`find_circles`]. `None` if the profile does not drop.
-fn radial_edge(lum: &[f32], w: usize, h: usize, c0: &Circle, ux: f64, uy: f64) -> Option<f64> {
+fn radial_edge(
+    lum: &[f32],
+    logs: &[f32],
+    w: usize,
+    h: usize,
+    c0: &Circle,
+    ux: f64,
+    uy: f64,
+) -> Option<f64> {
     const REACH: f64 = 6.0;
     const STEP: f64 = 0.1;
     const SIDE: f64 = 1.5;
     let at = |rr: f64| bilinear(lum, w, h, c0.cx + rr * ux, c0.cy + rr * uy);
+    let at_log = |rr: f64| bilinear(logs, w, h, c0.cx + rr * ux, c0.cy + rr * uy);
     let steps = (2.0 * REACH / STEP) as usize;
-    let (mut best, mut best_r) = (0.0f64, None);
-    for s in 0..=steps {
-        let rr = (c0.r - REACH + s as f64 * STEP).max(0.5);
-        let drop = at(rr - 0.5) - at(rr + 0.5);
-        if drop > best {
-            best = drop;
-            best_r = Some(rr);
-        }
+    let drops: Vec<(f64, f64)> = (0..=steps)
+        .map(|s| {
+            let rr = (c0.r - REACH + s as f64 * STEP).max(0.5);
+            (rr, at_log(rr - 0.5) - at_log(rr + 0.5))
+        })
+        .collect();
+    let top = drops.iter().fold(0.0f64, |m, d| m.max(d.1));
+    if !(top > 0.0) {
+        return None;
     }
+    // The limb is the outermost strong drop (to the background): shading inside the disc
+    // (a terminator, a highlight) can drop as steeply, but never outside the limb.
+    let best_r = (1..drops.len().saturating_sub(1))
+        .rev()
+        .find(|&i| {
+            drops[i].1 >= 0.5 * top && drops[i].1 >= drops[i - 1].1 && drops[i].1 >= drops[i + 1].1
+        })
+        .map(|i| drops[i].0);
     let re = best_r?;
     let (inside, outside) = (at(re - SIDE), at(re + SIDE));
     if !(inside > outside) {
@@ -529,8 +547,9 @@ fn radial_edge(lum: &[f32], w: usize, h: usize, c0: &Circle, ux: f64, uy: f64) -
 /// Finds bright discs (spheres, balls) in `image`, typically the maximum over all lights.
 ///
 /// Otsu threshold on log luminance, 4-connected blobs, a first circle from each blob's
-/// pixel boundary, then a sub-pixel edge along `rays` radial profiles: the steepest drop
-/// within 6 px of the first circle, refined to where the profile crosses half-way between
+/// pixel boundary, then a sub-pixel edge along `rays` radial profiles: the outermost drop
+/// in log luminance at least half as steep as the steepest within 6 px of the first circle,
+/// refined to where the profile crosses half-way between
 /// its values 1.5 px either side (a local half-maximum, so shading that falls toward the
 /// limb does not bias it). Blobs whose edge
 /// points are not round to `max_rms_fraction` are dropped. Sorted by radius, largest first.
@@ -574,7 +593,7 @@ pub fn find_circles(image: &HdrImage, params: &DetectParams) -> Vec<DetectedCirc
         for k in 0..params.rays {
             let a = 2.0 * core::f64::consts::PI * k as f64 / params.rays as f64;
             let (ux, uy) = (libm::cos(a), libm::sin(a));
-            if let Some(rr) = radial_edge(&lum, w, h, &c0, ux, uy) {
+            if let Some(rr) = radial_edge(&lum, &logs, w, h, &c0, ux, uy) {
                 let (ex, ey) = (c0.cx + rr * ux, c0.cy + rr * uy);
                 if ex > 0.0 && ey > 0.0 && ex < w as f64 && ey < h as f64 {
                     edge.push([ex, ey]);

@@ -159,7 +159,7 @@ pub fn highlight_peak_on(
     };
     // Seed: a pixel at the peak; among clipped pixels, the largest clipped blob wins.
     let mut label = vec![0u32; bw * bh];
-    let mut best: Option<(f64, f64, f64, usize)> = None; // (sx, sy, sw, count)
+    let mut best: Option<(f64, f64, f64, usize, u32)> = None; // (sx, sy, sw, count, id)
     let mut stack = Vec::new();
     let mut id = 0u32;
     for start in 0..bw * bh {
@@ -203,13 +203,99 @@ pub fn highlight_peak_on(
             }
         }
         if best.is_none_or(|b| count > b.3) {
-            best = Some((sx, sy, sw, count));
+            best = Some((sx, sy, sw, count, id));
         }
     }
-    let Some((sx, sy, sw, _)) = best else {
+    let Some((sx, sy, sw, _, best_id)) = best else {
         return Err(LightError::HighlightMissing { ball: index });
     };
-    Ok([sx / sw, sy / sw])
+    let centroid = [sx / sw, sy / sw];
+    if any_clipped {
+        return Ok(centroid);
+    }
+    // Unclipped: the vertex of a quadratic fitted to log(value) over the blob (a lobe that is
+    // Gaussian in the half-angle is quadratic in log near its peak), if it is a maximum
+    // within half a pixel of the blob's extent; else the centroid.
+    let mut ata = [[0.0f64; 6]; 6];
+    let mut atb = [0.0f64; 6];
+    let (mut count, mut xmin, mut xmax, mut ymin, mut ymax) =
+        (0usize, f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for (i, l) in label.iter().enumerate() {
+        if *l != best_id {
+            continue;
+        }
+        let Some(v) = vals[i] else { continue };
+        if !(v > 0.0) {
+            continue;
+        }
+        let x = (i % bw) as f64 + 0.5 - (centroid[0] - x0 as f64);
+        let y = (i / bw) as f64 + 0.5 - (centroid[1] - y0 as f64);
+        xmin = xmin.min(x);
+        xmax = xmax.max(x);
+        ymin = ymin.min(y);
+        ymax = ymax.max(y);
+        let row = [1.0, x, y, x * x, x * y, y * y];
+        // Weight by the value: the peak pixels carry the vertex.
+        let wv = v as f64 / peak as f64;
+        let lv = libm::log(v as f64 / peak as f64);
+        for a in 0..6 {
+            for b in 0..6 {
+                ata[a][b] += wv * row[a] * row[b];
+            }
+            atb[a] += wv * row[a] * lv;
+        }
+        count += 1;
+    }
+    if count < 9 {
+        return Ok(centroid);
+    }
+    let Some(c) = solve_n(ata, atb) else {
+        return Ok(centroid);
+    };
+    // ∇ = 0: [2c3 c4; c4 2c5] [x y]ᵀ = −[c1 c2]ᵀ; a maximum needs a negative-definite Hessian.
+    let (h11, h12, h22) = (2.0 * c[3], c[4], 2.0 * c[5]);
+    let det = h11 * h22 - h12 * h12;
+    if !(h11 < 0.0 && det > 0.0) {
+        return Ok(centroid);
+    }
+    let vx = (-c[1] * h22 + c[2] * h12) / det;
+    let vy = (-c[2] * h11 + c[1] * h12) / det;
+    if vx < xmin - 0.5 || vx > xmax + 0.5 || vy < ymin - 0.5 || vy > ymax + 0.5 {
+        return Ok(centroid);
+    }
+    Ok([centroid[0] + vx, centroid[1] + vy])
+}
+
+/// Solves an N×N system by Gaussian elimination with partial pivoting.
+fn solve_n<const N: usize>(mut a: [[f64; N]; N], mut b: [f64; N]) -> Option<[f64; N]> {
+    let scale_ref = a.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+    if !(scale_ref > 0.0 && scale_ref.is_finite()) {
+        return None;
+    }
+    for col in 0..N {
+        let piv = (col..N).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
+        if a[piv][col].abs() < 1e-13 * scale_ref {
+            return None;
+        }
+        a.swap(col, piv);
+        b.swap(col, piv);
+        for row in col + 1..N {
+            let f = a[row][col] / a[col][col];
+            for k in col..N {
+                a[row][k] -= f * a[col][k];
+            }
+            b[row] -= f * b[col];
+        }
+    }
+    let mut x = [0.0; N];
+    for row in (0..N).rev() {
+        let mut s = b[row];
+        for k in row + 1..N {
+            s -= a[row][k] * x[k];
+        }
+        x[row] = s / a[row][row];
+    }
+    x.iter().all(|v| v.is_finite()).then_some(x)
 }
 
 /// [`highlight_peak_on`] for a single ball (index 0 in errors).

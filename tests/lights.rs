@@ -48,45 +48,14 @@ fn diligent_ball_sphere_from_images_alone() {
         "diligent-ball: circle ({:.3}, {:.3}) r {:.3}; mean normal error {mean:.3} deg over {n} px, {missing} mask px off the sphere",
         geo.circle.cx, geo.circle.cy, geo.circle.r
     );
-    assert!(missing * 100 < truth_mask.iter().filter(|m| **m).count(), "{missing} mask px missed");
-    assert!(mean <= TOL_DILIGENT_MEAN_NORMAL_DEG, "mean normal error {mean:.3} deg");
-}
-
-#[test]
-fn zz_debug_diligent() {
-    let dir = shared_data().join("diligent-ball");
-    let set = photometric::load(&dir).unwrap();
-    let m = set.mask.clone().unwrap();
-    let pts = spherefit::geometry::mask_edge_points(&m, 612, 512);
-    let c = spherefit::geometry::fit_circle(&pts).unwrap();
-    eprintln!("mask circle {c:?}");
-    let raw = std::fs::read(dir.join("Normal_gt_f32le_512x612x3.raw")).unwrap();
-    let gt = |i: usize, k: usize| {
-        let o = (i * 3 + k) * 4;
-        f32::from_le_bytes([raw[o], raw[o + 1], raw[o + 2], raw[o + 3]]) as f64
-    };
-    // gt circle from normals: least squares nx = (x - cx)/r, ny = -(y-cy)/r
-    let (mut sxx, mut sx, mut sn, mut sxn, mut cnt) = (0.0, 0.0, 0.0, 0.0, 0.0);
-    let (mut syy, mut sy, mut sm, mut sym) = (0.0, 0.0, 0.0, 0.0);
-    for i in 0..612 * 512 {
-        if !m[i] { continue; }
-        let x = (i % 612) as f64 + 0.5; let y = (i / 612) as f64 + 0.5;
-        let nx = gt(i, 0); let ny = gt(i, 1);
-        sxx += x * x; sx += x; sn += nx; sxn += x * nx; cnt += 1.0;
-        syy += y * y; sy += y; sm += ny; sym += y * ny;
-    }
-    // nx = a x + b  -> a = 1/r, b = -cx/r
-    let a = (cnt * sxn - sx * sn) / (cnt * sxx - sx * sx); let b = (sn - a * sx) / cnt;
-    let a2 = (cnt * sym - sy * sm) / (cnt * syy - sy * sy); let b2 = (sm - a2 * sy) / cnt;
-    eprintln!("gt normals: x: r {} cx {}; y: r {} cy {}", 1.0 / a, -b / a, 1.0 / a2, -b2 / a2);
-    let g = photometric::normals_for(c, 612, 512);
-    let (mut s, mut n) = (0.0, 0);
-    for i in 0..612 * 512 { if m[i] { if let Some(v) = g.normals[i] { s += angle_deg(v, [gt(i,0),gt(i,1),gt(i,2)]); n += 1; } } }
-    eprintln!("mask-circle normals err {}", s / n as f64);
-    let max = photometric::max_image(&set).unwrap();
-    let row = c.cy as usize;
-    let prof: Vec<i32> = (200..420).step_by(3).map(|x| max.rgb[row * 612 + x][1] as i32).collect();
-    eprintln!("row {row} profile {prof:?}");
+    assert!(
+        missing * 100 < truth_mask.iter().filter(|m| **m).count(),
+        "{missing} mask px missed"
+    );
+    assert!(
+        mean <= TOL_DILIGENT_MEAN_NORMAL_DEG,
+        "mean normal error {mean:.3} deg"
+    );
 }
 
 /// psm-spheres chrome: `lights.txt` is itself only good to about 10 degrees (data README),
@@ -107,7 +76,9 @@ fn chrome_ball_directions_via_cli() {
     let dir = shared_data().join("psm-spheres/chrome");
     let out = tempfile::tempdir().unwrap();
     let json = out.path().join("lights.json");
-    let images: Vec<_> = (0..12).map(|i| dir.join(format!("chrome.{i}.png"))).collect();
+    let images: Vec<_> = (0..12)
+        .map(|i| dir.join(format!("chrome.{i}.png")))
+        .collect();
     let status = std::process::Command::new(spherefit_bin())
         .arg("lights")
         .arg("--mask")
@@ -124,14 +95,22 @@ fn chrome_ball_directions_via_cli() {
     assert_eq!(lights.len(), truth.len());
     let mut worst: f64 = 0.0;
     for (i, (l, t)) in lights.iter().zip(&truth).enumerate() {
-        let d: Vec<f64> = l["direction"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+        let d: Vec<f64> = l["direction"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
         assert!(l["position"].is_null() && l["intensity"].is_null());
         let a = angle_deg([d[0], d[1], d[2]], *t);
         eprintln!("chrome light {i}: {a:.2} deg from lights.txt");
         worst = worst.max(a);
     }
     eprintln!("chrome: worst {worst:.2} deg");
-    assert!(worst <= TOL_CHROME_DIRECTION_DEG, "worst light {worst:.2} deg");
+    assert!(
+        worst <= TOL_CHROME_DIRECTION_DEG,
+        "worst light {worst:.2} deg"
+    );
 }
 
 #[test]
@@ -148,5 +127,313 @@ fn lights_cli_rejects_bad_input() {
         .unwrap();
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("nope.png") && !err.contains("panicked"), "{err}");
+    assert!(
+        err.contains("nope.png") && !err.contains("panicked"),
+        "{err}"
+    );
+}
+
+// ---------------------------------------------------------------------------------------
+// Synthetic scene: pinhole camera with a ~200 mm lens (36 mm sensor), a target sphere,
+// three shiny balls, an 18 % gray card, one near point light with 1/r² fall-off. Rendered
+// noise-free with 4×4 supersampling per pixel, so edges are anti-aliased like a real lens.
+
+use spherefit::geometry::{
+    find_circles, fit_circle, sphere_from_circle, Camera, Circle, DetectParams, Intrinsics, Sphere,
+};
+use spherefit::lights::{card_radiance, highlight_peak_on, light_from_balls, light_intensity};
+use spherefit::HdrImage;
+
+/// Light position: the bound, as a fraction of the light's distance from the balls.
+const TOL_LIGHT_POSITION_FRACTION: f64 = 0.005;
+/// Light intensity: the bound, relative per channel.
+const TOL_INTENSITY_FRACTION: f64 = 0.01;
+/// Sphere image centre: the bound (pixels).
+const TOL_CENTRE_PX: f64 = 0.1;
+/// Sphere image radius: the bound (pixels).
+const TOL_RADIUS_PX: f64 = 0.2;
+
+fn sub3(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+fn dot3(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+fn unit(a: [f64; 3]) -> [f64; 3] {
+    let n = dot3(a, a).sqrt();
+    [a[0] / n, a[1] / n, a[2] / n]
+}
+fn len3(a: [f64; 3]) -> f64 {
+    dot3(a, a).sqrt()
+}
+
+struct Scene {
+    cam: Camera,
+    width: u32,
+    height: u32,
+    target: Sphere,
+    balls: [Sphere; 3],
+    /// Card: centre, unit normal, half size (mm), in-plane axes.
+    card_center: [f64; 3],
+    card_normal: [f64; 3],
+    card_half: f64,
+    light: [f64; 3],
+    intensity: [f64; 3],
+}
+
+fn scene() -> Scene {
+    let (width, height) = (1600u32, 1200u32);
+    let fx = 200.0 / 36.0 * width as f64; // 200 mm lens on a 36 mm wide sensor
+    Scene {
+        cam: Camera::Pinhole(Intrinsics {
+            fx,
+            fy: fx,
+            cx: 801.3,
+            cy: 598.7,
+            dist: [0.0; 5],
+        }),
+        width,
+        height,
+        target: Sphere {
+            center: [3.0, 2.0, -2000.0],
+            radius: 40.0,
+        },
+        balls: [
+            Sphere {
+                center: [-130.0, 85.0, -2010.0],
+                radius: 20.0,
+            },
+            Sphere {
+                center: [131.0, 83.0, -1990.0],
+                radius: 20.0,
+            },
+            Sphere {
+                center: [2.0, -100.0, -1960.0],
+                radius: 20.0,
+            },
+        ],
+        card_center: [-120.0, -90.0, -2000.0],
+        card_normal: [0.0, 0.0, 1.0],
+        card_half: 25.0,
+        light: [400.0, 500.0, -800.0],
+        intensity: [3.0e6, 2.5e6, 2.0e6],
+    }
+}
+
+/// Ray/sphere: nearest positive t.
+fn hit_sphere(o: [f64; 3], d: [f64; 3], s: &Sphere) -> Option<f64> {
+    let oc = sub3(o, s.center);
+    let b = dot3(oc, d);
+    let c = dot3(oc, oc) - s.radius * s.radius;
+    let disc = b * b - c;
+    (disc >= 0.0).then(|| -b - disc.sqrt()).filter(|t| *t > 0.0)
+}
+
+/// Radiance along one ray (relative units), ambient term so every object shows its outline.
+fn shade(sc: &Scene, o: [f64; 3], d: [f64; 3]) -> [f64; 3] {
+    const AMBIENT: f64 = 0.01;
+    let mut best: Option<(f64, usize)> = None;
+    let objs: Vec<&Sphere> = std::iter::once(&sc.target).chain(sc.balls.iter()).collect();
+    for (k, s) in objs.iter().enumerate() {
+        if let Some(t) = hit_sphere(o, d, s) {
+            if best.is_none_or(|b| t < b.0) {
+                best = Some((t, k));
+            }
+        }
+    }
+    // Card plane.
+    let denom = dot3(d, sc.card_normal);
+    if denom.abs() > 1e-12 {
+        let t = dot3(sub3(sc.card_center, o), sc.card_normal) / denom;
+        let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
+        let q = sub3(p, sc.card_center);
+        if t > 0.0
+            && q[0].abs() <= sc.card_half
+            && q[1].abs() <= sc.card_half
+            && best.is_none_or(|b| t < b.0)
+        {
+            best = Some((t, usize::MAX));
+        }
+    }
+    let Some((t, k)) = best else { return [0.0; 3] };
+    let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
+    let to_l = sub3(sc.light, p);
+    let r2 = dot3(to_l, to_l);
+    let l = unit(to_l);
+    let v = [-d[0], -d[1], -d[2]];
+    let (n, rho_d, rho_s): ([f64; 3], [f64; 3], f64) = if k == usize::MAX {
+        (sc.card_normal, [0.18; 3], 0.0)
+    } else if k == 0 {
+        (unit(sub3(p, objs[0].center)), [0.5, 0.4, 0.3], 0.0)
+    } else {
+        (unit(sub3(p, objs[k].center)), [0.05, 0.3, 0.05], 0.3)
+    };
+    let cos_i = dot3(n, l).max(0.0);
+    let cos_r = dot3(n, v).max(1e-6);
+    let mut spec = 0.0;
+    if rho_s > 0.0 && cos_i > 0.0 {
+        const BETA: f64 = 0.02;
+        let h = unit([l[0] + v[0], l[1] + v[1], l[2] + v[2]]);
+        let cd = dot3(n, h).min(1.0);
+        let tan2 = (1.0 - cd * cd) / (cd * cd);
+        spec = rho_s * (-tan2 / (BETA * BETA)).exp()
+            / (4.0 * std::f64::consts::PI * BETA * BETA * (cos_i * cos_r).sqrt());
+    }
+    let mut out = [0.0; 3];
+    for c in 0..3 {
+        let f = rho_d[c] / std::f64::consts::PI + spec;
+        out[c] = sc.intensity[c] / r2 * f * cos_i + AMBIENT * rho_d[c];
+    }
+    out
+}
+
+fn render(sc: &Scene) -> HdrImage {
+    const SS: usize = 4;
+    let mut img = HdrImage::new(sc.width, sc.height);
+    for y in 0..sc.height {
+        for x in 0..sc.width {
+            let mut acc = [0.0f64; 3];
+            for sy in 0..SS {
+                for sx in 0..SS {
+                    let px = x as f64 + (sx as f64 + 0.5) / SS as f64;
+                    let py = y as f64 + (sy as f64 + 0.5) / SS as f64;
+                    let (o, d) = sc.cam.ray(px, py);
+                    let c = shade(sc, o, d);
+                    for k in 0..3 {
+                        acc[k] += c[k] / (SS * SS) as f64;
+                    }
+                }
+            }
+            let i = (y * sc.width + x) as usize;
+            img.rgb[i] = acc.map(|v| v as f32);
+            img.valid[i] = true;
+        }
+    }
+    img
+}
+
+/// The circle best fitting the exact image outline of sphere `s` (its tangent cone,
+/// projected): what a perfect detector would report.
+fn true_circle(cam: &Camera, s: &Sphere) -> Circle {
+    let c = unit(s.center);
+    let sin_a = s.radius / len3(s.center);
+    let cos_a = (1.0 - sin_a * sin_a).sqrt();
+    let u = unit([c[1], -c[0], 0.0]);
+    let v = [
+        c[1] * u[2] - c[2] * u[1],
+        c[2] * u[0] - c[0] * u[2],
+        c[0] * u[1] - c[1] * u[0],
+    ];
+    let pts: Vec<[f64; 2]> = (0..360)
+        .map(|i| {
+            let t = (i as f64).to_radians();
+            let d: Vec<f64> = (0..3)
+                .map(|k| c[k] * cos_a + sin_a * (u[k] * t.cos() + v[k] * t.sin()))
+                .collect();
+            cam.project([d[0] * 1000.0, d[1] * 1000.0, d[2] * 1000.0])
+                .unwrap()
+        })
+        .collect();
+    fit_circle(&pts).unwrap()
+}
+
+#[test]
+fn synthetic_rig_spheres_light_position_and_intensity() {
+    let sc = scene();
+    let img = render(&sc);
+    let found = find_circles(&img, &DetectParams::default());
+    assert_eq!(
+        found.len(),
+        4,
+        "target + 3 balls (card rejected): {found:?}"
+    );
+    // Match each true sphere to the nearest detection.
+    let truth: Vec<&Sphere> = std::iter::once(&sc.target).chain(sc.balls.iter()).collect();
+    let mut circles = Vec::new();
+    for (k, s) in truth.iter().enumerate() {
+        let tc = true_circle(&sc.cam, s);
+        let d = found
+            .iter()
+            .min_by(|a, b| {
+                let da = (a.circle.cx - tc.cx).hypot(a.circle.cy - tc.cy);
+                let db = (b.circle.cx - tc.cx).hypot(b.circle.cy - tc.cy);
+                da.total_cmp(&db)
+            })
+            .unwrap()
+            .circle;
+        let ce = (d.cx - tc.cx).hypot(d.cy - tc.cy);
+        let re = (d.r - tc.r).abs();
+        eprintln!(
+            "synthetic sphere {k}: centre error {ce:.4} px, radius error {re:.4} px (r {:.2})",
+            tc.r
+        );
+        assert!(ce <= TOL_CENTRE_PX, "sphere {k} centre {ce}");
+        assert!(re <= TOL_RADIUS_PX, "sphere {k} radius {re}");
+        circles.push(d);
+    }
+    // Balls in 3D from their circles and the known physical radius.
+    let balls: Vec<Sphere> = (0..3)
+        .map(|k| sphere_from_circle(&sc.cam, &circles[k + 1], sc.balls[k].radius))
+        .collect();
+    for (k, b) in balls.iter().enumerate() {
+        eprintln!(
+            "synthetic ball {k}: 3D centre error {:.3} mm",
+            len3(sub3(b.center, sc.balls[k].center))
+        );
+    }
+    let peaks: Vec<[f64; 2]> = (0..3)
+        .map(|k| highlight_peak_on(&img, &circles[k + 1], k).unwrap())
+        .collect();
+    let light = light_from_balls(&sc.cam, &balls, &peaks).unwrap();
+    let pos = light.position.unwrap();
+    let centroid: Vec<f64> = (0..3)
+        .map(|k| sc.balls.iter().map(|b| b.center[k]).sum::<f64>() / 3.0)
+        .collect();
+    let dist = len3(sub3(sc.light, [centroid[0], centroid[1], centroid[2]]));
+    let perr = len3(sub3(pos, sc.light)) / dist;
+    eprintln!(
+        "synthetic light: position {pos:.2?} vs {:?}, error {:.4}% of {dist:.0} mm, ray residual {:.3} mm",
+        sc.light,
+        perr * 100.0,
+        light.residual.unwrap()
+    );
+    assert!(perr <= TOL_LIGHT_POSITION_FRACTION, "position error {perr}");
+    // Gray card: the central half of its image (pose known from the rig), radiance minus
+    // the ambient term the renderer adds (a dark frame would remove it on the rig).
+    let cc = sc.cam.project(sc.card_center).unwrap();
+    let half_px = sc.card_half * 0.5 / -sc.card_center[2]
+        * match sc.cam {
+            Camera::Pinhole(k) => k.fx,
+            _ => 1.0,
+        };
+    let rect = [
+        (cc[0] - half_px) as u32,
+        (cc[1] - half_px) as u32,
+        (cc[0] + half_px) as u32,
+        (cc[1] + half_px) as u32,
+    ];
+    let mut rad = card_radiance(&img, rect).unwrap();
+    for r in rad.iter_mut() {
+        *r -= 0.01 * 0.18;
+    }
+    let (o, d) = sc.cam.ray(
+        (rect[0] + rect[2]) as f64 / 2.0,
+        (rect[1] + rect[3]) as f64 / 2.0,
+    );
+    let t = dot3(sub3(sc.card_center, o), sc.card_normal) / dot3(d, sc.card_normal);
+    let card_point = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
+    let got = light_intensity(&light, rad, card_point, sc.card_normal).unwrap();
+    for c in 0..3 {
+        let e = (got[c] / sc.intensity[c] - 1.0).abs();
+        eprintln!(
+            "synthetic intensity channel {c}: {:.4e} vs {:.4e}, error {:.3}%",
+            got[c],
+            sc.intensity[c],
+            e * 100.0
+        );
+        assert!(
+            e <= TOL_INTENSITY_FRACTION,
+            "intensity channel {c} error {e}"
+        );
+    }
 }

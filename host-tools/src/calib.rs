@@ -24,8 +24,8 @@ struct Mat {
 
 /// Reads a YAML or JSON calibration file (by content: JSON starts with `{`).
 pub fn read(path: &Path) -> Result<Intrinsics> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("{}: cannot read", path.display()))?;
     parse(&text).with_context(|| format!("{}", path.display()))
 }
 
@@ -53,10 +53,16 @@ fn intrinsics(k: &Mat, d: &Mat) -> Result<Intrinsics> {
     }
     let n = d.data.len();
     if d.rows.min(d.cols) != 1 || d.rows * d.cols != n || ![4, 5, 8, 12, 14].contains(&n) {
-        bail!("distortion_coefficients: expected 1xN with N in 4, 5, 8, 12, 14; got {}x{}", d.rows, d.cols);
+        bail!(
+            "distortion_coefficients: expected 1xN with N in 4, 5, 8, 12, 14; got {}x{}",
+            d.rows,
+            d.cols
+        );
     }
     if d.data.iter().skip(5).any(|&v| v != 0.0) {
-        bail!("distortion_coefficients: rational/thin-prism/tilt terms (index 5+) are not supported");
+        bail!(
+            "distortion_coefficients: rational/thin-prism/tilt terms (index 5+) are not supported"
+        );
     }
     let mut dist = [0.0; 5];
     dist[..n.min(5)].copy_from_slice(&d.data[..n.min(5)]);
@@ -87,7 +93,10 @@ fn json_mat(v: &serde_json::Value, keys: &[&str]) -> Result<Mat> {
         .ok_or_else(|| anyhow!("{key}: missing `data` array"))?
         .iter()
         .enumerate()
-        .map(|(i, x)| x.as_f64().ok_or_else(|| anyhow!("{key}: data[{i}] is not a number")))
+        .map(|(i, x)| {
+            x.as_f64()
+                .ok_or_else(|| anyhow!("{key}: data[{i}] is not a number"))
+        })
         .collect::<Result<Vec<_>>>()?;
     if data.len() != rows * cols {
         bail!("{key}: {} values for {rows}x{cols}", data.len());
@@ -127,9 +136,12 @@ fn yaml_mat(text: &str, keys: &[&str]) -> Result<Mat> {
         let val = val.trim();
         match name.trim() {
             "rows" | "cols" => {
-                let n: usize = val
-                    .parse()
-                    .map_err(|_| anyhow!("line {lineno}: {key}.{}: `{val}` is not an integer", name.trim()))?;
+                let n: usize = val.parse().map_err(|_| {
+                    anyhow!(
+                        "line {lineno}: {key}.{}: `{val}` is not an integer",
+                        name.trim()
+                    )
+                })?;
                 if name.trim() == "rows" {
                     rows = Some(n);
                 } else {
@@ -162,8 +174,9 @@ fn yaml_mat(text: &str, keys: &[&str]) -> Result<Mat> {
                     .map(str::trim)
                     .filter(|s| !s.is_empty())
                     .map(|s| {
-                        s.parse::<f64>()
-                            .map_err(|_| anyhow!("line {lineno}: {key}.data: `{s}` is not a number"))
+                        s.parse::<f64>().map_err(|_| {
+                            anyhow!("line {lineno}: {key}.data: `{s}` is not a number")
+                        })
                     })
                     .collect::<Result<Vec<_>>>()?;
                 data = Some(vals);
@@ -203,7 +216,12 @@ mod tests {
             cy: 480.6,
             dist: [-0.12, 0.05, 0.001, -0.0007, 0.01],
         };
-        for (a, b) in [(k.fx, want.fx), (k.fy, want.fy), (k.cx, want.cx), (k.cy, want.cy)] {
+        for (a, b) in [
+            (k.fx, want.fx),
+            (k.fy, want.fy),
+            (k.cx, want.cx),
+            (k.cy, want.cy),
+        ] {
             assert!((a - b).abs() < TOL_PARSE, "{k:?}");
         }
         for i in 0..5 {
@@ -225,7 +243,10 @@ mod tests {
     #[test]
     fn bad_files_name_the_field() {
         let e = parse(&YAML.replace("1.4998e+03", "oops")).unwrap_err();
-        assert!(format!("{e:#}").contains("line 9") && format!("{e:#}").contains("oops"), "{e:#}");
+        assert!(
+            format!("{e:#}").contains("line 9") && format!("{e:#}").contains("oops"),
+            "{e:#}"
+        );
         let e = parse(&YAML.replace("cols: 5", "cols: 4")).unwrap_err();
         assert!(format!("{e:#}").contains("5 values for 1x4"), "{e:#}");
         let e = parse("{\"camera_matrix\": {}}").unwrap_err();

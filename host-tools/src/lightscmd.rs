@@ -26,8 +26,12 @@ pub fn circle_from_mask(mask: &Path) -> Result<(Circle, u32, u32)> {
     let m = read_png(mask)?;
     let inside = m.nonzero();
     let pts = mask_edge_points(&inside, m.width, m.height);
-    let c = fit_circle(&pts)
-        .ok_or_else(|| anyhow!("{}: mask has no round region to fit a circle to", mask.display()))?;
+    let c = fit_circle(&pts).ok_or_else(|| {
+        anyhow!(
+            "{}: mask has no round region to fit a circle to",
+            mask.display()
+        )
+    })?;
     Ok((c, m.width, m.height))
 }
 

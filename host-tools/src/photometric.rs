@@ -33,7 +33,8 @@ pub struct Png {
 
 /// Reads an 8- or 16-bit grey/RGB(A) PNG (palette and low-depth grey are expanded).
 pub fn read_png(path: &Path) -> Result<Png> {
-    let file = std::fs::File::open(path).with_context(|| format!("{}: cannot open", path.display()))?;
+    let file =
+        std::fs::File::open(path).with_context(|| format!("{}: cannot open", path.display()))?;
     let mut dec = png::Decoder::new(std::io::BufReader::new(file));
     dec.set_transformations(png::Transformations::EXPAND);
     let mut reader = dec
@@ -56,7 +57,10 @@ pub fn read_png(path: &Path) -> Result<Png> {
     };
     let bytes = &buf[..info.buffer_size()];
     let samples: Vec<u16> = if bit_depth == 16 {
-        bytes.chunks_exact(2).map(|b| u16::from_be_bytes([b[0], b[1]])).collect()
+        bytes
+            .chunks_exact(2)
+            .map(|b| u16::from_be_bytes([b[0], b[1]]))
+            .collect()
     } else {
         bytes.iter().map(|&b| b as u16).collect()
     };
@@ -127,23 +131,40 @@ pub struct PhotometricSet {
 }
 
 fn read_rows(path: &Path) -> Result<Vec<[f64; 3]>> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("{}: cannot read", path.display()))?;
     let mut rows = Vec::new();
     for (ln, line) in text.lines().enumerate() {
         let line = line.trim();
         if line.is_empty() || line.starts_with('#') {
             continue;
         }
-        let vals: Vec<&str> = line.split(|c: char| c.is_whitespace() || c == ',').filter(|s| !s.is_empty()).collect();
+        let vals: Vec<&str> = line
+            .split(|c: char| c.is_whitespace() || c == ',')
+            .filter(|s| !s.is_empty())
+            .collect();
         if vals.len() != 3 {
-            bail!("{}:{}: expected 3 numbers, found {}", path.display(), ln + 1, vals.len());
+            bail!(
+                "{}:{}: expected 3 numbers, found {}",
+                path.display(),
+                ln + 1,
+                vals.len()
+            );
         }
         let mut row = [0.0; 3];
         for (k, v) in vals.iter().enumerate() {
-            row[k] = v.parse::<f64>().ok().filter(|x| x.is_finite()).ok_or_else(|| {
-                anyhow!("{}:{}: field {}: `{v}` is not a number", path.display(), ln + 1, k + 1)
-            })?;
+            row[k] = v
+                .parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| {
+                    anyhow!(
+                        "{}:{}: field {}: `{v}` is not a number",
+                        path.display(),
+                        ln + 1,
+                        k + 1
+                    )
+                })?;
         }
         rows.push(row);
     }
@@ -171,18 +192,30 @@ pub fn load(dir: &Path) -> Result<PhotometricSet> {
     let intensities = read_rows(&ipath)?;
     for (p, n) in [(&dpath, directions.len()), (&ipath, intensities.len())] {
         if n != files.len() {
-            bail!("{}: {n} rows for {} images in filenames.txt", p.display(), files.len());
+            bail!(
+                "{}: {n} rows for {} images in filenames.txt",
+                p.display(),
+                files.len()
+            );
         }
     }
     for (ln, d) in directions.iter().enumerate() {
         let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
         if !(0.9..=1.1).contains(&n) {
-            bail!("{}:{}: direction has length {n:.3}, not a unit vector", dpath.display(), ln + 1);
+            bail!(
+                "{}:{}: direction has length {n:.3}, not a unit vector",
+                dpath.display(),
+                ln + 1
+            );
         }
     }
     for (ln, i) in intensities.iter().enumerate() {
         if i.iter().any(|&v| v <= 0.0) {
-            bail!("{}:{}: intensities must be positive", ipath.display(), ln + 1);
+            bail!(
+                "{}:{}: intensities must be positive",
+                ipath.display(),
+                ln + 1
+            );
         }
     }
     let first = read_png(&files[0])?;
@@ -266,7 +299,10 @@ pub fn geometry(set: &PhotometricSet) -> Result<PhotometricGeometry> {
     let max = max_image(set)?;
     let found = find_circles(&max, &DetectParams::default());
     let best = found.first().ok_or_else(|| {
-        anyhow!("{}: no sphere found in the maximum over the images", set.dir.display())
+        anyhow!(
+            "{}: no sphere found in the maximum over the images",
+            set.dir.display()
+        )
     })?;
     Ok(normals_for(best.circle, set.width, set.height))
 }
