@@ -1,3 +1,6 @@
 //! spherefit desktop tools: the subcommands of the `spherefit` binary.
+pub mod calib;
 pub mod cli;
+pub mod lightscmd;
+pub mod photometric;
 pub mod replaycmd;
