@@ -103,11 +103,7 @@ impl Response {
             Response::Linear { black, .. } => {
                 let black = (*black).min(max - 1);
                 let range = (max - black) as f64;
-                let v = if z > black {
-                    (z - black) as f64
-                } else {
-                    0.5
-                };
+                let v = if z > black { (z - black) as f64 } else { 0.5 };
                 libm::log(v / range) as f32
             }
             Response::Table { g, .. } => g
@@ -195,7 +191,9 @@ impl ResponseSampler {
     /// typical). Candidate positions are a deterministic jittered grid.
     pub fn new(width: u32, height: u32, samples: usize) -> Self {
         let n = width as usize * height as usize;
-        let want = samples.saturating_mul(CANDIDATES_PER_SAMPLE).clamp(1, n.max(1));
+        let want = samples
+            .saturating_mul(CANDIDATES_PER_SAMPLE)
+            .clamp(1, n.max(1));
         // Jittered grid of about `want` cells over the image.
         let aspect = width.max(1) as f64 / height.max(1) as f64;
         let gx = (libm::sqrt(want as f64 * aspect) as usize).clamp(1, width.max(1) as usize);
@@ -441,9 +439,7 @@ impl ResponseSampler {
         let mut g = cholesky_solve(&mut s, &mut r, n).ok_or(HdrError::Singular)?;
         let offset = g[mid];
         g.iter_mut().for_each(|v| *v -= offset);
-        let weights: Vec<f64> = (0..n)
-            .map(|z| hat(z as u16, max) as f64 + 1e-3)
-            .collect();
+        let weights: Vec<f64> = (0..n).map(|z| hat(z as u16, max) as f64 + 1e-3).collect();
         pool_adjacent_violators(&mut g, &weights);
         let offset = g[mid];
         let out: Vec<f32> = g.iter().map(|v| (v - offset) as f32).collect();
@@ -537,8 +533,15 @@ mod tests {
             assert_eq!(r.weight(max), 0.0);
             assert!(r.weight(max / 2) > 0.0);
         }
-        let t = Response::from_table(8, [(0..256).map(|z| z as f32).collect(), vec![0.0; 256], vec![0.0; 256]])
-            .unwrap();
+        let t = Response::from_table(
+            8,
+            [
+                (0..256).map(|z| z as f32).collect(),
+                vec![0.0; 256],
+                vec![0.0; 256],
+            ],
+        )
+        .unwrap();
         assert_eq!(t.weight(0), 0.0);
         assert_eq!(t.weight(255), 0.0);
         assert_eq!(t.weight(128), 127.0 / 127.5);
@@ -569,7 +572,14 @@ mod tests {
         let (w, h) = (64u32, 16u32);
         let n = (w * h) as usize;
         let mut sampler = ResponseSampler::new(w, h, 100);
-        let times = [1.0 / 64.0, 1.0 / 32.0, 1.0 / 16.0, 1.0 / 8.0, 1.0 / 4.0, 1.0 / 2.0];
+        let times = [
+            1.0 / 64.0,
+            1.0 / 32.0,
+            1.0 / 16.0,
+            1.0 / 8.0,
+            1.0 / 4.0,
+            1.0 / 2.0,
+        ];
         for &t in &times {
             let data: Vec<u16> = (0..n)
                 .flat_map(|i| {
@@ -588,7 +598,10 @@ mod tests {
         for z in 40..220u16 {
             let want = truth(z as f64) - truth(128.0);
             let got = r.log_exposure(1, z) as f64;
-            assert!((got - want).abs() < TOL_G_NOISELESS, "z {z}: {got} vs {want}");
+            assert!(
+                (got - want).abs() < TOL_G_NOISELESS,
+                "z {z}: {got} vs {want}"
+            );
         }
     }
 

@@ -10,8 +10,13 @@ pub struct Cli {
 }
 
 #[derive(Subcommand, Debug)]
-pub enum Command {}
+pub enum Command {
+    /// Render a synthetic recording with known truth.
+    Synth(crate::synth::SynthArgs),
+}
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
-    match cli.command {}
+    match cli.command {
+        Command::Synth(a) => crate::synth::run(&a),
+    }
 }

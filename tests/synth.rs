@@ -1,0 +1,414 @@
+//! `spherefit synth`: determinism, truth consistency, clipping, the recording it writes, and
+//! scene-file errors. Small images and few lights keep these quick.
+
+use std::path::Path;
+use std::process::Command;
+
+use serde_json::Value;
+use spherefit::ward::{Geometry, Ward};
+use spherefit_board::devices::{Arm, Camera, FrameData};
+use spherefit_board::imageio;
+use spherefit_host::synth::{label, render, Preset, Rendered, Scene};
+
+use crate::util::spherefit_bin;
+
+/// The truth radiance is stored as f32; an independent f64 re-render agrees to f32 rounding
+/// plus the few ulps the two orders of operations differ by.
+const TOL_RERENDER_REL: f64 = 1e-5;
+/// The weight convention: the 99.5th percentile is exactly 1 by construction (f32 storage).
+const TOL_PERCENTILE: f64 = 1e-6;
+/// The image outline's area against the count of target-labelled pixel centres: the count
+/// of lattice points in an ellipse of ~50 px radius differs from its area by well under 1%.
+const TOL_AREA_REL: f64 = 0.01;
+/// Centroid of the labelled pixel centres against the outline's centre, px.
+const TOL_CENTROID_PX: f64 = 0.05;
+
+fn small(preset: Preset, w: u32, h: u32, lights: usize, exposures: usize) -> Scene {
+    let mut s = Scene::preset(preset).with_size(w, h);
+    s.set_light_count(lights);
+    s.exposures.count = exposures;
+    s
+}
+
+fn spherefit(args: &[&str]) -> std::process::Output {
+    Command::new(spherefit_bin())
+        .args(args)
+        .output()
+        .expect("run spherefit")
+}
+
+fn json(path: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+fn v3(v: &Value) -> [f64; 3] {
+    let a = v.as_array().unwrap();
+    [0, 1, 2].map(|i| a[i].as_f64().unwrap())
+}
+
+fn norm(a: [f64; 3]) -> [f64; 3] {
+    let n = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
+    a.map(|x| x / n)
+}
+
+#[test]
+fn same_seed_same_bytes_other_seed_other_noise() {
+    let s = small(Preset::Stripes, 96, 72, 2, 2);
+    let a = render(&s, 7);
+    let b = render(&s, 7);
+    let c = render(&s, 8);
+    let mut differ = 0usize;
+    for k in 0..2 {
+        for j in 0..2 {
+            assert_eq!(
+                a.frames[k][j].1.data, b.frames[k][j].1.data,
+                "light {k} exp {j}"
+            );
+            differ += a.frames[k][j]
+                .1
+                .data
+                .iter()
+                .zip(&c.frames[k][j].1.data)
+                .filter(|(x, y)| x != y)
+                .count();
+        }
+        // The noiseless truth does not depend on the noise seed.
+        assert_eq!(a.radiance[k], c.radiance[k]);
+    }
+    // Read noise alone (σ = 0.5 code) changes a good share of the samples.
+    assert!(differ > 1000, "only {differ} samples changed with the seed");
+}
+
+/// Independent re-render of target pixels from the files in truth/ only.
+#[test]
+fn truth_files_re_render_the_noiseless_radiance() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene_file = dir.path().join("small.toml");
+    std::fs::write(
+        &scene_file,
+        "preset = \"marble\"\n[camera]\nwidth = 128\nheight = 96\n[light]\ncount = 3\n",
+    )
+    .unwrap();
+    let out = dir.path().join("rec");
+    let o = spherefit(&[
+        "synth",
+        "--scene",
+        scene_file.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--exposures",
+        "2",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let truth = out.join("truth");
+    let geo = json(&truth.join("geometry.json"));
+    let lights = json(&truth.join("lights.json"));
+    let mats = json(&truth.join("material.json"));
+    let cam = &geo["camera"];
+    let f = |k: &str| cam[k].as_f64().unwrap();
+    let (fx, fy, cx, cy) = (f("fx"), f("fy"), f("cx"), f("cy"));
+    let w = cam["width"].as_u64().unwrap() as usize;
+    let c = v3(&geo["target"]["centre_mm"]);
+    let r = geo["target"]["radius_mm"].as_f64().unwrap();
+    let materials: Vec<Ward> = mats["materials"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| Ward {
+            rho_d: v3(&m["rho_d"]),
+            rho_s: v3(&m["rho_s"]),
+            beta: m["beta"].as_f64().unwrap(),
+        })
+        .collect();
+    assert_eq!(materials.len(), 2);
+    let (_, _, chans) = imageio::read_exr_channels(&truth.join("weights.exr")).unwrap();
+    let ch = |n: &str| &chans.iter().find(|(name, _)| name == n).unwrap().1;
+    let (m0, m1, valid) = (ch("m0"), ch("m1"), ch("valid"));
+    let all = lights["lights"].as_array().unwrap();
+    assert_eq!(all.len(), 3);
+    let mut checked = 0;
+    let mut worst = 0.0f64;
+    for (k, l) in all.iter().enumerate() {
+        let p = v3(&l["position"]);
+        let intensity = v3(&l["intensity"]);
+        let hdr = imageio::read_hdr_exr(&truth.join(format!("hdr/light-{k:02}.exr"))).unwrap();
+        for idx in (0..valid.len()).filter(|&i| valid[i] > 0.5) {
+            let (i, j) = ((idx % w) as f64 + 0.5, (idx / w) as f64 + 0.5);
+            let d = norm([(i - cx) / fx, -(j - cy) / fy, -1.0]);
+            // Ray-sphere, nearest root.
+            let b = d[0] * c[0] + d[1] * c[1] + d[2] * c[2];
+            let disc = b * b - (c[0] * c[0] + c[1] * c[1] + c[2] * c[2] - r * r);
+            assert!(disc >= 0.0, "valid pixel {idx} misses the target");
+            let t = b - disc.sqrt();
+            let x = d.map(|v| v * t);
+            let n = [0, 1, 2].map(|a| (x[a] - c[a]) / r);
+            let to_l = [0, 1, 2].map(|a| p[a] - x[a]);
+            let r2 = to_l.iter().map(|v| v * v).sum::<f64>();
+            let lv = norm(to_l);
+            let v = d.map(|v| -v);
+            let expect = match Geometry::new(n, lv, v) {
+                None => [0.0; 3],
+                Some(g) => {
+                    let e = intensity.map(|i| i / r2);
+                    let a = materials[0].radiance(&g, e);
+                    let bb = materials[1].radiance(&g, e);
+                    [0, 1, 2].map(|q| m0[idx] as f64 * a[q] + m1[idx] as f64 * bb[q])
+                }
+            };
+            let got = hdr.rgb[idx];
+            assert!(hdr.valid[idx]);
+            for q in 0..3 {
+                let err = (got[q] as f64 - expect[q]).abs();
+                let rel = err / expect[q].abs().max(1e-6);
+                worst = worst.max(rel);
+                assert!(
+                    rel <= TOL_RERENDER_REL,
+                    "light {k} pixel {idx} ch {q}: hdr {} re-render {}",
+                    got[q],
+                    expect[q]
+                );
+            }
+            checked += 1;
+        }
+    }
+    eprintln!("re-rendered {checked} target pixel-lights, worst relative error {worst:.2e}");
+    assert!(checked > 3 * 1000, "{checked}");
+}
+
+/// The presets at 320×240 with all 7 lights and 4 exposures: every target and card pixel
+/// is unclipped in some exposure in every channel; each ball's specular peak is clipped in
+/// all of them; nothing else is clipped everywhere; no cast shadows.
+#[test]
+fn clipping_only_at_the_ball_peaks() {
+    for preset in [Preset::Stripes, Preset::Marble] {
+        let s = small(preset, 320, 240, 7, 4);
+        let r = render(&s, 3);
+        assert_eq!(r.truth.cast_shadowed, 0, "{preset:?}");
+        let t0 = s.exposure_times()[0];
+        let mut ball_clipped = 0usize;
+        let ball_px = r
+            .truth
+            .labels
+            .iter()
+            .filter(|&&l| l >= label::BALL0)
+            .count();
+        for (k, bracket) in r.frames.iter().enumerate() {
+            let clipped_all =
+                |idx: usize, c: usize| bracket.iter().all(|(_, img)| img.data[idx * 3 + c] == 255);
+            for (idx, &lab) in r.truth.labels.iter().enumerate() {
+                for c in 0..3 {
+                    if !clipped_all(idx, c) {
+                        continue;
+                    }
+                    assert!(
+                        lab >= label::BALL0,
+                        "{preset:?} light {k}: label {lab} pixel {idx} ch {c} clipped in all exposures"
+                    );
+                    // Only where the noiseless shortest exposure is itself at the shoulder.
+                    let code = r
+                        .truth
+                        .response
+                        .code(c, r.radiance[k].rgb[idx][c] as f64 * t0);
+                    assert!(
+                        code > 252.0,
+                        "{preset:?} light {k} pixel {idx}: code {code}"
+                    );
+                    ball_clipped += 1;
+                }
+            }
+            // Each ball's brightest pixel is clipped everywhere, all channels.
+            for b in 0..s.balls.len() as u8 {
+                let peak = (0..r.truth.labels.len())
+                    .filter(|&i| r.truth.labels[i] == label::BALL0 + b)
+                    .max_by(|&i, &j| {
+                        let li = r.radiance[k].rgb[i][1];
+                        li.total_cmp(&r.radiance[k].rgb[j][1])
+                    })
+                    .unwrap();
+                for c in 0..3 {
+                    let codes: Vec<u16> = bracket
+                        .iter()
+                        .map(|(_, img)| img.data[peak * 3 + c])
+                        .collect();
+                    assert!(
+                        clipped_all(peak, c),
+                        "{preset:?} light {k} ball {b} ch {c}: radiance {:?} codes {codes:?}",
+                        r.radiance[k].rgb[peak]
+                    );
+                }
+            }
+        }
+        let frac = ball_clipped as f64 / (3 * 7 * ball_px) as f64;
+        eprintln!(
+            "{preset:?}: ball samples clipped in every exposure: {ball_clipped} ({:.3}%)",
+            frac * 100.0
+        );
+        assert!(frac < 0.02, "{frac}");
+    }
+}
+
+#[test]
+fn weights_follow_the_percentile_convention_and_outline_matches() {
+    for preset in [Preset::Stripes, Preset::Marble] {
+        let s = small(preset, 320, 240, 1, 1);
+        let r: Rendered = render(&s, 1);
+        let t = &r.truth;
+        assert_eq!(
+            t.weight_scale,
+            [1.0, 1.0],
+            "{preset:?}: the presets need no rescaling"
+        );
+        let on: Vec<usize> = (0..t.labels.len())
+            .filter(|&i| t.labels[i] == label::TARGET)
+            .collect();
+        for m in 0..2 {
+            let mut v: Vec<f64> = on.iter().map(|&i| t.weights[i][m] as f64).collect();
+            v.sort_by(f64::total_cmp);
+            let p = v[(0.995 * v.len() as f64).ceil() as usize - 1];
+            assert!((p - 1.0).abs() <= TOL_PERCENTILE, "{preset:?} m{m}: {p}");
+            let pure = v.iter().filter(|&&x| x == 1.0).count() as f64 / v.len() as f64;
+            eprintln!("{preset:?} m{m}: pure fraction {:.3}", pure);
+            assert!(pure > 0.05, "{preset:?} m{m}: pure fraction {pure}");
+        }
+        let shaded = on
+            .iter()
+            .filter(|&&i| t.weights[i][0] + t.weights[i][1] < 0.99)
+            .count();
+        assert!(
+            shaded > on.len() / 10,
+            "{preset:?}: shading lowers γ somewhere"
+        );
+        for &i in &on {
+            assert!(t.weights[i][0] + t.weights[i][1] <= 1.0 + 1e-6);
+        }
+        // The outline against the labelled pixels.
+        let o = t.target.outline;
+        let area = std::f64::consts::PI * o.semi_axes[0] * o.semi_axes[1];
+        assert!(((on.len() as f64 - area) / area).abs() < TOL_AREA_REL);
+        let w = s.camera.width as usize;
+        let (mx, my) = on.iter().fold((0.0, 0.0), |(x, y), &i| {
+            (x + (i % w) as f64 + 0.5, y + (i / w) as f64 + 0.5)
+        });
+        let n = on.len() as f64;
+        assert!((mx / n - o.cx).abs() < TOL_CENTROID_PX && (my / n - o.cy).abs() < TOL_CENTROID_PX);
+        // The light arc: 800 mm from the target, unit directions.
+        for l in &t.lights {
+            assert!((l.distance_mm - 800.0).abs() < 1e-9);
+            let d = l.direction;
+            assert!(((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() - 1.0).abs() < 1e-12);
+        }
+        // response.csv's inverse against the forward curve.
+        for z in 1..255 {
+            let x = t.response.ln_exposure(1, z as f64).exp();
+            assert!((t.response.code(1, x) - z as f64).abs() < 1e-9);
+        }
+    }
+}
+
+/// The CLI's recording replays through the board's reader, frame for frame equal to an
+/// in-memory render of `truth/scene.toml`; a second run writes identical bytes.
+#[test]
+fn cli_writes_a_recording_replay_accepts() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene_file = dir.path().join("s.toml");
+    std::fs::write(&scene_file, "[camera]\nwidth = 96\nheight = 72\n").unwrap();
+    let run = |name: &str| {
+        let out = dir.path().join(name);
+        let o = spherefit(&[
+            "synth",
+            "--scene",
+            scene_file.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--lights",
+            "3",
+            "--exposures",
+            "3",
+            "--seed",
+            "11",
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        out
+    };
+    let a = run("a");
+    let b = run("b");
+    let scene = Scene::from_toml_file(&a.join("truth/scene.toml")).unwrap();
+    assert_eq!(scene.seed, 11);
+    let r = render(&scene, scene.seed);
+    let (mut cam, mut arm, manifest) = spherefit_board::replay::open(&a).unwrap();
+    assert_eq!(manifest.positions.len(), 3);
+    assert_eq!(manifest.header.exposures_s.len(), 3);
+    arm.home().unwrap();
+    let mut frames = 0;
+    for (k, pos) in manifest.positions.iter().enumerate() {
+        assert_eq!(pos.commanded, r.truth.lights[k].commanded_deg);
+        arm.move_to(pos.commanded).unwrap();
+        for (j, rec) in pos.frames.iter().enumerate() {
+            let bytes_a = std::fs::read(a.join(&rec.file)).unwrap();
+            let bytes_b = std::fs::read(b.join(&rec.file)).unwrap();
+            assert_eq!(bytes_a, bytes_b, "{}", rec.file);
+            cam.set_exposure(rec.exposure_requested_s).unwrap();
+            cam.capture(&mut |f| {
+                let FrameData::Ldr(v) = f.data else {
+                    panic!("expected LDR frames")
+                };
+                assert_eq!(v.samples(), &r.frames[k][j].1.data[..], "light {k} exp {j}");
+                frames += 1;
+            })
+            .unwrap();
+        }
+    }
+    assert_eq!(frames, 9);
+    // Refuses to overwrite.
+    let o = spherefit(&["synth", "--scene", "stripes", "--out", a.to_str().unwrap()]);
+    assert!(!o.status.success());
+}
+
+#[test]
+fn bad_scene_files_name_the_file_and_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let cases = [
+        (
+            "unknown.toml",
+            "[target]\nradius = 30.0\n",
+            "radius",
+            "line 2",
+        ),
+        (
+            "range.toml",
+            "preset = \"marble\"\n[exposures]\ncount = 2\nshortest_s = -1.0\n",
+            "shortest_s",
+            "line 4",
+        ),
+        (
+            "type.toml",
+            "[camera]\nwidth = \"wide\"\n",
+            "width",
+            "line 2",
+        ),
+        ("preset.toml", "preset = \"granite\"\n", "preset", "line 1"),
+        (
+            "cross.toml",
+            "[light]\ncommanded_deg = []\n",
+            "light.commanded_deg",
+            "",
+        ),
+    ];
+    for (name, text, field, line) in cases {
+        let p = dir.path().join(name);
+        std::fs::write(&p, text).unwrap();
+        let o = spherefit(&[
+            "synth",
+            "--scene",
+            p.to_str().unwrap(),
+            "--out",
+            dir.path().join("out").to_str().unwrap(),
+        ]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{name}");
+        assert!(!err.contains("panicked"), "{name}: {err}");
+        assert!(err.contains(name) && err.contains(field), "{name}: {err}");
+        assert!(err.contains(line), "{name}: {err}");
+    }
+    assert!(!dir.path().join("out").exists());
+}
