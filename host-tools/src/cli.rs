@@ -26,11 +26,14 @@ pub enum Command {
         #[arg(required = true)]
         images: Vec<PathBuf>,
     },
+    /// Render a synthetic recording with known truth.
+    Synth(crate::synth::SynthArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Replay(a) => crate::replaycmd::run(&a),
         Command::Lights { mask, out, images } => crate::lightscmd::run(&mask, &out, &images),
+        Command::Synth(a) => crate::synth::run(&a),
     }
 }

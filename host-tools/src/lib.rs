@@ -4,3 +4,4 @@ pub mod cli;
 pub mod lightscmd;
 pub mod photometric;
 pub mod replaycmd;
+pub mod synth;
