@@ -80,6 +80,49 @@ impl Ward {
     }
 }
 
+/// Radiance per channel with its partial derivatives (see [`Ward::radiance_grad`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RadianceGrad {
+    /// Radiance per channel (as [`Ward::radiance`]).
+    pub value: [f64; 3],
+    /// ∂L_c/∂ρd_c (the other channels' ρd do not enter L_c).
+    pub d_rho_d: [f64; 3],
+    /// ∂L_c/∂ρs_c.
+    pub d_rho_s: [f64; 3],
+    /// ∂L_c/∂β.
+    pub d_beta: [f64; 3],
+}
+
+impl Ward {
+    /// ∂(specular lobe)/∂β = lobe · (2 tan²δ/β³ − 2/β).
+    pub fn specular_lobe_dbeta(&self, g: &Geometry) -> f64 {
+        let b = self.beta;
+        self.specular_lobe(g) * (2.0 * g.tan2_delta / (b * b * b) - 2.0 / b)
+    }
+
+    /// Radiance and its analytic derivatives in ρd, ρs, β, for `irradiance` as in
+    /// [`Ward::radiance`].
+    pub fn radiance_grad(&self, g: &Geometry, irradiance: [f64; 3]) -> RadianceGrad {
+        let lobe = self.specular_lobe(g);
+        let b = self.beta;
+        let dlobe = lobe * (2.0 * g.tan2_delta / (b * b * b) - 2.0 / b);
+        let mut out = RadianceGrad {
+            value: [0.0; 3],
+            d_rho_d: [0.0; 3],
+            d_rho_s: [0.0; 3],
+            d_beta: [0.0; 3],
+        };
+        for c in 0..3 {
+            let e = irradiance[c] * g.cos_i;
+            out.d_rho_d[c] = e * core::f64::consts::FRAC_1_PI;
+            out.d_rho_s[c] = e * lobe;
+            out.d_beta[c] = e * self.rho_s[c] * dlobe;
+            out.value[c] = self.rho_d[c] * out.d_rho_d[c] + self.rho_s[c] * out.d_rho_s[c];
+        }
+        out
+    }
+}
+
 /// Dot product of two 3-vectors.
 pub fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
@@ -118,5 +161,44 @@ mod tests {
         assert!((peak - 1.0 / (4.0 * core::f64::consts::PI * 0.01)).abs() < 1e-9);
         assert!(off < peak);
         assert!(Geometry::new(n, [0.0, 0.0, -1.0], v).is_none());
+    }
+
+    /// Central differences with step 1e-6 are accurate to about 1e-8 relative here.
+    const TOL_FD: f64 = 1e-6;
+
+    #[test]
+    fn derivatives_match_central_differences() {
+        let w = Ward {
+            rho_d: [0.5, 0.3, 0.2],
+            rho_s: [0.2, 0.25, 0.3],
+            beta: 0.15,
+        };
+        let n = [0.1, 0.2, 0.9747];
+        let l = [0.3, 0.1, 0.9487];
+        let v = [0.0, 0.0, 1.0];
+        let g = Geometry::new(n, l, v).unwrap();
+        let e = [1.2, 0.9, 0.7];
+        let rg = w.radiance_grad(&g, e);
+        let direct = w.radiance(&g, e);
+        for c in 0..3 {
+            assert!((rg.value[c] - direct[c]).abs() <= 1e-12 * direct[c]);
+        }
+        let h = 1e-6;
+        let fd = |f: &dyn Fn(&mut Ward, f64), c: usize| {
+            let mut a = w;
+            let mut b = w;
+            f(&mut a, h);
+            f(&mut b, -h);
+            (a.radiance(&g, e)[c] - b.radiance(&g, e)[c]) / (2.0 * h)
+        };
+        let close = |a: f64, b: f64| (a - b).abs() <= TOL_FD * b.abs().max(1e-3);
+        for c in 0..3 {
+            let d = fd(&|w: &mut Ward, h| w.rho_d[c] += h, c);
+            assert!(close(rg.d_rho_d[c], d), "rho_d {c}: {} vs {d}", rg.d_rho_d[c]);
+            let d = fd(&|w: &mut Ward, h| w.rho_s[c] += h, c);
+            assert!(close(rg.d_rho_s[c], d), "rho_s {c}: {} vs {d}", rg.d_rho_s[c]);
+            let d = fd(&|w: &mut Ward, h| w.beta += h, c);
+            assert!(close(rg.d_beta[c], d), "beta {c}: {} vs {d}", rg.d_beta[c]);
+        }
     }
 }

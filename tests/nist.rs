@@ -24,8 +24,8 @@ const EXPECTED_FAILURES: &[(&str, usize, &str)] = &[(
     "BoxBOD",
     1,
     "start b = (1, 1): exp(-b2 x) with x in 1..10 is already flat, LM walks b2 up the \
-     plateau (b2 -> large, b1 -> mean y, RSS 9771.5 vs 1168.0); MINPACK lmder and most \
-     NIST-tested solvers also fail this start",
+     plateau (b2 -> large, b1 -> mean y, RSS 9771.5 vs 1168.0); a known hard start that MINPACK-\
+     based solvers are reported to fail too (not re-measured here)",
 )];
 
 const MAXP: usize = 9;
