@@ -1,1 +1,337 @@
-//! placeholder
+//! The fit (`spherefit::fit`) against synthetic truth rendered here with the core's own
+//! Ward model, and against the real DiLiGenT ball with its true normals (held-out lights).
+use spherefit::fit::{
+    holdout_relative_rmse, FitConfig, Fitter, LightSource, Model, SurfacePoint, LIT_COS_MIN,
+};
+use spherefit::rng::XorShift64;
+use spherefit::ward::Ward;
+use std::path::Path;
+
+/// Issue 4 acceptance: ρd and ρs within 2 % per channel.
+const TOL_RHO_REL: f64 = 0.02;
+/// Issue 4 acceptance: β within 3 %.
+const TOL_BETA_REL: f64 = 0.03;
+/// Issue 4 acceptance: weight-map RMSE after matching material order.
+const TOL_WEIGHT_RMSE: f64 = 0.02;
+
+fn normalize(v: [f64; 3]) -> [f64; 3] {
+    let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    v.map(|x| x / n)
+}
+
+struct Scene {
+    points: Vec<SurfacePoint>,
+    truth_w: Vec<[f64; 2]>,
+    truth_m: [Ward; 2],
+    lights: Vec<LightSource>,
+    obs: Vec<Vec<[f32; 3]>>,
+}
+
+/// A unit sphere 10 units in front of a pinhole camera, sampled on a grid, two materials
+/// in stripes with linear blends between them and a darker band (shading factor 0.7,
+/// which lowers γ below 1), point lights 6 units from the centre. Noise: 0.5 % relative
+/// plus 1e-4 absolute Gaussian, XorShift64.
+fn scene(n_lights: usize, grid: usize, seed: u64) -> Scene {
+    let centre = [0.0, 0.0, -10.0];
+    let truth_m = [
+        Ward {
+            rho_d: [0.55, 0.25, 0.12],
+            rho_s: [0.25, 0.22, 0.20],
+            beta: 0.12,
+        },
+        Ward {
+            rho_d: [0.12, 0.25, 0.50],
+            rho_s: [0.10, 0.12, 0.15],
+            beta: 0.25,
+        },
+    ];
+    let mut points = Vec::new();
+    let mut truth_w = Vec::new();
+    for j in 0..grid {
+        for i in 0..grid {
+            let u = (i as f64 + 0.5) / grid as f64 * 2.0 - 1.0;
+            let v = (j as f64 + 0.5) / grid as f64 * 2.0 - 1.0;
+            let r2 = u * u + v * v;
+            if r2 > 0.95 {
+                continue;
+            }
+            let n = [u, v, (1.0 - r2).sqrt()];
+            let pos = [centre[0] + n[0], centre[1] + n[1], centre[2] + n[2]];
+            let view = normalize(pos.map(|x| -x));
+            points.push(SurfacePoint {
+                normal: n,
+                view,
+                position: pos,
+            });
+            // Stripes: t = 1 (material 0), 0 (material 1), linear blends in between.
+            let s = (5.0 * u + 1.5 * v).sin();
+            let t = ((s + 0.4) / 0.8).clamp(0.0, 1.0);
+            let shade = if v > 0.45 { 0.7 } else { 1.0 };
+            truth_w.push([shade * t, shade * (1.0 - t)]);
+        }
+    }
+    let mut rng = XorShift64::new(seed);
+    let mut lights = Vec::new();
+    for l in 0..n_lights {
+        // Directions spread over a cone around the view axis (up to ~55° off).
+        let phi = 2.0 * std::f64::consts::PI * l as f64 / n_lights as f64 + 0.3;
+        let theta = (0.25 + 0.7 * ((l * 7 % n_lights) as f64 / n_lights as f64)).min(0.95);
+        let d = [theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos()];
+        let position = [
+            centre[0] + 6.0 * d[0],
+            centre[1] + 6.0 * d[1],
+            centre[2] + 6.0 * d[2],
+        ];
+        lights.push(LightSource::Point {
+            position,
+            intensity: [30.0, 28.0, 26.0],
+        });
+    }
+    let mut obs = Vec::new();
+    for light in &lights {
+        let mut o = Vec::with_capacity(points.len());
+        for (p, w) in points.iter().zip(&truth_w) {
+            let mut val = [0.0f64; 3];
+            if let Some((g, irr)) = light.at(p) {
+                for m in 0..2 {
+                    let r = truth_m[m].radiance(&g, irr);
+                    for c in 0..3 {
+                        val[c] += w[m] * r[c];
+                    }
+                }
+            }
+            o.push(val.map(|x| (x * (1.0 + 0.005 * rng.normal()) + 1e-4 * rng.normal()) as f32));
+        }
+        obs.push(o);
+    }
+    Scene {
+        points,
+        truth_w,
+        truth_m,
+        lights,
+        obs,
+    }
+}
+
+fn rel(a: f64, b: f64) -> f64 {
+    (a - b).abs() / b.abs()
+}
+
+fn check_synthetic(n_lights: usize) {
+    let sc = scene(n_lights, 56, 7);
+    let mut f = Fitter::new(FitConfig::default(), sc.points.clone()).unwrap();
+    let valid = vec![true; sc.points.len()];
+    for (l, o) in sc.lights.iter().zip(&sc.obs) {
+        let e = f.add_light(*l, o, &valid).unwrap();
+        println!(
+            "lights {:2}: Q = {:.6e}, alternations {}, LM steps {}",
+            e.lights, e.objective, e.iterations, e.lm_iterations
+        );
+    }
+    let e = f.estimate().unwrap();
+    // Match material order by ρd distance.
+    let d = |a: &Ward, b: &Ward| (0..3).map(|c| (a.rho_d[c] - b.rho_d[c]).abs()).sum::<f64>();
+    let swap = d(&e.materials[0], &sc.truth_m[1]) + d(&e.materials[1], &sc.truth_m[0])
+        < d(&e.materials[0], &sc.truth_m[0]) + d(&e.materials[1], &sc.truth_m[1]);
+    let order = if swap { [1, 0] } else { [0, 1] };
+    let valid_pts = f.valid_points();
+    let mut se = 0.0;
+    let mut n = 0usize;
+    for (i, tw) in sc.truth_w.iter().enumerate() {
+        if !valid_pts[i] {
+            continue;
+        }
+        for m in 0..2 {
+            let d = e.weights[i * 2 + order[m]] - tw[m];
+            se += d * d;
+            n += 1;
+        }
+    }
+    let wrmse = (se / n as f64).sqrt();
+    let mut worst_rho: f64 = 0.0;
+    let mut worst_beta: f64 = 0.0;
+    for m in 0..2 {
+        let got = e.materials[order[m]];
+        let want = sc.truth_m[m];
+        println!("material {m}: got {got:?}\n            want {want:?}");
+        for c in 0..3 {
+            worst_rho = worst_rho
+                .max(rel(got.rho_d[c], want.rho_d[c]))
+                .max(rel(got.rho_s[c], want.rho_s[c]));
+        }
+        worst_beta = worst_beta.max(rel(got.beta, want.beta));
+    }
+    println!(
+        "{n_lights} lights, {} points: worst rho rel err {worst_rho:.4}, worst beta rel err \
+         {worst_beta:.4}, weight RMSE {wrmse:.4}",
+        sc.points.len()
+    );
+    assert!(worst_rho <= TOL_RHO_REL, "rho: {worst_rho}");
+    assert!(worst_beta <= TOL_BETA_REL, "beta: {worst_beta}");
+    assert!(wrmse <= TOL_WEIGHT_RMSE, "weights: {wrmse}");
+}
+
+#[test]
+fn synthetic_two_materials_7_point_lights() {
+    check_synthetic(7);
+}
+
+#[test]
+fn synthetic_two_materials_12_point_lights() {
+    check_synthetic(12);
+}
+
+#[test]
+fn same_input_same_bits() {
+    let sc = scene(5, 24, 3);
+    let run = || {
+        let mut f = Fitter::new(FitConfig::default(), sc.points.clone()).unwrap();
+        let valid = vec![true; sc.points.len()];
+        for (l, o) in sc.lights.iter().zip(&sc.obs) {
+            f.add_light(*l, o, &valid).unwrap();
+        }
+        f.estimate().unwrap().clone()
+    };
+    let a = run();
+    let b = run();
+    assert_eq!(a.objective.to_bits(), b.objective.to_bits());
+    assert!(a.weights.iter().zip(&b.weights).all(|(x, y)| x.to_bits() == y.to_bits()));
+    assert_eq!(a.materials, b.materials);
+}
+
+// ---------------------------------------------------------------- DiLiGenT ball
+
+fn read_png16(path: &Path) -> (usize, usize, usize, Vec<u16>) {
+    let dec = png::Decoder::new(std::fs::File::open(path).unwrap());
+    let mut r = dec.read_info().unwrap();
+    let mut buf = vec![0u8; r.output_buffer_size()];
+    let info = r.next_frame(&mut buf).unwrap();
+    let ch = info.color_type.samples();
+    let data: Vec<u16> = match info.bit_depth {
+        png::BitDepth::Sixteen => buf[..info.buffer_size()]
+            .chunks_exact(2)
+            .map(|b| u16::from_be_bytes([b[0], b[1]]))
+            .collect(),
+        png::BitDepth::Eight => buf[..info.buffer_size()].iter().map(|&b| b as u16).collect(),
+        d => panic!("{}: bit depth {d:?}", path.display()),
+    };
+    (info.width as usize, info.height as usize, ch, data)
+}
+
+fn read_rows(path: &Path) -> Vec<[f64; 3]> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| {
+            let v: Vec<f64> = l.split_whitespace().map(|w| w.parse().unwrap()).collect();
+            [v[0], v[1], v[2]]
+        })
+        .collect()
+}
+
+/// Every `DILIGENT_STRIDE`-th mask pixel (row-major order) is used, to keep the test fast.
+const DILIGENT_STRIDE: usize = 4;
+
+#[test]
+fn diligent_ball_holdout_odd_true_normals() {
+    let dir = crate::util::shared_data().join("diligent-ball");
+    let names: Vec<String> = std::fs::read_to_string(dir.join("filenames.txt"))
+        .unwrap()
+        .lines()
+        .map(|s| s.trim().to_string())
+        .filter(|s| !s.is_empty())
+        .collect();
+    let dirs = read_rows(&dir.join("light_directions.txt"));
+    let ints = read_rows(&dir.join("light_intensities.txt"));
+    assert_eq!(names.len(), 96);
+    let (w, h, mch, mask) = read_png16(&dir.join("mask.png"));
+    let raw = std::fs::read(dir.join("Normal_gt_f32le_512x612x3.raw")).unwrap();
+    assert_eq!(raw.len(), w * h * 3 * 4);
+    let normal_at = |idx: usize| -> [f64; 3] {
+        core::array::from_fn(|c| {
+            let o = (idx * 3 + c) * 4;
+            f32::from_le_bytes([raw[o], raw[o + 1], raw[o + 2], raw[o + 3]]) as f64
+        })
+    };
+    let mut pix = Vec::new();
+    let mut points = Vec::new();
+    let mut k = 0usize;
+    for idx in 0..w * h {
+        if mask[idx * mch] == 0 {
+            continue;
+        }
+        k += 1;
+        if k % DILIGENT_STRIDE != 0 {
+            continue;
+        }
+        let n = normal_at(idx);
+        let nn = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+        if !(nn > 0.5) {
+            continue;
+        }
+        pix.push(idx);
+        points.push(SurfacePoint {
+            normal: n.map(|x| x / nn),
+            view: [0.0, 0.0, 1.0],
+            position: [0.0; 3],
+        });
+    }
+    println!("{} mask px, {} used (stride {DILIGENT_STRIDE})", k, points.len());
+    // Load every image once: (light, obs, valid) with clipped (65535) samples invalid.
+    let mut all = Vec::new();
+    for (j, name) in names.iter().enumerate() {
+        let (iw, ih, ch, img) = read_png16(&dir.join(name));
+        assert_eq!((iw, ih), (w, h));
+        let mut obs = Vec::with_capacity(pix.len());
+        let mut valid = Vec::with_capacity(pix.len());
+        for &idx in &pix {
+            let s: [u16; 3] = core::array::from_fn(|c| img[idx * ch + c.min(ch - 1)]);
+            valid.push(s.iter().all(|&v| v < 65535));
+            obs.push(core::array::from_fn(|c| (s[c] as f64 / 65535.0 / ints[j][c]) as f32));
+        }
+        let light = LightSource::Directional {
+            direction: dirs[j],
+            irradiance: [1.0; 3],
+        };
+        all.push((light, obs, valid));
+    }
+    // --holdout odd: keep the 1st, 3rd, ... lights, hold out the 2nd, 4th, ...
+    let kept: Vec<_> = all.iter().step_by(2).collect();
+    let held: Vec<_> = all.iter().skip(1).step_by(2).collect();
+    let mut results = Vec::new();
+    for (label, model, kk) in [
+        ("Ward K=1", Model::Ward, 1),
+        ("Ward K=2", Model::Ward, 2),
+        ("Lambert K=1", Model::Lambert, 1),
+    ] {
+        let cfg = FitConfig {
+            materials: kk,
+            model,
+            ..FitConfig::default()
+        };
+        let mut f = Fitter::new(cfg, points.clone()).unwrap();
+        for (l, o, v) in &kept {
+            f.add_light(*l, o, v).unwrap();
+        }
+        let lights: Vec<LightSource> = held.iter().map(|x| x.0).collect();
+        let obs: Vec<&[[f32; 3]]> = held.iter().map(|x| x.1.as_slice()).collect();
+        let valid: Vec<&[bool]> = held.iter().map(|x| x.2.as_slice()).collect();
+        let rr = holdout_relative_rmse(&f, &lights, &obs, &valid).unwrap();
+        let e = f.estimate().unwrap();
+        println!(
+            "{label}: held-out relative RMSE {rr:.4} (Q {:.4e}, materials {:?})",
+            e.objective, e.materials
+        );
+        results.push(rr);
+    }
+    let _ = LIT_COS_MIN;
+    // The scipy reference on true normals (3000 random mask pixels): Ward 0.0915, Lambert
+    // 0.151. Our own reachable bounds: Ward must beat Lambert clearly and stay near the
+    // reference.
+    /// Ward K=1 held-out relative RMSE bound: the scipy reference 0.0915 plus 10 %.
+    const TOL_WARD_HOLDOUT: f64 = 0.0915 * 1.1;
+    assert!(results[0] <= TOL_WARD_HOLDOUT, "Ward K=1 {}", results[0]);
+    assert!(results[1] <= results[0] * 1.01, "K=2 worse than K=1");
+    assert!(results[0] <= 0.65 * results[2], "Ward not ≤ 0.65 × Lambert");
+}

@@ -1,0 +1,426 @@
+//! Writes a finished fit into an output directory (issue 4, item 5):
+//!
+//! - `material.json`: `{"model": "ward-isotropic" | "lambert", "materials": [{"rho_d":
+//!   [r,g,b], "rho_s": [r,g,b], "beta": b}, ...], "objective": Q, "iterations": n}`;
+//! - `weights.exr`: f32 channels `m0`, `m1`, ... (the weights under the fit's scale
+//!   convention) and `valid` (1 where the pixel is a fitted point with a usable sample);
+//! - `weights.png`: the paper's Fig. 2c, 8-bit sRGB-free linear encoding R = γ1, G = γ2,
+//!   B = 1 − γ1 − γ2 (each clamped to [0, 1]); pixels outside the points are black;
+//! - `reference-spheres/material-N.png` (N from 1): each material alone (γ = 1) on an
+//!   orthographic sphere lit by a fixed directional light from upper left-front
+//!   ([`REFERENCE_LIGHT`]), tone-mapped `(π L)^(1/2.2)` so a white Lambertian facing the
+//!   light is 1;
+//! - `restored/light-NN.png` (NN from 01): source | restored side by side, both with the same
+//!   exposure (the source's 99.5th percentile over the points maps to 1), gamma 1/2.2;
+//! - `residuals.json`: per light and overall RMSE (absolute, in radiance units) and relative
+//!   RMSE `sqrt(Σ(pred − obs)² / Σ obs²)` over valid, lit samples, plus
+//!   `"holdout_relative_rmse"` when given.
+//!
+//! Pixels are addressed by index `row * width + col` (row 0 at the top).
+use anyhow::{bail, Context, Result};
+use serde_json::json;
+use spherefit::fit::{Fitter, LightSource, Model, ResidualSums, SurfacePoint};
+use spherefit::ward::Ward;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::Path;
+
+/// Unit direction of the light used for the reference spheres.
+pub const REFERENCE_LIGHT: [f64; 3] = [-0.381_0, 0.381_0, 0.842_4];
+/// Side of the reference-sphere images, in pixels.
+pub const REFERENCE_SIZE: usize = 256;
+
+/// What [`write_outputs`] needs besides the fitter.
+#[derive(Debug, Clone, Copy)]
+pub struct OutputLayout<'a> {
+    /// Image width in pixels.
+    pub width: usize,
+    /// Image height in pixels.
+    pub height: usize,
+    /// Pixel index (`row * width + col`) of each of the fitter's points.
+    pub pixels: &'a [usize],
+    /// Held-out relative RMSE to record, if any.
+    pub holdout_relative_rmse: Option<f64>,
+}
+
+/// Writes every output file of the fit into `dir` (created if missing).
+pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> Result<()> {
+    let est = fitter
+        .estimate()
+        .context("the fit has no estimate yet: no light was added")?;
+    if layout.pixels.len() != fitter.points().len() {
+        bail!(
+            "{} pixel indices for {} points",
+            layout.pixels.len(),
+            fitter.points().len()
+        );
+    }
+    let npx = layout.width * layout.height;
+    if let Some(&bad) = layout.pixels.iter().find(|&&p| p >= npx) {
+        bail!(
+            "pixel index {bad} outside a {}x{} image",
+            layout.width,
+            layout.height
+        );
+    }
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let model = match fitter.config().model {
+        Model::Lambert => "lambert",
+        _ => "ward-isotropic",
+    };
+    let materials: Vec<_> = est
+        .materials
+        .iter()
+        .map(|m| json!({"rho_d": m.rho_d, "rho_s": m.rho_s, "beta": m.beta}))
+        .collect();
+    let material = json!({
+        "model": model,
+        "materials": materials,
+        "objective": est.objective,
+        "iterations": est.iterations,
+        "lights": est.lights,
+    });
+    write_json(&dir.join("material.json"), &material)?;
+
+    let k = est.materials.len();
+    let valid_pts = fitter.valid_points();
+    write_weights_exr(
+        &dir.join("weights.exr"),
+        layout,
+        &est.weights,
+        k,
+        &valid_pts,
+    )?;
+    write_weights_png(
+        &dir.join("weights.png"),
+        layout,
+        &est.weights,
+        k,
+        &valid_pts,
+    )?;
+
+    let refdir = dir.join("reference-spheres");
+    std::fs::create_dir_all(&refdir)?;
+    for (m, mat) in est.materials.iter().enumerate() {
+        write_reference_sphere(&refdir.join(format!("material-{}.png", m + 1)), mat)?;
+    }
+
+    let restored = dir.join("restored");
+    std::fs::create_dir_all(&restored)?;
+    let mut per_light = Vec::new();
+    let mut total = ResidualSums::default();
+    for (l, light) in fitter.lights().iter().enumerate() {
+        let (obs, valid) = fitter.observations(l);
+        write_restored(
+            &restored.join(format!("light-{:02}.png", l + 1)),
+            layout,
+            fitter,
+            light,
+            obs,
+            valid,
+        )?;
+        let s = fitter.residual_sums(light, obs, valid);
+        total.add(&s);
+        per_light.push(json!({
+            "light": l + 1,
+            "rmse": s.rmse(),
+            "relative_rmse": s.relative_rmse(),
+            "samples": s.samples,
+        }));
+    }
+    let mut residuals = json!({
+        "per_light": per_light,
+        "overall": {
+            "rmse": total.rmse(),
+            "relative_rmse": total.relative_rmse(),
+            "samples": total.samples,
+        },
+    });
+    if let Some(h) = layout.holdout_relative_rmse {
+        residuals["holdout_relative_rmse"] = json!(h);
+    }
+    write_json(&dir.join("residuals.json"), &residuals)
+}
+
+fn write_json(path: &Path, v: &serde_json::Value) -> Result<()> {
+    let mut s = serde_json::to_string_pretty(v)?;
+    s.push('\n');
+    std::fs::write(path, s).with_context(|| format!("writing {}", path.display()))
+}
+
+fn write_png_rgb8(path: &Path, width: usize, height: usize, data: &[u8]) -> Result<()> {
+    let f = File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut enc = png::Encoder::new(BufWriter::new(f), width as u32, height as u32);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    let mut w = enc
+        .write_header()
+        .with_context(|| format!("writing {}", path.display()))?;
+    w.write_image_data(data)
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+fn to_u8(x: f64) -> u8 {
+    (x.clamp(0.0, 1.0) * 255.0).round() as u8
+}
+
+fn write_weights_exr(
+    path: &Path,
+    layout: &OutputLayout<'_>,
+    weights: &[f64],
+    k: usize,
+    valid: &[bool],
+) -> Result<()> {
+    use exr::prelude::*;
+    let npx = layout.width * layout.height;
+    let mut list = SmallVec::<[AnyChannel<FlatSamples>; 4]>::new();
+    for m in 0..k {
+        let mut v = vec![0.0f32; npx];
+        for (i, &p) in layout.pixels.iter().enumerate() {
+            v[p] = weights[i * k + m] as f32;
+        }
+        list.push(AnyChannel::new(format!("m{m}").as_str(), FlatSamples::F32(v)));
+    }
+    let mut v = vec![0.0f32; npx];
+    for (i, &p) in layout.pixels.iter().enumerate() {
+        v[p] = if valid[i] { 1.0 } else { 0.0 };
+    }
+    list.push(AnyChannel::new("valid", FlatSamples::F32(v)));
+    let image = Image::from_channels((layout.width, layout.height), AnyChannels::sort(list));
+    image
+        .write()
+        .to_file(path)
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+fn write_weights_png(
+    path: &Path,
+    layout: &OutputLayout<'_>,
+    weights: &[f64],
+    k: usize,
+    valid: &[bool],
+) -> Result<()> {
+    let mut data = vec![0u8; layout.width * layout.height * 3];
+    for (i, &p) in layout.pixels.iter().enumerate() {
+        if !valid[i] {
+            continue;
+        }
+        let g1 = weights[i * k];
+        let g2 = if k > 1 { weights[i * k + 1] } else { 0.0 };
+        data[p * 3] = to_u8(g1);
+        data[p * 3 + 1] = to_u8(g2);
+        data[p * 3 + 2] = to_u8(1.0 - g1.clamp(0.0, 1.0) - g2.clamp(0.0, 1.0));
+    }
+    write_png_rgb8(path, layout.width, layout.height, &data)
+}
+
+fn write_reference_sphere(path: &Path, mat: &Ward) -> Result<()> {
+    let n = REFERENCE_SIZE;
+    let light = LightSource::Directional {
+        direction: REFERENCE_LIGHT,
+        irradiance: [1.0; 3],
+    };
+    let mut data = vec![0u8; n * n * 3];
+    for row in 0..n {
+        for col in 0..n {
+            let x = (col as f64 + 0.5) / n as f64 * 2.0 - 1.0;
+            let y = 1.0 - (row as f64 + 0.5) / n as f64 * 2.0;
+            let r2 = x * x + y * y;
+            if r2 >= 1.0 {
+                continue;
+            }
+            let p = SurfacePoint {
+                normal: [x, y, (1.0 - r2).sqrt()],
+                view: [0.0, 0.0, 1.0],
+                position: [0.0; 3],
+            };
+            if let Some((g, irr)) = light.at(&p) {
+                let l = mat.radiance(&g, irr);
+                for c in 0..3 {
+                    data[(row * n + col) * 3 + c] =
+                        to_u8((std::f64::consts::PI * l[c]).max(0.0).powf(1.0 / 2.2));
+                }
+            }
+        }
+    }
+    write_png_rgb8(path, n, n, &data)
+}
+
+fn write_restored(
+    path: &Path,
+    layout: &OutputLayout<'_>,
+    fitter: &Fitter,
+    light: &LightSource,
+    obs: &[[f32; 3]],
+    valid: &[bool],
+) -> Result<()> {
+    let (w, h) = (layout.width, layout.height);
+    // Exposure: the source's 99.5th percentile over the valid points maps to 1.
+    let mut v: Vec<f64> = obs
+        .iter()
+        .zip(valid)
+        .filter(|(_, &ok)| ok)
+        .flat_map(|(o, _)| o.iter().map(|&x| x as f64))
+        .filter(|x| x.is_finite())
+        .collect();
+    v.sort_by(|a, b| a.total_cmp(b));
+    let scale = v
+        .get(((v.len() as f64 * 0.995).ceil() as usize).saturating_sub(1))
+        .copied()
+        .filter(|&s| s > 0.0)
+        .unwrap_or(1.0);
+    let tone = |x: f64| to_u8((x / scale).max(0.0).powf(1.0 / 2.2));
+    let mut data = vec![0u8; 2 * w * h * 3];
+    for (i, &p) in layout.pixels.iter().enumerate() {
+        let (row, col) = (p / w, p % w);
+        let pred = fitter.predict(i, light);
+        for c in 0..3 {
+            if valid[i] {
+                data[(row * 2 * w + col) * 3 + c] = tone(obs[i][c] as f64);
+            }
+            data[(row * 2 * w + w + col) * 3 + c] = tone(pred[c]);
+        }
+    }
+    write_png_rgb8(path, 2 * w, h, &data)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use spherefit::fit::FitConfig;
+
+    /// A 12×10 image with a small orthographic sphere, one Ward material, 4 lights.
+    fn tiny() -> (Fitter, Vec<usize>, usize, usize) {
+        let (w, h) = (12usize, 10usize);
+        let truth = Ward {
+            rho_d: [0.5, 0.4, 0.3],
+            rho_s: [0.2; 3],
+            beta: 0.2,
+        };
+        let mut pts = Vec::new();
+        let mut pix = Vec::new();
+        for row in 0..h {
+            for col in 0..w {
+                let x = (col as f64 + 0.5 - 6.0) / 4.5;
+                let y = -(row as f64 + 0.5 - 5.0) / 4.5;
+                let r2 = x * x + y * y;
+                if r2 < 0.95 {
+                    pts.push(SurfacePoint {
+                        normal: [x, y, (1.0 - r2).sqrt()],
+                        view: [0.0, 0.0, 1.0],
+                        position: [0.0; 3],
+                    });
+                    pix.push(row * w + col);
+                }
+            }
+        }
+        let cfg = FitConfig {
+            materials: 2,
+            ..FitConfig::default()
+        };
+        let mut f = Fitter::new(cfg, pts.clone()).unwrap();
+        for d in [
+            [0.0, 0.0, 1.0],
+            [0.5, 0.0, 0.866],
+            [0.0, 0.5, 0.866],
+            [-0.4, -0.3, 0.866],
+        ] {
+            let l = LightSource::Directional {
+                direction: d,
+                irradiance: [1.0; 3],
+            };
+            let obs: Vec<[f32; 3]> = pts
+                .iter()
+                .map(|p| match l.at(p) {
+                    Some((g, irr)) => truth.radiance(&g, irr).map(|x| x as f32),
+                    None => [0.0; 3],
+                })
+                .collect();
+            f.add_light(l, &obs, &vec![true; pts.len()]).unwrap();
+        }
+        (f, pix, w, h)
+    }
+
+    fn read_png(path: &Path) -> (u32, u32) {
+        let dec = png::Decoder::new(File::open(path).unwrap());
+        let mut r = dec.read_info().unwrap();
+        let mut buf = vec![0u8; r.output_buffer_size()];
+        let info = r.next_frame(&mut buf).unwrap();
+        (info.width, info.height)
+    }
+
+    #[test]
+    fn written_files_parse_back() {
+        let (f, pix, w, h) = tiny();
+        let dir = tempfile::tempdir().unwrap();
+        let layout = OutputLayout {
+            width: w,
+            height: h,
+            pixels: &pix,
+            holdout_relative_rmse: Some(0.125),
+        };
+        write_outputs(dir.path(), &f, &layout).unwrap();
+        let est = f.estimate().unwrap();
+
+        let m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.path().join("material.json")).unwrap())
+                .unwrap();
+        assert_eq!(m["model"], "ward-isotropic");
+        assert_eq!(m["materials"].as_array().unwrap().len(), 2);
+        assert_eq!(
+            m["materials"][0]["beta"].as_f64().unwrap(),
+            est.materials[0].beta
+        );
+        assert_eq!(m["iterations"].as_u64().unwrap(), est.iterations as u64);
+
+        let r: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.path().join("residuals.json")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(r["per_light"].as_array().unwrap().len(), 4);
+        assert_eq!(r["holdout_relative_rmse"].as_f64().unwrap(), 0.125);
+        assert!(r["overall"]["relative_rmse"].as_f64().unwrap() < 0.05);
+
+        use exr::prelude::*;
+        let img = read_all_flat_layers_from_file(dir.path().join("weights.exr")).unwrap();
+        let layer = &img.layer_data[0];
+        let names: Vec<String> = layer
+            .channel_data
+            .list
+            .iter()
+            .map(|c| c.name.to_string())
+            .collect();
+        assert_eq!(names, ["m0", "m1", "valid"]);
+        let m0: Vec<f32> = layer.channel_data.list[0]
+            .sample_data
+            .values_as_f32()
+            .collect();
+        assert_eq!(m0.len(), w * h);
+        assert_eq!(m0[pix[3]], est.weights[3 * 2] as f32);
+
+        assert_eq!(read_png(&dir.path().join("weights.png")), (w as u32, h as u32));
+        assert_eq!(
+            read_png(&dir.path().join("restored/light-04.png")),
+            (2 * w as u32, h as u32)
+        );
+        for n in 1..=2 {
+            let p = dir.path().join(format!("reference-spheres/material-{n}.png"));
+            assert_eq!(read_png(&p), (REFERENCE_SIZE as u32, REFERENCE_SIZE as u32));
+        }
+    }
+
+    #[test]
+    fn mismatched_pixels_are_an_error() {
+        let (f, pix, w, h) = tiny();
+        let dir = tempfile::tempdir().unwrap();
+        let layout = OutputLayout {
+            width: w,
+            height: h,
+            pixels: &pix[1..],
+            holdout_relative_rmse: None,
+        };
+        assert!(write_outputs(dir.path(), &f, &layout).is_err());
+    }
+}
