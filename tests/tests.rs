@@ -4,3 +4,5 @@ mod lights;
 mod replay;
 mod synth;
 mod util;
+mod fit;
+mod nist;

@@ -5,3 +5,4 @@ pub mod lightscmd;
 pub mod photometric;
 pub mod replaycmd;
 pub mod synth;
+pub mod outputs;
