@@ -7,7 +7,9 @@
 
 pub mod devices;
 pub mod imageio;
+pub mod outputs;
 pub mod pipeline;
 pub mod recording;
 pub mod replay;
+pub mod scene;
 pub mod session;

@@ -21,13 +21,16 @@
 use std::fmt;
 use std::path::{Path, PathBuf};
 
+use spherefit::fit::{Estimate, FitConfig, Fitter, LightSource};
 use spherefit::hdr::{HdrAccumulator, HdrError};
+use spherefit::lights::Light;
 use spherefit::response::{Response, ResponseSampler};
 use spherefit::HdrImage;
 
 use crate::devices::{Arm, Camera, DeviceError, Frame, FrameData};
 use crate::imageio::{self, ImageIoError};
 use crate::recording::{light_dir, Header, RecordingError, RecordingWriter};
+use crate::scene::{detect_layout, Layout};
 use crate::session::{Control, Event, Observer, State};
 
 /// How the camera response is obtained.
@@ -61,6 +64,10 @@ impl ResponsePlan {
     }
 }
 
+/// Attached-shadow threshold of the masks written to `OUT/masks/` (n·l ≤ this is shadow);
+/// the fit uses the same 0.05 (`spherefit::fit`).
+pub const MASK_SHADOW_COS: f64 = 0.05;
+
 /// Default Debevec–Malik smoothness.
 pub const DEFAULT_LAMBDA: f64 = 50.0;
 /// Default samples per channel for response recovery.
@@ -75,6 +82,8 @@ pub struct Plan {
     pub exposures_s: Vec<f64>,
     /// Camera response.
     pub response: ResponsePlan,
+    /// The fit (materials, model, iterations).
+    pub fit: FitConfig,
 }
 
 /// Where frames go as they are accepted: the rig's recording, or nowhere when the source
@@ -213,8 +222,22 @@ pub struct Pipeline {
     held: Vec<HeldFrame>,
     /// A merged HDR delivered as such by the source, for the position in flight.
     pending_hdr: Option<HdrImage>,
+    /// Pixels of the position in flight that reached the top code in some exposure: an
+    /// invalid merged pixel is clipped (bright) if set, black (dark) if not.
+    clipped_seen: Vec<bool>,
     /// Merged HDR per processed position.
     hdrs: Vec<HdrImage>,
+    /// Per processed position: the invalid pixels that clipped (the other invalid pixels
+    /// were black in every exposure).
+    clipped: Vec<Vec<bool>>,
+    /// Per-pixel maximum over the merged lights (valid pixels only), for the layout.
+    max_image: Option<HdrImage>,
+    /// The layout, once found; the fit below was built on it.
+    layout: Option<Layout>,
+    /// Calibrated light per processed position (with the current layout).
+    lights: Vec<Light>,
+    /// The fit and the row-major pixel index of each of its points.
+    fitter: Option<(Fitter, Vec<u32>)>,
 }
 
 impl Pipeline {
@@ -249,7 +272,13 @@ impl Pipeline {
             sampler,
             held: Vec::new(),
             pending_hdr: None,
+            clipped_seen: vec![false; w as usize * h as usize],
             hdrs: Vec::new(),
+            clipped: Vec::new(),
+            max_image: None,
+            layout: None,
+            lights: Vec::new(),
+            fitter: None,
         })
     }
 
@@ -345,6 +374,11 @@ impl Pipeline {
             let path = self.out.join("hdr").join(format!("{}.exr", light_dir(k)));
             imageio::write_hdr_exr(&path, &hdr)?;
             self.hdrs.push(hdr);
+            self.update_fit(k, observer)?;
+        }
+        if self.processed() == n {
+            self.write_outputs(observer)?;
+            observer.event(&Event::State(State::Done));
         }
         Ok(Outcome::Completed)
     }
@@ -374,32 +408,56 @@ impl Pipeline {
 
     /// Folds one accepted frame into the position's accumulators.
     fn fold(&mut self, k: usize, frame: &Frame<'_>) -> Result<(), SessionError> {
-        let hdr_err = |source| SessionError::Hdr { k, source };
         match frame.data {
             FrameData::Hdr(img) => {
-                // A recording that carries merged HDR: nothing to merge.
+                // A recording that carries merged HDR: nothing to merge, and no codes to
+                // tell clipped from black, so invalid counts as clipped (bright).
                 self.pending_hdr = Some(img.clone());
+                self.clipped_seen.fill(true);
                 Ok(())
             }
-            FrameData::Ldr(view) => match &self.response {
-                Some(r) => self.acc.push(&view, frame.exposure_s, r).map_err(hdr_err),
+            FrameData::Ldr(view) => {
+                let top = view.max_code();
+                let ch = view.channels() as usize;
+                for (seen, px) in self
+                    .clipped_seen
+                    .iter_mut()
+                    .zip(view.samples().chunks_exact(ch))
+                {
+                    *seen |= px.iter().any(|&v| v >= top);
+                }
+                self.fold_ldr(k, view, frame.exposure_s)
+            }
+        }
+    }
+
+    fn fold_ldr(
+        &mut self,
+        k: usize,
+        view: spherefit::FrameView<'_>,
+        exposure_s: f64,
+    ) -> Result<(), SessionError> {
+        let hdr_err = |source| SessionError::Hdr { k, source };
+        {
+            match &self.response {
+                Some(r) => self.acc.push(&view, exposure_s, r).map_err(hdr_err),
                 None => {
                     let sampler = self
                         .sampler
                         .as_mut()
                         .ok_or_else(|| SessionError::Stage("no response and no sampler".into()))?;
-                    sampler.add(&view, frame.exposure_s).map_err(hdr_err)?;
+                    sampler.add(&view, exposure_s).map_err(hdr_err)?;
                     self.held.push(HeldFrame {
                         width: view.width(),
                         height: view.height(),
                         channels: view.channels(),
                         bit_depth: view.bit_depth(),
                         data: view.samples().to_vec(),
-                        exposure_s: frame.exposure_s,
+                        exposure_s,
                     });
                     Ok(())
                 }
-            },
+            }
         }
     }
 }
@@ -448,6 +506,195 @@ impl Pipeline {
         Ok(hdr)
     }
 
+    /// Lights and fit after position `k` was merged: re-establishes the layout from the
+    /// running maximum; if it moved, recalibrates every light and rebuilds the fit from the
+    /// merged images, otherwise adds light `k` to the fit incrementally.
+    fn update_fit(&mut self, k: usize, observer: &mut dyn Observer) -> Result<(), SessionError> {
+        let hdr = &self.hdrs[k];
+        self.clipped.push(
+            hdr.valid
+                .iter()
+                .zip(&self.clipped_seen)
+                .map(|(&v, &c)| !v && c)
+                .collect(),
+        );
+        let m = self.max_image.get_or_insert_with(|| {
+            let mut m = HdrImage::new(hdr.width, hdr.height);
+            m.valid.fill(true);
+            m
+        });
+        // Detection image: valid pixels keep their brightest radiance; an invalid pixel is
+        // the brightest thing there is if it clipped (so detection sees it as bright, as the
+        // core's `luminance` does for invalid pixels), and nothing if it was merely black.
+        for i in 0..m.pixels() {
+            if !m.valid[i] {
+                continue;
+            }
+            if hdr.valid[i] {
+                let brighter = hdr.rgb[i].iter().sum::<f32>() > m.rgb[i].iter().sum::<f32>();
+                if brighter {
+                    m.rgb[i] = hdr.rgb[i];
+                }
+            } else if self.clipped_seen[i] {
+                m.valid[i] = false;
+                m.rgb[i] = [0.0; 3];
+            }
+        }
+        self.clipped_seen.fill(false);
+        let layout = match detect_layout(m, &self.header) {
+            Ok(l) => l,
+            Err(e) => {
+                let msg = format!("position {k}: layout not established yet ({e}); fit deferred");
+                observer.event(&Event::Warning(&msg));
+                return Ok(());
+            }
+        };
+        let n = self.plan.positions.len();
+        let rebuild = !matches!(&self.layout, Some(old) if old.same_as(&layout));
+        if rebuild {
+            let (w, h) = (self.header.camera.width, self.header.camera.height);
+            let (pixels, points) = layout.surface_points(w, h);
+            let fitter = Fitter::new(self.plan.fit, points)
+                .map_err(|e| SessionError::Stage(format!("position {k}: fit setup: {e}")))?;
+            self.lights.clear();
+            self.fitter = Some((fitter, pixels));
+            self.layout = Some(layout);
+            for j in 0..=k {
+                self.add_light(j, observer)?;
+            }
+        } else {
+            self.layout = Some(layout);
+            self.add_light(k, observer)?;
+        }
+        if let Some(e) = self.estimate() {
+            observer.event(&Event::Fit {
+                k,
+                n,
+                objective: e.objective,
+                iterations: e.iterations,
+            });
+        }
+        Ok(())
+    }
+
+    /// Calibrates light `j` with the current layout and adds it to the fit.
+    fn add_light(&mut self, j: usize, observer: &mut dyn Observer) -> Result<(), SessionError> {
+        let (Some(layout), Some((fitter, pixels))) = (&self.layout, &mut self.fitter) else {
+            return Ok(());
+        };
+        let hdr = &self.hdrs[j];
+        // Calibration sees black pixels as dark, clipped ones as invalid (bright).
+        let mut calib = hdr.clone();
+        for (i, &c) in self.clipped[j].iter().enumerate() {
+            if !calib.valid[i] && !c {
+                calib.valid[i] = true;
+            }
+        }
+        let light = layout
+            .light(&calib)
+            .map_err(|e| SessionError::Stage(format!("position {j}: light calibration: {e}")))?;
+        if light.intensity.is_none() && j == 0 {
+            observer.event(&Event::Warning(
+                "no gray card in the geometry hints: light intensities unknown, rho values are relative",
+            ));
+        }
+        let source = light_source(&light);
+        let obs: Vec<[f32; 3]> = pixels.iter().map(|&p| hdr.rgb[p as usize]).collect();
+        let valid: Vec<bool> = pixels.iter().map(|&p| hdr.valid[p as usize]).collect();
+        fitter
+            .add_light(source, &obs, &valid)
+            .map_err(|e| SessionError::Stage(format!("position {j}: fit: {e}")))?;
+        self.lights.push(light);
+        Ok(())
+    }
+
+    /// The current estimate, once the fit has started.
+    pub fn estimate(&self) -> Option<&Estimate> {
+        self.fitter.as_ref().and_then(|(f, _)| f.estimate())
+    }
+
+    /// The fit and its points' pixel indices, once started.
+    pub fn fitter(&self) -> Option<(&Fitter, &[u32])> {
+        self.fitter.as_ref().map(|(f, p)| (f, p.as_slice()))
+    }
+
+    /// The calibrated lights, one per position the fit has seen.
+    pub fn lights(&self) -> &[Light] {
+        &self.lights
+    }
+
+    /// The layout, once established.
+    pub fn layout(&self) -> Option<&Layout> {
+        self.layout.as_ref()
+    }
+
+    /// Writes the final outputs: `lights.json`, `masks/light-NN.png` and the fit's files
+    /// (`material.json`, `weights.exr`, `weights.png`, `reference-spheres/`, `restored/`,
+    /// `residuals.json`; see [`crate::outputs`]).
+    pub fn write_outputs(&self, observer: &mut dyn Observer) -> Result<(), SessionError> {
+        let lights: Vec<serde_json::Value> = self
+            .lights
+            .iter()
+            .zip(&self.plan.positions)
+            .map(|(l, p)| {
+                serde_json::json!({
+                    "direction": l.direction,
+                    "position": l.position,
+                    "intensity": l.intensity,
+                    "residual": l.residual,
+                    "commanded": p,
+                })
+            })
+            .collect();
+        crate::outputs::write_json(
+            &self.out.join("lights.json"),
+            &serde_json::json!({ "lights": lights }),
+        )?;
+        let (Some(layout), Some((fitter, pixels))) = (&self.layout, &self.fitter) else {
+            observer.event(&Event::Warning(
+                "the layout was never established: no fit outputs written",
+            ));
+            return Ok(());
+        };
+        let masks = self.out.join("masks");
+        std::fs::create_dir_all(&masks)
+            .map_err(|e| SessionError::Stage(format!("{}: cannot create: {e}", masks.display())))?;
+        for (k, (hdr, light)) in self.hdrs.iter().zip(&self.lights).enumerate() {
+            let at = match light.position {
+                Some(p) => spherefit::geometry::LightAt::Point(p),
+                None => spherefit::geometry::LightAt::Direction(light.direction),
+            };
+            let m = spherefit::geometry::masks(
+                hdr,
+                &layout.camera,
+                &layout.target,
+                &at,
+                MASK_SHADOW_COS,
+                0.0,
+            );
+            let img = crate::imageio::LdrImage {
+                width: hdr.width,
+                height: hdr.height,
+                channels: 1,
+                bit_depth: 8,
+                data: m.iter().map(|b| (b.0 as u16) << 4).collect(),
+            };
+            imageio::write_png(&masks.join(format!("{}.png", light_dir(k))), &img)?;
+        }
+        let px: Vec<usize> = pixels.iter().map(|&p| p as usize).collect();
+        crate::outputs::write_outputs(
+            &self.out,
+            fitter,
+            &crate::outputs::OutputLayout {
+                width: self.header.camera.width as usize,
+                height: self.header.camera.height as usize,
+                pixels: &px,
+                holdout_relative_rmse: None,
+            },
+        )?;
+        Ok(())
+    }
+
     /// The camera description this pipeline was built for.
     pub fn header(&self) -> &Header {
         &self.header
@@ -474,6 +721,22 @@ pub fn write_response_csv(path: &Path, response: &Response) -> Result<(), Sessio
         w.write_all(text.as_bytes()).map_err(|e| e.to_string())
     })?;
     Ok(())
+}
+
+/// The fit's light model for a calibrated light: a point light where the balls
+/// triangulated a position, a distant one otherwise; unit intensity without a gray card.
+pub fn light_source(light: &Light) -> LightSource {
+    let intensity = light.intensity.unwrap_or([1.0; 3]);
+    match light.position {
+        Some(position) => LightSource::Point {
+            position,
+            intensity,
+        },
+        None => LightSource::Directional {
+            direction: light.direction,
+            irradiance: intensity,
+        },
+    }
 }
 
 fn dev(during: &str, source: DeviceError) -> SessionError {
@@ -551,6 +814,7 @@ mod tests {
                 positions,
                 exposures_s,
                 response: ResponsePlan::Linear,
+                fit: FitConfig::default(),
             },
         )
     }

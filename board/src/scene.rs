@@ -39,6 +39,8 @@ pub struct CardRegion {
     pub center: [f64; 3],
     /// Unit normal.
     pub normal: [f64; 3],
+    /// Diffuse albedo of the card.
+    pub albedo: f64,
 }
 
 /// Where everything is.
@@ -129,8 +131,7 @@ pub fn detect_layout(max_image: &HdrImage, header: &Header) -> Result<Layout, Sc
                     .as_ref()
                     .map(circle)
                     .unwrap_or(found[0].circle);
-                let balls: Vec<Circle> =
-                    found[1..1 + BALLS].iter().map(|d| d.circle).collect();
+                let balls: Vec<Circle> = found[1..1 + BALLS].iter().map(|d| d.circle).collect();
                 (t, balls)
             }
         };
@@ -165,7 +166,11 @@ pub fn detect_layout(max_image: &HdrImage, header: &Header) -> Result<Layout, Sc
 /// card's size, rotated any way, stays inside the card.
 fn card_region(camera: &Camera, card: &CardHint, width: u32, height: u32) -> Option<CardRegion> {
     let n = spherefit::geometry::normalize(card.normal);
-    let up = if n[1].abs() < 0.9 { [0.0, 1.0, 0.0] } else { [1.0, 0.0, 0.0] };
+    let up = if n[1].abs() < 0.9 {
+        [0.0, 1.0, 0.0]
+    } else {
+        [1.0, 0.0, 0.0]
+    };
     let u = spherefit::geometry::normalize(cross(up, n));
     let v = cross(n, u);
     let s = card.size / 4.0;
@@ -189,6 +194,7 @@ fn card_region(camera: &Camera, card: &CardHint, width: u32, height: u32) -> Opt
         rect,
         center: card.center,
         normal: n,
+        albedo: card.albedo,
     })
 }
 
@@ -229,6 +235,8 @@ impl Layout {
         let mut light = lights::light_from_balls(&self.camera, &self.balls, &highlights)?;
         if let Some(card) = &self.card {
             let radiance = lights::card_radiance(hdr, card.rect)?;
+            // The core assumes an 18% card; a card of another albedo reflects in proportion.
+            let radiance = radiance.map(|l| l * lights::GRAY_CARD_ALBEDO / card.albedo);
             light.intensity = Some(lights::light_intensity(
                 &light,
                 radiance,

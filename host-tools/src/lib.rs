@@ -4,5 +4,5 @@ pub mod cli;
 pub mod lightscmd;
 pub mod photometric;
 pub mod replaycmd;
+pub mod report;
 pub mod synth;
-pub mod outputs;

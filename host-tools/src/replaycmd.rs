@@ -125,6 +125,7 @@ pub fn run(args: &ReplayArgs) -> anyhow::Result<()> {
         )?,
         positions,
         exposures_s,
+        fit: spherefit::fit::FitConfig::default(),
     };
     let frames = (plan.positions.len() * plan.exposures_s.len()) as u64;
     let mut pipeline = Pipeline::new(manifest.header.clone(), plan, &args.out)

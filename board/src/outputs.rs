@@ -17,13 +17,20 @@
 //!   `"holdout_relative_rmse"` when given.
 //!
 //! Pixels are addressed by index `row * width + col` (row 0 at the top).
-use anyhow::{bail, Context, Result};
+use crate::imageio::{self, ImageIoError, LdrImage};
 use serde_json::json;
 use spherefit::fit::{Fitter, LightSource, Model, ResidualSums, SurfacePoint};
 use spherefit::ward::Ward;
-use std::fs::File;
-use std::io::BufWriter;
 use std::path::Path;
+
+type Result<T> = std::result::Result<T, ImageIoError>;
+
+fn err(path: &Path, message: impl std::fmt::Display) -> ImageIoError {
+    ImageIoError {
+        path: path.to_path_buf(),
+        message: message.to_string(),
+    }
+}
 
 /// Unit direction of the light used for the reference spheres.
 pub const REFERENCE_LIGHT: [f64; 3] = [-0.381_0, 0.381_0, 0.842_4];
@@ -47,23 +54,28 @@ pub struct OutputLayout<'a> {
 pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> Result<()> {
     let est = fitter
         .estimate()
-        .context("the fit has no estimate yet: no light was added")?;
+        .ok_or_else(|| err(dir, "the fit has no estimate yet: no light was added"))?;
     if layout.pixels.len() != fitter.points().len() {
-        bail!(
-            "{} pixel indices for {} points",
-            layout.pixels.len(),
-            fitter.points().len()
-        );
+        return Err(err(
+            dir,
+            format!(
+                "{} pixel indices for {} points",
+                layout.pixels.len(),
+                fitter.points().len()
+            ),
+        ));
     }
     let npx = layout.width * layout.height;
     if let Some(&bad) = layout.pixels.iter().find(|&&p| p >= npx) {
-        bail!(
-            "pixel index {bad} outside a {}x{} image",
-            layout.width,
-            layout.height
-        );
+        return Err(err(
+            dir,
+            format!(
+                "pixel index {bad} outside a {}x{} image",
+                layout.width, layout.height
+            ),
+        ));
     }
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    std::fs::create_dir_all(dir).map_err(|e| err(dir, format!("cannot create: {e}")))?;
     let model = match fitter.config().model {
         Model::Lambert => "lambert",
         _ => "ward-isotropic",
@@ -100,13 +112,13 @@ pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> 
     )?;
 
     let refdir = dir.join("reference-spheres");
-    std::fs::create_dir_all(&refdir)?;
+    std::fs::create_dir_all(&refdir).map_err(|e| err(&refdir, e))?;
     for (m, mat) in est.materials.iter().enumerate() {
         write_reference_sphere(&refdir.join(format!("material-{}.png", m + 1)), mat)?;
     }
 
     let restored = dir.join("restored");
-    std::fs::create_dir_all(&restored)?;
+    std::fs::create_dir_all(&restored).map_err(|e| err(&restored, e))?;
     let mut per_light = Vec::new();
     let mut total = ResidualSums::default();
     for (l, light) in fitter.lights().iter().enumerate() {
@@ -142,23 +154,27 @@ pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> 
     write_json(&dir.join("residuals.json"), &residuals)
 }
 
-fn write_json(path: &Path, v: &serde_json::Value) -> Result<()> {
-    let mut s = serde_json::to_string_pretty(v)?;
+/// Writes pretty JSON plus a newline (fsynced, atomic rename).
+pub fn write_json(path: &Path, v: &serde_json::Value) -> Result<()> {
+    let mut s = serde_json::to_string_pretty(v).map_err(|e| err(path, e))?;
     s.push('\n');
-    std::fs::write(path, s).with_context(|| format!("writing {}", path.display()))
+    imageio::write_atomically(path, |w| {
+        use std::io::Write;
+        w.write_all(s.as_bytes()).map_err(|e| e.to_string())
+    })
 }
 
 fn write_png_rgb8(path: &Path, width: usize, height: usize, data: &[u8]) -> Result<()> {
-    let f = File::create(path).with_context(|| format!("creating {}", path.display()))?;
-    let mut enc = png::Encoder::new(BufWriter::new(f), width as u32, height as u32);
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Eight);
-    let mut w = enc
-        .write_header()
-        .with_context(|| format!("writing {}", path.display()))?;
-    w.write_image_data(data)
-        .with_context(|| format!("writing {}", path.display()))?;
-    Ok(())
+    imageio::write_png(
+        path,
+        &LdrImage {
+            width: width as u32,
+            height: height as u32,
+            channels: 3,
+            bit_depth: 8,
+            data: data.iter().map(|&b| b as u16).collect(),
+        },
+    )
 }
 
 fn to_u8(x: f64) -> u8 {
@@ -172,27 +188,25 @@ fn write_weights_exr(
     k: usize,
     valid: &[bool],
 ) -> Result<()> {
-    use exr::prelude::*;
     let npx = layout.width * layout.height;
-    let mut list = SmallVec::<[AnyChannel<FlatSamples>; 4]>::new();
+    let mut planes: Vec<(String, Vec<f32>)> = Vec::with_capacity(k + 1);
     for m in 0..k {
         let mut v = vec![0.0f32; npx];
         for (i, &p) in layout.pixels.iter().enumerate() {
             v[p] = weights[i * k + m] as f32;
         }
-        list.push(AnyChannel::new(format!("m{m}").as_str(), FlatSamples::F32(v)));
+        planes.push((format!("m{m}"), v));
     }
     let mut v = vec![0.0f32; npx];
     for (i, &p) in layout.pixels.iter().enumerate() {
         v[p] = if valid[i] { 1.0 } else { 0.0 };
     }
-    list.push(AnyChannel::new("valid", FlatSamples::F32(v)));
-    let image = Image::from_channels((layout.width, layout.height), AnyChannels::sort(list));
-    image
-        .write()
-        .to_file(path)
-        .with_context(|| format!("writing {}", path.display()))?;
-    Ok(())
+    planes.push(("valid".into(), v));
+    let refs: Vec<(&str, &[f32])> = planes
+        .iter()
+        .map(|(n, v)| (n.as_str(), v.as_slice()))
+        .collect();
+    imageio::write_exr_channels(path, layout.width as u32, layout.height as u32, &refs)
 }
 
 fn write_weights_png(
@@ -344,7 +358,7 @@ mod tests {
     }
 
     fn read_png(path: &Path) -> (u32, u32) {
-        let dec = png::Decoder::new(File::open(path).unwrap());
+        let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
         let mut r = dec.read_info().unwrap();
         let mut buf = vec![0u8; r.output_buffer_size()];
         let info = r.next_frame(&mut buf).unwrap();
@@ -364,9 +378,10 @@ mod tests {
         write_outputs(dir.path(), &f, &layout).unwrap();
         let est = f.estimate().unwrap();
 
-        let m: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(dir.path().join("material.json")).unwrap())
-                .unwrap();
+        let m: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.path().join("material.json")).unwrap(),
+        )
+        .unwrap();
         assert_eq!(m["model"], "ward-isotropic");
         assert_eq!(m["materials"].as_array().unwrap().len(), 2);
         assert_eq!(
@@ -400,13 +415,18 @@ mod tests {
         assert_eq!(m0.len(), w * h);
         assert_eq!(m0[pix[3]], est.weights[3 * 2] as f32);
 
-        assert_eq!(read_png(&dir.path().join("weights.png")), (w as u32, h as u32));
+        assert_eq!(
+            read_png(&dir.path().join("weights.png")),
+            (w as u32, h as u32)
+        );
         assert_eq!(
             read_png(&dir.path().join("restored/light-04.png")),
             (2 * w as u32, h as u32)
         );
         for n in 1..=2 {
-            let p = dir.path().join(format!("reference-spheres/material-{n}.png"));
+            let p = dir
+                .path()
+                .join(format!("reference-spheres/material-{n}.png"));
             assert_eq!(read_png(&p), (REFERENCE_SIZE as u32, REFERENCE_SIZE as u32));
         }
     }
