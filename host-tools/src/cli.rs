@@ -12,6 +12,11 @@ pub struct Cli {
 
 #[derive(Subcommand, Debug)]
 pub enum Command {
+    /// The main job on a built-in default: synthesise a scene, replay it, print what was
+    /// recovered against the truth.
+    Demo(crate::democmd::DemoArgs),
+    /// Compare a replay's outputs with a synthetic recording's truth.
+    Report(crate::democmd::ReportArgs),
     /// Run the pipeline over a recording (HDR per light, lights, fit) and write OUT/.
     Replay(crate::replaycmd::ReplayArgs),
     /// Light directions from one mirror ball under distant lights (orthographic view).
@@ -33,6 +38,8 @@ pub enum Command {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Replay(a) => crate::replaycmd::run(&a),
+        Command::Demo(a) => crate::democmd::run_demo(&a),
+        Command::Report(a) => crate::democmd::run_report(&a),
         Command::Lights { mask, out, images } => crate::lightscmd::run(&mask, &out, &images),
         Command::Synth(a) => crate::synth::run(&a),
     }

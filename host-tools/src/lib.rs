@@ -1,6 +1,7 @@
 //! spherefit desktop tools: the subcommands of the `spherefit` binary.
 pub mod calib;
 pub mod cli;
+pub mod democmd;
 pub mod lightscmd;
 pub mod photometric;
 pub mod replaycmd;

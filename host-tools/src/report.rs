@@ -46,7 +46,9 @@ fn max_rel(a: [f64; 3], b: [f64; 3]) -> f64 {
 pub struct LightMatch {
     /// |p − p_true| / |p_true − target centre|.
     pub position_rel: Option<f64>,
-    /// Largest relative intensity error over the channels.
+    /// Largest relative intensity error over the channels, after removing one scale per
+    /// channel common to all lights (a recovered camera response fixes radiance only up to
+    /// such a scale: ρ stays absolute because the gray card is measured in the same units).
     pub intensity_rel: Option<f64>,
 }
 
@@ -154,10 +156,29 @@ pub fn compare(truth: &Path, out: &Path) -> anyhow::Result<Comparison> {
         tl["lights"].as_array().cloned().unwrap_or_default(),
         gl["lights"].as_array().cloned().unwrap_or_default(),
     );
-    let lights = tl
+    let pairs: Vec<(&Value, &Value)> = tl.iter().zip(&gl).collect();
+    let intensities: Vec<Option<([f64; 3], [f64; 3])>> = pairs
         .iter()
-        .zip(&gl)
-        .map(|(t, g)| {
+        .map(
+            |(t, g)| match (v3(&t["intensity"], "i"), v3(&g["intensity"], "i")) {
+                (Ok(a), Ok(b)) => Some((a, b)),
+                _ => None,
+            },
+        )
+        .collect();
+    let scale: [f64; 3] = std::array::from_fn(|c| {
+        let mut r: Vec<f64> = intensities
+            .iter()
+            .flatten()
+            .map(|(a, b)| b[c] / a[c])
+            .collect();
+        r.sort_by(f64::total_cmp);
+        r.get(r.len() / 2).copied().unwrap_or(1.0)
+    });
+    let lights = pairs
+        .iter()
+        .zip(&intensities)
+        .map(|((t, g), int)| {
             let dist = t["distance_mm"].as_f64();
             let position_rel = match (v3(&t["position"], "p"), v3(&g["position"], "p"), dist) {
                 (Ok(a), Ok(b), Some(d)) => {
@@ -165,10 +186,11 @@ pub fn compare(truth: &Path, out: &Path) -> anyhow::Result<Comparison> {
                 }
                 _ => None,
             };
-            let intensity_rel = match (v3(&t["intensity"], "i"), v3(&g["intensity"], "i")) {
-                (Ok(a), Ok(b)) => Some(max_rel(b, a)),
-                _ => None,
-            };
+            let intensity_rel = int.map(|(a, b)| {
+                (0..3)
+                    .map(|c| (b[c] / (scale[c] * a[c]) - 1.0).abs())
+                    .fold(0.0, f64::max)
+            });
             LightMatch {
                 position_rel,
                 intensity_rel,
@@ -225,7 +247,7 @@ impl std::fmt::Display for Comparison {
             let pct = |x: Option<f64>| x.map_or("n/a".into(), |x| format!("{:.3}%", 100.0 * x));
             writeln!(
                 f,
-                "light {k}: position error {} of the light distance, intensity error {}",
+                "light {k}: position error {} of the light distance, intensity error {} (up to the response scale)",
                 pct(l.position_rel),
                 pct(l.intensity_rel)
             )?;
