@@ -501,7 +501,8 @@ fn radial_edge(
 ) -> Option<f64> {
     const REACH: f64 = 6.0;
     const STEP: f64 = 0.1;
-    const SIDE: f64 = 1.5;
+    const SIDE: f64 = 1.2;
+    const OUT: f64 = 2.5;
     let at = |rr: f64| bilinear(lum, w, h, c0.cx + rr * ux, c0.cy + rr * uy);
     let at_log = |rr: f64| bilinear(logs, w, h, c0.cx + rr * ux, c0.cy + rr * uy);
     let steps = (2.0 * REACH / STEP) as usize;
@@ -524,13 +525,16 @@ fn radial_edge(
         })
         .map(|i| drops[i].0);
     let re = best_r?;
-    let (inside, outside) = (at(re - SIDE), at(re + SIDE));
+    // Inside reference close to the limb (shading that falls toward it would bias a far
+    // one inward); outside reference farther out, where the background is flat.
+    let inside = at(re - SIDE);
+    let outside = at(re + OUT);
     if !(inside > outside) {
         return None;
     }
     let level = 0.5 * (inside + outside);
-    let n = (2.0 * SIDE / STEP * 4.0) as usize;
     let fine = STEP / 4.0;
+    let n = ((SIDE + OUT) / fine) as usize;
     let mut prev = inside;
     let mut found = None;
     for s in 1..=n {
@@ -549,10 +553,10 @@ fn radial_edge(
 /// Otsu threshold on log luminance, 4-connected blobs, a first circle from each blob's
 /// pixel boundary, then a sub-pixel edge along `rays` radial profiles: the outermost drop
 /// in log luminance at least half as steep as the steepest within 6 px of the first circle,
-/// refined to where the profile crosses half-way between
-/// its values 1.5 px either side (a local half-maximum, so shading that falls toward the
-/// limb does not bias it). Blobs whose edge
-/// points are not round to `max_rms_fraction` are dropped. Sorted by radius, largest first.
+/// refined to where the profile crosses half-way between its values 1.2 px inside and
+/// 2.5 px outside (a local half-maximum, so shading that falls toward the limb does not
+/// bias it). Blobs whose edge points are not round to `max_rms_fraction` are dropped.
+/// Sorted by radius, largest first.
 pub fn find_circles(image: &HdrImage, params: &DetectParams) -> Vec<DetectedCircle> {
     let (w, h) = (image.width as usize, image.height as usize);
     let lum = luminance(image);
@@ -588,7 +592,7 @@ pub fn find_circles(image: &HdrImage, params: &DetectParams) -> Vec<DetectedCirc
             continue;
         }
         // Sub-pixel edges along radial profiles: the steepest drop near the first circle,
-        // then the half-way crossing between the values 1.5 px either side of it.
+        // then the half-way crossing between the values 1.2 px inside and 2.5 px outside.
         let mut edge = Vec::with_capacity(params.rays);
         for k in 0..params.rays {
             let a = 2.0 * core::f64::consts::PI * k as f64 / params.rays as f64;

@@ -190,7 +190,8 @@ fn scene() -> Scene {
             fy: fx,
             cx: 801.3,
             cy: 598.7,
-            dist: [0.0; 5],
+            // Mild barrel distortion, as a calibrated long lens has.
+            dist: [-0.08, 0.3, 2e-4, -1e-4, 0.0],
         }),
         width,
         height,
@@ -233,7 +234,7 @@ fn hit_sphere(o: [f64; 3], d: [f64; 3], s: &Sphere) -> Option<f64> {
 fn shade(sc: &Scene, o: [f64; 3], d: [f64; 3]) -> [f64; 3] {
     const AMBIENT: f64 = 0.01;
     let mut best: Option<(f64, usize)> = None;
-    let objs: Vec<&Sphere> = std::iter::once(&sc.target).chain(sc.balls.iter()).collect();
+    let objs = [&sc.target, &sc.balls[0], &sc.balls[1], &sc.balls[2]];
     for (k, s) in objs.iter().enumerate() {
         if let Some(t) = hit_sphere(o, d, s) {
             if best.is_none_or(|b| t < b.0) {
@@ -363,6 +364,7 @@ fn synthetic_rig_spheres_light_position_and_intensity() {
             .circle;
         let ce = (d.cx - tc.cx).hypot(d.cy - tc.cy);
         let re = (d.r - tc.r).abs();
+        eprintln!("signed radius error {:.4}", d.r - tc.r);
         eprintln!(
             "synthetic sphere {k}: centre error {ce:.4} px, radius error {re:.4} px (r {:.2})",
             tc.r
