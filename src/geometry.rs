@@ -70,8 +70,16 @@ impl Intrinsics {
             }
             let dx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
             let dy = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
-            x = (xd - dx) / radial;
-            y = (yd - dy) / radial;
+            let (nx, ny) = ((xd - dx) / radial, (yd - dy) / radial);
+            let moved = (nx - x).abs() + (ny - y).abs();
+            x = nx;
+            y = ny;
+            if moved < 1e-15 {
+                break;
+            }
+        }
+        if self.dist == [0.0; 5] {
+            return [x, y];
         }
         // Newton on the forward model with a numerical Jacobian.
         for _ in 0..3 {
@@ -867,5 +875,81 @@ mod tests {
         let err = norm(sub(s.center, truth.center));
         // The outline is a slight ellipse fitted by a circle: allow 0.1% of the distance.
         assert!(err < 1e-3 * dist, "centre error {err}");
+    }
+
+    #[test]
+    fn masks_flag_each_reason() {
+        let cam = Camera::Orthographic;
+        let circle = Circle {
+            cx: 10.0,
+            cy: 10.0,
+            r: 6.0,
+        };
+        let s = sphere_from_circle(&cam, &circle, 1.0);
+        let mut img = HdrImage::new(20, 20);
+        for i in 0..400 {
+            img.rgb[i] = [1.0; 3];
+            img.valid[i] = true;
+        }
+        let at = |x: usize, y: usize| y * 20 + x;
+        img.valid[at(10, 10)] = false; // clipped centre
+        img.rgb[at(11, 10)] = [0.001; 3]; // dark
+                                          // Light from +x: the −x half of the sphere is in attached shadow.
+        let m = masks(
+            &img,
+            &cam,
+            &s,
+            &LightAt::Direction([1.0, 0.0, 0.0]),
+            0.05,
+            0.01,
+        );
+        assert!(m[at(0, 0)].has(PixelMask::BACKGROUND));
+        assert!(m[at(10, 10)].has(PixelMask::CLIPPED));
+        assert!(m[at(11, 10)].has(PixelMask::DARK) && !m[at(11, 10)].has(PixelMask::SHADOW));
+        assert!(m[at(6, 10)].has(PixelMask::SHADOW));
+        assert!(m[at(13, 9)].usable());
+    }
+
+    #[test]
+    fn find_circles_on_rendered_disc() {
+        // A 4×4 supersampled bright disc with radial shading on a dark background.
+        let (w, h) = (120u32, 100u32);
+        let truth = Circle {
+            cx: 57.3,
+            cy: 48.9,
+            r: 31.7,
+        };
+        let mut img = HdrImage::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = 0.0;
+                for sy in 0..4 {
+                    for sx in 0..4 {
+                        let px = x as f64 + (sx as f64 + 0.5) / 4.0;
+                        let py = y as f64 + (sy as f64 + 0.5) / 4.0;
+                        let d = libm::hypot(px - truth.cx, py - truth.cy) / truth.r;
+                        if d <= 1.0 {
+                            acc += 0.2 + libm::sqrt(1.0 - d * d);
+                        }
+                    }
+                }
+                let i = (y * w + x) as usize;
+                img.rgb[i] = [(acc / 16.0) as f32 + 0.01; 3];
+                img.valid[i] = true;
+            }
+        }
+        let found = find_circles(&img, &DetectParams::default());
+        assert_eq!(found.len(), 1, "{found:?}");
+        let c = found[0].circle;
+        // The bounds (centre 0.1 px, radius 0.2 px). This profile, √(1 − d²) down
+        // to a pedestal, is the worst case for the half-level rule: the radius comes out
+        // ~0.11 px small (measured), the centre within ~0.01 px.
+        const TOL_DISC_CENTRE_PX: f64 = 0.1;
+        const TOL_DISC_RADIUS_PX: f64 = 0.2;
+        assert!(
+            libm::hypot(c.cx - truth.cx, c.cy - truth.cy) < TOL_DISC_CENTRE_PX,
+            "{c:?}"
+        );
+        assert!((c.r - truth.r).abs() < TOL_DISC_RADIUS_PX, "{c:?}");
     }
 }

@@ -540,4 +540,60 @@ mod tests {
         }
         assert_eq!(card_irradiance(rad, 0.01), Err(LightError::CardGrazing));
     }
+
+    #[test]
+    fn flat_ball_has_no_highlight() {
+        let mut img = HdrImage::new(40, 40);
+        for i in 0..1600 {
+            img.rgb[i] = [0.5; 3];
+            img.valid[i] = true;
+        }
+        let c = Circle {
+            cx: 20.0,
+            cy: 20.0,
+            r: 12.0,
+        };
+        assert_eq!(
+            highlight_peak_on(&img, &c, 2),
+            Err(LightError::HighlightMissing { ball: 2 })
+        );
+        // A clipped blob: its centroid, whatever the values around it.
+        for (x, y) in [(24, 15), (25, 15), (24, 16), (25, 16), (26, 16)] {
+            img.valid[y * 40 + x] = false;
+        }
+        let p = highlight_peak(&img, &c).unwrap();
+        assert!(
+            (p[0] - 25.3).abs() < TOL_EXACT && (p[1] - 16.1).abs() < TOL_EXACT,
+            "{p:?}"
+        );
+    }
+
+    #[test]
+    fn gaussian_highlight_vertex_is_subpixel() {
+        let mut img = HdrImage::new(40, 40);
+        let (hx, hy) = (23.37, 17.81);
+        for y in 0..40 {
+            for x in 0..40 {
+                let (dx, dy) = (x as f64 + 0.5 - hx, y as f64 + 0.5 - hy);
+                let v = 0.1 + 50.0 * libm::exp(-(dx * dx + 0.5 * dx * dy + 1.3 * dy * dy) / 6.0);
+                img.rgb[y * 40 + x] = [v as f32; 3];
+                img.valid[y * 40 + x] = true;
+            }
+        }
+        let p = highlight_peak(
+            &img,
+            &Circle {
+                cx: 20.0,
+                cy: 20.0,
+                r: 15.0,
+            },
+        )
+        .unwrap();
+        // f32 samples of a near-Gaussian lobe on a pedestal: a few thousandths of a pixel.
+        const TOL_PEAK_PX: f64 = 0.01;
+        assert!(
+            (p[0] - hx).abs() < TOL_PEAK_PX && (p[1] - hy).abs() < TOL_PEAK_PX,
+            "{p:?}"
+        );
+    }
 }
