@@ -1,10 +1,13 @@
 //! Lights from calibration objects: directions and positions from highlights on shiny
 //! balls, intensities from an 18 % Lambertian gray card (paper section 3).
 //!
-//! - [`highlight_peak`]: the sub-pixel highlight on one ball. Pixels above half the peak
-//!   that are connected to it form the blob; its centroid weighted by (value − threshold)
-//!   is the peak. Clipped pixels (invalid in the HDR image) all count as the peak value, so
-//!   a clipped highlight gives the plain centroid of the clipped blob.
+//! - [`highlight_peak`]: the sub-pixel highlight on one ball. The blob is the pixels
+//!   connected to the peak that are above the ball's median by at least 20 % of the peak's
+//!   excess; its peak is the vertex of a quadratic fitted to log(value − median) over the
+//!   blob's valid pixels (exact for a lobe Gaussian in the half-angle), or the blob's
+//!   weighted centroid if that fit is not a maximum inside it. Clipped pixels (invalid in
+//!   the HDR image) seed the blob and are left out of the fit, so the unclipped ring around
+//!   them fixes the vertex; with no ring, the peak is the centroid of the clipped blob.
 //! - [`light_from_balls`]: each highlight's mirror ray `r = 2(n·v)n − v` from the ball
 //!   surface. One ball, or an orthographic camera: a direction. Two or more balls under a
 //!   pinhole camera: the least-squares point closest to all rays, with their RMS
@@ -89,7 +92,7 @@ impl fmt::Display for LightError {
 impl core::error::Error for LightError {}
 
 /// Fraction of the peak that bounds the highlight blob.
-const BLOB_FRACTION: f32 = 0.5;
+const BLOB_FRACTION: f32 = 0.2;
 /// A highlight must be this many times brighter than the ball's median.
 const MIN_CONTRAST: f32 = 2.0;
 
@@ -148,14 +151,39 @@ pub fn highlight_peak_on(
         .get(inside_vals.len() / 2)
         .copied()
         .unwrap_or(0.0);
-    // Peak value: +inf means clipped; its blob is the clipped pixels.
+    // Peak level: the brightest valid value. Clipped pixels (+inf) are above it and seed
+    // the blob; the ring of valid pixels around them carries the sub-pixel shape.
+    if !any_clipped && (!(valid_max > MIN_CONTRAST * median.max(0.0)) || valid_max <= 0.0) {
+        return Err(LightError::HighlightMissing { ball: index });
+    }
+    // The ball's body level (its median): the lobe is measured above it.
+    let base = median.max(0.0);
     let (peak, thr) = if any_clipped {
-        (f32::INFINITY, f32::INFINITY)
-    } else {
-        if !(valid_max > MIN_CONTRAST * median.max(0.0)) || valid_max <= 0.0 {
-            return Err(LightError::HighlightMissing { ball: index });
+        // The ring's top: the brightest valid pixel next to a clipped one. If the ring
+        // stands well above the ball, grow into it; else use the clipped pixels alone.
+        let mut ring_top = 0.0f32;
+        for (i, v) in vals.iter().enumerate() {
+            let Some(v) = *v else { continue };
+            if !v.is_finite() {
+                continue;
+            }
+            let (xx, yy) = (i % bw, i / bw);
+            let clipped = |j: usize| vals[j].is_some_and(|u| u.is_infinite());
+            if (xx > 0 && clipped(i - 1))
+                || (xx + 1 < bw && clipped(i + 1))
+                || (yy > 0 && clipped(i - bw))
+                || (yy + 1 < bh && clipped(i + bw))
+            {
+                ring_top = ring_top.max(v);
+            }
         }
-        (valid_max, valid_max * BLOB_FRACTION)
+        if ring_top > MIN_CONTRAST * base {
+            (ring_top, base + BLOB_FRACTION * (ring_top - base))
+        } else {
+            (f32::INFINITY, f32::INFINITY)
+        }
+    } else {
+        (valid_max, base + BLOB_FRACTION * (valid_max - base))
     };
     // Seed: a pixel at the peak; among clipped pixels, the largest clipped blob wins.
     let mut label = vec![0u32; bw * bh];
@@ -164,7 +192,7 @@ pub fn highlight_peak_on(
     let mut id = 0u32;
     for start in 0..bw * bh {
         let Some(v) = vals[start] else { continue };
-        if label[start] != 0 || !(v >= thr) || (!any_clipped && v < peak) {
+        if label[start] != 0 || v < peak || v < thr {
             continue;
         }
         id += 1;
@@ -174,7 +202,7 @@ pub fn highlight_peak_on(
         while let Some(i) = stack.pop() {
             let (xx, yy) = (i % bw, i / bw);
             let v = vals[i].unwrap_or(0.0);
-            let wgt = if any_clipped {
+            let wgt = if peak.is_infinite() {
                 1.0
             } else {
                 (v.min(peak) - thr) as f64 + 1e-12
@@ -210,12 +238,10 @@ pub fn highlight_peak_on(
         return Err(LightError::HighlightMissing { ball: index });
     };
     let centroid = [sx / sw, sy / sw];
-    if any_clipped {
-        return Ok(centroid);
-    }
-    // Unclipped: the vertex of a quadratic fitted to log(value) over the blob (a lobe that is
-    // Gaussian in the half-angle is quadratic in log near its peak), if it is a maximum
-    // within half a pixel of the blob's extent; else the centroid.
+    // The vertex of a quadratic fitted to log(value) over the blob's valid pixels (a lobe
+    // that is Gaussian in the half-angle is quadratic in log near its peak; clipped pixels
+    // are left out, their ring fixes the vertex), if it is a maximum within half a pixel of
+    // the blob's extent; else the centroid.
     let mut ata = [[0.0f64; 6]; 6];
     let mut atb = [0.0f64; 6];
     let (mut count, mut xmin, mut xmax, mut ymin, mut ymax) =
@@ -225,7 +251,7 @@ pub fn highlight_peak_on(
             continue;
         }
         let Some(v) = vals[i] else { continue };
-        if !(v > 0.0) {
+        if !(v > 0.0 && v.is_finite()) {
             continue;
         }
         let x = (i % bw) as f64 + 0.5 - (centroid[0] - x0 as f64);
@@ -236,8 +262,12 @@ pub fn highlight_peak_on(
         ymax = ymax.max(y);
         let row = [1.0, x, y, x * x, x * y, y * y];
         // Weight by the value: the peak pixels carry the vertex.
-        let wv = v as f64 / peak as f64;
-        let lv = libm::log(v as f64 / peak as f64);
+        let lobe = (v - base) as f64;
+        if !(lobe > 0.0) {
+            continue;
+        }
+        let wv = lobe / (peak - base) as f64;
+        let lv = libm::log(wv);
         for a in 0..6 {
             for b in 0..6 {
                 ata[a][b] += wv * row[a] * row[b];

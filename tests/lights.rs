@@ -438,4 +438,30 @@ fn synthetic_rig_spheres_light_position_and_intensity() {
             "intensity channel {c} error {e}"
         );
     }
+    // Same frame with the highlights clipped (an HDR merge marks them invalid): the peaks
+    // become centroids of the clipped blobs, and the position must still hold.
+    const CLIP: f32 = 10.0;
+    let mut clipped = img.clone();
+    let mut n_clipped = 0;
+    for (c, v) in clipped.rgb.iter_mut().zip(clipped.valid.iter_mut()) {
+        if c.iter().any(|&x| x > CLIP) {
+            *c = [0.0; 3];
+            *v = false;
+            n_clipped += 1;
+        }
+    }
+    let peaks_c: Vec<[f64; 2]> = (0..3)
+        .map(|k| highlight_peak_on(&clipped, &circles[k + 1], k).unwrap())
+        .collect();
+    let light_c = light_from_balls(&sc.cam, &balls, &peaks_c).unwrap();
+    let perr_c = len3(sub3(light_c.position.unwrap(), sc.light)) / dist;
+    eprintln!(
+        "synthetic clipped highlights ({n_clipped} px): position error {:.4}%, ray residual {:.3} mm",
+        perr_c * 100.0,
+        light_c.residual.unwrap()
+    );
+    assert!(
+        perr_c <= TOL_LIGHT_POSITION_FRACTION,
+        "clipped position error {perr_c}"
+    );
 }
