@@ -15,6 +15,9 @@
 //! Guarantees: every function is total on finite input; a ray that misses, a degenerate
 //! edge set or a point behind the camera gives `None`, never a panic or a NaN result.
 
+// Comparisons are written `!(x > y)` on purpose throughout: a NaN must fail them.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use alloc::vec;
 use alloc::vec::Vec;
 
@@ -706,31 +709,38 @@ pub fn masks(
     out
 }
 
-/// Solves a 3×3 system by Gaussian elimination with partial pivoting.
-pub(crate) fn solve3(mut a: [[f64; 3]; 3], mut b: [f64; 3]) -> Option<[f64; 3]> {
+/// Solves a 3×3 system (see [`solve_n`]).
+pub(crate) fn solve3(a: [[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {
+    solve_n(a, b)
+}
+
+/// Solves an N×N system by Gaussian elimination with partial pivoting; `None` if singular
+/// (pivot below 1e-13 of the largest entry) or not finite.
+#[allow(clippy::needless_range_loop)] // index form mirrors the textbook elimination
+pub(crate) fn solve_n<const N: usize>(mut a: [[f64; N]; N], mut b: [f64; N]) -> Option<[f64; N]> {
     let scale_ref = a.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
-    if !(scale_ref > 0.0) || !scale_ref.is_finite() {
+    if !(scale_ref > 0.0 && scale_ref.is_finite()) {
         return None;
     }
-    for col in 0..3 {
-        let piv = (col..3).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
-        if a[piv][col].abs() < 1e-14 * scale_ref {
+    for col in 0..N {
+        let piv = (col..N).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
+        if a[piv][col].abs() < 1e-13 * scale_ref {
             return None;
         }
         a.swap(col, piv);
         b.swap(col, piv);
-        for row in col + 1..3 {
+        for row in col + 1..N {
             let f = a[row][col] / a[col][col];
-            for k in col..3 {
+            for k in col..N {
                 a[row][k] -= f * a[col][k];
             }
             b[row] -= f * b[col];
         }
     }
-    let mut x = [0.0; 3];
-    for row in (0..3).rev() {
+    let mut x = [0.0; N];
+    for row in (0..N).rev() {
         let mut s = b[row];
-        for k in row + 1..3 {
+        for k in row + 1..N {
             s -= a[row][k] * x[k];
         }
         x[row] = s / a[row][row];

@@ -18,9 +18,14 @@
 //!
 //! Errors are [`LightError`] values, one per decision; the caller names the light.
 
+// Comparisons are written `!(x > y)` on purpose throughout: a NaN must fail them.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use core::fmt;
 
-use crate::geometry::{add, dot, normalize, scale, solve3, sub, surface, Camera, Circle, Sphere};
+use crate::geometry::{
+    add, dot, normalize, scale, solve3, solve_n, sub, surface, Camera, Circle, Sphere,
+};
 use crate::image::HdrImage;
 use alloc::vec;
 use alloc::vec::Vec;
@@ -296,38 +301,6 @@ pub fn highlight_peak_on(
     Ok([centroid[0] + vx, centroid[1] + vy])
 }
 
-/// Solves an N×N system by Gaussian elimination with partial pivoting.
-fn solve_n<const N: usize>(mut a: [[f64; N]; N], mut b: [f64; N]) -> Option<[f64; N]> {
-    let scale_ref = a.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
-    if !(scale_ref > 0.0 && scale_ref.is_finite()) {
-        return None;
-    }
-    for col in 0..N {
-        let piv = (col..N).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
-        if a[piv][col].abs() < 1e-13 * scale_ref {
-            return None;
-        }
-        a.swap(col, piv);
-        b.swap(col, piv);
-        for row in col + 1..N {
-            let f = a[row][col] / a[col][col];
-            for k in col..N {
-                a[row][k] -= f * a[col][k];
-            }
-            b[row] -= f * b[col];
-        }
-    }
-    let mut x = [0.0; N];
-    for row in (0..N).rev() {
-        let mut s = b[row];
-        for k in row + 1..N {
-            s -= a[row][k] * x[k];
-        }
-        x[row] = s / a[row][row];
-    }
-    x.iter().all(|v| v.is_finite()).then_some(x)
-}
-
 /// [`highlight_peak_on`] for a single ball (index 0 in errors).
 pub fn highlight_peak(hdr: &HdrImage, ball: &Circle) -> Result<[f64; 2], LightError> {
     highlight_peak_on(hdr, ball, 0)
@@ -447,8 +420,8 @@ pub fn card_radiance(hdr: &HdrImage, rect: [u32; 4]) -> Result<[f64; 3], LightEr
         for x in x0..x1.min(hdr.width) {
             let i = y as usize * hdr.width as usize + x as usize;
             if hdr.valid[i] {
-                for c in 0..3 {
-                    s[c] += hdr.rgb[i][c] as f64;
+                for (acc, v) in s.iter_mut().zip(hdr.rgb[i]) {
+                    *acc += v as f64;
                 }
                 n += 1;
             }
@@ -516,12 +489,8 @@ mod tests {
         let l = light_from_balls(&cam, &[s], &[[115.0, 80.0]]).unwrap();
         let nz = libm::sqrt(0.75);
         let want = [2.0 * nz * 0.3, 2.0 * nz * 0.4, 2.0 * nz * nz - 1.0];
-        for k in 0..3 {
-            assert!(
-                (l.direction[k] - want[k]).abs() < TOL_EXACT,
-                "{:?}",
-                l.direction
-            );
+        for (got, want) in l.direction.iter().zip(want) {
+            assert!((got - want).abs() < TOL_EXACT, "{:?}", l.direction);
         }
         assert!(l.position.is_none());
     }

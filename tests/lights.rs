@@ -30,10 +30,7 @@ fn diligent_ball_sphere_from_images_alone() {
         f32::from_le_bytes([raw[o], raw[o + 1], raw[o + 2], raw[o + 3]]) as f64
     };
     let (mut sum, mut n, mut missing) = (0.0, 0usize, 0usize);
-    for i in 0..w * h {
-        if !truth_mask[i] {
-            continue;
-        }
+    for (i, _) in truth_mask.iter().enumerate().filter(|(_, m)| **m) {
         let t = [gt(i, 0), gt(i, 1), gt(i, 2)];
         match geo.normals[i] {
             Some(nrm) => {
@@ -425,12 +422,12 @@ fn synthetic_rig_spheres_light_position_and_intensity() {
     let t = dot3(sub3(sc.card_center, o), sc.card_normal) / dot3(d, sc.card_normal);
     let card_point = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
     let got = light_intensity(&light, rad, card_point, sc.card_normal).unwrap();
-    for c in 0..3 {
-        let e = (got[c] / sc.intensity[c] - 1.0).abs();
+    for (c, (g, want)) in got.iter().zip(sc.intensity).enumerate() {
+        let e = (g / want - 1.0).abs();
         eprintln!(
             "synthetic intensity channel {c}: {:.4e} vs {:.4e}, error {:.3}%",
-            got[c],
-            sc.intensity[c],
+            g,
+            want,
             e * 100.0
         );
         assert!(
@@ -464,4 +461,129 @@ fn synthetic_rig_spheres_light_position_and_intensity() {
         perr_c <= TOL_LIGHT_POSITION_FRACTION,
         "clipped position error {perr_c}"
     );
+}
+
+/// Writes a 16-bit RGB PNG.
+fn write_png16(path: &std::path::Path, w: u32, h: u32, rgb: &[[u16; 3]]) {
+    let f = std::fs::File::create(path).unwrap();
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(f), w, h);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Sixteen);
+    let mut wr = enc.write_header().unwrap();
+    let bytes: Vec<u8> = rgb
+        .iter()
+        .flat_map(|p| p.iter().flat_map(|v| v.to_be_bytes()))
+        .collect();
+    wr.write_image_data(&bytes).unwrap();
+}
+
+/// A tiny DiLiGenT-layout set: a Lambertian sphere (orthographic, 4×4 supersampled) under
+/// three lights. Returns the true circle.
+fn write_tiny_set(dir: &std::path::Path) -> Circle {
+    let (w, h) = (96u32, 80u32);
+    let c = Circle {
+        cx: 47.6,
+        cy: 41.2,
+        r: 27.3,
+    };
+    let lights = [[0.0, 0.0, 1.0], [0.5, 0.3, 0.81], [-0.4, -0.2, 0.894]];
+    let mut names = String::new();
+    let mut dirs = String::new();
+    for (k, l) in lights.iter().enumerate() {
+        let l = unit(*l);
+        let mut img = vec![[0u16; 3]; (w * h) as usize];
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = 0.0;
+                for sy in 0..4 {
+                    for sx in 0..4 {
+                        let nx = (x as f64 + (sx as f64 + 0.5) / 4.0 - c.cx) / c.r;
+                        let ny = -(y as f64 + (sy as f64 + 0.5) / 4.0 - c.cy) / c.r;
+                        let q = 1.0 - nx * nx - ny * ny;
+                        if q >= 0.0 {
+                            acc += 0.02 + dot3([nx, ny, q.sqrt()], l).max(0.0);
+                        }
+                    }
+                }
+                let v = (acc / 16.0 * 50000.0) as u16;
+                img[(y * w + x) as usize] = [v, v, v];
+            }
+        }
+        let name = format!("{:03}.png", k + 1);
+        write_png16(&dir.join(&name), w, h, &img);
+        names += &format!("{name}\n");
+        dirs += &format!("{} {} {}\n", l[0], l[1], l[2]);
+    }
+    std::fs::write(dir.join("filenames.txt"), names).unwrap();
+    std::fs::write(dir.join("light_directions.txt"), dirs).unwrap();
+    std::fs::write(dir.join("light_intensities.txt"), "1 1 1\n1 1 1\n1 1 1\n").unwrap();
+    c
+}
+
+#[test]
+fn photometric_geometry_writes_json_and_exr() {
+    let tmp = tempfile::tempdir().unwrap();
+    let truth = write_tiny_set(tmp.path());
+    let set = photometric::load(tmp.path()).unwrap();
+    assert!(set.mask.is_none());
+    let geo = photometric::geometry(&set).unwrap();
+    let (ce, re) = (
+        (geo.circle.cx - truth.cx).hypot(geo.circle.cy - truth.cy),
+        (geo.circle.r - truth.r).abs(),
+    );
+    eprintln!("tiny photometric set: centre error {ce:.4} px, radius error {re:.4} px");
+    assert!(
+        ce <= TOL_CENTRE_PX && re <= TOL_RADIUS_PX,
+        "{:?} vs {truth:?}",
+        geo.circle
+    );
+    let out = tmp.path().join("out");
+    photometric::write_geometry(&out, &geo).unwrap();
+    let j: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("geometry.json")).unwrap()).unwrap();
+    assert_eq!(j["radius"].as_f64().unwrap(), geo.circle.r);
+    assert_eq!(j["center"][0].as_f64().unwrap(), geo.circle.cx);
+    // Read the EXR back: channels X, Y, Z equal the normals (f32), zero off the sphere.
+    use exr::prelude::*;
+    let img = read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .specific_channels()
+        .required("X")
+        .required("Y")
+        .required("Z")
+        .collect_pixels(
+            |res, _| vec![[0f32; 3]; res.width() * res.height()],
+            |v: &mut Vec<[f32; 3]>, p, (x, y, z): (f32, f32, f32)| {
+                v[p.y() * 96 + p.x()] = [x, y, z]
+            },
+        )
+        .first_valid_layer()
+        .all_attributes()
+        .from_file(out.join("normals.exr"))
+        .unwrap();
+    let px = &img.layer_data.channel_data.pixels;
+    for (i, n) in geo.normals.iter().enumerate() {
+        let want = n.map(|v| v.map(|c| c as f32)).unwrap_or([0.0; 3]);
+        assert_eq!(px[i], want, "pixel {i}");
+    }
+}
+
+#[test]
+fn photometric_load_names_file_and_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    write_tiny_set(tmp.path());
+    std::fs::write(
+        tmp.path().join("light_directions.txt"),
+        "0 0 1\n0.5 0.3 x\n0 0 1\n",
+    )
+    .unwrap();
+    let e = format!("{:#}", photometric::load(tmp.path()).unwrap_err());
+    assert!(
+        e.contains("light_directions.txt:2") && e.contains("field 3"),
+        "{e}"
+    );
+    std::fs::write(tmp.path().join("light_directions.txt"), "0 0 1\n0 0 1\n").unwrap();
+    let e = format!("{:#}", photometric::load(tmp.path()).unwrap_err());
+    assert!(e.contains("2 rows for 3 images"), "{e}");
 }

@@ -148,10 +148,8 @@ fn yaml_mat(text: &str, keys: &[&str]) -> Result<Mat> {
                     cols = Some(n);
                 }
             }
-            "dt" => {
-                if !matches!(val, "d" | "f") {
-                    bail!("line {lineno}: {key}.dt: `{val}` (only d or f)");
-                }
+            "dt" if !matches!(val, "d" | "f") => {
+                bail!("line {lineno}: {key}.dt: `{val}` (only d or f)");
             }
             "data" => {
                 // Collect through the closing bracket, possibly over several lines.
