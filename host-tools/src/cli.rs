@@ -12,6 +12,8 @@ pub struct Cli {
 
 #[derive(Subcommand, Debug)]
 pub enum Command {
+    /// Run the pipeline over a recording (HDR per light, lights, fit) and write OUT/.
+    Replay(crate::replaycmd::ReplayArgs),
     /// Light directions from one mirror ball under distant lights (orthographic view).
     Lights {
         /// PNG marking the ball (non-zero inside).
@@ -24,10 +26,14 @@ pub enum Command {
         #[arg(required = true)]
         images: Vec<PathBuf>,
     },
+    /// Render a synthetic recording with known truth.
+    Synth(crate::synth::SynthArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Replay(a) => crate::replaycmd::run(&a),
         Command::Lights { mask, out, images } => crate::lightscmd::run(&mask, &out, &images),
+        Command::Synth(a) => crate::synth::run(&a),
     }
 }

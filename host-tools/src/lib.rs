@@ -3,3 +3,5 @@ pub mod calib;
 pub mod cli;
 pub mod lightscmd;
 pub mod photometric;
+pub mod replaycmd;
+pub mod synth;
