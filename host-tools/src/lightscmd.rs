@@ -6,7 +6,7 @@
 //! y up, z toward the camera). Output `lights.json`:
 //! `{"lights": [{"image", "direction", "position": null, "intensity": null, "highlight"}]}`,
 //! in image order, plus the ball circle.
-use crate::photometric::read_png;
+use crate::photometric::{nonzero, read_png, to_hdr};
 use anyhow::{anyhow, bail, Context, Result};
 use spherefit::geometry::{fit_circle, mask_edge_points, sphere_from_circle, Camera, Circle};
 use spherefit::lights::{highlight_peak, light_from_balls, Light};
@@ -24,7 +24,7 @@ pub struct BallLight {
 /// The ball circle from a mask image (non-zero = ball).
 pub fn circle_from_mask(mask: &Path) -> Result<(Circle, u32, u32)> {
     let m = read_png(mask)?;
-    let inside = m.nonzero();
+    let inside = nonzero(&m);
     let pts = mask_edge_points(&inside, m.width, m.height);
     let c = fit_circle(&pts).ok_or_else(|| {
         anyhow!(
@@ -51,7 +51,7 @@ pub fn mirror_ball_lights(mask: &Path, images: &[PathBuf]) -> Result<(Circle, Ve
                 png.height
             );
         }
-        let hdr = png.to_hdr();
+        let hdr = to_hdr(&png);
         let peak = highlight_peak(&hdr, &circle)
             .map_err(|e| anyhow!("{}: light {i}: {e}", path.display()))?;
         let light = light_from_balls(&cam, &[ball], &[peak])

@@ -14,101 +14,42 @@
 use anyhow::{anyhow, bail, Context, Result};
 use spherefit::geometry::{find_circles, surface, Camera, Circle, DetectParams, Sphere};
 use spherefit::HdrImage;
+use spherefit_board::imageio::{self, LdrImage};
 use std::path::{Path, PathBuf};
 
-/// A decoded PNG: samples as u16 whatever the bit depth, interleaved, row-major.
-#[derive(Debug, Clone)]
-pub struct Png {
-    /// Width in pixels.
-    pub width: u32,
-    /// Height in pixels.
-    pub height: u32,
-    /// 1 (grey) or 3 (RGB); alpha is dropped.
-    pub channels: u8,
-    /// 8 or 16.
-    pub bit_depth: u8,
-    /// `width × height × channels` samples.
-    pub data: Vec<u16>,
+/// Reads a PNG (8 or 16 bit) through the board's image I/O; errors name the file.
+pub fn read_png(path: &Path) -> Result<LdrImage> {
+    Ok(imageio::read_png(path)?)
 }
 
-/// Reads an 8- or 16-bit grey/RGB(A) PNG (palette and low-depth grey are expanded).
-pub fn read_png(path: &Path) -> Result<Png> {
-    let file =
-        std::fs::File::open(path).with_context(|| format!("{}: cannot open", path.display()))?;
-    let mut dec = png::Decoder::new(std::io::BufReader::new(file));
-    dec.set_transformations(png::Transformations::EXPAND);
-    let mut reader = dec
-        .read_info()
-        .with_context(|| format!("{}: not a PNG", path.display()))?;
-    let mut buf = vec![0u8; reader.output_buffer_size()];
-    let info = reader
-        .next_frame(&mut buf)
-        .with_context(|| format!("{}: corrupt PNG data", path.display()))?;
-    let (in_ch, channels) = match info.color_type {
-        png::ColorType::Grayscale => (1, 1),
-        png::ColorType::GrayscaleAlpha => (2, 1),
-        png::ColorType::Rgb => (3, 3),
-        png::ColorType::Rgba => (4, 3),
-        png::ColorType::Indexed => bail!("{}: palette PNG not expanded", path.display()),
-    };
-    let bit_depth = match info.bit_depth {
-        png::BitDepth::Sixteen => 16u8,
-        _ => 8u8,
-    };
-    let bytes = &buf[..info.buffer_size()];
-    let samples: Vec<u16> = if bit_depth == 16 {
-        bytes
-            .chunks_exact(2)
-            .map(|b| u16::from_be_bytes([b[0], b[1]]))
-            .collect()
+/// RGB of pixel `i` (grey repeated).
+fn rgb(img: &LdrImage, i: usize) -> [u16; 3] {
+    if img.channels == 3 {
+        [img.data[3 * i], img.data[3 * i + 1], img.data[3 * i + 2]]
     } else {
-        bytes.iter().map(|&b| b as u16).collect()
-    };
-    let data = if in_ch == channels {
-        samples
-    } else {
-        samples
-            .chunks_exact(in_ch)
-            .flat_map(|p| p[..channels].to_vec())
-            .collect()
-    };
-    Ok(Png {
-        width: info.width,
-        height: info.height,
-        channels: channels as u8,
-        bit_depth,
-        data,
-    })
+        let v = img.data[i];
+        [v, v, v]
+    }
 }
 
-impl Png {
-    /// RGB of pixel `i` (grey repeated).
-    pub fn rgb(&self, i: usize) -> [u16; 3] {
-        if self.channels == 3 {
-            [self.data[3 * i], self.data[3 * i + 1], self.data[3 * i + 2]]
-        } else {
-            let v = self.data[i];
-            [v, v, v]
-        }
+/// An LDR image as an [`HdrImage`] of raw codes; pixels with any channel at the top code
+/// (255 or 65535) are marked invalid (clipped).
+pub fn to_hdr(img: &LdrImage) -> HdrImage {
+    let n = img.width as usize * img.height as usize;
+    let top = if img.bit_depth == 16 { 65535 } else { 255 };
+    let mut out = HdrImage::new(img.width, img.height);
+    for i in 0..n {
+        let c = rgb(img, i);
+        out.rgb[i] = c.map(|v| v as f32);
+        out.valid[i] = c.iter().all(|&v| v < top);
     }
-    /// As an [`HdrImage`] of raw codes; pixels with any channel at the top code are
-    /// marked invalid (clipped).
-    pub fn to_hdr(&self) -> HdrImage {
-        let n = self.width as usize * self.height as usize;
-        let top = if self.bit_depth == 16 { 65535 } else { 255 };
-        let mut img = HdrImage::new(self.width, self.height);
-        for i in 0..n {
-            let c = self.rgb(i);
-            img.rgb[i] = c.map(|v| v as f32);
-            img.valid[i] = c.iter().all(|&v| v < top);
-        }
-        img
-    }
-    /// Non-zero pixels (a mask image).
-    pub fn nonzero(&self) -> Vec<bool> {
-        let n = self.width as usize * self.height as usize;
-        (0..n).map(|i| self.rgb(i).iter().any(|&v| v > 0)).collect()
-    }
+    out
+}
+
+/// Pixels with any non-zero channel (a mask image).
+pub fn nonzero(img: &LdrImage) -> Vec<bool> {
+    let n = img.width as usize * img.height as usize;
+    (0..n).map(|i| rgb(img, i).iter().any(|&v| v > 0)).collect()
 }
 
 /// A DiLiGenT-layout directory, validated.
@@ -231,7 +172,7 @@ pub fn load(dir: &Path) -> Result<PhotometricSet> {
                 m.height
             );
         }
-        Some(m.nonzero())
+        Some(nonzero(&m))
     } else {
         None
     };
@@ -261,7 +202,7 @@ impl PhotometricSet {
                 self.height
             );
         }
-        Ok(png.to_hdr())
+        Ok(to_hdr(&png))
     }
 }
 
@@ -341,21 +282,19 @@ pub fn write_geometry(out_dir: &Path, geo: &PhotometricGeometry) -> Result<()> {
     let jpath = out_dir.join("geometry.json");
     std::fs::write(&jpath, serde_json::to_string_pretty(&json)? + "\n")
         .with_context(|| format!("{}: cannot write", jpath.display()))?;
-    use exr::prelude::*;
-    let w = geo.width as usize;
-    let pixels = SpecificChannels::build()
-        .with_channel("X")
-        .with_channel("Y")
-        .with_channel("Z")
-        .with_pixel_fn(|pos: Vec2<usize>| {
-            let n = geo.normals[pos.y() * w + pos.x()].unwrap_or([0.0; 3]);
-            (n[0] as f32, n[1] as f32, n[2] as f32)
-        });
-    let image = Image::from_channels((w, geo.height as usize), pixels);
+    let mut planes = [Vec::new(), Vec::new(), Vec::new()];
+    for n in &geo.normals {
+        let n = n.unwrap_or([0.0; 3]);
+        for (plane, v) in planes.iter_mut().zip(n) {
+            plane.push(v as f32);
+        }
+    }
     let epath = out_dir.join("normals.exr");
-    image
-        .write()
-        .to_file(&epath)
-        .map_err(|e| anyhow!("{}: cannot write EXR: {e}", epath.display()))?;
+    imageio::write_exr_channels(
+        &epath,
+        geo.width,
+        geo.height,
+        &[("X", &planes[0]), ("Y", &planes[1]), ("Z", &planes[2])],
+    )?;
     Ok(())
 }
