@@ -389,25 +389,54 @@ pub struct DetectedCircle {
     pub area: usize,
 }
 
-/// Luminance (mean of RGB) of each pixel; invalid pixels count as the brightest value in
-/// the image (an HDR merge marks clipped pixels invalid; they are bright, not dark).
+/// Luminance (mean of RGB) of each pixel. An HDR merge marks a pixel invalid when it was
+/// clipped *or* black in every exposure, so an invalid region (4-connected) takes the
+/// smallest valid luminance on its border: a clipped highlight is ringed by bright pixels
+/// and stays bright, an under-exposed background borders dark pixels and stays dark.
 pub fn luminance(image: &HdrImage) -> Vec<f32> {
+    let (w, h) = (image.width as usize, image.height as usize);
     let mut lum: Vec<f32> = image
         .rgb
         .iter()
         .map(|c| (c[0] + c[1] + c[2]) / 3.0)
         .collect();
-    let max = lum
+    let bad: Vec<bool> = lum
         .iter()
         .zip(&image.valid)
-        .filter(|(_, v)| **v)
-        .fold(
-            0.0f32,
-            |m, (l, _)| if l.is_finite() { m.max(*l) } else { m },
-        );
-    for (l, v) in lum.iter_mut().zip(&image.valid) {
-        if !*v || !l.is_finite() {
-            *l = max;
+        .map(|(l, v)| !*v || !l.is_finite())
+        .collect();
+    if !bad.iter().any(|b| *b) {
+        return lum;
+    }
+    let (label, sizes) = components(&bad, image.width, image.height);
+    let mut border_min = vec![f32::INFINITY; sizes.len()];
+    for (i, &id) in label.iter().enumerate() {
+        if id == 0 {
+            continue;
+        }
+        let (x, y) = (i % w, i / w);
+        let mut look = |j: usize| {
+            if !bad[j] {
+                border_min[id as usize] = border_min[id as usize].min(lum[j]);
+            }
+        };
+        if x > 0 {
+            look(i - 1);
+        }
+        if x + 1 < w {
+            look(i + 1);
+        }
+        if y > 0 {
+            look(i - w);
+        }
+        if y + 1 < h {
+            look(i + w);
+        }
+    }
+    for (l, &id) in lum.iter_mut().zip(&label) {
+        if id != 0 {
+            let b = border_min[id as usize];
+            *l = if b.is_finite() { b } else { 0.0 };
         }
     }
     lum
@@ -524,7 +553,9 @@ fn radial_edge(
         })
         .collect();
     let top = drops.iter().fold(0.0f64, |m, d| m.max(d.1));
-    if !(top > 0.0) {
+    // A limb is a step: the luminance falls by a factor 1.5 or more within a pixel. A
+    // terminator (where no light reaches) fades over many pixels and is no edge.
+    if !(top >= MIN_LIMB_LOG_DROP) {
         return None;
     }
     // The limb is the outermost strong drop (to the background): shading inside the disc
@@ -559,6 +590,88 @@ fn radial_edge(
     found
 }
 
+/// Smallest drop of log luminance across one pixel that counts as a limb (ln 1.5).
+const MIN_LIMB_LOG_DROP: f64 = 0.405;
+
+/// Edge points of at least this residual (pixels) are always kept as inliers.
+const INLIER_MIN_PX: f64 = 0.5;
+
+/// From a first circle to the sub-pixel one: edges along `params.rays` radial profiles
+/// ([`radial_edge`]), a circle fit, then the edges within 3 robust sigmas (at least
+/// [`INLIER_MIN_PX`]) refitted; three passes, each searching around the last circle. Edges
+/// that are not on the limb (a terminator where every light leaves the sphere dark, a
+/// neighbour) fall out. Accepted when the inliers cover a contiguous third of the outline
+/// and their RMS is within `max_rms_fraction` of the radius.
+fn refine_circle(
+    lum: &[f32],
+    logs: &[f32],
+    w: usize,
+    h: usize,
+    c0: Circle,
+    params: &DetectParams,
+) -> Option<(Circle, f64)> {
+    let rays = params.rays.max(12);
+    let mut c = c0;
+    let mut inlier = vec![false; rays];
+    let mut pts: Vec<(usize, [f64; 2])> = Vec::with_capacity(rays);
+    for _ in 0..3 {
+        pts.clear();
+        for k in 0..rays {
+            let a = 2.0 * core::f64::consts::PI * k as f64 / rays as f64;
+            let (ux, uy) = (libm::cos(a), libm::sin(a));
+            if let Some(rr) = radial_edge(lum, logs, w, h, &c, ux, uy) {
+                let (ex, ey) = (c.cx + rr * ux, c.cy + rr * uy);
+                if ex > 0.0 && ey > 0.0 && ex < w as f64 && ey < h as f64 {
+                    pts.push((k, [ex, ey]));
+                }
+            }
+        }
+        let all: Vec<[f64; 2]> = pts.iter().map(|p| p.1).collect();
+        let fit = fit_circle(&all)?;
+        let mut res: Vec<f64> = all
+            .iter()
+            .map(|p| libm::fabs(libm::hypot(p[0] - fit.cx, p[1] - fit.cy) - fit.r))
+            .collect();
+        let mut sorted = res.clone();
+        sorted.sort_unstable_by(|a, b| a.total_cmp(b));
+        let tol = (3.0 * 1.4826 * sorted[sorted.len() / 2]).max(INLIER_MIN_PX);
+        inlier.iter_mut().for_each(|f| *f = false);
+        let mut keep = Vec::with_capacity(all.len());
+        for ((k, p), r) in pts.iter().zip(res.iter_mut()) {
+            if *r <= tol {
+                inlier[*k] = true;
+                keep.push(*p);
+            }
+        }
+        c = fit_circle(&keep)?;
+    }
+    // Longest circular run of inlier rays, gaps of up to 2 rays bridged.
+    let (mut best, mut run, mut gap) = (0usize, 0usize, 0usize);
+    for k in 0..2 * rays {
+        if inlier[k % rays] {
+            run += gap + 1;
+            gap = 0;
+        } else {
+            gap += 1;
+            if gap > 2 {
+                run = 0;
+                gap = 0;
+            }
+        }
+        best = best.max(run.min(rays));
+    }
+    if best < rays / 3 {
+        return None;
+    }
+    let keep: Vec<[f64; 2]> = pts
+        .iter()
+        .filter(|(k, _)| inlier[*k])
+        .map(|p| p.1)
+        .collect();
+    let rms = circle_rms(&c, &keep);
+    (rms <= params.max_rms_fraction * c.r).then_some((c, rms))
+}
+
 /// Finds bright discs (spheres, balls) in `image`, typically the maximum over all lights.
 ///
 /// Otsu threshold on log luminance, 4-connected blobs, a first circle from each blob's
@@ -566,8 +679,9 @@ fn radial_edge(
 /// in log luminance at least half as steep as the steepest within 6 px of the first circle,
 /// refined to where the profile crosses half-way between its values 1.2 px inside and
 /// 2.5 px outside (a local half-maximum, so shading that falls toward the limb does not
-/// bias it). Blobs whose edge points are not round to `max_rms_fraction` are dropped.
-/// Sorted by radius, largest first.
+/// bias it); off-limb edges are trimmed as outliers (see [`refine_circle`]). Blobs whose
+/// inlier edges are not round to `max_rms_fraction`, or cover less than a third of the
+/// outline, are dropped. Sorted by radius, largest first.
 pub fn find_circles(image: &HdrImage, params: &DetectParams) -> Vec<DetectedCircle> {
     let (w, h) = (image.width as usize, image.height as usize);
     let lum = luminance(image);
@@ -581,13 +695,34 @@ pub fn find_circles(image: &HdrImage, params: &DetectParams) -> Vec<DetectedCirc
     let hi = sorted[(sorted.len() - 1) * 995 / 1000].max(f32::MIN_POSITIVE);
     // Otsu in the log domain: a shaded sphere spans decades, its background sits at the
     // floor, and the log keeps the dim limb on the sphere's side of the threshold.
-    let floor = hi * 1e-4;
-    let logs: Vec<f32> = lum
+    let to_logs = |floor: f32| -> Vec<f32> {
+        lum.iter()
+            .map(|&v| libm::logf(v.clamp(floor, hi) / floor))
+            .collect()
+    };
+    let floor0 = hi * 1e-4;
+    let logs0 = to_logs(floor0);
+    let t0 = otsu(&logs0, libm::logf(hi / floor0));
+    // Second pass: the floor goes to twice the 90th percentile of the background found
+    // by the first, so sensor noise there is flat in the log and fakes no steep drops.
+    let mut bg: Vec<f32> = lum
         .iter()
-        .map(|&v| libm::logf(v.clamp(floor, hi) / floor))
+        .zip(&logs0)
+        .filter(|(_, l)| **l <= t0)
+        .map(|(v, _)| *v)
         .collect();
+    bg.sort_unstable_by(|a, b| a.total_cmp(b));
+    let bg90 = bg
+        .get(bg.len().saturating_sub(1) * 9 / 10)
+        .copied()
+        .unwrap_or(0.0);
+    let floor = (2.0 * bg90).clamp(floor0, hi * 0.5);
+    let logs = to_logs(floor);
     let top = libm::logf(hi / floor);
-    let t = otsu(&logs, top);
+    // Otsu splits two classes; with a dim class (small balls) beside a bright one (the
+    // target) it can put the dim one in the background, so anything twice the floor (four
+    // times the background's 90th percentile) is foreground too.
+    let t = otsu(&logs, top).min(core::f32::consts::LN_2);
     let mask: Vec<bool> = logs.iter().map(|&v| v > t).collect();
     let (label, sizes) = components(&mask, image.width, image.height);
     let min_area = (core::f64::consts::PI * params.min_radius * params.min_radius * 0.5) as usize;
@@ -602,27 +737,9 @@ pub fn find_circles(image: &HdrImage, params: &DetectParams) -> Vec<DetectedCirc
         if c0.r < params.min_radius {
             continue;
         }
-        // Sub-pixel edges along radial profiles: the steepest drop near the first circle,
-        // then the half-way crossing between the values 1.2 px inside and 2.5 px outside.
-        let mut edge = Vec::with_capacity(params.rays);
-        for k in 0..params.rays {
-            let a = 2.0 * core::f64::consts::PI * k as f64 / params.rays as f64;
-            let (ux, uy) = (libm::cos(a), libm::sin(a));
-            if let Some(rr) = radial_edge(&lum, &logs, w, h, &c0, ux, uy) {
-                let (ex, ey) = (c0.cx + rr * ux, c0.cy + rr * uy);
-                if ex > 0.0 && ey > 0.0 && ex < w as f64 && ey < h as f64 {
-                    edge.push([ex, ey]);
-                }
-            }
-        }
-        if edge.len() < params.rays / 2 {
+        let Some((c, rms)) = refine_circle(&lum, &logs, w, h, c0, params) else {
             continue;
-        }
-        let Some(c) = fit_circle(&edge) else { continue };
-        let rms = circle_rms(&c, &edge);
-        if rms > params.max_rms_fraction * c.r {
-            continue;
-        }
+        };
         out.push(DetectedCircle {
             circle: c,
             rms,

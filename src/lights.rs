@@ -24,7 +24,7 @@
 use core::fmt;
 
 use crate::geometry::{
-    add, dot, normalize, scale, solve3, solve_n, sub, surface, Camera, Circle, Sphere,
+    add, components, dot, normalize, scale, solve3, solve_n, sub, surface, Camera, Circle, Sphere,
 };
 use crate::image::HdrImage;
 use alloc::vec;
@@ -156,6 +156,51 @@ pub fn highlight_peak_on(
         .get(inside_vals.len() / 2)
         .copied()
         .unwrap_or(0.0);
+    // An HDR merge marks pixels invalid when clipped *or* black in every exposure. An
+    // invalid region ringed by pixels no brighter than the ball's median is a dark one
+    // (shadow): it takes 0 and is no highlight.
+    if any_clipped {
+        let bad: Vec<bool> = vals
+            .iter()
+            .map(|v| v.is_some_and(f32::is_infinite))
+            .collect();
+        let (label, sizes) = components(&bad, bw as u32, bh as u32);
+        let mut ring = vec![f32::INFINITY; sizes.len()];
+        for (i, &id) in label.iter().enumerate() {
+            if id == 0 {
+                continue;
+            }
+            let (xx, yy) = (i % bw, i / bw);
+            let mut look = |j: usize| {
+                if let Some(v) = vals[j].filter(|v| v.is_finite()) {
+                    ring[id as usize] = ring[id as usize].min(v);
+                }
+            };
+            if xx > 0 {
+                look(i - 1);
+            }
+            if xx + 1 < bw {
+                look(i + 1);
+            }
+            if yy > 0 {
+                look(i - bw);
+            }
+            if yy + 1 < bh {
+                look(i + bw);
+            }
+        }
+        any_clipped = false;
+        for (v, &id) in vals.iter_mut().zip(&label) {
+            if id != 0 {
+                let r = ring[id as usize];
+                if r.is_finite() && r <= MIN_CONTRAST * median.max(0.0) {
+                    *v = Some(0.0);
+                } else {
+                    any_clipped = true;
+                }
+            }
+        }
+    }
     // Peak level: the brightest valid value. Clipped pixels (+inf) are above it and seed
     // the blob; the ring of valid pixels around them carries the sub-pixel shape.
     if !any_clipped && (!(valid_max > MIN_CONTRAST * median.max(0.0)) || valid_max <= 0.0) {
@@ -556,14 +601,36 @@ mod tests {
             highlight_peak_on(&img, &c, 2),
             Err(LightError::HighlightMissing { ball: 2 })
         );
-        // A clipped blob: its centroid, whatever the values around it.
-        for (x, y) in [(24, 15), (25, 15), (24, 16), (25, 16), (26, 16)] {
+        // Invalid pixels ringed by pixels no brighter than the ball are under-exposed (a
+        // shadow), not a highlight.
+        let blob = [(24, 15), (25, 15), (24, 16), (25, 16), (26, 16)];
+        for (x, y) in blob {
             img.valid[y * 40 + x] = false;
         }
+        assert_eq!(
+            highlight_peak(&img, &c),
+            Err(LightError::HighlightMissing { ball: 0 })
+        );
+        // Ringed by bright pixels they are clipped: with a flat ring (no shape to fit) the
+        // peak is the centroid of the clipped blob and its ring.
+        let mut ring = std::vec::Vec::new();
+        for (x, y) in blob {
+            for (dx, dy) in [(-1i32, 0i32), (1, 0), (0, -1), (0, 1)] {
+                let (nx, ny) = ((x as i32 + dx) as usize, (y as i32 + dy) as usize);
+                if !blob.contains(&(nx, ny)) && !ring.contains(&(nx, ny)) {
+                    ring.push((nx, ny));
+                    img.rgb[ny * 40 + nx] = [1.5; 3];
+                }
+            }
+        }
+        let all: std::vec::Vec<_> = blob.iter().chain(ring.iter()).collect();
+        let n = all.len() as f64;
+        let want_x = all.iter().map(|p| p.0 as f64 + 0.5).sum::<f64>() / n;
+        let want_y = all.iter().map(|p| p.1 as f64 + 0.5).sum::<f64>() / n;
         let p = highlight_peak(&img, &c).unwrap();
         assert!(
-            (p[0] - 25.3).abs() < TOL_EXACT && (p[1] - 16.1).abs() < TOL_EXACT,
-            "{p:?}"
+            (p[0] - want_x).abs() < TOL_EXACT && (p[1] - want_y).abs() < TOL_EXACT,
+            "{p:?} vs {want_x} {want_y}"
         );
     }
 
