@@ -316,13 +316,13 @@ pub fn highlight_peak_on(
         if !(lobe > 0.0) {
             continue;
         }
-        let wv = lobe / (peak - base) as f64;
-        let lv = libm::log(wv);
+        // Unweighted: measured better than value weights on noisy 8-bit merges.
+        let lv = libm::log(lobe / (peak - base) as f64);
         for a in 0..6 {
             for b in 0..6 {
-                ata[a][b] += wv * row[a] * row[b];
+                ata[a][b] += row[a] * row[b];
             }
-            atb[a] += wv * row[a] * lv;
+            atb[a] += row[a] * lv;
         }
         count += 1;
     }
