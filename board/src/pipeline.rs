@@ -222,14 +222,8 @@ pub struct Pipeline {
     held: Vec<HeldFrame>,
     /// A merged HDR delivered as such by the source, for the position in flight.
     pending_hdr: Option<HdrImage>,
-    /// Pixels of the position in flight that reached the top code in some exposure: an
-    /// invalid merged pixel is clipped (bright) if set, black (dark) if not.
-    clipped_seen: Vec<bool>,
     /// Merged HDR per processed position.
     hdrs: Vec<HdrImage>,
-    /// Per processed position: the invalid pixels that clipped (the other invalid pixels
-    /// were black in every exposure).
-    clipped: Vec<Vec<bool>>,
     /// Per-pixel maximum over the merged lights (valid pixels only), for the layout.
     max_image: Option<HdrImage>,
     /// The layout, once found; the fit below was built on it.
@@ -272,9 +266,7 @@ impl Pipeline {
             sampler,
             held: Vec::new(),
             pending_hdr: None,
-            clipped_seen: vec![false; w as usize * h as usize],
             hdrs: Vec::new(),
-            clipped: Vec::new(),
             max_image: None,
             layout: None,
             lights: Vec::new(),
@@ -410,24 +402,11 @@ impl Pipeline {
     fn fold(&mut self, k: usize, frame: &Frame<'_>) -> Result<(), SessionError> {
         match frame.data {
             FrameData::Hdr(img) => {
-                // A recording that carries merged HDR: nothing to merge, and no codes to
-                // tell clipped from black, so invalid counts as clipped (bright).
+                // A recording that carries merged HDR: nothing to merge.
                 self.pending_hdr = Some(img.clone());
-                self.clipped_seen.fill(true);
                 Ok(())
             }
-            FrameData::Ldr(view) => {
-                let top = view.max_code();
-                let ch = view.channels() as usize;
-                for (seen, px) in self
-                    .clipped_seen
-                    .iter_mut()
-                    .zip(view.samples().chunks_exact(ch))
-                {
-                    *seen |= px.iter().any(|&v| v >= top);
-                }
-                self.fold_ldr(k, view, frame.exposure_s)
-            }
+            FrameData::Ldr(view) => self.fold_ldr(k, view, frame.exposure_s),
         }
     }
 
@@ -511,36 +490,19 @@ impl Pipeline {
     /// merged images, otherwise adds light `k` to the fit incrementally.
     fn update_fit(&mut self, k: usize, observer: &mut dyn Observer) -> Result<(), SessionError> {
         let hdr = &self.hdrs[k];
-        self.clipped.push(
-            hdr.valid
-                .iter()
-                .zip(&self.clipped_seen)
-                .map(|(&v, &c)| !v && c)
-                .collect(),
-        );
-        let m = self.max_image.get_or_insert_with(|| {
-            let mut m = HdrImage::new(hdr.width, hdr.height);
-            m.valid.fill(true);
-            m
-        });
-        // Detection image: valid pixels keep their brightest radiance; an invalid pixel is
-        // the brightest thing there is if it clipped (so detection sees it as bright, as the
-        // core's `luminance` does for invalid pixels), and nothing if it was merely black.
+        let m = self
+            .max_image
+            .get_or_insert_with(|| HdrImage::new(hdr.width, hdr.height));
+        // Detection image: the brightest valid radiance over the lights; invalid where no
+        // light gave a valid one (the core tells clipped from black by the surroundings).
         for i in 0..m.pixels() {
-            if !m.valid[i] {
-                continue;
-            }
-            if hdr.valid[i] {
-                let brighter = hdr.rgb[i].iter().sum::<f32>() > m.rgb[i].iter().sum::<f32>();
-                if brighter {
-                    m.rgb[i] = hdr.rgb[i];
-                }
-            } else if self.clipped_seen[i] {
-                m.valid[i] = false;
-                m.rgb[i] = [0.0; 3];
+            if hdr.valid[i]
+                && (!m.valid[i] || hdr.rgb[i].iter().sum::<f32>() > m.rgb[i].iter().sum::<f32>())
+            {
+                m.rgb[i] = hdr.rgb[i];
+                m.valid[i] = true;
             }
         }
-        self.clipped_seen.fill(false);
         let layout = match detect_layout(m, &self.header) {
             Ok(l) => l,
             Err(e) => {
@@ -583,15 +545,8 @@ impl Pipeline {
             return Ok(());
         };
         let hdr = &self.hdrs[j];
-        // Calibration sees black pixels as dark, clipped ones as invalid (bright).
-        let mut calib = hdr.clone();
-        for (i, &c) in self.clipped[j].iter().enumerate() {
-            if !calib.valid[i] && !c {
-                calib.valid[i] = true;
-            }
-        }
         let light = layout
-            .light(&calib)
+            .light(hdr)
             .map_err(|e| SessionError::Stage(format!("position {j}: light calibration: {e}")))?;
         if light.intensity.is_none() && j == 0 {
             observer.event(&Event::Warning(
@@ -650,6 +605,10 @@ impl Pipeline {
             &self.out.join("lights.json"),
             &serde_json::json!({ "lights": lights }),
         )?;
+        if let Some(m) = &self.max_image {
+            // What sphere detection saw: the maximum over the lights (clipped = invalid).
+            imageio::write_hdr_exr(&self.out.join("layout-max.exr"), m)?;
+        }
         let (Some(layout), Some((fitter, pixels))) = (&self.layout, &self.fitter) else {
             observer.event(&Event::Warning(
                 "the layout was never established: no fit outputs written",
