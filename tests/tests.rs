@@ -1,5 +1,5 @@
 //! Integration tests: replay recorded and real data through the CLI and the libraries.
 //! Topic modules below; shared helpers in `util.rs`.
-mod util;
 mod fit;
 mod nist;
+mod util;
