@@ -51,12 +51,21 @@
 //! no hashing). Memory: 12 + 1 bytes per stored sample plus O(points · K); no per-sample
 //! Jacobian. Bounds: ρd, ρs ≥ 0, β ∈ [`FitConfig::beta_min`, `FitConfig::beta_max`], γ ≥ 0.
 
+// Index loops over parallel small arrays (channels, materials, parameters) read clearer
+// than zipped iterators in this numeric code.
+#![allow(clippy::needless_range_loop)]
+
 use crate::kmeans::{chroma_feature, kmeans};
 use crate::lm::{minimize, LmOptions, Residuals};
 use crate::ward::{dot, Geometry, Ward};
 use alloc::vec;
 use alloc::vec::Vec;
 use core::fmt;
+
+/// `f(point, geometry, irradiance, obs)` for one usable sample.
+type SampleVisitor<'a> = dyn FnMut(usize, &Geometry, [f64; 3], &[f32; 3]) + 'a;
+/// `f(point, samples)` with all usable (geometry, irradiance, obs) samples of one point.
+type PointVisitor<'a> = dyn FnMut(usize, &[(Geometry, [f64; 3], [f32; 3])]) + 'a;
 
 /// Samples with `n·l` at or below this are attached shadow or grazing: excluded.
 pub const LIT_COS_MIN: f64 = 0.05;
@@ -182,7 +191,7 @@ impl Default for FitConfig {
                 max_iterations: 50,
                 ..LmOptions::default()
             },
-            seed: 0x5EED_F17,
+            seed: 0x05EE_DF17,
             specular_exclusion_deg: 25.0,
             beta_min: 0.01,
             beta_max: 1.0,
@@ -306,7 +315,8 @@ impl Fitter {
         if config.materials == 0
             || config.materials > MAX_MATERIALS
             || !(config.beta_min > 0.0 && config.beta_min < config.beta_max)
-            || !(config.tolerance >= 0.0)
+            || config.tolerance.is_nan()
+            || config.tolerance < 0.0
         {
             return Err(FitError::BadConfig);
         }
@@ -621,7 +631,7 @@ impl Fitter {
 
     /// Calls `f(point, light, geometry, irradiance, obs)` for every usable sample, light
     /// outer, point inner (the storage order).
-    fn for_usable(&self, f: &mut dyn FnMut(usize, &Geometry, [f64; 3], &[f32; 3])) {
+    fn for_usable(&self, f: &mut SampleVisitor<'_>) {
         let n = self.points.len();
         for (l, light) in self.lights.iter().enumerate() {
             for (i, p) in self.points.iter().enumerate() {
@@ -1169,11 +1179,7 @@ struct ProjectedProblem<'a> {
 
 impl ProjectedProblem<'_> {
     /// Visits each point with its usable samples: `f(point, samples)`.
-    fn per_point(
-        &self,
-        mats: &[Ward],
-        f: &mut dyn FnMut(usize, &[(crate::ward::Geometry, [f64; 3], [f32; 3])]),
-    ) {
+    fn per_point(&self, mats: &[Ward], f: &mut PointVisitor<'_>) {
         let ft = self.inner.fitter;
         let n = ft.points.len();
         let mut buf = Vec::with_capacity(ft.lights.len());
@@ -1399,8 +1405,8 @@ mod tests {
         g[1][0] = 0.5;
         // Unconstrained optimum (1, −1) is infeasible: best is γ1 = 0, γ0 = h0/g00.
         let mut h = [0.0; MAX_MATERIALS];
-        h[0] = 2.0 * 1.0 + 0.5 * -1.0;
-        h[1] = 0.5 * 1.0 + 1.0 * -1.0;
+        h[0] = 2.0 - 0.5; // G (1, −1)
+        h[1] = 0.5 - 1.0;
         let x = nnls_small(&g, &h, 2, 0.0);
         assert!((x[0] - h[0] / 2.0).abs() < 1e-12 && x[1] == 0.0, "{x:?}");
         // Feasible optimum is returned as is.

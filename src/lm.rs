@@ -23,6 +23,10 @@
 //! order of summation is the problem's own `for_each` order); the returned `x` is the best
 //! feasible point seen, so `cost ≤ cost(project(x0))`.
 
+// Index loops over parallel small arrays (channels, materials, parameters) read clearer
+// than zipped iterators in this numeric code.
+#![allow(clippy::needless_range_loop)]
+
 use alloc::vec;
 use alloc::vec::Vec;
 use core::fmt;

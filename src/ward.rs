@@ -11,6 +11,10 @@
 //! All vectors are unit vectors in the camera frame, pointing *away* from the surface point
 //! (`l` toward the light, `v` toward the viewer).
 
+// Index loops over parallel small arrays (channels, materials, parameters) read clearer
+// than zipped iterators in this numeric code.
+#![allow(clippy::needless_range_loop)]
+
 /// One isotropic Ward material: 7 numbers (ρd RGB, ρs RGB, β).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Ward {

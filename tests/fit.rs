@@ -154,8 +154,8 @@ fn check_synthetic(n_lights: usize) {
     let wrmse = (se / n as f64).sqrt();
     let mut worst_rho: f64 = 0.0;
     let mut worst_beta: f64 = 0.0;
-    for m in 0..2 {
-        let got = e.materials[order[m]];
+    for (m, &om) in order.iter().enumerate() {
+        let got = e.materials[om];
         let want = sc.truth_m[m];
         println!("material {m}: got {got:?}\n            want {want:?}");
         for c in 0..3 {
@@ -278,7 +278,7 @@ fn diligent_ball_holdout_odd_true_normals() {
         }
         let n = normal_at(idx);
         let nn = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-        if !(nn > 0.5) {
+        if nn.is_nan() || nn <= 0.5 {
             continue;
         }
         pix.push(idx);
