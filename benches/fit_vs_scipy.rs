@@ -61,7 +61,11 @@ fn main() {
     for l in 0..n_lights {
         let phi = 2.0 * std::f64::consts::PI * l as f64 / n_lights as f64 + 0.3;
         let theta = (0.25 + 0.7 * ((l * 7 % n_lights) as f64 / n_lights as f64)).min(0.95);
-        let d = [theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos()];
+        let d = [
+            theta.sin() * phi.cos(),
+            theta.sin() * phi.sin(),
+            theta.cos(),
+        ];
         lights.push(LightSource::Point {
             position: [
                 centre[0] + 6.0 * d[0],

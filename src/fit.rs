@@ -20,11 +20,17 @@
 //! parameters are then found by a coarse β grid (ρs solved linearly, non-negative) followed
 //! by Levenberg–Marquardt on (ρs, β) with ρd and γ held.
 //!
-//! **Alternation**: (a) [`crate::lm::minimize`] on all BRDF parameters with γ held (normal
-//! equations accumulated sample by sample, no Jacobian is stored), (b) per pixel, the exact
+//! **Alternation**: (a) [`crate::lm::minimize`] on all BRDF parameters (normal equations
+//! accumulated sample by sample, no Jacobian is stored), (b) per pixel, the exact
 //! non-negative least-squares weights with the BRDFs held (a K×K problem solved by
 //! enumerating active sets), until the relative decrease of Q is below
-//! [`FitConfig::tolerance`] or [`FitConfig::max_alternations`] is reached.
+//! [`FitConfig::tolerance`] or [`FitConfig::max_alternations`] is reached. By default
+//! ([`FitConfig::projected`]) step (a) is a variable-projection LM: at every trial α the
+//! weights are re-solved per pixel and the Jacobian rows are Kaufman's projected rows, so
+//! the LM step accounts for how γ follows α; with `projected = false` γ is held fixed
+//! during (a), the paper's plain alternation. Measured on the synthetic two-material scene
+//! (tests/fit.rs, 12 lights): plain alternation drifts to 6.5 % ρ error in 30 alternations
+//! per light, variable projection reaches 0.5 % in 1–7.
 //!
 //! **Mixing ambiguity and the support penalty.** Objective (1) is nearly flat along
 //! `α_0 → α_0 − ε α_1` with `γ_1 → γ_1 + ε γ_0` (exact for the diffuse part), and plain
