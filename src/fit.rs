@@ -20,11 +20,17 @@
 //! parameters are then found by a coarse β grid (ρs solved linearly, non-negative) followed
 //! by Levenberg–Marquardt on (ρs, β) with ρd and γ held.
 //!
-//! **Alternation**: (a) [`crate::lm::minimize`] on all BRDF parameters with γ held (normal
-//! equations accumulated sample by sample, no Jacobian is stored), (b) per pixel, the exact
+//! **Alternation**: (a) [`crate::lm::minimize`] on all BRDF parameters (normal equations
+//! accumulated sample by sample, no Jacobian is stored), (b) per pixel, the exact
 //! non-negative least-squares weights with the BRDFs held (a K×K problem solved by
 //! enumerating active sets), until the relative decrease of Q is below
-//! [`FitConfig::tolerance`] or [`FitConfig::max_alternations`] is reached.
+//! [`FitConfig::tolerance`] or [`FitConfig::max_alternations`] is reached. By default
+//! ([`FitConfig::projected`]) step (a) is a variable-projection LM: at every trial α the
+//! weights are re-solved per pixel and the Jacobian rows are Kaufman's projected rows, so
+//! the LM step accounts for how γ follows α; with `projected = false` γ is held fixed
+//! during (a), the paper's plain alternation. Measured on the synthetic two-material scene
+//! (tests/fit.rs, 12 lights): plain alternation drifts to 6.5 % ρ error in 30 alternations
+//! per light, variable projection reaches 0.5 % in 1–7.
 //!
 //! **Mixing ambiguity and the support penalty.** Objective (1) is nearly flat along
 //! `α_0 → α_0 − ε α_1` with `γ_1 → γ_1 + ε γ_0` (exact for the diffuse part), and plain
@@ -51,12 +57,21 @@
 //! no hashing). Memory: 12 + 1 bytes per stored sample plus O(points · K); no per-sample
 //! Jacobian. Bounds: ρd, ρs ≥ 0, β ∈ [`FitConfig::beta_min`, `FitConfig::beta_max`], γ ≥ 0.
 
+// Index loops over parallel small arrays (channels, materials, parameters) read clearer
+// than zipped iterators in this numeric code.
+#![allow(clippy::needless_range_loop)]
+
 use crate::kmeans::{chroma_feature, kmeans};
 use crate::lm::{minimize, LmOptions, Residuals};
 use crate::ward::{dot, Geometry, Ward};
 use alloc::vec;
 use alloc::vec::Vec;
 use core::fmt;
+
+/// `f(point, geometry, irradiance, obs)` for one usable sample.
+type SampleVisitor<'a> = dyn FnMut(usize, &Geometry, [f64; 3], &[f32; 3]) + 'a;
+/// `f(point, samples)` with all usable (geometry, irradiance, obs) samples of one point.
+type PointVisitor<'a> = dyn FnMut(usize, &[(Geometry, [f64; 3], [f32; 3])]) + 'a;
 
 /// Samples with `n·l` at or below this are attached shadow or grazing: excluded.
 pub const LIT_COS_MIN: f64 = 0.05;
@@ -182,7 +197,7 @@ impl Default for FitConfig {
                 max_iterations: 50,
                 ..LmOptions::default()
             },
-            seed: 0x5EED_F17,
+            seed: 0x05EE_DF17,
             specular_exclusion_deg: 25.0,
             beta_min: 0.01,
             beta_max: 1.0,
@@ -306,7 +321,8 @@ impl Fitter {
         if config.materials == 0
             || config.materials > MAX_MATERIALS
             || !(config.beta_min > 0.0 && config.beta_min < config.beta_max)
-            || !(config.tolerance >= 0.0)
+            || config.tolerance.is_nan()
+            || config.tolerance < 0.0
         {
             return Err(FitError::BadConfig);
         }
@@ -364,6 +380,39 @@ impl Fitter {
         obs: &[[f32; 3]],
         valid: &[bool],
     ) -> Result<&Estimate, FitError> {
+        self.push_light(light, obs, valid)?;
+        let n = self.points.len();
+        match self.update() {
+            Ok(e) => {
+                self.estimate = Some(e);
+                Ok(self.estimate.as_ref().expect("just set"))
+            }
+            Err(e) => {
+                self.lights.pop();
+                self.obs.truncate(self.obs.len() - n);
+                self.valid.truncate(self.valid.len() - n);
+                Err(e)
+            }
+        }
+    }
+
+    /// Re-fits from the stored lights: from scratch when there is no estimate yet (or at
+    /// most [`FitConfig::reinit_lights`] lights), else warm-started. With
+    /// [`push_light`](Fitter::push_light) this is the batch path (one fit after all lights).
+    pub fn refit(&mut self) -> Result<&Estimate, FitError> {
+        let e = self.update()?;
+        self.estimate = Some(e);
+        Ok(self.estimate.as_ref().expect("just set"))
+    }
+
+    /// Stores one light's observations (validated as in [`add_light`](Fitter::add_light))
+    /// without updating the estimate.
+    pub fn push_light(
+        &mut self,
+        light: LightSource,
+        obs: &[[f32; 3]],
+        valid: &[bool],
+    ) -> Result<(), FitError> {
         let n = self.points.len();
         if obs.len() != n {
             return Err(FitError::Length {
@@ -412,19 +461,7 @@ impl Fitter {
                 .zip(obs)
                 .map(|(&v, o)| v && o.iter().all(|x| x.is_finite())),
         );
-        let result = self.update();
-        match result {
-            Ok(e) => {
-                self.estimate = Some(e);
-                Ok(self.estimate.as_ref().expect("just set"))
-            }
-            Err(e) => {
-                self.lights.pop();
-                self.obs.truncate(self.obs.len() - n);
-                self.valid.truncate(self.valid.len() - n);
-                Err(e)
-            }
-        }
+        Ok(())
     }
 
     /// What the current estimate predicts for `point` under `light` (0 before the first
@@ -600,7 +637,7 @@ impl Fitter {
 
     /// Calls `f(point, light, geometry, irradiance, obs)` for every usable sample, light
     /// outer, point inner (the storage order).
-    fn for_usable(&self, f: &mut dyn FnMut(usize, &Geometry, [f64; 3], &[f32; 3])) {
+    fn for_usable(&self, f: &mut SampleVisitor<'_>) {
         let n = self.points.len();
         for (l, light) in self.lights.iter().enumerate() {
             for (i, p) in self.points.iter().enumerate() {
@@ -1148,11 +1185,7 @@ struct ProjectedProblem<'a> {
 
 impl ProjectedProblem<'_> {
     /// Visits each point with its usable samples: `f(point, samples)`.
-    fn per_point(
-        &self,
-        mats: &[Ward],
-        f: &mut dyn FnMut(usize, &[(crate::ward::Geometry, [f64; 3], [f32; 3])]),
-    ) {
+    fn per_point(&self, mats: &[Ward], f: &mut PointVisitor<'_>) {
         let ft = self.inner.fitter;
         let n = ft.points.len();
         let mut buf = Vec::with_capacity(ft.lights.len());
@@ -1378,8 +1411,8 @@ mod tests {
         g[1][0] = 0.5;
         // Unconstrained optimum (1, −1) is infeasible: best is γ1 = 0, γ0 = h0/g00.
         let mut h = [0.0; MAX_MATERIALS];
-        h[0] = 2.0 * 1.0 + 0.5 * -1.0;
-        h[1] = 0.5 * 1.0 + 1.0 * -1.0;
+        h[0] = 2.0 - 0.5; // G (1, −1)
+        h[1] = 0.5 - 1.0;
         let x = nnls_small(&g, &h, 2, 0.0);
         assert!((x[0] - h[0] / 2.0).abs() < 1e-12 && x[1] == 0.0, "{x:?}");
         // Feasible optimum is returned as is.
