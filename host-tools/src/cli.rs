@@ -17,6 +17,8 @@ pub enum Command {
     Demo(crate::democmd::DemoArgs),
     /// Compare a replay's outputs with a synthetic recording's truth.
     Report(crate::democmd::ReportArgs),
+    /// Geometry and fit on a photometric set (DiLiGenT layout).
+    Fit(crate::fitcmd::FitArgs),
     /// Run the pipeline over a recording (HDR per light, lights, fit) and write OUT/.
     Replay(crate::replaycmd::ReplayArgs),
     /// Light directions from one mirror ball under distant lights (orthographic view).
@@ -38,6 +40,7 @@ pub enum Command {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Replay(a) => crate::replaycmd::run(&a),
+        Command::Fit(a) => crate::fitcmd::run(&a),
         Command::Demo(a) => crate::democmd::run_demo(&a),
         Command::Report(a) => crate::democmd::run_report(&a),
         Command::Lights { mask, out, images } => crate::lightscmd::run(&mask, &out, &images),

@@ -2,6 +2,7 @@
 pub mod calib;
 pub mod cli;
 pub mod democmd;
+pub mod fitcmd;
 pub mod lightscmd;
 pub mod photometric;
 pub mod replaycmd;

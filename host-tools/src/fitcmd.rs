@@ -1,0 +1,144 @@
+//! `spherefit fit --photometric DIR --out OUT`: geometry and the fit on a photometric set
+//! (DiLiGenT layout: orthographic view, distant lights of known direction and intensity).
+//!
+//! Observations are the linear images divided by their row of `light_intensities.txt`, in
+//! full-scale units (code / max code); each light is then a distant light of irradiance 1.
+//! Clipped samples (top code in any channel) are not used. `--holdout odd` fits on the 1st,
+//! 3rd, … lights of `filenames.txt` and reports the relative RMSE on the 2nd, 4th, … in
+//! `residuals.json` (`holdout_relative_rmse`): `sqrt(Σ(pred − obs)² / Σ obs²)` over held-out
+//! (pixel, light, channel) samples that are lit (n·l > 0.05) and not clipped.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context};
+use clap::{Args, ValueEnum};
+use spherefit::fit::{holdout_relative_rmse, FitConfig, Fitter, LightSource, Model, SurfacePoint};
+use spherefit_board::outputs::{write_outputs, OutputLayout};
+
+use crate::photometric;
+
+/// Reflectance model on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ModelArg {
+    /// Isotropic Ward (ρd, ρs, β per material).
+    Ward,
+    /// Lambertian (ρd only).
+    Lambert,
+}
+
+/// Which lights to hold out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Holdout {
+    /// Fit on every light.
+    None,
+    /// Hold out the 2nd, 4th, … lights of filenames.txt.
+    Odd,
+}
+
+/// Arguments of `spherefit fit`.
+#[derive(Args, Debug)]
+pub struct FitArgs {
+    /// A DiLiGenT-layout directory: filenames.txt, light_directions.txt,
+    /// light_intensities.txt, optional mask.png (not used to find the sphere), 16-bit PNGs.
+    #[arg(long)]
+    pub photometric: PathBuf,
+    /// Output directory: geometry.json, normals.exr, material.json, weights.exr/png,
+    /// reference-spheres/, restored/, residuals.json.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Number of materials K.
+    #[arg(long, default_value_t = 2)]
+    pub materials: usize,
+    /// Reflectance model.
+    #[arg(long, value_enum, default_value_t = ModelArg::Ward)]
+    pub model: ModelArg,
+    /// Lights held out of the fit and scored.
+    #[arg(long, value_enum, default_value_t = Holdout::None)]
+    pub holdout: Holdout,
+}
+
+/// Runs `spherefit fit`.
+pub fn run(args: &FitArgs) -> anyhow::Result<()> {
+    let set = photometric::load(&args.photometric)?;
+    let geo = photometric::geometry(&set)?;
+    photometric::write_geometry(&args.out, &geo)?;
+    println!(
+        "sphere: centre ({:.3}, {:.3}) px, radius {:.3} px",
+        geo.circle.cx, geo.circle.cy, geo.circle.r
+    );
+    let (mut pixels, mut points) = (Vec::new(), Vec::new());
+    for (i, n) in geo.normals.iter().enumerate() {
+        if let Some(n) = n {
+            pixels.push(i);
+            points.push(SurfacePoint {
+                normal: *n,
+                view: [0.0, 0.0, 1.0],
+                position: [0.0; 3],
+            });
+        }
+    }
+    if args.materials == 0 {
+        bail!("--materials must be at least 1");
+    }
+    let config = FitConfig {
+        materials: args.materials,
+        model: match args.model {
+            ModelArg::Ward => Model::Ward,
+            ModelArg::Lambert => Model::Lambert,
+        },
+        ..FitConfig::default()
+    };
+    let mut fitter = Fitter::new(config, points).context("setting up the fit")?;
+    let (mut held_lights, mut held_obs, mut held_valid) = (Vec::new(), Vec::new(), Vec::new());
+    for j in 0..set.files.len() {
+        let img = set.image(j)?;
+        let inten = set.intensities[j];
+        let obs: Vec<[f32; 3]> = pixels
+            .iter()
+            .map(|&p| std::array::from_fn(|c| img.rgb[p][c] / 65535.0 / inten[c] as f32))
+            .collect();
+        let valid: Vec<bool> = pixels.iter().map(|&p| img.valid[p]).collect();
+        let light = LightSource::Directional {
+            direction: set.directions[j],
+            irradiance: [1.0; 3],
+        };
+        let held = args.holdout == Holdout::Odd && j % 2 == 1;
+        if held {
+            held_lights.push(light);
+            held_obs.push(obs);
+            held_valid.push(valid);
+        } else {
+            fitter
+                .push_light(light, &obs, &valid)
+                .with_context(|| format!("light {} ({})", j + 1, set.files[j].display()))?;
+        }
+    }
+    let est = fitter.refit().context("fitting")?;
+    println!(
+        "fit: {} lights, objective {:.6e}, {} alternations",
+        est.lights, est.objective, est.iterations
+    );
+    let obs_refs: Vec<&[[f32; 3]]> = held_obs.iter().map(|o| o.as_slice()).collect();
+    let valid_refs: Vec<&[bool]> = held_valid.iter().map(|v| v.as_slice()).collect();
+    let holdout = (!held_lights.is_empty())
+        .then(|| holdout_relative_rmse(&fitter, &held_lights, &obs_refs, &valid_refs))
+        .flatten();
+    if let Some(h) = holdout {
+        println!(
+            "held-out relative RMSE ({} lights): {h:.4}",
+            held_lights.len()
+        );
+    }
+    write_outputs(
+        &args.out,
+        &fitter,
+        &OutputLayout {
+            width: geo.width as usize,
+            height: geo.height as usize,
+            pixels: &pixels,
+            holdout_relative_rmse: holdout,
+        },
+    )?;
+    println!("outputs in {}", args.out.display());
+    Ok(())
+}
