@@ -521,12 +521,17 @@ impl Pipeline {
             self.lights.clear();
             self.fitter = Some((fitter, pixels));
             self.layout = Some(layout);
+            // Every light so far, recalibrated on the new layout, then one batch fit.
             for j in 0..=k {
-                self.add_light(j, observer)?;
+                self.add_light(j, false, observer)?;
+            }
+            if let Some((f, _)) = &mut self.fitter {
+                f.refit()
+                    .map_err(|e| SessionError::Stage(format!("position {k}: fit: {e}")))?;
             }
         } else {
             self.layout = Some(layout);
-            self.add_light(k, observer)?;
+            self.add_light(k, true, observer)?;
         }
         if let Some(e) = self.estimate() {
             observer.event(&Event::Fit {
@@ -539,8 +544,14 @@ impl Pipeline {
         Ok(())
     }
 
-    /// Calibrates light `j` with the current layout and adds it to the fit.
-    fn add_light(&mut self, j: usize, observer: &mut dyn Observer) -> Result<(), SessionError> {
+    /// Calibrates light `j` with the current layout and adds it to the fit: updating the
+    /// estimate from the previous one (`update`), or only storing it for a batch refit.
+    fn add_light(
+        &mut self,
+        j: usize,
+        update: bool,
+        observer: &mut dyn Observer,
+    ) -> Result<(), SessionError> {
         let (Some(layout), Some((fitter, pixels))) = (&self.layout, &mut self.fitter) else {
             return Ok(());
         };
@@ -556,9 +567,12 @@ impl Pipeline {
         let source = light_source(&light);
         let obs: Vec<[f32; 3]> = pixels.iter().map(|&p| hdr.rgb[p as usize]).collect();
         let valid: Vec<bool> = pixels.iter().map(|&p| hdr.valid[p as usize]).collect();
-        fitter
-            .add_light(source, &obs, &valid)
-            .map_err(|e| SessionError::Stage(format!("position {j}: fit: {e}")))?;
+        let added = if update {
+            fitter.add_light(source, &obs, &valid).map(|_| ())
+        } else {
+            fitter.push_light(source, &obs, &valid)
+        };
+        added.map_err(|e| SessionError::Stage(format!("position {j}: fit: {e}")))?;
         self.lights.push(light);
         Ok(())
     }
