@@ -6,7 +6,7 @@
 //! [`Response`]. The accumulators are two f32 sums per channel (24 bytes per pixel).
 //!
 //! Guarantees:
-//! - Clipped and black codes have weight exactly 0 ([`Response::weight`]), so they never
+//! - Clipped and black codes have weight exactly 0 ([`Response::weight_in`]), so they never
 //!   pull a pixel (unlike OpenCV's MergeDebevec, which gives them weight 1: opencv#24966).
 //! - A pixel is valid in [`HdrAccumulator::finish`] only if every channel got some weight
 //!   > 0 from at least one frame and the pixel never showed the invalid colour (if one is
@@ -292,7 +292,7 @@ impl HdrAccumulator {
         for c in 0..3 {
             let table = &mut self.lut[c * LUT_LEN..c * LUT_LEN + max as usize + 1];
             for (z, e) in table.iter_mut().enumerate() {
-                let w = response.weight(z as u16);
+                let w = response.weight_in(c, z as u16);
                 let g = response.log_exposure(c, z as u16) as f64;
                 *e = if w > 0.0 {
                     [w, (w as f64 * (g - ln_t)) as f32]
@@ -368,7 +368,7 @@ mod tests {
                     let (mut sw, mut swg) = (0.0, 0.0);
                     for (data, t) in frames {
                         let z = data[i * 3 + c];
-                        let w = resp.weight(z) as f64;
+                        let w = resp.weight_in(c, z) as f64;
                         sw += w;
                         swg += w * (resp.log_exposure(c, z) as f64 - libm::log(*t));
                     }

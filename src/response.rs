@@ -48,6 +48,9 @@ pub enum Response {
     Table {
         /// Bits per sample (1..=[`MAX_TABLE_BITS`]).
         bit_depth: u8,
+        /// Per channel, the highest code that carries no information (a film's fog floor
+        /// plus its grain, a sensor's black level plus read noise): weight 0 at and below it.
+        black: [u16; 3],
         /// `g[c][z]` = ln exposure of code `z` in channel `c`.
         g: [Vec<f32>; 3],
     },
@@ -63,12 +66,15 @@ impl Response {
     }
 
     /// A tabulated response, checked: bit depth 1..=[`MAX_TABLE_BITS`], `2^bits` finite
-    /// entries per channel, monotonic non-decreasing.
-    pub fn from_table(bit_depth: u8, g: [Vec<f32>; 3]) -> Result<Self, HdrError> {
+    /// entries per channel, monotonic non-decreasing, black levels below the maximum.
+    pub fn from_table(bit_depth: u8, black: [u16; 3], g: [Vec<f32>; 3]) -> Result<Self, HdrError> {
         if bit_depth == 0 || bit_depth > MAX_TABLE_BITS {
             return Err(HdrError::UnsupportedBitDepth(bit_depth));
         }
         let n = 1usize << bit_depth;
+        if black.iter().any(|&b| b as usize >= n - 1) {
+            return Err(HdrError::InvalidParameter);
+        }
         for t in &g {
             if t.len() != n || t.iter().any(|v| !v.is_finite()) {
                 return Err(HdrError::InvalidParameter);
@@ -77,7 +83,11 @@ impl Response {
                 return Err(HdrError::NotMonotonic);
             }
         }
-        Ok(Response::Table { bit_depth, g })
+        Ok(Response::Table {
+            bit_depth,
+            black,
+            g,
+        })
     }
 
     /// Bits per sample of the codes this response reads.
@@ -118,12 +128,19 @@ impl Response {
         }
     }
 
-    /// Merge weight of `code`, in [0, 1]: exactly 0 for black and clipped codes.
-    /// Table: the hat `min(z, max − z) / (max / 2)`. Linear: see the module doc.
+    /// Merge weight of `code` in the most permissive channel, in [0, 1]: exactly 0 for
+    /// black and clipped codes. See [`weight_in`](Self::weight_in).
     pub fn weight(&self, code: u16) -> f32 {
+        (0..3).map(|c| self.weight_in(c, code)).fold(0.0, f32::max)
+    }
+
+    /// Merge weight of `code` in `channel`, in [0, 1]: exactly 0 for black and clipped
+    /// codes. Table: the hat `min(z − black, max − z) / ((max − black) / 2)`, 0 at and
+    /// below the channel's black code and at the maximum. Linear: see the module doc.
+    pub fn weight_in(&self, channel: usize, code: u16) -> f32 {
         let max = self.max_code();
         match self {
-            Response::Table { .. } => hat(code, max),
+            Response::Table { black, .. } => hat_from(code, black[channel.min(2)], max),
             Response::Linear { black, .. } => {
                 let black = (*black).min(max - 1);
                 if code <= black || code >= max {
@@ -155,14 +172,14 @@ impl Response {
     }
 }
 
-/// The Debevec–Malik hat weight, normalised to [0, 1]; 0 at codes 0 and `max` (and above).
-fn hat(code: u16, max: u16) -> f32 {
-    if code == 0 || code >= max {
+/// The hat over `black..=max`: 0 at and below `black` and at `max`, 1 in the middle.
+fn hat_from(code: u16, black: u16, max: u16) -> f32 {
+    if code <= black || code >= max {
         return 0.0;
     }
-    let lo = code as f32;
+    let lo = (code - black) as f32;
     let hi = (max - code) as f32;
-    lo.min(hi) / (max as f32 * 0.5)
+    lo.min(hi) / ((max - black) as f32 * 0.5)
 }
 
 /// Candidate pixels recorded per requested sample: enough that every part of the range
@@ -317,27 +334,62 @@ impl ResponseSampler {
         let max = ((1u32 << bit_depth) - 1) as u16;
         let solve_channels = if channels == 1 { 1 } else { 3 };
         let mut g: [Vec<f32>; 3] = [Vec::new(), Vec::new(), Vec::new()];
+        let mut black = [0u16; 3];
         for c in 0..solve_channels {
-            let chosen = self.choose_samples(c, max);
+            black[c] = self.detect_black(c, max);
+            let chosen = self.choose_samples(c, black[c], max);
             if chosen.len() < 2 {
                 return Err(HdrError::TooFewSamples(chosen.len()));
             }
-            g[c] = self.gsolve(c, &chosen, max, lambda)?;
+            g[c] = self.gsolve(c, &chosen, black[c], max, lambda)?;
         }
         if solve_channels == 1 {
             g[1] = g[0].clone();
             g[2] = g[0].clone();
+            black = [black[0]; 3];
         }
-        Response::from_table(bit_depth, g)
+        Response::from_table(bit_depth, black, g)
     }
 
     fn code(&self, frame: usize, cand: usize, c: usize) -> u16 {
         self.codes[(frame * self.candidates.len() + cand) * 3 + c]
     }
 
+    /// The channel's information floor. Each candidate's darkest code over the bracket is
+    /// its floor if the shortest exposure was short enough; when those minima pile up in a
+    /// narrow peak low in the range (a quarter of all candidates within ±2 codes of the
+    /// mode, mode below max/8), the codes up to where the peak has fallen to 1% of its
+    /// height are noise around a floor (film fog and grain, black level and read noise):
+    /// black is the last of them. Otherwise 0. Never above max/4.
+    fn detect_black(&self, c: usize, max: u16) -> u16 {
+        let m = self.candidates.len();
+        let frames = self.ln_t.len();
+        let mut hist = vec![0usize; max as usize + 1];
+        let mut total = 0usize;
+        for k in (0..m).filter(|&k| !self.masked[k]) {
+            let lo = (0..frames).map(|j| self.code(j, k, c)).min().unwrap_or(0);
+            hist[lo.min(max) as usize] += 1;
+            total += 1;
+        }
+        let Some((mode, &peak)) = hist.iter().enumerate().max_by_key(|(_, &h)| h) else {
+            return 0;
+        };
+        let near: usize = hist[mode.saturating_sub(2)..(mode + 3).min(hist.len())]
+            .iter()
+            .sum();
+        if total == 0 || mode >= max as usize / 8 || near * 4 < total {
+            return 0;
+        }
+        let mut black = mode;
+        while black + 1 < hist.len() && hist[black + 1] * 100 >= peak {
+            black += 1;
+        }
+        (black as u16).min(max / 4)
+    }
+
     /// Per channel: candidates well exposed (hat weight > 0) in at least two frames,
     /// stratified into `samples` bins by Σ_j Z_ij, the smoothest one from each bin.
-    fn choose_samples(&self, c: usize, max: u16) -> Vec<usize> {
+    fn choose_samples(&self, c: usize, black: u16, max: u16) -> Vec<usize> {
         let frames = self.ln_t.len();
         let mut usable: Vec<(u32, usize)> = (0..self.candidates.len())
             .filter(|&k| !self.masked[k])
@@ -347,7 +399,7 @@ impl ResponseSampler {
                 for j in 0..frames {
                     let z = self.code(j, k, c);
                     sum += z as u32;
-                    if hat(z, max) > 0.0 {
+                    if hat_from(z, black, max) > 0.0 {
                         good += 1;
                     }
                 }
@@ -386,6 +438,7 @@ impl ResponseSampler {
         &self,
         c: usize,
         chosen: &[usize],
+        black: u16,
         max: u16,
         lambda: f64,
     ) -> Result<Vec<f32>, HdrError> {
@@ -399,7 +452,7 @@ impl ResponseSampler {
             let (mut d, mut rhs_e) = (0.0, 0.0);
             for (j, &lt) in self.ln_t.iter().enumerate() {
                 let z = self.code(j, k, c).min(max) as usize;
-                let w = hat(z as u16, max) as f64;
+                let w = hat_from(z as u16, black, max) as f64;
                 let w2 = w * w;
                 if w2 == 0.0 {
                     continue;
@@ -423,9 +476,10 @@ impl ResponseSampler {
                 }
             }
         }
-        // Smoothness: λ·w(z)·(g[z−1] − 2g[z] + g[z+1]) for interior codes.
+        // Smoothness: λ·w(z)·(g[z−1] − 2g[z] + g[z+1]) for interior codes. A small floor
+        // on w keeps codes at or below black (no data rows) determined: g runs straight there.
         for z in 1..n - 1 {
-            let a = lambda * hat(z as u16, max) as f64;
+            let a = (lambda * hat_from(z as u16, black, max) as f64).max(1e-3);
             let a2 = a * a;
             let idx = [z - 1, z, z + 1];
             let coef = [1.0, -2.0, 1.0];
@@ -442,7 +496,7 @@ impl ResponseSampler {
         let offset = g[mid];
         g.iter_mut().for_each(|v| *v -= offset);
         let weights: Vec<f64> = (0..n)
-            .map(|z| hat(z as u16, max) as f64 + 1e-3)
+            .map(|z| hat_from(z as u16, black, max) as f64 + 1e-3)
             .collect();
         pool_adjacent_violators(&mut g, &weights);
         let offset = g[mid];
@@ -537,14 +591,14 @@ mod tests {
             assert_eq!(r.weight(max), 0.0);
             assert!(r.weight(max / 2) > 0.0);
         }
-        let t = Response::from_table(8, [(0..256).map(|z| z as f32).collect(), vec![0.0; 256], vec![0.0; 256]])
+        let t = Response::from_table(8, [0; 3], [(0..256).map(|z| z as f32).collect(), vec![0.0; 256], vec![0.0; 256]])
             .unwrap();
         assert_eq!(t.weight(0), 0.0);
         assert_eq!(t.weight(255), 0.0);
         assert_eq!(t.weight(128), 127.0 / 127.5);
         assert!(t.is_monotonic());
         assert_eq!(
-            Response::from_table(8, [vec![1.0, 0.0], vec![], vec![]]),
+            Response::from_table(8, [0; 3], [vec![1.0, 0.0], vec![], vec![]]),
             Err(HdrError::InvalidParameter)
         );
     }

@@ -10,8 +10,13 @@ pub struct Cli {
 }
 
 #[derive(Subcommand, Debug)]
-pub enum Command {}
+pub enum Command {
+    /// Merge a bracket of 8/16-bit PNGs into an HDR EXR (plus validity) and write the camera response.
+    Hdr(crate::hdrcmd::HdrArgs),
+}
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
-    match cli.command {}
+    match cli.command {
+        Command::Hdr(a) => crate::hdrcmd::run(&a),
+    }
 }
