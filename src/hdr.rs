@@ -97,7 +97,10 @@ impl fmt::Display for HdrError {
             ),
             HdrError::InvalidParameter => write!(f, "parameter out of range"),
             HdrError::TooFewFrames(n) => {
-                write!(f, "{n} frame(s): response recovery needs at least 2 exposures")
+                write!(
+                    f,
+                    "{n} frame(s): response recovery needs at least 2 exposures"
+                )
             }
             HdrError::TooFewSamples(n) => write!(
                 f,

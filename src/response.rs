@@ -113,11 +113,7 @@ impl Response {
             Response::Linear { black, .. } => {
                 let black = (*black).min(max - 1);
                 let range = (max - black) as f64;
-                let v = if z > black {
-                    (z - black) as f64
-                } else {
-                    0.5
-                };
+                let v = if z > black { (z - black) as f64 } else { 0.5 };
                 libm::log(v / range) as f32
             }
             Response::Table { g, .. } => g
@@ -182,6 +178,13 @@ fn hat_from(code: u16, black: u16, max: u16) -> f32 {
     lo.min(hi) / ((max - black) as f32 * 0.5)
 }
 
+/// Sample count for which `lambda` is taken as given (Debevec & Malik's 1997 example used
+/// about 50 pixels).
+pub const LAMBDA_REF_SAMPLES: f64 = 50.0;
+
+/// Observations a code needs before the floor test trusts it.
+const FLOOR_MIN_PAIRS: usize = 10;
+
 /// Candidate pixels recorded per requested sample: enough that every part of the range
 /// finds a smooth candidate, few enough that the per-frame record stays small.
 const CANDIDATES_PER_SAMPLE: usize = 32;
@@ -212,7 +215,9 @@ impl ResponseSampler {
     /// typical). Candidate positions are a deterministic jittered grid.
     pub fn new(width: u32, height: u32, samples: usize) -> Self {
         let n = width as usize * height as usize;
-        let want = samples.saturating_mul(CANDIDATES_PER_SAMPLE).clamp(1, n.max(1));
+        let want = samples
+            .saturating_mul(CANDIDATES_PER_SAMPLE)
+            .clamp(1, n.max(1));
         // Jittered grid of about `want` cells over the image.
         let aspect = width.max(1) as f64 / height.max(1) as f64;
         let gx = (libm::sqrt(want as f64 * aspect) as usize).clamp(1, width.max(1) as usize);
@@ -312,8 +317,14 @@ impl ResponseSampler {
         Ok(())
     }
 
-    /// Recovers a tabulated response (Debevec–Malik per channel, smoothness `lambda` in
-    /// Debevec's units, hat weights, `g(mid) = 0`), monotonic non-decreasing.
+    /// Recovers a tabulated response (Debevec–Malik per channel, hat weights over the
+    /// channel's detected black code..max, `g(mid) = 0`), monotonic non-decreasing.
+    ///
+    /// `lambda` is Debevec's smoothness weight for [`LAMBDA_REF_SAMPLES`] samples; the
+    /// solve scales it by √(samples / that), so more samples do not weaken the smoothness.
+    /// This matters: with exposure times in geometric progression (a usual bracket) the data
+    /// leave a periodic component of `g` (period: one exposure step) undetermined
+    /// (Grossberg & Nayar 2003), and only the smoothness term suppresses it.
     pub fn solve(&self, lambda: f64) -> Result<Response, HdrError> {
         if !(lambda.is_finite() && lambda >= 0.0) {
             return Err(HdrError::InvalidParameter);
@@ -355,36 +366,49 @@ impl ResponseSampler {
         self.codes[(frame * self.candidates.len() + cand) * 3 + c]
     }
 
-    /// The channel's information floor. Each candidate's darkest code over the bracket is
-    /// its floor if the shortest exposure was short enough; when those minima pile up in a
-    /// narrow peak low in the range (a quarter of all candidates within ±2 codes of the
-    /// mode, mode below max/8), the codes up to where the peak has fallen to 1% of its
-    /// height are noise around a floor (film fog and grain, black level and read noise):
-    /// black is the last of them. Otherwise 0. Never above max/4.
+    /// The channel's information floor: the highest code below max/4 up to which, for
+    /// every code seen often enough (≥ [`FLOOR_MIN_PAIRS`] times as the darker of two frames
+    /// at least 1.5× apart in exposure), more exposure mostly fails to raise the code (in
+    /// over half of the pairs the brighter frame's code is at most 2 higher). Such codes are
+    /// noise around a floor (film fog and grain, black level and read noise) and carry no
+    /// information about exposure; a response without a floor gives 0.
     fn detect_black(&self, c: usize, max: u16) -> u16 {
-        let m = self.candidates.len();
         let frames = self.ln_t.len();
-        let mut hist = vec![0usize; max as usize + 1];
-        let mut total = 0usize;
-        for k in (0..m).filter(|&k| !self.masked[k]) {
-            let lo = (0..frames).map(|j| self.code(j, k, c)).min().unwrap_or(0);
-            hist[lo.min(max) as usize] += 1;
-            total += 1;
+        let mut order: Vec<usize> = (0..frames).collect();
+        order.sort_by(|&a, &b| {
+            self.ln_t[a]
+                .partial_cmp(&self.ln_t[b])
+                .unwrap_or(core::cmp::Ordering::Equal)
+        });
+        let top = (max / 4) as usize;
+        let mut total = vec![0usize; top + 1];
+        let mut stuck = vec![0usize; top + 1];
+        for k in (0..self.candidates.len()).filter(|&k| !self.masked[k]) {
+            for p in order.windows(2) {
+                if self.ln_t[p[1]] - self.ln_t[p[0]] < libm::log(1.5) {
+                    continue;
+                }
+                let (lo, hi) = (self.code(p[0], k, c), self.code(p[1], k, c));
+                if (lo as usize) <= top {
+                    total[lo as usize] += 1;
+                    if hi <= lo.saturating_add(2) {
+                        stuck[lo as usize] += 1;
+                    }
+                }
+            }
         }
-        let Some((mode, &peak)) = hist.iter().enumerate().max_by_key(|(_, &h)| h) else {
-            return 0;
-        };
-        let near: usize = hist[mode.saturating_sub(2)..(mode + 3).min(hist.len())]
-            .iter()
-            .sum();
-        if total == 0 || mode >= max as usize / 8 || near * 4 < total {
-            return 0;
+        let mut black = 0u16;
+        for z in 0..=top {
+            if total[z] < FLOOR_MIN_PAIRS {
+                continue;
+            }
+            if stuck[z] * 2 > total[z] {
+                black = z as u16;
+            } else {
+                break;
+            }
         }
-        let mut black = mode;
-        while black + 1 < hist.len() && hist[black + 1] * 100 >= peak {
-            black += 1;
-        }
-        (black as u16).min(max / 4)
+        black
     }
 
     /// Per channel: candidates well exposed (hat weight > 0) in at least two frames,
@@ -443,6 +467,9 @@ impl ResponseSampler {
         lambda: f64,
     ) -> Result<Vec<f32>, HdrError> {
         let n = max as usize + 1;
+        // λ is Debevec's for LAMBDA_REF_SAMPLES samples; scaled so that the balance of data
+        // and smoothness does not depend on the sample count (see `solve`).
+        let lambda = lambda * libm::sqrt(chosen.len() as f64 / LAMBDA_REF_SAMPLES);
         // S = G − Σ_i b_i b_iᵀ / D_i and r = rhs_g − Σ_i b_i rhs_e,i / D_i (module doc).
         let mut s = vec![0.0f64; n * n];
         let mut r = vec![0.0f64; n];
@@ -591,8 +618,16 @@ mod tests {
             assert_eq!(r.weight(max), 0.0);
             assert!(r.weight(max / 2) > 0.0);
         }
-        let t = Response::from_table(8, [0; 3], [(0..256).map(|z| z as f32).collect(), vec![0.0; 256], vec![0.0; 256]])
-            .unwrap();
+        let t = Response::from_table(
+            8,
+            [0; 3],
+            [
+                (0..256).map(|z| z as f32).collect(),
+                vec![0.0; 256],
+                vec![0.0; 256],
+            ],
+        )
+        .unwrap();
         assert_eq!(t.weight(0), 0.0);
         assert_eq!(t.weight(255), 0.0);
         assert_eq!(t.weight(128), 127.0 / 127.5);
@@ -623,7 +658,14 @@ mod tests {
         let (w, h) = (64u32, 16u32);
         let n = (w * h) as usize;
         let mut sampler = ResponseSampler::new(w, h, 100);
-        let times = [1.0 / 64.0, 1.0 / 32.0, 1.0 / 16.0, 1.0 / 8.0, 1.0 / 4.0, 1.0 / 2.0];
+        let times = [
+            1.0 / 64.0,
+            1.0 / 32.0,
+            1.0 / 16.0,
+            1.0 / 8.0,
+            1.0 / 4.0,
+            1.0 / 2.0,
+        ];
         for &t in &times {
             let data: Vec<u16> = (0..n)
                 .flat_map(|i| {
@@ -642,7 +684,10 @@ mod tests {
         for z in 40..220u16 {
             let want = truth(z as f64) - truth(128.0);
             let got = r.log_exposure(1, z) as f64;
-            assert!((got - want).abs() < TOL_G_NOISELESS, "z {z}: {got} vs {want}");
+            assert!(
+                (got - want).abs() < TOL_G_NOISELESS,
+                "z {z}: {got} vs {want}"
+            );
         }
     }
 

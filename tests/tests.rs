@@ -1,3 +1,4 @@
 //! Integration tests: replay recorded and real data through the CLI and the libraries.
 //! Topic modules below; shared helpers in `util.rs`.
+mod hdr;
 mod util;

@@ -351,9 +351,14 @@ pub fn read_response_csv(path: &Path) -> Result<Vec<[f32; 3]>> {
     for (i, line) in text.lines().enumerate().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
         let parse = |k: usize| -> Result<f32> {
-            f.get(k)
-                .and_then(|v| v.parse().ok())
-                .ok_or_else(|| anyhow!("{}:{}: field {} is not a number", path.display(), i + 1, k + 1))
+            f.get(k).and_then(|v| v.parse().ok()).ok_or_else(|| {
+                anyhow!(
+                    "{}:{}: field {} is not a number",
+                    path.display(),
+                    i + 1,
+                    k + 1
+                )
+            })
         };
         out.push([parse(1)?, parse(2)?, parse(3)?]);
     }
@@ -548,9 +553,13 @@ mod tests {
         let p = Path::new("t.txt");
         let ok = parse_times(p, "# c\na.png 1/4\n\nb c.png 2\n").unwrap();
         assert_eq!(ok, [("a.png".into(), 0.25), ("b c.png".into(), 2.0)]);
-        let e = parse_times(p, "a.png 1\nb.png x\n").unwrap_err().to_string();
+        let e = parse_times(p, "a.png 1\nb.png x\n")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("t.txt:2"), "{e}");
-        let e = parse_times(p, "a.png 1\na.png 2\n").unwrap_err().to_string();
+        let e = parse_times(p, "a.png 1\na.png 2\n")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("t.txt:2") && e.contains("line 1"), "{e}");
         let e = parse_times(p, "a.png -1\n").unwrap_err().to_string();
         assert!(e.contains("t.txt:1"), "{e}");
