@@ -9,7 +9,8 @@ Run through benches/opencv_compare.sh, which builds the release binary and makes
   bench    : renders a 1920x1080 x 5 bracket (known radiance through a toe+shoulder curve,
              8-bit PNG), then times, best of N runs each:
                - `spherefit hdr` end to end (decode, calibrate, merge, write EXR + curve);
-               - OpenCV end to end (imread x5, CalibrateDebevec, MergeDebevec, imwrite EXR);
+               - OpenCV end to end (imread x5, CalibrateDebevec, MergeDebevec, imwrite .hdr:
+                 this wheel has no EXR writer);
                - OpenCV CalibrateDebevec + MergeDebevec alone, frames already in memory.
 """
 import os
@@ -127,7 +128,8 @@ def bench():
             imgs = [cv2.imread(p) for p in paths]
             resp = cv2.createCalibrateDebevec().process(imgs, t)
             hdr = cv2.createMergeDebevec().process(imgs, t, resp)
-            cv2.imwrite(os.path.join(d, "cv.exr"), hdr)
+            # This wheel has no EXR writer; Radiance .hdr is its float output.
+            cv2.imwrite(os.path.join(d, "cv.hdr"), hdr)
 
         imgs = [cv2.imread(p) for p in paths]
 
@@ -146,7 +148,7 @@ def bench():
         m = best(cv_merge, runs)
         print(f"1920x1080 x 5, 8-bit RGB, best of {runs}:")
         print(f"  spherefit hdr (decode+calibrate+merge+write EXR+curve): {a * 1e3:8.1f} ms")
-        print(f"  OpenCV (imread+Calibrate+Merge+imwrite EXR):             {b * 1e3:8.1f} ms")
+        print(f"  OpenCV (imread+Calibrate+Merge+imwrite HDR):             {b * 1e3:8.1f} ms")
         print(f"  OpenCV Calibrate+Merge, frames in memory:                {c * 1e3:8.1f} ms")
         print(f"  OpenCV MergeDebevec alone, frames in memory:             {m * 1e3:8.1f} ms")
         print(f"  end-to-end ratio OpenCV / spherefit: {b / a:.2f}x")

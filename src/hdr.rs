@@ -8,8 +8,8 @@
 //! Guarantees:
 //! - Clipped and black codes have weight exactly 0 ([`Response::weight_in`]), so they never
 //!   pull a pixel (unlike OpenCV's MergeDebevec, which gives them weight 1: opencv#24966).
-//! - A pixel is valid in [`HdrAccumulator::finish`] only if every channel got some weight
-//!   > 0 from at least one frame and the pixel never showed the invalid colour (if one is
+//! - A pixel is valid in [`HdrAccumulator::finish`] only if every channel got a positive
+//!   weight from at least one frame and the pixel never showed the invalid colour (if one is
 //!   set). Invalid pixels carry radiance 0: they are never filled with a guess.
 //! - [`HdrAccumulator::push`] validates the frame once, then runs a loop with no allocation
 //!   and no per-pixel transcendental: a per-code table of `w` and `w·(g − ln t)` for each
@@ -321,8 +321,8 @@ impl HdrAccumulator {
         self.height
     }
 
-    /// The merged radiance map so far. A pixel is valid only if every channel got weight
-    /// > 0 and it never showed the invalid colour; invalid pixels are radiance 0.
+    /// The merged radiance map so far. A pixel is valid only if every channel got a
+    /// positive weight and it never showed the invalid colour; invalid pixels are radiance 0.
     pub fn finish(&self) -> HdrImage {
         let mut out = HdrImage::new(self.width, self.height);
         for ((a, m), (rgb, valid)) in self

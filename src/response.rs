@@ -543,7 +543,7 @@ fn cholesky_solve(s: &mut [f64], r: &mut [f64], n: usize) -> Option<Vec<f64>> {
         for k in 0..j {
             d -= s[j * n + k] * s[j * n + k];
         }
-        if !(d > 0.0) || !d.is_finite() {
+        if d.is_nan() || d <= 0.0 || !d.is_finite() {
             return None;
         }
         let d = libm::sqrt(d);
