@@ -407,8 +407,8 @@ mod tests {
                 None => assert!(!img.valid[i] && img.rgb[i] == [0.0; 3]),
                 Some(r) => {
                     assert!(img.valid[i]);
-                    for c in 0..3 {
-                        let rel = (img.rgb[i][c] as f64 - r[c]).abs() / r[c];
+                    for (c, &want) in r.iter().enumerate() {
+                        let rel = (img.rgb[i][c] as f64 - want).abs() / want;
                         assert!(rel < TOL_REL_FAST_VS_NAIVE, "pixel {i} c {c}: {rel}");
                     }
                 }

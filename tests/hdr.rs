@@ -93,13 +93,12 @@ fn memorial_matches_debevec_merge_better_than_opencv() {
     let first = imageio::read_png(Path::new(&images[0])).unwrap();
     let (mut a, mut b) = (Vec::new(), Vec::new());
     let mut border_valid = 0;
-    for i in 0..ours.pixels() {
+    for (i, &r) in reference.iter().enumerate() {
         let px = &first.data[i * 3..i * 3 + 3];
         let border = px == [0, 0, 255];
         if border && ours.valid[i] {
             border_valid += 1;
         }
-        let r = reference[i];
         if border || !ours.valid[i] || r.iter().any(|&v| v <= 0.0) {
             continue;
         }
@@ -226,8 +225,8 @@ fn synthetic_bracket_recovers_response_and_radiance() {
         }
         if unclipped {
             assert!(img.valid[i], "pixel {i} unclipped somewhere but invalid");
-            for c in 0..3 {
-                ratios.push(e[c] / img.rgb[i][c] as f64);
+            for (ec, oc) in e.iter().zip(img.rgb[i]) {
+                ratios.push(ec / oc as f64);
             }
             idx.push(i);
         }
@@ -305,11 +304,11 @@ fn diligent_16bit_goes_through_linear_path() {
     // Radiance is full-scale per second: × 65535 it is the original code.
     let mut rel = Vec::new();
     for (i, px) in img.rgb.iter().enumerate() {
-        for c in 0..3 {
+        for (c, &v) in px.iter().enumerate() {
             let z = base.data[i * 3 + c] as f64;
             if (1000.0..60000.0).contains(&z) {
                 assert!(img.valid[i]);
-                rel.push((px[c] as f64 * 65535.0 / z - 1.0).abs());
+                rel.push((v as f64 * 65535.0 / z - 1.0).abs());
             }
         }
     }

@@ -337,8 +337,8 @@ pub fn write_response_csv(path: &Path, r: &Response) -> Result<()> {
     use std::fmt::Write as _;
     let t = [r.table(0), r.table(1), r.table(2)];
     let mut s = String::from("code,g_r,g_g,g_b\n");
-    for z in 0..t[0].len() {
-        let _ = writeln!(s, "{z},{},{},{}", t[0][z], t[1][z], t[2][z]);
+    for (z, ((r, g), b)) in t[0].iter().zip(&t[1]).zip(&t[2]).enumerate() {
+        let _ = writeln!(s, "{z},{r},{g},{b}");
     }
     std::fs::write(path, s).with_context(|| format!("writing {}", path.display()))
 }
