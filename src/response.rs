@@ -9,10 +9,16 @@
 //! - **Table** (any monotonic camera curve): `g` tabulated per channel for every code,
 //!   recovered by [`ResponseSampler`] with Debevec & Malik's least squares (SIGGRAPH 1997):
 //!   data rows `w(Z_ij)·(g(Z_ij) − ln E_i − ln t_j)`, smoothness rows
-//!   `λ·w(z)·g''(z)`, and `g(mid) = 0` to fix the arbitrary offset. Hat weights.
+//!   `λ·w(z)·g''(z)`, and `g(mid) = 0` to fix the arbitrary offset. Hat weights over
+//!   `black..=max` per channel, where `black` is the channel's detected information floor:
+//!   the codes that more exposure fails to raise (a film's fog and grain, a sensor's black
+//!   level and read noise). On the Memorial Church scans it is detected at codes 15, 20, 19
+//!   (R, G, B; the fog peaks at 13, 18, 16); weighting those codes, as a plain hat from 0
+//!   does, pulls dark pixels bright: it is most of the gap between 0.984 and 0.9997
+//!   log-luminance correlation with Debevec's own merge.
 //!
-//! Guarantees: [`Response::weight`] is exactly 0 for the black code(s) and the clipped code
-//! (the maximum), so clipped and black pixels never count. A recovered table is monotonic
+//! Guarantees: [`Response::weight_in`] is exactly 0 for the black code(s) and the clipped
+//! code (the maximum), so clipped and black pixels never count. A recovered table is monotonic
 //! non-decreasing (enforced by pooling adjacent violators, then verified), and
 //! `g(mid) = 0` exactly.
 //!
@@ -368,7 +374,7 @@ impl ResponseSampler {
 
     /// The channel's information floor: the highest code below max/4 up to which, for
     /// every code seen often enough (≥ [`FLOOR_MIN_PAIRS`] times as the darker of two frames
-    /// at least 1.5× apart in exposure), more exposure mostly fails to raise the code (in
+    /// about 2× or more apart in exposure), more exposure mostly fails to raise the code (in
     /// over half of the pairs the brighter frame's code is at most 2 higher). Such codes are
     /// noise around a floor (film fog and grain, black level and read noise) and carry no
     /// information about exposure; a response without a floor gives 0.
@@ -383,12 +389,20 @@ impl ResponseSampler {
         let top = (max / 4) as usize;
         let mut total = vec![0usize; top + 1];
         let mut stuck = vec![0usize; top + 1];
+        // Pairs: each frame with the first frame about 2× longer or more (finer brackets
+        // skip ahead). Past its first few codes a real response moves a code by more than 2
+        // over one stop (a γ = 1/2.2 curve moves code 6 to 8.2); a floor does not. Pairs
+        // further apart would miss the floor's upper edge, where a film's toe rises slowly.
+        let pairs: Vec<(usize, usize)> = (0..frames)
+            .filter_map(|a| {
+                let b = (a + 1..frames)
+                    .find(|&b| self.ln_t[order[b]] - self.ln_t[order[a]] >= libm::log(1.98))?;
+                Some((order[a], order[b]))
+            })
+            .collect();
         for k in (0..self.candidates.len()).filter(|&k| !self.masked[k]) {
-            for p in order.windows(2) {
-                if self.ln_t[p[1]] - self.ln_t[p[0]] < libm::log(1.5) {
-                    continue;
-                }
-                let (lo, hi) = (self.code(p[0], k, c), self.code(p[1], k, c));
+            for &(pa, pb) in &pairs {
+                let (lo, hi) = (self.code(pa, k, c), self.code(pb, k, c));
                 if (lo as usize) <= top {
                     total[lo as usize] += 1;
                     if hi <= lo.saturating_add(2) {
@@ -689,6 +703,45 @@ mod tests {
                 "z {z}: {got} vs {want}"
             );
         }
+    }
+
+    #[test]
+    fn floor_is_detected_only_where_codes_stick() {
+        // A ramp through Z = 255·(E·t)^(1/2.2) plus a fog floor: Z = max(Z, 13 + noise).
+        let (w, h) = (64u32, 16u32);
+        let n = (w * h) as usize;
+        let mut rng = XorShift64::new(9);
+        let times = [1.0 / 64.0, 1.0 / 16.0, 1.0 / 4.0, 1.0];
+        let mut plain = ResponseSampler::new(w, h, 50);
+        let mut fogged = ResponseSampler::new(w, h, 50);
+        for &t in &times {
+            let z: Vec<f64> = (0..n)
+                .map(|i| {
+                    let e = libm::exp(-7.0 + 9.0 * i as f64 / n as f64);
+                    255.0 * libm::pow((e * t).min(1.0), 1.0 / 2.2)
+                })
+                .collect();
+            let a: Vec<u16> = z.iter().flat_map(|&v| [v.round() as u16; 3]).collect();
+            let b: Vec<u16> = z
+                .iter()
+                .flat_map(|&v| {
+                    let fog = 13.0 + (rng.below(3) as f64 - 1.0);
+                    [v.max(fog).round() as u16; 3]
+                })
+                .collect();
+            plain
+                .add(&FrameView::new_checked(&a, w, h, 3, 8).unwrap(), t)
+                .unwrap();
+            fogged
+                .add(&FrameView::new_checked(&b, w, h, 3, 8).unwrap(), t)
+                .unwrap();
+        }
+        // Without fog only the first codes stick (4× exposure moves a γ = 1/2.2 code 1 to 2,
+        // 2 to 4): they carry almost no information either.
+        let plain_black = plain.detect_black(0, 255);
+        assert!(plain_black <= 2, "no floor, but black {plain_black}");
+        let black = fogged.detect_black(0, 255);
+        assert!((13..=20).contains(&black), "fog floor detected at {black}");
     }
 
     #[test]

@@ -13,6 +13,10 @@ pub struct Cli {
 #[derive(Subcommand, Debug)]
 pub enum Command {
     /// Merge a bracket of 8/16-bit PNGs into an HDR EXR (plus validity) and write the camera response.
+    ///
+    /// Without --linear the response is recovered per channel (Debevec–Malik). Codes at or
+    /// below a channel's detected floor (black, or a film's fog), and the clipped code, get
+    /// weight 0; a pixel with no usable exposure in some channel is invalid (radiance 0).
     Hdr(crate::hdrcmd::HdrArgs),
     /// Run the pipeline over a recording (HDR per light, lights, fit) and write OUT/.
     Replay(crate::replaycmd::ReplayArgs),

@@ -51,14 +51,16 @@ pub struct HdrArgs {
     /// invalid input: weight 0 in every exposure, and invalid in the output.
     #[arg(long, value_name = "R,G,B", value_parser = parse_rgb)]
     pub invalid_color: Option<[u16; 3]>,
-    /// Debevec–Malik smoothness weight λ for response recovery.
+    /// Debevec–Malik smoothness weight λ for response recovery, as for 50 samples: it is
+    /// scaled by √(samples / 50) so that --samples does not change the smoothing.
     #[arg(long, value_name = "L", default_value_t = DEFAULT_LAMBDA)]
     pub lambda: f64,
     /// Sample pixels per channel for response recovery.
     #[arg(long, value_name = "N", default_value_t = DEFAULT_SAMPLES)]
     pub samples: usize,
     /// The images are linear (raw, or 16-bit linear PNG): skip response recovery and use
-    /// g(Z) = ln(Z / max). Required for 16-bit input, whose response is not recovered.
+    /// g(Z) = ln(Z / max), with weights rising with the code and falling to 0 over the top
+    /// 1/16 of the range. Required for 16-bit input, whose response is not recovered.
     #[arg(long)]
     pub linear: bool,
     /// The bracket: 8- or 16-bit PNGs of one static scene, all the same size, any order.
@@ -141,13 +143,13 @@ pub fn run(args: &HdrArgs) -> Result<()> {
     let s = merge(args)?;
     let valid = s.image.valid.iter().filter(|v| **v).count();
     println!(
-        "merged {} images ({}x{}, {} response) into {}: {} of {} pixels valid ({:.1}%); response: {}, {}",
+        "merged {} images ({}x{}, {}) into {}: {} of {} pixels valid ({:.1}%); response: {}, {}",
         args.images.len(),
         s.image.width,
         s.image.height,
         match s.response {
-            Response::Table { black, .. } => format!("recovered, black codes {black:?},"),
-            _ => "linear".to_string(),
+            Response::Table { black, .. } => format!("recovered response, black codes {black:?}"),
+            _ => "linear response".to_string(),
         },
         args.out.display(),
         valid,
