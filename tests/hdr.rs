@@ -382,3 +382,36 @@ fn cli_errors_name_file_and_line() {
     let e = run("a.png 1\nb.png 2\n");
     assert!(e.contains("response"), "{e}");
 }
+
+/// opencv#24966: MergeDebevec gives clipped (and black) pixels weight 1, so a pixel clipped
+/// in the long exposure is pulled towards the clip level. Here a clipped or black sample must
+/// not move the result at all: the merge equals the one good exposure's estimate exactly.
+#[test]
+fn regression_opencv_24966_clipped_and_black_samples_have_no_weight() {
+    let g: Vec<f32> = (0..256).map(|z| ((z as f32 + 1.0) / 256.0).ln()).collect();
+    let resp = Response::from_table(8, [0; 3], [g.clone(), g.clone(), g]).unwrap();
+    // Pixel 0: good at t = 1, clipped at t = 4. Pixel 1: black at t = 1, good at t = 4.
+    let short = [100u16, 100, 100, 0, 0, 0];
+    let long = [255u16, 255, 255, 60, 60, 60];
+    let mut acc = HdrAccumulator::new(2, 1);
+    acc.push(
+        &FrameView::new_checked(&short, 2, 1, 3, 8).unwrap(),
+        1.0,
+        &resp,
+    )
+    .unwrap();
+    acc.push(
+        &FrameView::new_checked(&long, 2, 1, 3, 8).unwrap(),
+        4.0,
+        &resp,
+    )
+    .unwrap();
+    let img = acc.finish();
+    assert_eq!(img.valid, [true, true]);
+    let want0 = (resp.log_exposure(0, 100) as f64).exp();
+    let want1 = (resp.log_exposure(0, 60) as f64 - 4f64.ln()).exp();
+    // f32 exp/log round trip only.
+    const TOL_REL_F32: f64 = 1e-6;
+    assert!((img.rgb[0][0] as f64 / want0 - 1.0).abs() < TOL_REL_F32);
+    assert!((img.rgb[1][0] as f64 / want1 - 1.0).abs() < TOL_REL_F32);
+}
