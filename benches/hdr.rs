@@ -59,7 +59,10 @@ fn bracket(bits: u8, times: &[f64]) -> Vec<Vec<u16>> {
 fn main() {
     if let Ok(l) = std::fs::read_to_string("/proc/loadavg") {
         let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
-        println!("load average {} on {cores} cores (figures are noisy under load)", l.trim());
+        println!(
+            "load average {} on {cores} cores (figures are noisy under load)",
+            l.trim()
+        );
     }
     let times = [1.0 / 250.0, 1.0 / 60.0, 1.0 / 15.0, 0.25, 1.0];
     let px = (W * H) as f64;
