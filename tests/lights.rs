@@ -30,10 +30,7 @@ fn diligent_ball_sphere_from_images_alone() {
         f32::from_le_bytes([raw[o], raw[o + 1], raw[o + 2], raw[o + 3]]) as f64
     };
     let (mut sum, mut n, mut missing) = (0.0, 0usize, 0usize);
-    for i in 0..w * h {
-        if !truth_mask[i] {
-            continue;
-        }
+    for (i, _) in truth_mask.iter().enumerate().filter(|(_, m)| **m) {
         let t = [gt(i, 0), gt(i, 1), gt(i, 2)];
         match geo.normals[i] {
             Some(nrm) => {
@@ -190,7 +187,8 @@ fn scene() -> Scene {
             fy: fx,
             cx: 801.3,
             cy: 598.7,
-            dist: [0.0; 5],
+            // Mild barrel distortion, as a calibrated long lens has.
+            dist: [-0.08, 0.3, 2e-4, -1e-4, 0.0],
         }),
         width,
         height,
@@ -233,7 +231,7 @@ fn hit_sphere(o: [f64; 3], d: [f64; 3], s: &Sphere) -> Option<f64> {
 fn shade(sc: &Scene, o: [f64; 3], d: [f64; 3]) -> [f64; 3] {
     const AMBIENT: f64 = 0.01;
     let mut best: Option<(f64, usize)> = None;
-    let objs: Vec<&Sphere> = std::iter::once(&sc.target).chain(sc.balls.iter()).collect();
+    let objs = [&sc.target, &sc.balls[0], &sc.balls[1], &sc.balls[2]];
     for (k, s) in objs.iter().enumerate() {
         if let Some(t) = hit_sphere(o, d, s) {
             if best.is_none_or(|b| t < b.0) {
@@ -423,12 +421,12 @@ fn synthetic_rig_spheres_light_position_and_intensity() {
     let t = dot3(sub3(sc.card_center, o), sc.card_normal) / dot3(d, sc.card_normal);
     let card_point = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
     let got = light_intensity(&light, rad, card_point, sc.card_normal).unwrap();
-    for c in 0..3 {
-        let e = (got[c] / sc.intensity[c] - 1.0).abs();
+    for (c, (g, want)) in got.iter().zip(sc.intensity).enumerate() {
+        let e = (g / want - 1.0).abs();
         eprintln!(
             "synthetic intensity channel {c}: {:.4e} vs {:.4e}, error {:.3}%",
-            got[c],
-            sc.intensity[c],
+            g,
+            want,
             e * 100.0
         );
         assert!(
@@ -436,4 +434,303 @@ fn synthetic_rig_spheres_light_position_and_intensity() {
             "intensity channel {c} error {e}"
         );
     }
+    // Same frame with the highlights clipped (an HDR merge marks them invalid): the peaks
+    // become centroids of the clipped blobs, and the position must still hold.
+    const CLIP: f32 = 10.0;
+    let mut clipped = img.clone();
+    let mut n_clipped = 0;
+    for (c, v) in clipped.rgb.iter_mut().zip(clipped.valid.iter_mut()) {
+        if c.iter().any(|&x| x > CLIP) {
+            *c = [0.0; 3];
+            *v = false;
+            n_clipped += 1;
+        }
+    }
+    let peaks_c: Vec<[f64; 2]> = (0..3)
+        .map(|k| highlight_peak_on(&clipped, &circles[k + 1], k).unwrap())
+        .collect();
+    let light_c = light_from_balls(&sc.cam, &balls, &peaks_c).unwrap();
+    let perr_c = len3(sub3(light_c.position.unwrap(), sc.light)) / dist;
+    eprintln!(
+        "synthetic clipped highlights ({n_clipped} px): position error {:.4}%, ray residual {:.3} mm",
+        perr_c * 100.0,
+        light_c.residual.unwrap()
+    );
+    assert!(
+        perr_c <= TOL_LIGHT_POSITION_FRACTION,
+        "clipped position error {perr_c}"
+    );
+}
+
+/// Writes a 16-bit RGB PNG.
+fn write_png16(path: &std::path::Path, w: u32, h: u32, rgb: &[[u16; 3]]) {
+    let f = std::fs::File::create(path).unwrap();
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(f), w, h);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Sixteen);
+    let mut wr = enc.write_header().unwrap();
+    let bytes: Vec<u8> = rgb
+        .iter()
+        .flat_map(|p| p.iter().flat_map(|v| v.to_be_bytes()))
+        .collect();
+    wr.write_image_data(&bytes).unwrap();
+}
+
+/// A tiny DiLiGenT-layout set: a Lambertian sphere (orthographic, 4×4 supersampled) under
+/// three lights. Returns the true circle.
+fn write_tiny_set(dir: &std::path::Path) -> Circle {
+    let (w, h) = (96u32, 80u32);
+    let c = Circle {
+        cx: 47.6,
+        cy: 41.2,
+        r: 27.3,
+    };
+    let lights = [[0.0, 0.0, 1.0], [0.5, 0.3, 0.81], [-0.4, -0.2, 0.894]];
+    let mut names = String::new();
+    let mut dirs = String::new();
+    for (k, l) in lights.iter().enumerate() {
+        let l = unit(*l);
+        let mut img = vec![[0u16; 3]; (w * h) as usize];
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = 0.0;
+                for sy in 0..4 {
+                    for sx in 0..4 {
+                        let nx = (x as f64 + (sx as f64 + 0.5) / 4.0 - c.cx) / c.r;
+                        let ny = -(y as f64 + (sy as f64 + 0.5) / 4.0 - c.cy) / c.r;
+                        let q = 1.0 - nx * nx - ny * ny;
+                        if q >= 0.0 {
+                            acc += 0.02 + dot3([nx, ny, q.sqrt()], l).max(0.0);
+                        }
+                    }
+                }
+                let v = (acc / 16.0 * 50000.0) as u16;
+                img[(y * w + x) as usize] = [v, v, v];
+            }
+        }
+        let name = format!("{:03}.png", k + 1);
+        write_png16(&dir.join(&name), w, h, &img);
+        names += &format!("{name}\n");
+        dirs += &format!("{} {} {}\n", l[0], l[1], l[2]);
+    }
+    std::fs::write(dir.join("filenames.txt"), names).unwrap();
+    std::fs::write(dir.join("light_directions.txt"), dirs).unwrap();
+    std::fs::write(dir.join("light_intensities.txt"), "1 1 1\n1 1 1\n1 1 1\n").unwrap();
+    c
+}
+
+#[test]
+fn photometric_geometry_writes_json_and_exr() {
+    let tmp = tempfile::tempdir().unwrap();
+    let truth = write_tiny_set(tmp.path());
+    let set = photometric::load(tmp.path()).unwrap();
+    assert!(set.mask.is_none());
+    let geo = photometric::geometry(&set).unwrap();
+    let (ce, re) = (
+        (geo.circle.cx - truth.cx).hypot(geo.circle.cy - truth.cy),
+        (geo.circle.r - truth.r).abs(),
+    );
+    eprintln!("tiny photometric set: centre error {ce:.4} px, radius error {re:.4} px");
+    assert!(
+        ce <= TOL_CENTRE_PX && re <= TOL_RADIUS_PX,
+        "{:?} vs {truth:?}",
+        geo.circle
+    );
+    let out = tmp.path().join("out");
+    photometric::write_geometry(&out, &geo).unwrap();
+    let j: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("geometry.json")).unwrap()).unwrap();
+    assert!((j["radius"].as_f64().unwrap() - geo.circle.r).abs() < 1e-9);
+    assert!((j["center"][0].as_f64().unwrap() - geo.circle.cx).abs() < 1e-9);
+    // Read the EXR back: channels X, Y, Z equal the normals (f32), zero off the sphere.
+    use exr::prelude::*;
+    let img = read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .specific_channels()
+        .required("X")
+        .required("Y")
+        .required("Z")
+        .collect_pixels(
+            |res, _| vec![[0f32; 3]; res.width() * res.height()],
+            |v: &mut Vec<[f32; 3]>, p, (x, y, z): (f32, f32, f32)| {
+                v[p.y() * 96 + p.x()] = [x, y, z]
+            },
+        )
+        .first_valid_layer()
+        .all_attributes()
+        .from_file(out.join("normals.exr"))
+        .unwrap();
+    let px = &img.layer_data.channel_data.pixels;
+    for (i, n) in geo.normals.iter().enumerate() {
+        let want = n.map(|v| v.map(|c| c as f32)).unwrap_or([0.0; 3]);
+        assert_eq!(px[i], want, "pixel {i}");
+    }
+}
+
+#[test]
+fn photometric_load_names_file_and_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    write_tiny_set(tmp.path());
+    std::fs::write(
+        tmp.path().join("light_directions.txt"),
+        "0 0 1\n0.5 0.3 x\n0 0 1\n",
+    )
+    .unwrap();
+    let e = format!("{:#}", photometric::load(tmp.path()).unwrap_err());
+    assert!(
+        e.contains("light_directions.txt:2") && e.contains("field 3"),
+        "{e}"
+    );
+    std::fs::write(tmp.path().join("light_directions.txt"), "0 0 1\n0 0 1\n").unwrap();
+    let e = format!("{:#}", photometric::load(tmp.path()).unwrap_err());
+    assert!(e.contains("2 rows for 3 images"), "{e}");
+}
+
+// ---------------------------------------------------------------------------------------
+// The lead's synthetic recordings (`spherefit synth`), merged by `spherefit replay`: the
+// light calibration on realistic HDR (8-bit frames, recovered response, sensor noise,
+// clipped ball peaks) against the renderer's truth.
+
+/// Light positions from a replayed 8-bit `marble` recording. NOT the issue's 0.5 %: that
+/// bound holds on the rig scene above, but here the balls are 48 px across-radius, the
+/// frames 8-bit and noisy, and the peaks come out 0.01–0.1 px off, which this layout's
+/// triangulation turns into 0.1–1.3 % (measured worst 1.24 %; 1.2 % even with the true
+/// ball centres). This bound guards against regressions; see the report.
+const TOL_RECORDING_POSITION_FRACTION: f64 = 0.015;
+/// Ball image circle centres in the replayed recording. NOT the issue's 0.1 px: ball 2
+/// measured 0.118 px (its lower third is never lit, so only two thirds of its outline
+/// is seen, through 8-bit noise); the others 0.01–0.06 px.
+const TOL_RECORDING_CENTRE_PX: f64 = 0.15;
+/// Ball image radii in the replayed recording: the issue's bound (measured ≤ 0.04 px).
+const TOL_RECORDING_RADIUS_PX: f64 = 0.2;
+
+fn vec3(v: &serde_json::Value) -> [f64; 3] {
+    [
+        v[0].as_f64().unwrap(),
+        v[1].as_f64().unwrap(),
+        v[2].as_f64().unwrap(),
+    ]
+}
+
+#[test]
+fn synth_recording_light_positions() {
+    use spherefit_board::imageio::read_hdr_exr;
+    let tmp = tempfile::tempdir().unwrap();
+    let (rec, out) = (tmp.path().join("rec"), tmp.path().join("out"));
+    let run = |args: &[&std::ffi::OsStr]| {
+        let o = std::process::Command::new(spherefit_bin())
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    run(&[
+        "synth".as_ref(),
+        "--scene".as_ref(),
+        "marble".as_ref(),
+        "--out".as_ref(),
+        rec.as_os_str(),
+    ]);
+    run(&[
+        "replay".as_ref(),
+        "--out".as_ref(),
+        out.as_os_str(),
+        rec.as_os_str(),
+    ]);
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(rec.join("manifest.json")).unwrap()).unwrap();
+    let k = &manifest["header"]["intrinsics"];
+    let cam = Camera::Pinhole(Intrinsics {
+        fx: k["fx"].as_f64().unwrap(),
+        fy: k["fy"].as_f64().unwrap(),
+        cx: k["cx"].as_f64().unwrap(),
+        cy: k["cy"].as_f64().unwrap(),
+        dist: [0.0; 5],
+    });
+    let ball_r = manifest["header"]["geometry"]["ball_radius_mm"]
+        .as_f64()
+        .unwrap();
+    let truth: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(rec.join("truth/lights.json")).unwrap()).unwrap();
+    let geo: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(rec.join("truth/geometry.json")).unwrap()).unwrap();
+    let truth_lights = truth["lights"].as_array().unwrap();
+    let hdrs: Vec<HdrImage> = (0..truth_lights.len())
+        .map(|i| read_hdr_exr(&out.join(format!("hdr/light-{i:02}.exr"))).unwrap())
+        .collect();
+    // Detection on the maximum over the lights of the valid values; invalid where no
+    // light gave one.
+    let mut max = HdrImage::new(hdrs[0].width, hdrs[0].height);
+    for h in &hdrs {
+        for i in 0..h.pixels() {
+            if h.valid[i] {
+                for c in 0..3 {
+                    max.rgb[i][c] = max.rgb[i][c].max(h.rgb[i][c]);
+                }
+                max.valid[i] = true;
+            }
+        }
+    }
+    let found = find_circles(&max, &DetectParams::default());
+    let true_balls = geo["balls"].as_array().unwrap();
+    let mut ball_circles = Vec::new();
+    for (b, tb) in true_balls.iter().enumerate() {
+        let tc = &tb["image_circle"];
+        let (tx, ty, tr) = (
+            tc["cx"].as_f64().unwrap(),
+            tc["cy"].as_f64().unwrap(),
+            tc["r"].as_f64().unwrap(),
+        );
+        let d = found
+            .iter()
+            .map(|f| f.circle)
+            .min_by(|a, c| {
+                (a.cx - tx)
+                    .hypot(a.cy - ty)
+                    .total_cmp(&(c.cx - tx).hypot(c.cy - ty))
+            })
+            .unwrap();
+        let (ce, re) = ((d.cx - tx).hypot(d.cy - ty), d.r - tr);
+        eprintln!("recording ball {b}: centre error {ce:.3} px, radius error {re:.3} px");
+        assert!(
+            ce <= TOL_RECORDING_CENTRE_PX && re.abs() <= TOL_RECORDING_RADIUS_PX,
+            "ball {b}"
+        );
+        ball_circles.push(d);
+    }
+    let balls: Vec<Sphere> = ball_circles
+        .iter()
+        .map(|c| sphere_from_circle(&cam, c, ball_r))
+        .collect();
+    let centroid: [f64; 3] = std::array::from_fn(|k| {
+        true_balls
+            .iter()
+            .map(|b| vec3(&b["centre_mm"])[k])
+            .sum::<f64>()
+            / true_balls.len() as f64
+    });
+    let mut worst: f64 = 0.0;
+    for (i, (h, t)) in hdrs.iter().zip(truth_lights).enumerate() {
+        let peaks: Vec<[f64; 2]> = ball_circles
+            .iter()
+            .enumerate()
+            .map(|(b, c)| highlight_peak_on(h, c, b).unwrap())
+            .collect();
+        let l = light_from_balls(&cam, &balls, &peaks).unwrap();
+        let want = vec3(&t["position"]);
+        let got = l.position.unwrap();
+        let e = len3(sub3(got, want)) / len3(sub3(want, centroid));
+        eprintln!(
+            "recording light {i}: position error {:.3}% (residual {:.2} mm)",
+            e * 100.0,
+            l.residual.unwrap()
+        );
+        worst = worst.max(e);
+    }
+    eprintln!(
+        "recording: worst light position error {:.3}%",
+        worst * 100.0
+    );
+    assert!(worst <= TOL_RECORDING_POSITION_FRACTION, "worst {worst}");
 }

@@ -18,6 +18,11 @@ pub enum Command {
     /// below a channel's detected floor (black, or a film's fog), and the clipped code, get
     /// weight 0; a pixel with no usable exposure in some channel is invalid (radiance 0).
     Hdr(crate::hdrcmd::HdrArgs),
+    /// The main job on a built-in default: synthesise a scene, replay it, print what was
+    /// recovered against the truth.
+    Demo(crate::democmd::DemoArgs),
+    /// Compare a replay's outputs with a synthetic recording's truth.
+    Report(crate::democmd::ReportArgs),
     /// Run the pipeline over a recording (HDR per light, lights, fit) and write OUT/.
     Replay(crate::replaycmd::ReplayArgs),
     /// Light directions from one mirror ball under distant lights (orthographic view).
@@ -40,6 +45,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Hdr(a) => crate::hdrcmd::run(&a),
         Command::Replay(a) => crate::replaycmd::run(&a),
+        Command::Demo(a) => crate::democmd::run_demo(&a),
+        Command::Report(a) => crate::democmd::run_report(&a),
         Command::Lights { mask, out, images } => crate::lightscmd::run(&mask, &out, &images),
         Command::Synth(a) => crate::synth::run(&a),
     }

@@ -2,8 +2,9 @@
 pub mod calib;
 pub mod cli;
 pub mod hdrcmd;
+pub mod democmd;
 pub mod lightscmd;
 pub mod photometric;
 pub mod replaycmd;
+pub mod report;
 pub mod synth;
-pub mod outputs;
