@@ -6,10 +6,10 @@
 //! [`Response`]. The accumulators are two f32 sums per channel (24 bytes per pixel).
 //!
 //! Guarantees:
-//! - Clipped and black codes have weight exactly 0 ([`Response::weight`]), so they never
+//! - Clipped and black codes have weight exactly 0 ([`Response::weight_in`]), so they never
 //!   pull a pixel (unlike OpenCV's MergeDebevec, which gives them weight 1: opencv#24966).
-//! - A pixel is valid in [`HdrAccumulator::finish`] only if every channel got some weight
-//!   > 0 from at least one frame and the pixel never showed the invalid colour (if one is
+//! - A pixel is valid in [`HdrAccumulator::finish`] only if every channel got a positive
+//!   weight from at least one frame and the pixel never showed the invalid colour (if one is
 //!   set). Invalid pixels carry radiance 0: they are never filled with a guess.
 //! - [`HdrAccumulator::push`] validates the frame once, then runs a loop with no allocation
 //!   and no per-pixel transcendental: a per-code table of `w` and `w·(g − ln t)` for each
@@ -295,7 +295,7 @@ impl HdrAccumulator {
         for c in 0..3 {
             let table = &mut self.lut[c * LUT_LEN..c * LUT_LEN + max as usize + 1];
             for (z, e) in table.iter_mut().enumerate() {
-                let w = response.weight(z as u16);
+                let w = response.weight_in(c, z as u16);
                 let g = response.log_exposure(c, z as u16) as f64;
                 *e = if w > 0.0 {
                     [w, (w as f64 * (g - ln_t)) as f32]
@@ -321,8 +321,8 @@ impl HdrAccumulator {
         self.height
     }
 
-    /// The merged radiance map so far. A pixel is valid only if every channel got weight
-    /// > 0 and it never showed the invalid colour; invalid pixels are radiance 0.
+    /// The merged radiance map so far. A pixel is valid only if every channel got a
+    /// positive weight and it never showed the invalid colour; invalid pixels are radiance 0.
     pub fn finish(&self) -> HdrImage {
         let mut out = HdrImage::new(self.width, self.height);
         for ((a, m), (rgb, valid)) in self
@@ -371,7 +371,7 @@ mod tests {
                     let (mut sw, mut swg) = (0.0, 0.0);
                     for (data, t) in frames {
                         let z = data[i * 3 + c];
-                        let w = resp.weight(z) as f64;
+                        let w = resp.weight_in(c, z) as f64;
                         sw += w;
                         swg += w * (resp.log_exposure(c, z) as f64 - libm::log(*t));
                     }
@@ -407,8 +407,8 @@ mod tests {
                 None => assert!(!img.valid[i] && img.rgb[i] == [0.0; 3]),
                 Some(r) => {
                     assert!(img.valid[i]);
-                    for c in 0..3 {
-                        let rel = (img.rgb[i][c] as f64 - r[c]).abs() / r[c];
+                    for (c, &want) in r.iter().enumerate() {
+                        let rel = (img.rgb[i][c] as f64 - want).abs() / want;
                         assert!(rel < TOL_REL_FAST_VS_NAIVE, "pixel {i} c {c}: {rel}");
                     }
                 }

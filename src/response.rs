@@ -9,10 +9,16 @@
 //! - **Table** (any monotonic camera curve): `g` tabulated per channel for every code,
 //!   recovered by [`ResponseSampler`] with Debevec & Malik's least squares (SIGGRAPH 1997):
 //!   data rows `w(Z_ij)·(g(Z_ij) − ln E_i − ln t_j)`, smoothness rows
-//!   `λ·w(z)·g''(z)`, and `g(mid) = 0` to fix the arbitrary offset. Hat weights.
+//!   `λ·w(z)·g''(z)`, and `g(mid) = 0` to fix the arbitrary offset. Hat weights over
+//!   `black..=max` per channel, where `black` is the channel's detected information floor:
+//!   the codes that more exposure fails to raise (a film's fog and grain, a sensor's black
+//!   level and read noise). On the Memorial Church scans it is detected at codes 15, 20, 19
+//!   (R, G, B; the fog peaks at 13, 18, 16); weighting those codes, as a plain hat from 0
+//!   does, pulls dark pixels bright: it is most of the gap between 0.984 and 0.9997
+//!   log-luminance correlation with Debevec's own merge.
 //!
-//! Guarantees: [`Response::weight`] is exactly 0 for the black code(s) and the clipped code
-//! (the maximum), so clipped and black pixels never count. A recovered table is monotonic
+//! Guarantees: [`Response::weight_in`] is exactly 0 for the black code(s) and the clipped
+//! code (the maximum), so clipped and black pixels never count. A recovered table is monotonic
 //! non-decreasing (enforced by pooling adjacent violators, then verified), and
 //! `g(mid) = 0` exactly.
 //!
@@ -48,6 +54,9 @@ pub enum Response {
     Table {
         /// Bits per sample (1..=[`MAX_TABLE_BITS`]).
         bit_depth: u8,
+        /// Per channel, the highest code that carries no information (a film's fog floor
+        /// plus its grain, a sensor's black level plus read noise): weight 0 at and below it.
+        black: [u16; 3],
         /// `g[c][z]` = ln exposure of code `z` in channel `c`.
         g: [Vec<f32>; 3],
     },
@@ -63,12 +72,15 @@ impl Response {
     }
 
     /// A tabulated response, checked: bit depth 1..=[`MAX_TABLE_BITS`], `2^bits` finite
-    /// entries per channel, monotonic non-decreasing.
-    pub fn from_table(bit_depth: u8, g: [Vec<f32>; 3]) -> Result<Self, HdrError> {
+    /// entries per channel, monotonic non-decreasing, black levels below the maximum.
+    pub fn from_table(bit_depth: u8, black: [u16; 3], g: [Vec<f32>; 3]) -> Result<Self, HdrError> {
         if bit_depth == 0 || bit_depth > MAX_TABLE_BITS {
             return Err(HdrError::UnsupportedBitDepth(bit_depth));
         }
         let n = 1usize << bit_depth;
+        if black.iter().any(|&b| b as usize >= n - 1) {
+            return Err(HdrError::InvalidParameter);
+        }
         for t in &g {
             if t.len() != n || t.iter().any(|v| !v.is_finite()) {
                 return Err(HdrError::InvalidParameter);
@@ -77,7 +89,11 @@ impl Response {
                 return Err(HdrError::NotMonotonic);
             }
         }
-        Ok(Response::Table { bit_depth, g })
+        Ok(Response::Table {
+            bit_depth,
+            black,
+            g,
+        })
     }
 
     /// Bits per sample of the codes this response reads.
@@ -114,12 +130,19 @@ impl Response {
         }
     }
 
-    /// Merge weight of `code`, in [0, 1]: exactly 0 for black and clipped codes.
-    /// Table: the hat `min(z, max − z) / (max / 2)`. Linear: see the module doc.
+    /// Merge weight of `code` in the most permissive channel, in [0, 1]: exactly 0 for
+    /// black and clipped codes. See [`weight_in`](Self::weight_in).
     pub fn weight(&self, code: u16) -> f32 {
+        (0..3).map(|c| self.weight_in(c, code)).fold(0.0, f32::max)
+    }
+
+    /// Merge weight of `code` in `channel`, in [0, 1]: exactly 0 for black and clipped
+    /// codes. Table: the hat `min(z − black, max − z) / ((max − black) / 2)`, 0 at and
+    /// below the channel's black code and at the maximum. Linear: see the module doc.
+    pub fn weight_in(&self, channel: usize, code: u16) -> f32 {
         let max = self.max_code();
         match self {
-            Response::Table { .. } => hat(code, max),
+            Response::Table { black, .. } => hat_from(code, black[channel.min(2)], max),
             Response::Linear { black, .. } => {
                 let black = (*black).min(max - 1);
                 if code <= black || code >= max {
@@ -151,15 +174,22 @@ impl Response {
     }
 }
 
-/// The Debevec–Malik hat weight, normalised to [0, 1]; 0 at codes 0 and `max` (and above).
-fn hat(code: u16, max: u16) -> f32 {
-    if code == 0 || code >= max {
+/// The hat over `black..=max`: 0 at and below `black` and at `max`, 1 in the middle.
+fn hat_from(code: u16, black: u16, max: u16) -> f32 {
+    if code <= black || code >= max {
         return 0.0;
     }
-    let lo = code as f32;
+    let lo = (code - black) as f32;
     let hi = (max - code) as f32;
-    lo.min(hi) / (max as f32 * 0.5)
+    lo.min(hi) / ((max - black) as f32 * 0.5)
 }
+
+/// Sample count for which `lambda` is taken as given (Debevec & Malik's 1997 example used
+/// about 50 pixels).
+pub const LAMBDA_REF_SAMPLES: f64 = 50.0;
+
+/// Observations a code needs before the floor test trusts it.
+const FLOOR_MIN_PAIRS: usize = 10;
 
 /// Candidate pixels recorded per requested sample: enough that every part of the range
 /// finds a smooth candidate, few enough that the per-frame record stays small.
@@ -293,8 +323,14 @@ impl ResponseSampler {
         Ok(())
     }
 
-    /// Recovers a tabulated response (Debevec–Malik per channel, smoothness `lambda` in
-    /// Debevec's units, hat weights, `g(mid) = 0`), monotonic non-decreasing.
+    /// Recovers a tabulated response (Debevec–Malik per channel, hat weights over the
+    /// channel's detected black code..max, `g(mid) = 0`), monotonic non-decreasing.
+    ///
+    /// `lambda` is Debevec's smoothness weight for [`LAMBDA_REF_SAMPLES`] samples; the
+    /// solve scales it by √(samples / that), so more samples do not weaken the smoothness.
+    /// This matters: with exposure times in geometric progression (a usual bracket) the data
+    /// leave a periodic component of `g` (period: one exposure step) undetermined
+    /// (Grossberg & Nayar 2003), and only the smoothness term suppresses it.
     pub fn solve(&self, lambda: f64) -> Result<Response, HdrError> {
         if !(lambda.is_finite() && lambda >= 0.0) {
             return Err(HdrError::InvalidParameter);
@@ -315,27 +351,83 @@ impl ResponseSampler {
         let max = ((1u32 << bit_depth) - 1) as u16;
         let solve_channels = if channels == 1 { 1 } else { 3 };
         let mut g: [Vec<f32>; 3] = [Vec::new(), Vec::new(), Vec::new()];
+        let mut black = [0u16; 3];
         for c in 0..solve_channels {
-            let chosen = self.choose_samples(c, max);
+            black[c] = self.detect_black(c, max);
+            let chosen = self.choose_samples(c, black[c], max);
             if chosen.len() < 2 {
                 return Err(HdrError::TooFewSamples(chosen.len()));
             }
-            g[c] = self.gsolve(c, &chosen, max, lambda)?;
+            g[c] = self.gsolve(c, &chosen, black[c], max, lambda)?;
         }
         if solve_channels == 1 {
             g[1] = g[0].clone();
             g[2] = g[0].clone();
+            black = [black[0]; 3];
         }
-        Response::from_table(bit_depth, g)
+        Response::from_table(bit_depth, black, g)
     }
 
     fn code(&self, frame: usize, cand: usize, c: usize) -> u16 {
         self.codes[(frame * self.candidates.len() + cand) * 3 + c]
     }
 
+    /// The channel's information floor: the highest code below max/4 up to which, for
+    /// every code seen often enough (≥ [`FLOOR_MIN_PAIRS`] times as the darker of two frames
+    /// about 2× or more apart in exposure), more exposure mostly fails to raise the code (in
+    /// over half of the pairs the brighter frame's code is at most 2 higher). Such codes are
+    /// noise around a floor (film fog and grain, black level and read noise) and carry no
+    /// information about exposure; a response without a floor gives 0.
+    fn detect_black(&self, c: usize, max: u16) -> u16 {
+        let frames = self.ln_t.len();
+        let mut order: Vec<usize> = (0..frames).collect();
+        order.sort_by(|&a, &b| {
+            self.ln_t[a]
+                .partial_cmp(&self.ln_t[b])
+                .unwrap_or(core::cmp::Ordering::Equal)
+        });
+        let top = (max / 4) as usize;
+        let mut total = vec![0usize; top + 1];
+        let mut stuck = vec![0usize; top + 1];
+        // Pairs: each frame with the first frame about 2× longer or more (finer brackets
+        // skip ahead). Past its first few codes a real response moves a code by more than 2
+        // over one stop (a γ = 1/2.2 curve moves code 6 to 8.2); a floor does not. Pairs
+        // further apart would miss the floor's upper edge, where a film's toe rises slowly.
+        let pairs: Vec<(usize, usize)> = (0..frames)
+            .filter_map(|a| {
+                let b = (a + 1..frames)
+                    .find(|&b| self.ln_t[order[b]] - self.ln_t[order[a]] >= libm::log(1.98))?;
+                Some((order[a], order[b]))
+            })
+            .collect();
+        for k in (0..self.candidates.len()).filter(|&k| !self.masked[k]) {
+            for &(pa, pb) in &pairs {
+                let (lo, hi) = (self.code(pa, k, c), self.code(pb, k, c));
+                if (lo as usize) <= top {
+                    total[lo as usize] += 1;
+                    if hi <= lo.saturating_add(2) {
+                        stuck[lo as usize] += 1;
+                    }
+                }
+            }
+        }
+        let mut black = 0u16;
+        for z in 0..=top {
+            if total[z] < FLOOR_MIN_PAIRS {
+                continue;
+            }
+            if stuck[z] * 2 > total[z] {
+                black = z as u16;
+            } else {
+                break;
+            }
+        }
+        black
+    }
+
     /// Per channel: candidates well exposed (hat weight > 0) in at least two frames,
     /// stratified into `samples` bins by Σ_j Z_ij, the smoothest one from each bin.
-    fn choose_samples(&self, c: usize, max: u16) -> Vec<usize> {
+    fn choose_samples(&self, c: usize, black: u16, max: u16) -> Vec<usize> {
         let frames = self.ln_t.len();
         let mut usable: Vec<(u32, usize)> = (0..self.candidates.len())
             .filter(|&k| !self.masked[k])
@@ -345,7 +437,7 @@ impl ResponseSampler {
                 for j in 0..frames {
                     let z = self.code(j, k, c);
                     sum += z as u32;
-                    if hat(z, max) > 0.0 {
+                    if hat_from(z, black, max) > 0.0 {
                         good += 1;
                     }
                 }
@@ -384,10 +476,14 @@ impl ResponseSampler {
         &self,
         c: usize,
         chosen: &[usize],
+        black: u16,
         max: u16,
         lambda: f64,
     ) -> Result<Vec<f32>, HdrError> {
         let n = max as usize + 1;
+        // λ is Debevec's for LAMBDA_REF_SAMPLES samples; scaled so that the balance of data
+        // and smoothness does not depend on the sample count (see `solve`).
+        let lambda = lambda * libm::sqrt(chosen.len() as f64 / LAMBDA_REF_SAMPLES);
         // S = G − Σ_i b_i b_iᵀ / D_i and r = rhs_g − Σ_i b_i rhs_e,i / D_i (module doc).
         let mut s = vec![0.0f64; n * n];
         let mut r = vec![0.0f64; n];
@@ -397,7 +493,7 @@ impl ResponseSampler {
             let (mut d, mut rhs_e) = (0.0, 0.0);
             for (j, &lt) in self.ln_t.iter().enumerate() {
                 let z = self.code(j, k, c).min(max) as usize;
-                let w = hat(z as u16, max) as f64;
+                let w = hat_from(z as u16, black, max) as f64;
                 let w2 = w * w;
                 if w2 == 0.0 {
                     continue;
@@ -421,9 +517,10 @@ impl ResponseSampler {
                 }
             }
         }
-        // Smoothness: λ·w(z)·(g[z−1] − 2g[z] + g[z+1]) for interior codes.
+        // Smoothness: λ·w(z)·(g[z−1] − 2g[z] + g[z+1]) for interior codes. A small floor
+        // on w keeps codes at or below black (no data rows) determined: g runs straight there.
         for z in 1..n - 1 {
-            let a = lambda * hat(z as u16, max) as f64;
+            let a = (lambda * hat_from(z as u16, black, max) as f64).max(1e-3);
             let a2 = a * a;
             let idx = [z - 1, z, z + 1];
             let coef = [1.0, -2.0, 1.0];
@@ -439,7 +536,9 @@ impl ResponseSampler {
         let mut g = cholesky_solve(&mut s, &mut r, n).ok_or(HdrError::Singular)?;
         let offset = g[mid];
         g.iter_mut().for_each(|v| *v -= offset);
-        let weights: Vec<f64> = (0..n).map(|z| hat(z as u16, max) as f64 + 1e-3).collect();
+        let weights: Vec<f64> = (0..n)
+            .map(|z| hat_from(z as u16, black, max) as f64 + 1e-3)
+            .collect();
         pool_adjacent_violators(&mut g, &weights);
         let offset = g[mid];
         let out: Vec<f32> = g.iter().map(|v| (v - offset) as f32).collect();
@@ -458,7 +557,7 @@ fn cholesky_solve(s: &mut [f64], r: &mut [f64], n: usize) -> Option<Vec<f64>> {
         for k in 0..j {
             d -= s[j * n + k] * s[j * n + k];
         }
-        if !(d > 0.0) || !d.is_finite() {
+        if d.is_nan() || d <= 0.0 || !d.is_finite() {
             return None;
         }
         let d = libm::sqrt(d);
@@ -535,6 +634,7 @@ mod tests {
         }
         let t = Response::from_table(
             8,
+            [0; 3],
             [
                 (0..256).map(|z| z as f32).collect(),
                 vec![0.0; 256],
@@ -547,7 +647,7 @@ mod tests {
         assert_eq!(t.weight(128), 127.0 / 127.5);
         assert!(t.is_monotonic());
         assert_eq!(
-            Response::from_table(8, [vec![1.0, 0.0], vec![], vec![]]),
+            Response::from_table(8, [0; 3], [vec![1.0, 0.0], vec![], vec![]]),
             Err(HdrError::InvalidParameter)
         );
     }
@@ -603,6 +703,45 @@ mod tests {
                 "z {z}: {got} vs {want}"
             );
         }
+    }
+
+    #[test]
+    fn floor_is_detected_only_where_codes_stick() {
+        // A ramp through Z = 255·(E·t)^(1/2.2) plus a fog floor: Z = max(Z, 13 + noise).
+        let (w, h) = (64u32, 16u32);
+        let n = (w * h) as usize;
+        let mut rng = XorShift64::new(9);
+        let times = [1.0 / 64.0, 1.0 / 16.0, 1.0 / 4.0, 1.0];
+        let mut plain = ResponseSampler::new(w, h, 50);
+        let mut fogged = ResponseSampler::new(w, h, 50);
+        for &t in &times {
+            let z: Vec<f64> = (0..n)
+                .map(|i| {
+                    let e = libm::exp(-7.0 + 9.0 * i as f64 / n as f64);
+                    255.0 * libm::pow((e * t).min(1.0), 1.0 / 2.2)
+                })
+                .collect();
+            let a: Vec<u16> = z.iter().flat_map(|&v| [v.round() as u16; 3]).collect();
+            let b: Vec<u16> = z
+                .iter()
+                .flat_map(|&v| {
+                    let fog = 13.0 + (rng.below(3) as f64 - 1.0);
+                    [v.max(fog).round() as u16; 3]
+                })
+                .collect();
+            plain
+                .add(&FrameView::new_checked(&a, w, h, 3, 8).unwrap(), t)
+                .unwrap();
+            fogged
+                .add(&FrameView::new_checked(&b, w, h, 3, 8).unwrap(), t)
+                .unwrap();
+        }
+        // Without fog only the first codes stick (4× exposure moves a γ = 1/2.2 code 1 to 2,
+        // 2 to 4): they carry almost no information either.
+        let plain_black = plain.detect_black(0, 255);
+        assert!(plain_black <= 2, "no floor, but black {plain_black}");
+        let black = fogged.detect_black(0, 255);
+        assert!((13..=20).contains(&black), "fog floor detected at {black}");
     }
 
     #[test]

@@ -12,6 +12,12 @@ pub struct Cli {
 
 #[derive(Subcommand, Debug)]
 pub enum Command {
+    /// Merge a bracket of 8/16-bit PNGs into an HDR EXR (plus validity) and write the camera response.
+    ///
+    /// Without --linear the response is recovered per channel (Debevec–Malik). Codes at or
+    /// below a channel's detected floor (black, or a film's fog), and the clipped code, get
+    /// weight 0; a pixel with no usable exposure in some channel is invalid (radiance 0).
+    Hdr(crate::hdrcmd::HdrArgs),
     /// The main job on a built-in default: synthesise a scene, replay it, print what was
     /// recovered against the truth.
     Demo(crate::democmd::DemoArgs),
@@ -39,6 +45,7 @@ pub enum Command {
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Hdr(a) => crate::hdrcmd::run(&a),
         Command::Replay(a) => crate::replaycmd::run(&a),
         Command::Fit(a) => crate::fitcmd::run(&a),
         Command::Demo(a) => crate::democmd::run_demo(&a),

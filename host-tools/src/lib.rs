@@ -1,6 +1,7 @@
 //! spherefit desktop tools: the subcommands of the `spherefit` binary.
 pub mod calib;
 pub mod cli;
+pub mod hdrcmd;
 pub mod democmd;
 pub mod fitcmd;
 pub mod lightscmd;
