@@ -216,6 +216,11 @@ fn clipping_only_at_the_ball_peaks() {
                     ball_clipped += 1;
                 }
             }
+            // The gray card is lit whole at every position (its radiance gives the intensity).
+            let card_dark = (0..r.truth.labels.len())
+                .filter(|&i| r.truth.labels[i] == label::CARD && r.radiance[k].rgb[i][1] <= 0.0)
+                .count();
+            assert_eq!(card_dark, 0, "{preset:?} light {k}");
             // Each ball's brightest pixel is clipped everywhere, all channels.
             for b in 0..s.balls.len() as u8 {
                 let peak = (0..r.truth.labels.len())

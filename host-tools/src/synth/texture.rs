@@ -28,7 +28,7 @@ pub fn weights(spec: &TextureSpec, p: [f64; 3]) -> [f64; 2] {
         }
         TextureKind::Marble => {
             // Veins: where |sin(π u)| is small, u displaced by turbulence.
-            let u = spec.frequency * dot(p, a) + spec.warp * turbulence(spec.seed, scale(p, 2.0));
+            let u = spec.frequency * dot(p, a) + spec.warp * turbulence(spec.seed, scale(p, 1.5));
             let s = libm::fabs(libm::sin(core::f64::consts::PI * u));
             // Pure vein for s below a quarter of the transition band, pure base above.
             let lo = 0.2;
@@ -109,7 +109,7 @@ fn fbm(seed: u64, p: [f64; 3], octaves: u32) -> f64 {
 /// Turbulence (sum of |noise − ½|), roughly in [0, 0.5].
 fn turbulence(seed: u64, p: [f64; 3]) -> f64 {
     let (mut sum, mut amp, mut q) = (0.0, 1.0, p);
-    for o in 0..4 {
+    for o in 0..3 {
         sum += amp * libm::fabs(value_noise(seed.wrapping_add(17 + o), q) - 0.5);
         amp *= 0.5;
         q = scale(q, 2.0);
