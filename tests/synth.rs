@@ -243,6 +243,21 @@ fn clipping_only_at_the_ball_peaks() {
                 }
             }
         }
+        let peak_of = |want: &dyn Fn(u8) -> bool| {
+            r.radiance
+                .iter()
+                .flat_map(|img| img.rgb.iter().zip(&r.truth.labels))
+                .filter(|(_, &l)| want(l))
+                .map(|(p, _)| p[0].max(p[1]).max(p[2]))
+                .fold(0.0f32, f32::max)
+        };
+        let sat = r.truth.response.ln_exposure(1, 254.5).exp() / t0;
+        eprintln!(
+            "{preset:?}: peak radiance target {:.2}, card {:.3}, balls {:.1}; saturation at {t0} s: {sat:.2}",
+            peak_of(&|l| l == label::TARGET),
+            peak_of(&|l| l == label::CARD),
+            peak_of(&|l| l >= label::BALL0),
+        );
         let frac = ball_clipped as f64 / (3 * 7 * ball_px) as f64;
         eprintln!(
             "{preset:?}: ball samples clipped in every exposure: {ball_clipped} ({:.3}%)",
@@ -416,4 +431,19 @@ fn bad_scene_files_name_the_file_and_field() {
         assert!(err.contains(line), "{name}: {err}");
     }
     assert!(!dir.path().join("out").exists());
+}
+
+/// The scene-file example in docs/synth.md is the marble preset at 320×240 with seed 7:
+/// the documented defaults are the code's.
+#[test]
+fn documented_scene_file_is_the_marble_preset() {
+    let doc = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/synth.md"))
+        .unwrap();
+    let start = doc.find("```toml\n").expect("a toml block") + 8;
+    let len = doc[start..].find("```").unwrap();
+    let parsed = Scene::from_toml_str(&doc[start..start + len], "docs/synth.md").unwrap();
+    let mut want = Scene::preset(Preset::Marble).with_size(320, 240);
+    want.seed = 7;
+    want.preset = Some(Preset::Marble);
+    assert_eq!(parsed, want);
 }
