@@ -278,9 +278,16 @@ fn weights_follow_the_percentile_convention_and_outline_matches() {
             [1.0, 1.0],
             "{preset:?}: the presets need no rescaling"
         );
+        // The truth pixels: target, not on the anti-aliased outline.
         let on: Vec<usize> = (0..t.labels.len())
-            .filter(|&i| t.labels[i] == label::TARGET)
+            .filter(|&i| t.labels[i] == label::TARGET && !t.mixed[i])
             .collect();
+        let centres = (0..t.labels.len())
+            .filter(|&i| t.labels[i] == label::TARGET)
+            .count();
+        let mixed = centres - on.len();
+        eprintln!("{preset:?}: {centres} target pixel centres, {mixed} on the outline");
+        assert!(mixed > 0 && mixed < centres / 10, "{mixed} of {centres}");
         for m in 0..2 {
             let mut v: Vec<f64> = on.iter().map(|&i| t.weights[i][m] as f64).collect();
             v.sort_by(f64::total_cmp);
@@ -301,7 +308,10 @@ fn weights_follow_the_percentile_convention_and_outline_matches() {
         for &i in &on {
             assert!(t.weights[i][0] + t.weights[i][1] <= 1.0 + 1e-6);
         }
-        // The outline against the labelled pixels.
+        // The outline against the labelled pixel centres.
+        let on: Vec<usize> = (0..t.labels.len())
+            .filter(|&i| t.labels[i] == label::TARGET)
+            .collect();
         let o = t.target.outline;
         let area = std::f64::consts::PI * o.semi_axes[0] * o.semi_axes[1];
         assert!(((on.len() as f64 - area) / area).abs() < TOL_AREA_REL);
@@ -437,8 +447,8 @@ fn bad_scene_files_name_the_file_and_field() {
 /// the documented defaults are the code's.
 #[test]
 fn documented_scene_file_is_the_marble_preset() {
-    let doc = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/synth.md"))
-        .unwrap();
+    let doc =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/synth.md")).unwrap();
     let start = doc.find("```toml\n").expect("a toml block") + 8;
     let len = doc[start..].find("```").unwrap();
     let parsed = Scene::from_toml_str(&doc[start..start + len], "docs/synth.md").unwrap();

@@ -200,7 +200,8 @@ pub fn write_truth(scene: &Scene, r: &Rendered, dir: &Path) -> anyhow::Result<()
     let valid: Vec<f32> = t
         .labels
         .iter()
-        .map(|&l| (l == label::TARGET) as u8 as f32)
+        .zip(&t.mixed)
+        .map(|(&l, &mixed)| (l == label::TARGET && !mixed) as u8 as f32)
         .collect();
     imageio::write_exr_channels(
         &dir.join("weights.exr"),

@@ -1,4 +1,5 @@
-//! The renderer: ray-cast the scene once per pixel centre, shade it per light position
+//! The renderer: ray-cast the scene once per pixel centre (4×4 sub-samples on object
+//! outlines, averaged: anti-aliased edges), shade it per light position
 //! (noiseless radiance, the HDR truth), then expose each radiance image through the
 //! bracket with the response curve, shot noise, read noise, 8-bit quantisation and clipping.
 //!
@@ -137,10 +138,14 @@ pub struct Truth {
     pub materials: [Ward; 2],
     /// Per pixel `[γ0, γ1]`; zero off the target.
     pub weights: Vec<[f32; 2]>,
-    /// Per pixel object label ([`label`]).
+    /// Per pixel object label ([`label`]) of the pixel centre.
     pub labels: Vec<u8>,
+    /// Per pixel: on an outline (its sub-samples hit more than one object); its radiance
+    /// is the sub-sample mean. The target's truth pixels (`weights.exr` `valid`) are the
+    /// target-labelled pixels that are not mixed.
+    pub mixed: Vec<bool>,
     /// The 99.5th percentile of each material's raw texture weight over the target's
-    /// pixels: the weights were divided by it and the material's ρd, ρs multiplied by it
+    /// whole (not mixed) pixels: the weights were divided by it and the material's ρd, ρs multiplied by it
     /// (1 by construction for the presets, so nothing changes).
     pub weight_scale: [f64; 2],
     /// The target sphere.
@@ -253,7 +258,12 @@ struct Surface {
     label: u8,
     x: [f64; 3],
     n: [f64; 3],
+    /// Raw texture weights (target only).
+    gamma: [f64; 2],
 }
+
+/// Sub-samples per side on outline pixels.
+const SS: usize = 4;
 
 /// Renders `scene` with sensor-noise seed `seed`. The scene must have passed
 /// [`Scene::validate`] (scene files and presets do).
@@ -293,50 +303,88 @@ pub fn render(scene: &Scene, seed: u64) -> Rendered {
         ));
     }
 
-    // Primary rays, once.
+    let c_t = scene.target.centre_mm;
+    let r_t = scene.target.radius_mm;
+    let cast = |u: f64, v: f64| -> Option<Surface> {
+        let d = cam.ray(u, v);
+        let mut best: Option<(f64, u8, [f64; 3])> = None;
+        for (lab, s) in &shapes {
+            if let Some((t, n)) = s.hit([0.0; 3], d, 0.0) {
+                if best.is_none_or(|b| t < b.0) {
+                    best = Some((t, *lab, n));
+                }
+            }
+        }
+        best.map(|(t, label, n)| {
+            let x = scale(d, t);
+            let gamma = if label == label::TARGET {
+                weights(&scene.target.texture, scale(sub(x, c_t), 1.0 / r_t))
+            } else {
+                [0.0; 2]
+            };
+            Surface { label, x, n, gamma }
+        })
+    };
+    let label_of = |s: &Option<Surface>| s.as_ref().map_or(label::BACKGROUND, |s| s.label);
+
+    // Primary rays through the pixel centres, once.
     let mut surf: Vec<Option<Surface>> = Vec::with_capacity(npx);
     for j in 0..h {
         for i in 0..w {
-            let d = cam.ray(i as f64 + 0.5, j as f64 + 0.5);
-            let mut best: Option<(f64, u8, [f64; 3])> = None;
-            for (lab, s) in &shapes {
-                if let Some((t, n)) = s.hit([0.0; 3], d, 0.0) {
-                    if best.is_none_or(|b| t < b.0) {
-                        best = Some((t, *lab, n));
-                    }
-                }
-            }
-            surf.push(best.map(|(t, label, n)| Surface {
-                label,
-                x: scale(d, t),
-                n,
-            }));
+            surf.push(cast(i as f64 + 0.5, j as f64 + 0.5));
         }
     }
-    let labels: Vec<u8> = surf
-        .iter()
-        .map(|s| s.as_ref().map_or(label::BACKGROUND, |s| s.label))
-        .collect();
+    let labels: Vec<u8> = surf.iter().map(label_of).collect();
 
-    // Weights under the convention: divide by each material's 99.5th percentile.
-    let c_t = scene.target.centre_mm;
-    let r_t = scene.target.radius_mm;
+    // Outline pixels: a pixel beside one of another label is cast again with SS×SS
+    // sub-samples; if they do not all hit the pixel centre's object it is *mixed*, and its
+    // radiance is their mean (a sensor integrates over the pixel), so outlines are
+    // anti-aliased. Every other pixel is its centre sample, the model later stages assume.
+    let mut mixed_px: Vec<(usize, Vec<Option<Surface>>)> = Vec::new();
+    let mut mixed = vec![false; npx];
+    for j in 0..h as i64 {
+        for i in 0..w as i64 {
+            let idx = j as usize * w as usize + i as usize;
+            let lab = labels[idx];
+            let edge = (-1..=1).any(|dj: i64| {
+                (-1..=1).any(|di: i64| {
+                    let (x, y) = (i + di, j + dj);
+                    x >= 0
+                        && y >= 0
+                        && x < w as i64
+                        && y < h as i64
+                        && labels[y as usize * w as usize + x as usize] != lab
+                })
+            });
+            if !edge {
+                continue;
+            }
+            let subs: Vec<Option<Surface>> = (0..SS * SS)
+                .map(|q| {
+                    cast(
+                        i as f64 + ((q % SS) as f64 + 0.5) / SS as f64,
+                        j as f64 + ((q / SS) as f64 + 0.5) / SS as f64,
+                    )
+                })
+                .collect();
+            if subs.iter().any(|s| label_of(s) != lab) {
+                mixed[idx] = true;
+                mixed_px.push((idx, subs));
+            }
+        }
+    }
+
+    // Weights under the convention: divide by each material's 99.5th percentile over the
+    // target's whole (not mixed) pixels.
     let raw: Vec<[f64; 2]> = surf
         .iter()
-        .map(|s| match s {
-            Some(s) if s.label == label::TARGET => {
-                weights(&scene.target.texture, scale(sub(s.x, c_t), 1.0 / r_t))
-            }
-            _ => [0.0; 2],
-        })
+        .map(|s| s.as_ref().map_or([0.0; 2], |s| s.gamma))
         .collect();
     let mut weight_scale = [1.0; 2];
     for (m, ws) in weight_scale.iter_mut().enumerate() {
-        let mut v: Vec<f64> = raw
-            .iter()
-            .zip(&labels)
-            .filter(|(_, &l)| l == label::TARGET)
-            .map(|(g, _)| g[m])
+        let mut v: Vec<f64> = (0..npx)
+            .filter(|&i| labels[i] == label::TARGET && !mixed[i])
+            .map(|i| raw[i][m])
             .collect();
         if let Some(p) = percentile(&mut v, 0.995) {
             if p > 0.0 {
@@ -371,47 +419,57 @@ pub fn render(scene: &Scene, seed: u64) -> Rendered {
         rho_s: [0.0; 3],
         beta: 1.0,
     };
+    // Radiance of one surface sample, and whether another object shadows it.
+    let shade = |s: &Surface, light: &LightTruth| -> ([f64; 3], bool) {
+        let to_l = sub(light.position_mm, s.x);
+        let r2 = dot(to_l, to_l);
+        let dist = libm::sqrt(r2);
+        let l = scale(to_l, 1.0 / dist);
+        let v = normalize(scale(s.x, -1.0));
+        let Some(g) = Geometry::new(s.n, l, v) else {
+            return ([0.0; 3], false);
+        };
+        let blocked = shapes.iter().any(|(lab, sh)| {
+            *lab != s.label && sh.hit(s.x, l, 1e-6).is_some_and(|(t, _)| t < dist)
+        });
+        if blocked {
+            return ([0.0; 3], true);
+        }
+        let e = light.intensity.map(|i| i / r2);
+        let px = match s.label {
+            label::TARGET => {
+                let a = raw_materials[0].radiance(&g, e);
+                let b = raw_materials[1].radiance(&g, e);
+                core::array::from_fn(|c| s.gamma[0] * a[c] + s.gamma[1] * b[c])
+            }
+            label::CARD => card_mat.radiance(&g, e),
+            k => ball_mats[(k - label::BALL0) as usize].radiance(&g, e),
+        };
+        (px, false)
+    };
 
     let mut cast_shadowed = 0;
     let mut radiance = Vec::with_capacity(lights.len());
     for light in &lights {
-        let p = light.position_mm;
-        let mut rgb = Vec::with_capacity(npx);
-        for (idx, s) in surf.iter().enumerate() {
-            let Some(s) = s else {
-                rgb.push([0.0f32; 3]);
-                continue;
-            };
-            let to_l = sub(p, s.x);
-            let r2 = dot(to_l, to_l);
-            let dist = libm::sqrt(r2);
-            let l = scale(to_l, 1.0 / dist);
-            let v = normalize(scale(s.x, -1.0));
-            let Some(g) = Geometry::new(s.n, l, v) else {
-                rgb.push([0.0f32; 3]);
-                continue;
-            };
-            // Cast shadows: any other object between the point and the light.
-            let blocked = shapes.iter().any(|(lab, sh)| {
-                *lab != s.label && sh.hit(s.x, l, 1e-6).is_some_and(|(t, _)| t < dist)
-            });
-            if blocked {
-                cast_shadowed += 1;
-                rgb.push([0.0f32; 3]);
-                continue;
-            }
-            let e = light.intensity.map(|i| i / r2);
-            let px = match s.label {
-                label::TARGET => {
-                    let a = raw_materials[0].radiance(&g, e);
-                    let b = raw_materials[1].radiance(&g, e);
-                    let gm = raw[idx];
-                    core::array::from_fn(|c| gm[0] * a[c] + gm[1] * b[c])
+        let mut rgb: Vec<[f32; 3]> = surf
+            .iter()
+            .map(|s| {
+                s.as_ref().map_or([0.0; 3], |s| {
+                    let (px, blocked) = shade(s, light);
+                    cast_shadowed += blocked as usize;
+                    px.map(|x| x as f32)
+                })
+            })
+            .collect();
+        for (idx, subs) in &mixed_px {
+            let mut acc = [0.0f64; 3];
+            for s in subs.iter().flatten() {
+                let (px, _) = shade(s, light);
+                for c in 0..3 {
+                    acc[c] += px[c];
                 }
-                label::CARD => card_mat.radiance(&g, e),
-                k => ball_mats[(k - label::BALL0) as usize].radiance(&g, e),
-            };
-            rgb.push(px.map(|x| x as f32));
+            }
+            rgb[*idx] = acc.map(|x| (x / subs.len() as f64) as f32);
         }
         radiance.push(
             HdrImage::from_parts(w, h, rgb, vec![true; npx]).expect("sizes agree by construction"),
@@ -443,6 +501,7 @@ pub fn render(scene: &Scene, seed: u64) -> Rendered {
         materials,
         weights: weights_px,
         labels,
+        mixed,
         weight_scale,
         target: sphere(c_t, r_t),
         balls: scene
