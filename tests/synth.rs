@@ -457,3 +457,79 @@ fn documented_scene_file_is_the_marble_preset() {
     want.preset = Some(Preset::Marble);
     assert_eq!(parsed, want);
 }
+
+/// Median relative error of the HDR criterion, over pixels unclipped in some
+/// exposure (noiseless radiance with G code in 10..=245 in at least one exposure).
+const TOL_HDR_MEDIAN_REL: f64 = 0.01;
+
+/// End to end: `spherefit replay` merges the synthetic brackets (recovering the response
+/// from the frames alone) close to the noiseless truth.
+#[test]
+fn replayed_hdr_matches_the_noiseless_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene_file = dir.path().join("s.toml");
+    std::fs::write(
+        &scene_file,
+        "[camera]\nwidth = 320\nheight = 240\n[light]\ncount = 2\n",
+    )
+    .unwrap();
+    let rec = dir.path().join("rec");
+    let out = dir.path().join("out");
+    let o = spherefit(&[
+        "synth",
+        "--scene",
+        scene_file.to_str().unwrap(),
+        "--out",
+        rec.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = spherefit(&[
+        "replay",
+        rec.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let scene = Scene::from_toml_file(&rec.join("truth/scene.toml")).unwrap();
+    let times = scene.exposure_times();
+    let r = render(&scene, scene.seed);
+    for k in 0..2 {
+        let truth = &r.radiance[k];
+        let got = imageio::read_hdr_exr(&out.join(format!("hdr/light-{k:02}.exr"))).unwrap();
+        // The merge is relative up to one scale per channel: fix it by the median ratio.
+        let mut rel: Vec<f64> = Vec::new();
+        for c in 0..3 {
+            let usable: Vec<usize> = (0..truth.pixels())
+                .filter(|&i| {
+                    r.truth.labels[i] != label::BACKGROUND
+                        && times.iter().any(|&t| {
+                            let z = r.truth.response.code(c, truth.rgb[i][c] as f64 * t);
+                            (10.0..=245.0).contains(&z)
+                        })
+                })
+                .collect();
+            let valid: Vec<usize> = usable.iter().copied().filter(|&i| got.valid[i]).collect();
+            assert!(
+                valid.len() * 100 >= usable.len() * 99,
+                "light {k} ch {c}: {} of {} valid",
+                valid.len(),
+                usable.len()
+            );
+            let mut ratios: Vec<f64> = valid
+                .iter()
+                .map(|&i| got.rgb[i][c] as f64 / truth.rgb[i][c] as f64)
+                .collect();
+            ratios.sort_by(f64::total_cmp);
+            let s = ratios[ratios.len() / 2];
+            rel.extend(ratios.iter().map(|q| (q / s - 1.0).abs()));
+        }
+        rel.sort_by(f64::total_cmp);
+        let med = rel[rel.len() / 2];
+        eprintln!(
+            "replay light {k}: median relative HDR error {:.3}% over {} samples",
+            med * 100.0,
+            rel.len()
+        );
+        assert!(med <= TOL_HDR_MEDIAN_REL, "light {k}: {med}");
+    }
+}
