@@ -629,3 +629,60 @@ fn in_front<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 3], D::Error> {
         "must be a point in front of the camera (z < 0)",
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_round_trip_through_toml() {
+        for p in [Preset::Stripes, Preset::Marble] {
+            let mut s = Scene::preset(p);
+            s.preset = Some(p);
+            let text = toml::to_string(&s).unwrap();
+            assert_eq!(Scene::from_toml_str(&text, "x.toml").unwrap(), s);
+        }
+    }
+
+    #[test]
+    fn a_file_overrides_only_what_it_names() {
+        let s = Scene::from_toml_str(
+            "preset = \"marble\"\n[light]\ncommanded_deg = [-30.0, 30.0]\n[target.texture]\nwarp = 0.1\n",
+            "f.toml",
+        )
+        .unwrap();
+        let m = Scene::preset(Preset::Marble);
+        assert_eq!(s.commanded_deg(), vec![-30.0, 30.0]);
+        assert_eq!(s.target.texture.warp, 0.1);
+        assert_eq!(s.target.texture.kind, TextureKind::Marble);
+        assert_eq!(s.target.materials, m.target.materials);
+        assert_eq!(s.light.radius_mm, m.light.radius_mm);
+    }
+
+    #[test]
+    fn errors_name_file_field_and_line() {
+        let e = Scene::from_toml_str("[card]\nalbedo = 1.5\n", "card.toml").unwrap_err();
+        assert!(
+            e.contains("card.toml") && e.contains("albedo") && e.contains("line 2"),
+            "{e}"
+        );
+        let e = Scene::from_toml_str(
+            "[card]\nnormal = [0.0, 1.0, 0.0]\nup = [0.0, 2.0, 0.0]\n",
+            "c.toml",
+        )
+        .unwrap_err();
+        assert!(e.contains("c.toml") && e.contains("card.up"), "{e}");
+    }
+
+    #[test]
+    fn default_geometry_matches_the_paper_lens() {
+        let s = Scene::preset(Preset::Stripes);
+        // 200 mm on a 36 mm wide full-frame sensor, 640 px across.
+        assert!((s.focal_px() - 3555.555_555_555_555_6).abs() < 1e-9);
+        assert_eq!(
+            s.commanded_deg(),
+            vec![-60.0, -40.0, -20.0, 0.0, 20.0, 40.0, 60.0]
+        );
+        assert_eq!(s.exposure_times(), vec![0.002, 0.008, 0.032, 0.128]);
+    }
+}
