@@ -270,7 +270,7 @@ fn clipping_only_at_the_ball_peaks() {
 #[test]
 fn weights_follow_the_percentile_convention_and_outline_matches() {
     for preset in [Preset::Stripes, Preset::Marble] {
-        let s = small(preset, 320, 240, 1, 1);
+        let s = small(preset, 320, 240, 7, 1);
         let r: Rendered = render(&s, 1);
         let t = &r.truth;
         assert_eq!(
@@ -305,6 +305,13 @@ fn weights_follow_the_percentile_convention_and_outline_matches() {
             shaded > on.len() / 10,
             "{preset:?}: shading lowers γ somewhere"
         );
+        let never_lit = on.iter().filter(|&&i| t.lit[i] == 0).count();
+        eprintln!(
+            "{preset:?}: {never_lit} of {} truth pixels lit by no position",
+            on.len()
+        );
+        assert!(on.iter().all(|&i| t.lit[i] as usize <= t.lights.len()));
+        assert!(never_lit < on.len() / 5, "{never_lit}");
         for &i in &on {
             assert!(t.weights[i][0] + t.weights[i][1] <= 1.0 + 1e-6);
         }

@@ -17,7 +17,7 @@ mod texture;
 
 pub use render::{
     expose, frame_seed, label, light_truth, render, CardTruth, LightTruth, Outline, Pinhole,
-    Rendered, Response, SphereTruth, Truth,
+    Rendered, Response, SphereTruth, Truth, LIT_COS,
 };
 pub use scene::{
     BallSpec, CameraSpec, CardSpec, ExposureSpec, LightSpec, NoiseSpec, Preset, ResponseSpec,
@@ -203,11 +203,12 @@ pub fn write_truth(scene: &Scene, r: &Rendered, dir: &Path) -> anyhow::Result<()
         .zip(&t.mixed)
         .map(|(&l, &mixed)| (l == label::TARGET && !mixed) as u8 as f32)
         .collect();
+    let lit: Vec<f32> = t.lit.iter().map(|&n| n as f32).collect();
     imageio::write_exr_channels(
         &dir.join("weights.exr"),
         w,
         h,
-        &[("m0", &m0), ("m1", &m1), ("valid", &valid)],
+        &[("m0", &m0), ("m1", &m1), ("valid", &valid), ("lit", &lit)],
     )?;
 
     let lights: Vec<_> = t

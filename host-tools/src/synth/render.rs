@@ -144,6 +144,9 @@ pub struct Truth {
     /// is the sub-sample mean. The target's truth pixels (`weights.exr` `valid`) are the
     /// target-labelled pixels that are not mixed.
     pub mixed: Vec<bool>,
+    /// Per truth pixel, the number of light positions with n·l > [`LIT_COS`] (0 elsewhere);
+    /// weights are recoverable only where this is > 0.
+    pub lit: Vec<u8>,
     /// The 99.5th percentile of each material's raw texture weight over the target's
     /// whole (not mixed) pixels: the weights were divided by it and the material's ρd, ρs multiplied by it
     /// (1 by construction for the presets, so nothing changes).
@@ -261,6 +264,9 @@ struct Surface {
     /// Raw texture weights (target only).
     gamma: [f64; 2],
 }
+
+/// n·l above which a truth pixel counts as lit in [`Truth::lit`].
+pub const LIT_COS: f64 = 0.05;
 
 /// Sub-samples per side on outline pixels.
 const SS: usize = 4;
@@ -448,6 +454,20 @@ pub fn render(scene: &Scene, seed: u64) -> Rendered {
         (px, false)
     };
 
+    // How many positions light each truth pixel with n·l > LIT_COS (the fit issue's "lit").
+    let lit: Vec<u8> = surf
+        .iter()
+        .enumerate()
+        .map(|(i, s)| match s {
+            Some(s) if s.label == label::TARGET && !mixed[i] => lights
+                .iter()
+                .filter(|l| dot(s.n, normalize(sub(l.position_mm, s.x))) > LIT_COS)
+                .count()
+                .min(255) as u8,
+            _ => 0,
+        })
+        .collect();
+
     let mut cast_shadowed = 0;
     let mut radiance = Vec::with_capacity(lights.len());
     for light in &lights {
@@ -502,6 +522,7 @@ pub fn render(scene: &Scene, seed: u64) -> Rendered {
         weights: weights_px,
         labels,
         mixed,
+        lit,
         weight_scale,
         target: sphere(c_t, r_t),
         balls: scene
