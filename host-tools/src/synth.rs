@@ -221,6 +221,7 @@ pub fn write_truth(scene: &Scene, r: &Rendered, dir: &Path) -> anyhow::Result<()
                 "distance_mm": l.distance_mm,
                 "intensity": l.intensity,
                 "commanded": l.commanded_deg,
+                "highlights_px": l.highlights_px,
             })
         })
         .collect();

@@ -115,7 +115,7 @@ pub struct CardTruth {
 }
 
 /// One light position's truth.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct LightTruth {
     /// Arm angle commanded (and reported: the synthetic arm is exact), degrees.
     pub commanded_deg: f64,
@@ -127,6 +127,9 @@ pub struct LightTruth {
     pub distance_mm: f64,
     /// Intensity per channel, radiance units × mm².
     pub intensity: [f64; 3],
+    /// Per ball, the image point of its mirror point (where the normal bisects the
+    /// directions to the light and to the camera: the specular peak's centre), px.
+    pub highlights_px: Vec<[f64; 2]>,
 }
 
 /// Everything a later stage may be checked against.
@@ -425,6 +428,25 @@ pub fn render(scene: &Scene, seed: u64) -> Rendered {
         rho_s: [0.0; 3],
         beta: 1.0,
     };
+    // Stray light: (ρd + ρs)/π · ambient, whatever the light.
+    let a = scene.light.ambient;
+    let ambient = |s: &Surface| -> [f64; 3] {
+        if a == [0.0; 3] {
+            return [0.0; 3];
+        }
+        let refl = |w: &Ward, c: usize| (w.rho_d[c] + w.rho_s[c]) * core::f64::consts::FRAC_1_PI;
+        core::array::from_fn(|c| {
+            let k = match s.label {
+                label::TARGET => {
+                    s.gamma[0] * refl(&raw_materials[0], c)
+                        + s.gamma[1] * refl(&raw_materials[1], c)
+                }
+                label::CARD => refl(&card_mat, c),
+                k => refl(&ball_mats[(k - label::BALL0) as usize], c),
+            };
+            k * a[c]
+        })
+    };
     // Radiance of one surface sample, and whether another object shadows it.
     let shade = |s: &Surface, light: &LightTruth| -> ([f64; 3], bool) {
         let to_l = sub(light.position_mm, s.x);
@@ -432,14 +454,15 @@ pub fn render(scene: &Scene, seed: u64) -> Rendered {
         let dist = libm::sqrt(r2);
         let l = scale(to_l, 1.0 / dist);
         let v = normalize(scale(s.x, -1.0));
+        let amb = ambient(s);
         let Some(g) = Geometry::new(s.n, l, v) else {
-            return ([0.0; 3], false);
+            return (amb, false);
         };
         let blocked = shapes.iter().any(|(lab, sh)| {
             *lab != s.label && sh.hit(s.x, l, 1e-6).is_some_and(|(t, _)| t < dist)
         });
         if blocked {
-            return ([0.0; 3], true);
+            return (amb, true);
         }
         let e = light.intensity.map(|i| i / r2);
         let px = match s.label {
@@ -451,7 +474,7 @@ pub fn render(scene: &Scene, seed: u64) -> Rendered {
             label::CARD => card_mat.radiance(&g, e),
             k => ball_mats[(k - label::BALL0) as usize].radiance(&g, e),
         };
-        (px, false)
+        (core::array::from_fn(|c| px[c] + amb[c]), false)
     };
 
     // How many positions light each truth pixel with n·l > LIT_COS (the fit issue's "lit").
@@ -619,9 +642,31 @@ pub fn light_truth(scene: &Scene) -> Vec<LightTruth> {
                 direction: scale(d, 1.0 / dist),
                 distance_mm: dist,
                 intensity: l.intensity,
+                highlights_px: scene
+                    .balls
+                    .iter()
+                    .map(|b| Pinhole::of(scene).project(mirror_point(b.centre_mm, b.radius_mm, p)))
+                    .collect(),
             }
         })
         .collect()
+}
+
+/// The point of the sphere (c, r) whose normal bisects the directions to `light` and to
+/// the camera at the origin (fixed-point iteration; converges in a few steps for a light
+/// well outside the sphere).
+fn mirror_point(c: [f64; 3], r: f64, light: [f64; 3]) -> [f64; 3] {
+    let mut n = normalize(add(normalize(sub(light, c)), normalize(scale(c, -1.0))));
+    for _ in 0..100 {
+        let x = add(c, scale(n, r));
+        let m = normalize(add(normalize(sub(light, x)), normalize(scale(x, -1.0))));
+        let d = sub(m, n);
+        n = m;
+        if dot(d, d) < 1e-30 {
+            break;
+        }
+    }
+    add(c, scale(n, r))
 }
 
 fn card_truth(scene: &Scene, cam: &Pinhole) -> CardTruth {

@@ -215,6 +215,12 @@ pub struct LightSpec {
     /// Intensity per channel, radiance units × mm².
     #[serde(deserialize_with = "non_negative3")]
     pub intensity: [f64; 3],
+    /// Stray light: irradiance per channel from a uniform, unshadowed environment, added
+    /// at every position to every object as `(ρd + ρs) / π · ambient` (exact for the
+    /// Lambertian part; Ward's lobe reflects ≈ ρs of it). Default 0: the imaging model
+    /// `I · BRDF · cos θi / r²` is then exact; > 0 makes the unlit limbs faintly visible.
+    #[serde(deserialize_with = "non_negative3")]
+    pub ambient: [f64; 3],
 }
 
 /// Camera response per channel: code `z = 255 / (1 + exp(−(ln X − ln_mid)/width))` for
@@ -369,6 +375,7 @@ impl Scene {
                 pivot_mm: None,
                 // Warm halogen; irradiance ≈ 1 at the target (800² mm²).
                 intensity: [640_000.0, 576_000.0, 480_000.0],
+                ambient: [0.0; 3],
             },
             response: ResponseSpec {
                 ln_mid: [-8.45, -8.5, -8.6],
