@@ -657,11 +657,8 @@ fn core_geometry_stage_recovers_the_truth_from_noiseless_radiance() {
         let x = [0, 1, 2].map(|a| o[a] + tt * d[a]);
         // Minus the stray light (a dark frame would remove it on the rig).
         let rad = r.radiance[k].rgb[idx].map(|q| q as f64 - 0.18 / std::f64::consts::PI * AMBIENT);
-        let with_truth_pos = lights::Light {
-            position: Some(light.position_mm),
-            ..got
-        };
-        let i = lights::light_intensity(&with_truth_pos, rad, x, n).unwrap();
+        // With the light position recovered above, as the pipeline would.
+        let i = lights::light_intensity(&got, rad, x, n).unwrap();
         for ch in 0..3 {
             let e = (i[ch] / light.intensity[ch] - 1.0).abs();
             eprintln!("light {k} ch {ch}: intensity error {:.4}%", e * 100.0);
