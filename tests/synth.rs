@@ -659,14 +659,12 @@ fn core_geometry_stage_recovers_the_truth_from_noiseless_radiance() {
         let rad = r.radiance[k].rgb[idx].map(|q| q as f64 - 0.18 / std::f64::consts::PI * AMBIENT);
         // With the light position recovered above, as the pipeline would.
         let i = lights::light_intensity(&got, rad, x, n).unwrap();
-        for ch in 0..3 {
-            let e = (i[ch] / light.intensity[ch] - 1.0).abs();
+        for (ch, (got_i, want)) in i.iter().zip(&light.intensity).enumerate() {
+            let e = (got_i / want - 1.0).abs();
             eprintln!("light {k} ch {ch}: intensity error {:.4}%", e * 100.0);
             assert!(
                 e <= TOL_INTENSITY_FRAC,
-                "light {k} ch {ch}: {} vs {}",
-                i[ch],
-                light.intensity[ch]
+                "light {k} ch {ch}: {got_i} vs {want}"
             );
         }
     }

@@ -685,7 +685,7 @@ mod tests {
     fn default_geometry_matches_the_paper_lens() {
         let s = Scene::preset(Preset::Stripes);
         // 200 mm on a 36 mm wide full-frame sensor, 640 px across.
-        assert!((s.focal_px() - 3555.555_555_555_555_6).abs() < 1e-9);
+        assert!((s.focal_px() - 200.0 / 36.0 * 640.0).abs() < 1e-9);
         assert_eq!(
             s.commanded_deg(),
             vec![-60.0, -40.0, -20.0, 0.0, 20.0, 40.0, 60.0]
