@@ -126,7 +126,7 @@ pub fn write(scene: &Scene, r: &Rendered, dir: &Path) -> anyhow::Result<()> {
             fy: t.camera.fy,
             cx: t.camera.cx,
             cy: t.camera.cy,
-            dist: [0.0; 5],
+            dist: t.camera.dist,
         }),
         geometry: GeometryHints {
             target_radius_mm: Some(scene.target.radius_mm),
@@ -258,10 +258,11 @@ pub fn write_truth(scene: &Scene, r: &Rendered, dir: &Path) -> anyhow::Result<()
     put(
         "geometry.json",
         pretty(&json!({
-            "pixel_convention": "pixel (i, j) has its centre at (i + 0.5, j + 0.5); ray ((u-cx)/fx, -(v-cy)/fy, -1)",
+            "pixel_convention": "pixel (i, j) has its centre at (i + 0.5, j + 0.5); ray (x, -y, -1) with (x, y) = undistort((u-cx)/fx, (v-cy)/fy), OpenCV k1 k2 p1 p2 k3",
             "camera": {
                 "width": w, "height": h,
                 "fx": t.camera.fx, "fy": t.camera.fy, "cx": t.camera.cx, "cy": t.camera.cy,
+                "dist": t.camera.dist,
             },
             "target": sphere(&t.target),
             "balls": balls,

@@ -42,6 +42,8 @@ pub struct Pinhole {
     pub cx: f64,
     /// Principal point y, pixels.
     pub cy: f64,
+    /// Distortion k1 k2 p1 p2 k3 (OpenCV).
+    pub dist: [f64; 5],
 }
 
 impl Pinhole {
@@ -53,18 +55,38 @@ impl Pinhole {
             fy: f,
             cx: scene.camera.width as f64 / 2.0,
             cy: scene.camera.height as f64 / 2.0,
+            dist: scene.camera.dist,
         }
     }
-    /// Unit ray direction through image point (u, v).
-    pub fn ray(&self, u: f64, v: f64) -> [f64; 3] {
-        normalize([(u - self.cx) / self.fx, -(v - self.cy) / self.fy, -1.0])
+    fn core(&self) -> spherefit::geometry::Intrinsics {
+        spherefit::geometry::Intrinsics {
+            fx: self.fx,
+            fy: self.fy,
+            cx: self.cx,
+            cy: self.cy,
+            dist: self.dist,
+        }
     }
-    /// Image point of camera-frame point `x` (z < 0).
+    /// Unit ray direction through image point (u, v), distortion removed (the core's
+    /// `Camera::ray`, so the renderer and the geometry stage share one model).
+    pub fn ray(&self, u: f64, v: f64) -> [f64; 3] {
+        let [x, y] = if self.dist == [0.0; 5] {
+            [(u - self.cx) / self.fx, (v - self.cy) / self.fy]
+        } else {
+            self.core()
+                .undistort((u - self.cx) / self.fx, (v - self.cy) / self.fy)
+        };
+        normalize([x, -y, -1.0])
+    }
+    /// Image point of camera-frame point `x` (z < 0), distortion applied.
     pub fn project(&self, x: [f64; 3]) -> [f64; 2] {
-        [
-            self.cx + self.fx * x[0] / -x[2],
-            self.cy - self.fy * x[1] / -x[2],
-        ]
+        let (a, b) = (x[0] / -x[2], -x[1] / -x[2]);
+        let [xd, yd] = if self.dist == [0.0; 5] {
+            [a, b]
+        } else {
+            self.core().distort(a, b)
+        };
+        [self.cx + self.fx * xd, self.cy + self.fy * yd]
     }
 }
 
@@ -82,7 +104,8 @@ pub struct SphereTruth {
 }
 
 /// The image of a sphere's silhouette: an ellipse whose major axis points away from the
-/// principal point.
+/// principal point (with lens distortion, the distorted silhouette's extent along those
+/// two axes).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Outline {
     /// Centre x, px.
@@ -766,4 +789,42 @@ fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
 }
 fn scale(a: [f64; 3], s: f64) -> [f64; 3] {
     [a[0] * s, a[1] * s, a[2] * s]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::scene::Preset;
+
+    /// ray() and project() invert each other, with and without distortion, and agree with
+    /// the core's `Camera` (the geometry stage's model).
+    #[test]
+    fn rays_and_projections_round_trip_and_match_the_core() {
+        let mut s = Scene::preset(Preset::Stripes);
+        for dist in [[0.0; 5], [2.0, -30.0, 0.01, -0.02, 100.0]] {
+            s.camera.dist = dist;
+            let cam = Pinhole::of(&s);
+            let core = spherefit::geometry::Camera::Pinhole(cam.core());
+            for (u, v) in [(0.5, 0.5), (320.0, 240.0), (639.5, 10.25), (101.3, 470.9)] {
+                let d = cam.ray(u, v);
+                let p = cam.project(scale(d, 1500.0));
+                assert!((p[0] - u).abs() < 1e-9 && (p[1] - v).abs() < 1e-9, "{p:?}");
+                let (_, dc) = core.ray(u, v);
+                assert!(dot(d, dc) > 1.0 - 1e-15);
+                let pc = core.project(scale(d, 1500.0)).unwrap();
+                assert!((pc[0] - p[0]).abs() < 1e-9 && (pc[1] - p[1]).abs() < 1e-9);
+            }
+        }
+    }
+
+    #[test]
+    fn mirror_point_bisects_light_and_view() {
+        let c = [100.0, 62.0, -1520.0];
+        let light = [257.0, 274.0, -793.0];
+        let x = mirror_point(c, 20.0, light);
+        let n = normalize(sub(x, c));
+        let h = normalize(add(normalize(sub(light, x)), normalize(scale(x, -1.0))));
+        assert!(dot(n, h) > 1.0 - 1e-14);
+        assert!((libm::sqrt(dot(sub(x, c), sub(x, c))) - 20.0).abs() < 1e-9);
+    }
 }

@@ -69,6 +69,9 @@ pub struct CameraSpec {
     /// Sensor width, mm; `fx = fy = lens_mm / sensor_width_mm · width`.
     #[serde(deserialize_with = "positive")]
     pub sensor_width_mm: f64,
+    /// Lens distortion, OpenCV's k1 k2 p1 p2 k3 (normalised coordinates, OpenCV frame);
+    /// default none.
+    pub dist: [f64; 5],
 }
 
 /// An isotropic Ward material as written in scene files and `truth/material.json`.
@@ -346,6 +349,7 @@ impl Scene {
                 height: 480,
                 lens_mm: 200.0,
                 sensor_width_mm: 36.0,
+                dist: [0.0; 5],
             },
             target: TargetSpec {
                 centre_mm: [0.0, 0.0, -1500.0],
@@ -461,6 +465,16 @@ impl Scene {
             return Err(format!(
                 "field `camera.width`/`camera.height`: {}x{} is too large",
                 self.camera.width, self.camera.height
+            ));
+        }
+        if let Some(i) = self
+            .camera
+            .dist
+            .iter()
+            .position(|d| !d.is_finite() || d.abs() > 10.0)
+        {
+            return Err(format!(
+                "field `camera.dist[{i}]`: must be a number in -10..=10"
             ));
         }
         if self.exposures.count > 16 {
