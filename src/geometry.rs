@@ -15,6 +15,9 @@
 //! Guarantees: every function is total on finite input; a ray that misses, a degenerate
 //! edge set or a point behind the camera gives `None`, never a panic or a NaN result.
 
+// Comparisons are written `!(x > y)` on purpose throughout: a NaN must fail them.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use alloc::vec;
 use alloc::vec::Vec;
 
@@ -70,8 +73,16 @@ impl Intrinsics {
             }
             let dx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
             let dy = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
-            x = (xd - dx) / radial;
-            y = (yd - dy) / radial;
+            let (nx, ny) = ((xd - dx) / radial, (yd - dy) / radial);
+            let moved = (nx - x).abs() + (ny - y).abs();
+            x = nx;
+            y = ny;
+            if moved < 1e-15 {
+                break;
+            }
+        }
+        if self.dist == [0.0; 5] {
+            return [x, y];
         }
         // Newton on the forward model with a numerical Jacobian.
         for _ in 0..3 {
@@ -378,25 +389,54 @@ pub struct DetectedCircle {
     pub area: usize,
 }
 
-/// Luminance (mean of RGB) of each pixel; invalid pixels count as the brightest value in
-/// the image (an HDR merge marks clipped pixels invalid; they are bright, not dark).
+/// Luminance (mean of RGB) of each pixel. An HDR merge marks a pixel invalid when it was
+/// clipped *or* black in every exposure, so an invalid region (4-connected) takes the
+/// smallest valid luminance on its border: a clipped highlight is ringed by bright pixels
+/// and stays bright, an under-exposed background borders dark pixels and stays dark.
 pub fn luminance(image: &HdrImage) -> Vec<f32> {
+    let (w, h) = (image.width as usize, image.height as usize);
     let mut lum: Vec<f32> = image
         .rgb
         .iter()
         .map(|c| (c[0] + c[1] + c[2]) / 3.0)
         .collect();
-    let max = lum
+    let bad: Vec<bool> = lum
         .iter()
         .zip(&image.valid)
-        .filter(|(_, v)| **v)
-        .fold(
-            0.0f32,
-            |m, (l, _)| if l.is_finite() { m.max(*l) } else { m },
-        );
-    for (l, v) in lum.iter_mut().zip(&image.valid) {
-        if !*v || !l.is_finite() {
-            *l = max;
+        .map(|(l, v)| !*v || !l.is_finite())
+        .collect();
+    if !bad.iter().any(|b| *b) {
+        return lum;
+    }
+    let (label, sizes) = components(&bad, image.width, image.height);
+    let mut border_min = vec![f32::INFINITY; sizes.len()];
+    for (i, &id) in label.iter().enumerate() {
+        if id == 0 {
+            continue;
+        }
+        let (x, y) = (i % w, i / w);
+        let mut look = |j: usize| {
+            if !bad[j] {
+                border_min[id as usize] = border_min[id as usize].min(lum[j]);
+            }
+        };
+        if x > 0 {
+            look(i - 1);
+        }
+        if x + 1 < w {
+            look(i + 1);
+        }
+        if y > 0 {
+            look(i - w);
+        }
+        if y + 1 < h {
+            look(i + w);
+        }
+    }
+    for (l, &id) in lum.iter_mut().zip(&label) {
+        if id != 0 {
+            let b = border_min[id as usize];
+            *l = if b.is_finite() { b } else { 0.0 };
         }
     }
     lum
@@ -501,7 +541,8 @@ fn radial_edge(
 ) -> Option<f64> {
     const REACH: f64 = 6.0;
     const STEP: f64 = 0.1;
-    const SIDE: f64 = 1.5;
+    const SIDE: f64 = 1.2;
+    const OUT: f64 = 2.5;
     let at = |rr: f64| bilinear(lum, w, h, c0.cx + rr * ux, c0.cy + rr * uy);
     let at_log = |rr: f64| bilinear(logs, w, h, c0.cx + rr * ux, c0.cy + rr * uy);
     let steps = (2.0 * REACH / STEP) as usize;
@@ -512,7 +553,9 @@ fn radial_edge(
         })
         .collect();
     let top = drops.iter().fold(0.0f64, |m, d| m.max(d.1));
-    if !(top > 0.0) {
+    // A limb is a step: the luminance falls by a factor 1.5 or more within a pixel. A
+    // terminator (where no light reaches) fades over many pixels and is no edge.
+    if !(top >= MIN_LIMB_LOG_DROP) {
         return None;
     }
     // The limb is the outermost strong drop (to the background): shading inside the disc
@@ -524,13 +567,16 @@ fn radial_edge(
         })
         .map(|i| drops[i].0);
     let re = best_r?;
-    let (inside, outside) = (at(re - SIDE), at(re + SIDE));
+    // Inside reference close to the limb (shading that falls toward it would bias a far
+    // one inward); outside reference farther out, where the background is flat.
+    let inside = at(re - SIDE);
+    let outside = at(re + OUT);
     if !(inside > outside) {
         return None;
     }
     let level = 0.5 * (inside + outside);
-    let n = (2.0 * SIDE / STEP * 4.0) as usize;
     let fine = STEP / 4.0;
+    let n = ((SIDE + OUT) / fine) as usize;
     let mut prev = inside;
     let mut found = None;
     for s in 1..=n {
@@ -544,15 +590,98 @@ fn radial_edge(
     found
 }
 
+/// Smallest drop of log luminance across one pixel that counts as a limb (ln 1.5).
+const MIN_LIMB_LOG_DROP: f64 = 0.405;
+
+/// Edge points of at least this residual (pixels) are always kept as inliers.
+const INLIER_MIN_PX: f64 = 0.5;
+
+/// From a first circle to the sub-pixel one: edges along `params.rays` radial profiles
+/// ([`radial_edge`]), a circle fit, then the edges within 3 robust sigmas (at least
+/// [`INLIER_MIN_PX`]) refitted; three passes, each searching around the last circle. Edges
+/// that are not on the limb (a terminator where every light leaves the sphere dark, a
+/// neighbour) fall out. Accepted when the inliers cover a contiguous third of the outline
+/// and their RMS is within `max_rms_fraction` of the radius.
+fn refine_circle(
+    lum: &[f32],
+    logs: &[f32],
+    w: usize,
+    h: usize,
+    c0: Circle,
+    params: &DetectParams,
+) -> Option<(Circle, f64)> {
+    let rays = params.rays.max(12);
+    let mut c = c0;
+    let mut inlier = vec![false; rays];
+    let mut pts: Vec<(usize, [f64; 2])> = Vec::with_capacity(rays);
+    for _ in 0..3 {
+        pts.clear();
+        for k in 0..rays {
+            let a = 2.0 * core::f64::consts::PI * k as f64 / rays as f64;
+            let (ux, uy) = (libm::cos(a), libm::sin(a));
+            if let Some(rr) = radial_edge(lum, logs, w, h, &c, ux, uy) {
+                let (ex, ey) = (c.cx + rr * ux, c.cy + rr * uy);
+                if ex > 0.0 && ey > 0.0 && ex < w as f64 && ey < h as f64 {
+                    pts.push((k, [ex, ey]));
+                }
+            }
+        }
+        let all: Vec<[f64; 2]> = pts.iter().map(|p| p.1).collect();
+        let fit = fit_circle(&all)?;
+        let mut res: Vec<f64> = all
+            .iter()
+            .map(|p| libm::fabs(libm::hypot(p[0] - fit.cx, p[1] - fit.cy) - fit.r))
+            .collect();
+        let mut sorted = res.clone();
+        sorted.sort_unstable_by(|a, b| a.total_cmp(b));
+        let tol = (3.0 * 1.4826 * sorted[sorted.len() / 2]).max(INLIER_MIN_PX);
+        inlier.iter_mut().for_each(|f| *f = false);
+        let mut keep = Vec::with_capacity(all.len());
+        for ((k, p), r) in pts.iter().zip(res.iter_mut()) {
+            if *r <= tol {
+                inlier[*k] = true;
+                keep.push(*p);
+            }
+        }
+        c = fit_circle(&keep)?;
+    }
+    // Longest circular run of inlier rays, gaps of up to 2 rays bridged.
+    let (mut best, mut run, mut gap) = (0usize, 0usize, 0usize);
+    for k in 0..2 * rays {
+        if inlier[k % rays] {
+            run += gap + 1;
+            gap = 0;
+        } else {
+            gap += 1;
+            if gap > 2 {
+                run = 0;
+                gap = 0;
+            }
+        }
+        best = best.max(run.min(rays));
+    }
+    if best < rays / 3 {
+        return None;
+    }
+    let keep: Vec<[f64; 2]> = pts
+        .iter()
+        .filter(|(k, _)| inlier[*k])
+        .map(|p| p.1)
+        .collect();
+    let rms = circle_rms(&c, &keep);
+    (rms <= params.max_rms_fraction * c.r).then_some((c, rms))
+}
+
 /// Finds bright discs (spheres, balls) in `image`, typically the maximum over all lights.
 ///
 /// Otsu threshold on log luminance, 4-connected blobs, a first circle from each blob's
 /// pixel boundary, then a sub-pixel edge along `rays` radial profiles: the outermost drop
 /// in log luminance at least half as steep as the steepest within 6 px of the first circle,
-/// refined to where the profile crosses half-way between
-/// its values 1.5 px either side (a local half-maximum, so shading that falls toward the
-/// limb does not bias it). Blobs whose edge
-/// points are not round to `max_rms_fraction` are dropped. Sorted by radius, largest first.
+/// refined to where the profile crosses half-way between its values 1.2 px inside and
+/// 2.5 px outside (a local half-maximum, so shading that falls toward the limb does not
+/// bias it); off-limb edges are trimmed as outliers (see [`refine_circle`]). Blobs whose
+/// inlier edges are not round to `max_rms_fraction`, or cover less than a third of the
+/// outline, are dropped. Sorted by radius, largest first.
 pub fn find_circles(image: &HdrImage, params: &DetectParams) -> Vec<DetectedCircle> {
     let (w, h) = (image.width as usize, image.height as usize);
     let lum = luminance(image);
@@ -566,13 +695,34 @@ pub fn find_circles(image: &HdrImage, params: &DetectParams) -> Vec<DetectedCirc
     let hi = sorted[(sorted.len() - 1) * 995 / 1000].max(f32::MIN_POSITIVE);
     // Otsu in the log domain: a shaded sphere spans decades, its background sits at the
     // floor, and the log keeps the dim limb on the sphere's side of the threshold.
-    let floor = hi * 1e-4;
-    let logs: Vec<f32> = lum
+    let to_logs = |floor: f32| -> Vec<f32> {
+        lum.iter()
+            .map(|&v| libm::logf(v.clamp(floor, hi) / floor))
+            .collect()
+    };
+    let floor0 = hi * 1e-4;
+    let logs0 = to_logs(floor0);
+    let t0 = otsu(&logs0, libm::logf(hi / floor0));
+    // Second pass: the floor goes to twice the 90th percentile of the background found
+    // by the first, so sensor noise there is flat in the log and fakes no steep drops.
+    let mut bg: Vec<f32> = lum
         .iter()
-        .map(|&v| libm::logf(v.clamp(floor, hi) / floor))
+        .zip(&logs0)
+        .filter(|(_, l)| **l <= t0)
+        .map(|(v, _)| *v)
         .collect();
+    bg.sort_unstable_by(|a, b| a.total_cmp(b));
+    let bg90 = bg
+        .get(bg.len().saturating_sub(1) * 9 / 10)
+        .copied()
+        .unwrap_or(0.0);
+    let floor = (2.0 * bg90).clamp(floor0, hi * 0.5);
+    let logs = to_logs(floor);
     let top = libm::logf(hi / floor);
-    let t = otsu(&logs, top);
+    // Otsu splits two classes; with a dim class (small balls) beside a bright one (the
+    // target) it can put the dim one in the background, so anything twice the floor (four
+    // times the background's 90th percentile) is foreground too.
+    let t = otsu(&logs, top).min(core::f32::consts::LN_2);
     let mask: Vec<bool> = logs.iter().map(|&v| v > t).collect();
     let (label, sizes) = components(&mask, image.width, image.height);
     let min_area = (core::f64::consts::PI * params.min_radius * params.min_radius * 0.5) as usize;
@@ -587,27 +737,9 @@ pub fn find_circles(image: &HdrImage, params: &DetectParams) -> Vec<DetectedCirc
         if c0.r < params.min_radius {
             continue;
         }
-        // Sub-pixel edges along radial profiles: the steepest drop near the first circle,
-        // then the half-way crossing between the values 1.5 px either side of it.
-        let mut edge = Vec::with_capacity(params.rays);
-        for k in 0..params.rays {
-            let a = 2.0 * core::f64::consts::PI * k as f64 / params.rays as f64;
-            let (ux, uy) = (libm::cos(a), libm::sin(a));
-            if let Some(rr) = radial_edge(&lum, &logs, w, h, &c0, ux, uy) {
-                let (ex, ey) = (c0.cx + rr * ux, c0.cy + rr * uy);
-                if ex > 0.0 && ey > 0.0 && ex < w as f64 && ey < h as f64 {
-                    edge.push([ex, ey]);
-                }
-            }
-        }
-        if edge.len() < params.rays / 2 {
+        let Some((c, rms)) = refine_circle(&lum, &logs, w, h, c0, params) else {
             continue;
-        }
-        let Some(c) = fit_circle(&edge) else { continue };
-        let rms = circle_rms(&c, &edge);
-        if rms > params.max_rms_fraction * c.r {
-            continue;
-        }
+        };
         out.push(DetectedCircle {
             circle: c,
             rms,
@@ -694,31 +826,38 @@ pub fn masks(
     out
 }
 
-/// Solves a 3×3 system by Gaussian elimination with partial pivoting.
-pub(crate) fn solve3(mut a: [[f64; 3]; 3], mut b: [f64; 3]) -> Option<[f64; 3]> {
+/// Solves a 3×3 system (see [`solve_n`]).
+pub(crate) fn solve3(a: [[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {
+    solve_n(a, b)
+}
+
+/// Solves an N×N system by Gaussian elimination with partial pivoting; `None` if singular
+/// (pivot below 1e-13 of the largest entry) or not finite.
+#[allow(clippy::needless_range_loop)] // index form mirrors the textbook elimination
+pub(crate) fn solve_n<const N: usize>(mut a: [[f64; N]; N], mut b: [f64; N]) -> Option<[f64; N]> {
     let scale_ref = a.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
-    if !(scale_ref > 0.0) || !scale_ref.is_finite() {
+    if !(scale_ref > 0.0 && scale_ref.is_finite()) {
         return None;
     }
-    for col in 0..3 {
-        let piv = (col..3).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
-        if a[piv][col].abs() < 1e-14 * scale_ref {
+    for col in 0..N {
+        let piv = (col..N).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
+        if a[piv][col].abs() < 1e-13 * scale_ref {
             return None;
         }
         a.swap(col, piv);
         b.swap(col, piv);
-        for row in col + 1..3 {
+        for row in col + 1..N {
             let f = a[row][col] / a[col][col];
-            for k in col..3 {
+            for k in col..N {
                 a[row][k] -= f * a[col][k];
             }
             b[row] -= f * b[col];
         }
     }
-    let mut x = [0.0; 3];
-    for row in (0..3).rev() {
+    let mut x = [0.0; N];
+    for row in (0..N).rev() {
         let mut s = b[row];
-        for k in row + 1..3 {
+        for k in row + 1..N {
             s -= a[row][k] * x[k];
         }
         x[row] = s / a[row][row];
@@ -863,5 +1002,81 @@ mod tests {
         let err = norm(sub(s.center, truth.center));
         // The outline is a slight ellipse fitted by a circle: allow 0.1% of the distance.
         assert!(err < 1e-3 * dist, "centre error {err}");
+    }
+
+    #[test]
+    fn masks_flag_each_reason() {
+        let cam = Camera::Orthographic;
+        let circle = Circle {
+            cx: 10.0,
+            cy: 10.0,
+            r: 6.0,
+        };
+        let s = sphere_from_circle(&cam, &circle, 1.0);
+        let mut img = HdrImage::new(20, 20);
+        for i in 0..400 {
+            img.rgb[i] = [1.0; 3];
+            img.valid[i] = true;
+        }
+        let at = |x: usize, y: usize| y * 20 + x;
+        img.valid[at(10, 10)] = false; // clipped centre
+        img.rgb[at(11, 10)] = [0.001; 3]; // dark
+                                          // Light from +x: the −x half of the sphere is in attached shadow.
+        let m = masks(
+            &img,
+            &cam,
+            &s,
+            &LightAt::Direction([1.0, 0.0, 0.0]),
+            0.05,
+            0.01,
+        );
+        assert!(m[at(0, 0)].has(PixelMask::BACKGROUND));
+        assert!(m[at(10, 10)].has(PixelMask::CLIPPED));
+        assert!(m[at(11, 10)].has(PixelMask::DARK) && !m[at(11, 10)].has(PixelMask::SHADOW));
+        assert!(m[at(6, 10)].has(PixelMask::SHADOW));
+        assert!(m[at(13, 9)].usable());
+    }
+
+    #[test]
+    fn find_circles_on_rendered_disc() {
+        // A 4×4 supersampled bright disc with radial shading on a dark background.
+        let (w, h) = (120u32, 100u32);
+        let truth = Circle {
+            cx: 57.3,
+            cy: 48.9,
+            r: 31.7,
+        };
+        let mut img = HdrImage::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = 0.0;
+                for sy in 0..4 {
+                    for sx in 0..4 {
+                        let px = x as f64 + (sx as f64 + 0.5) / 4.0;
+                        let py = y as f64 + (sy as f64 + 0.5) / 4.0;
+                        let d = libm::hypot(px - truth.cx, py - truth.cy) / truth.r;
+                        if d <= 1.0 {
+                            acc += 0.2 + libm::sqrt(1.0 - d * d);
+                        }
+                    }
+                }
+                let i = (y * w + x) as usize;
+                img.rgb[i] = [(acc / 16.0) as f32 + 0.01; 3];
+                img.valid[i] = true;
+            }
+        }
+        let found = find_circles(&img, &DetectParams::default());
+        assert_eq!(found.len(), 1, "{found:?}");
+        let c = found[0].circle;
+        // The bounds (centre 0.1 px, radius 0.2 px). This profile, √(1 − d²) down
+        // to a pedestal, is the worst case for the half-level rule: the radius comes out
+        // ~0.11 px small (measured), the centre within ~0.01 px.
+        const TOL_DISC_CENTRE_PX: f64 = 0.1;
+        const TOL_DISC_RADIUS_PX: f64 = 0.2;
+        assert!(
+            libm::hypot(c.cx - truth.cx, c.cy - truth.cy) < TOL_DISC_CENTRE_PX,
+            "{c:?}"
+        );
+        assert!((c.r - truth.r).abs() < TOL_DISC_RADIUS_PX, "{c:?}");
     }
 }

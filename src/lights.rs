@@ -1,10 +1,13 @@
 //! Lights from calibration objects: directions and positions from highlights on shiny
 //! balls, intensities from an 18 % Lambertian gray card (paper section 3).
 //!
-//! - [`highlight_peak`]: the sub-pixel highlight on one ball. Pixels above half the peak
-//!   that are connected to it form the blob; its centroid weighted by (value − threshold)
-//!   is the peak. Clipped pixels (invalid in the HDR image) all count as the peak value, so
-//!   a clipped highlight gives the plain centroid of the clipped blob.
+//! - [`highlight_peak`]: the sub-pixel highlight on one ball. The blob is the pixels
+//!   connected to the peak that are above the ball's median by at least 20 % of the peak's
+//!   excess; its peak is the vertex of a quadratic fitted to log(value − median) over the
+//!   blob's valid pixels (exact for a lobe Gaussian in the half-angle), or the blob's
+//!   weighted centroid if that fit is not a maximum inside it. Clipped pixels (invalid in
+//!   the HDR image) seed the blob and are left out of the fit, so the unclipped ring around
+//!   them fixes the vertex; with no ring, the peak is the centroid of the clipped blob.
 //! - [`light_from_balls`]: each highlight's mirror ray `r = 2(n·v)n − v` from the ball
 //!   surface. One ball, or an orthographic camera: a direction. Two or more balls under a
 //!   pinhole camera: the least-squares point closest to all rays, with their RMS
@@ -15,9 +18,14 @@
 //!
 //! Errors are [`LightError`] values, one per decision; the caller names the light.
 
+// Comparisons are written `!(x > y)` on purpose throughout: a NaN must fail them.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use core::fmt;
 
-use crate::geometry::{add, dot, normalize, scale, solve3, sub, surface, Camera, Circle, Sphere};
+use crate::geometry::{
+    add, components, dot, normalize, scale, solve3, solve_n, sub, surface, Camera, Circle, Sphere,
+};
 use crate::image::HdrImage;
 use alloc::vec;
 use alloc::vec::Vec;
@@ -89,7 +97,7 @@ impl fmt::Display for LightError {
 impl core::error::Error for LightError {}
 
 /// Fraction of the peak that bounds the highlight blob.
-const BLOB_FRACTION: f32 = 0.5;
+const BLOB_FRACTION: f32 = 0.2;
 /// A highlight must be this many times brighter than the ball's median.
 const MIN_CONTRAST: f32 = 2.0;
 
@@ -148,14 +156,84 @@ pub fn highlight_peak_on(
         .get(inside_vals.len() / 2)
         .copied()
         .unwrap_or(0.0);
-    // Peak value: +inf means clipped; its blob is the clipped pixels.
-    let (peak, thr) = if any_clipped {
-        (f32::INFINITY, f32::INFINITY)
-    } else {
-        if !(valid_max > MIN_CONTRAST * median.max(0.0)) || valid_max <= 0.0 {
-            return Err(LightError::HighlightMissing { ball: index });
+    // An HDR merge marks pixels invalid when clipped *or* black in every exposure. An
+    // invalid region ringed by pixels no brighter than the ball's median is a dark one
+    // (shadow): it takes 0 and is no highlight.
+    if any_clipped {
+        let bad: Vec<bool> = vals
+            .iter()
+            .map(|v| v.is_some_and(f32::is_infinite))
+            .collect();
+        let (label, sizes) = components(&bad, bw as u32, bh as u32);
+        let mut ring = vec![f32::INFINITY; sizes.len()];
+        for (i, &id) in label.iter().enumerate() {
+            if id == 0 {
+                continue;
+            }
+            let (xx, yy) = (i % bw, i / bw);
+            let mut look = |j: usize| {
+                if let Some(v) = vals[j].filter(|v| v.is_finite()) {
+                    ring[id as usize] = ring[id as usize].min(v);
+                }
+            };
+            if xx > 0 {
+                look(i - 1);
+            }
+            if xx + 1 < bw {
+                look(i + 1);
+            }
+            if yy > 0 {
+                look(i - bw);
+            }
+            if yy + 1 < bh {
+                look(i + bw);
+            }
         }
-        (valid_max, valid_max * BLOB_FRACTION)
+        any_clipped = false;
+        for (v, &id) in vals.iter_mut().zip(&label) {
+            if id != 0 {
+                let r = ring[id as usize];
+                if r.is_finite() && r <= MIN_CONTRAST * median.max(0.0) {
+                    *v = Some(0.0);
+                } else {
+                    any_clipped = true;
+                }
+            }
+        }
+    }
+    // Peak level: the brightest valid value. Clipped pixels (+inf) are above it and seed
+    // the blob; the ring of valid pixels around them carries the sub-pixel shape.
+    if !any_clipped && (!(valid_max > MIN_CONTRAST * median.max(0.0)) || valid_max <= 0.0) {
+        return Err(LightError::HighlightMissing { ball: index });
+    }
+    // The ball's body level (its median): the lobe is measured above it.
+    let base = median.max(0.0);
+    let (peak, thr) = if any_clipped {
+        // The ring's top: the brightest valid pixel next to a clipped one. If the ring
+        // stands well above the ball, grow into it; else use the clipped pixels alone.
+        let mut ring_top = 0.0f32;
+        for (i, v) in vals.iter().enumerate() {
+            let Some(v) = *v else { continue };
+            if !v.is_finite() {
+                continue;
+            }
+            let (xx, yy) = (i % bw, i / bw);
+            let clipped = |j: usize| vals[j].is_some_and(|u| u.is_infinite());
+            if (xx > 0 && clipped(i - 1))
+                || (xx + 1 < bw && clipped(i + 1))
+                || (yy > 0 && clipped(i - bw))
+                || (yy + 1 < bh && clipped(i + bw))
+            {
+                ring_top = ring_top.max(v);
+            }
+        }
+        if ring_top > MIN_CONTRAST * base {
+            (ring_top, base + BLOB_FRACTION * (ring_top - base))
+        } else {
+            (f32::INFINITY, f32::INFINITY)
+        }
+    } else {
+        (valid_max, base + BLOB_FRACTION * (valid_max - base))
     };
     // Seed: a pixel at the peak; among clipped pixels, the largest clipped blob wins.
     let mut label = vec![0u32; bw * bh];
@@ -164,7 +242,7 @@ pub fn highlight_peak_on(
     let mut id = 0u32;
     for start in 0..bw * bh {
         let Some(v) = vals[start] else { continue };
-        if label[start] != 0 || !(v >= thr) || (!any_clipped && v < peak) {
+        if label[start] != 0 || v < peak || v < thr {
             continue;
         }
         id += 1;
@@ -174,7 +252,7 @@ pub fn highlight_peak_on(
         while let Some(i) = stack.pop() {
             let (xx, yy) = (i % bw, i / bw);
             let v = vals[i].unwrap_or(0.0);
-            let wgt = if any_clipped {
+            let wgt = if peak.is_infinite() {
                 1.0
             } else {
                 (v.min(peak) - thr) as f64 + 1e-12
@@ -210,12 +288,10 @@ pub fn highlight_peak_on(
         return Err(LightError::HighlightMissing { ball: index });
     };
     let centroid = [sx / sw, sy / sw];
-    if any_clipped {
-        return Ok(centroid);
-    }
-    // Unclipped: the vertex of a quadratic fitted to log(value) over the blob (a lobe that is
-    // Gaussian in the half-angle is quadratic in log near its peak), if it is a maximum
-    // within half a pixel of the blob's extent; else the centroid.
+    // The vertex of a quadratic fitted to log(value) over the blob's valid pixels (a lobe
+    // that is Gaussian in the half-angle is quadratic in log near its peak; clipped pixels
+    // are left out, their ring fixes the vertex), if it is a maximum within half a pixel of
+    // the blob's extent; else the centroid.
     let mut ata = [[0.0f64; 6]; 6];
     let mut atb = [0.0f64; 6];
     let (mut count, mut xmin, mut xmax, mut ymin, mut ymax) =
@@ -225,7 +301,7 @@ pub fn highlight_peak_on(
             continue;
         }
         let Some(v) = vals[i] else { continue };
-        if !(v > 0.0) {
+        if !(v > 0.0 && v.is_finite()) {
             continue;
         }
         let x = (i % bw) as f64 + 0.5 - (centroid[0] - x0 as f64);
@@ -236,13 +312,17 @@ pub fn highlight_peak_on(
         ymax = ymax.max(y);
         let row = [1.0, x, y, x * x, x * y, y * y];
         // Weight by the value: the peak pixels carry the vertex.
-        let wv = v as f64 / peak as f64;
-        let lv = libm::log(v as f64 / peak as f64);
+        let lobe = (v - base) as f64;
+        if !(lobe > 0.0) {
+            continue;
+        }
+        // Unweighted: measured better than value weights on noisy 8-bit merges.
+        let lv = libm::log(lobe / (peak - base) as f64);
         for a in 0..6 {
             for b in 0..6 {
-                ata[a][b] += wv * row[a] * row[b];
+                ata[a][b] += row[a] * row[b];
             }
-            atb[a] += wv * row[a] * lv;
+            atb[a] += row[a] * lv;
         }
         count += 1;
     }
@@ -264,38 +344,6 @@ pub fn highlight_peak_on(
         return Ok(centroid);
     }
     Ok([centroid[0] + vx, centroid[1] + vy])
-}
-
-/// Solves an N×N system by Gaussian elimination with partial pivoting.
-fn solve_n<const N: usize>(mut a: [[f64; N]; N], mut b: [f64; N]) -> Option<[f64; N]> {
-    let scale_ref = a.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
-    if !(scale_ref > 0.0 && scale_ref.is_finite()) {
-        return None;
-    }
-    for col in 0..N {
-        let piv = (col..N).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
-        if a[piv][col].abs() < 1e-13 * scale_ref {
-            return None;
-        }
-        a.swap(col, piv);
-        b.swap(col, piv);
-        for row in col + 1..N {
-            let f = a[row][col] / a[col][col];
-            for k in col..N {
-                a[row][k] -= f * a[col][k];
-            }
-            b[row] -= f * b[col];
-        }
-    }
-    let mut x = [0.0; N];
-    for row in (0..N).rev() {
-        let mut s = b[row];
-        for k in row + 1..N {
-            s -= a[row][k] * x[k];
-        }
-        x[row] = s / a[row][row];
-    }
-    x.iter().all(|v| v.is_finite()).then_some(x)
 }
 
 /// [`highlight_peak_on`] for a single ball (index 0 in errors).
@@ -417,8 +465,8 @@ pub fn card_radiance(hdr: &HdrImage, rect: [u32; 4]) -> Result<[f64; 3], LightEr
         for x in x0..x1.min(hdr.width) {
             let i = y as usize * hdr.width as usize + x as usize;
             if hdr.valid[i] {
-                for c in 0..3 {
-                    s[c] += hdr.rgb[i][c] as f64;
+                for (acc, v) in s.iter_mut().zip(hdr.rgb[i]) {
+                    *acc += v as f64;
                 }
                 n += 1;
             }
@@ -486,12 +534,8 @@ mod tests {
         let l = light_from_balls(&cam, &[s], &[[115.0, 80.0]]).unwrap();
         let nz = libm::sqrt(0.75);
         let want = [2.0 * nz * 0.3, 2.0 * nz * 0.4, 2.0 * nz * nz - 1.0];
-        for k in 0..3 {
-            assert!(
-                (l.direction[k] - want[k]).abs() < TOL_EXACT,
-                "{:?}",
-                l.direction
-            );
+        for (got, want) in l.direction.iter().zip(want) {
+            assert!((got - want).abs() < TOL_EXACT, "{:?}", l.direction);
         }
         assert!(l.position.is_none());
     }
@@ -539,5 +583,83 @@ mod tests {
             assert!((got[k] - e[k]).abs() < TOL_EXACT);
         }
         assert_eq!(card_irradiance(rad, 0.01), Err(LightError::CardGrazing));
+    }
+
+    #[test]
+    fn flat_ball_has_no_highlight() {
+        let mut img = HdrImage::new(40, 40);
+        for i in 0..1600 {
+            img.rgb[i] = [0.5; 3];
+            img.valid[i] = true;
+        }
+        let c = Circle {
+            cx: 20.0,
+            cy: 20.0,
+            r: 12.0,
+        };
+        assert_eq!(
+            highlight_peak_on(&img, &c, 2),
+            Err(LightError::HighlightMissing { ball: 2 })
+        );
+        // Invalid pixels ringed by pixels no brighter than the ball are under-exposed (a
+        // shadow), not a highlight.
+        let blob = [(24, 15), (25, 15), (24, 16), (25, 16), (26, 16)];
+        for (x, y) in blob {
+            img.valid[y * 40 + x] = false;
+        }
+        assert_eq!(
+            highlight_peak(&img, &c),
+            Err(LightError::HighlightMissing { ball: 0 })
+        );
+        // Ringed by bright pixels they are clipped: with a flat ring (no shape to fit) the
+        // peak is the centroid of the clipped blob and its ring.
+        let mut ring = std::vec::Vec::new();
+        for (x, y) in blob {
+            for (dx, dy) in [(-1i32, 0i32), (1, 0), (0, -1), (0, 1)] {
+                let (nx, ny) = ((x as i32 + dx) as usize, (y as i32 + dy) as usize);
+                if !blob.contains(&(nx, ny)) && !ring.contains(&(nx, ny)) {
+                    ring.push((nx, ny));
+                    img.rgb[ny * 40 + nx] = [1.5; 3];
+                }
+            }
+        }
+        let all: std::vec::Vec<_> = blob.iter().chain(ring.iter()).collect();
+        let n = all.len() as f64;
+        let want_x = all.iter().map(|p| p.0 as f64 + 0.5).sum::<f64>() / n;
+        let want_y = all.iter().map(|p| p.1 as f64 + 0.5).sum::<f64>() / n;
+        let p = highlight_peak(&img, &c).unwrap();
+        assert!(
+            (p[0] - want_x).abs() < TOL_EXACT && (p[1] - want_y).abs() < TOL_EXACT,
+            "{p:?} vs {want_x} {want_y}"
+        );
+    }
+
+    #[test]
+    fn gaussian_highlight_vertex_is_subpixel() {
+        let mut img = HdrImage::new(40, 40);
+        let (hx, hy) = (23.37, 17.81);
+        for y in 0..40 {
+            for x in 0..40 {
+                let (dx, dy) = (x as f64 + 0.5 - hx, y as f64 + 0.5 - hy);
+                let v = 0.1 + 50.0 * libm::exp(-(dx * dx + 0.5 * dx * dy + 1.3 * dy * dy) / 6.0);
+                img.rgb[y * 40 + x] = [v as f32; 3];
+                img.valid[y * 40 + x] = true;
+            }
+        }
+        let p = highlight_peak(
+            &img,
+            &Circle {
+                cx: 20.0,
+                cy: 20.0,
+                r: 15.0,
+            },
+        )
+        .unwrap();
+        // f32 samples of a near-Gaussian lobe on a pedestal: a few thousandths of a pixel.
+        const TOL_PEAK_PX: f64 = 0.01;
+        assert!(
+            (p[0] - hx).abs() < TOL_PEAK_PX && (p[1] - hy).abs() < TOL_PEAK_PX,
+            "{p:?}"
+        );
     }
 }

@@ -1,8 +1,9 @@
 //! spherefit desktop tools: the subcommands of the `spherefit` binary.
 pub mod calib;
 pub mod cli;
+pub mod democmd;
 pub mod lightscmd;
-pub mod outputs;
 pub mod photometric;
 pub mod replaycmd;
+pub mod report;
 pub mod synth;
