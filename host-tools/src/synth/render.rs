@@ -517,10 +517,11 @@ pub fn render(scene: &Scene, seed: u64) -> Rendered {
     let mut cast_shadowed = 0;
     let mut radiance = Vec::with_capacity(lights.len());
     for light in &lights {
+        let bg = scene.light.background.map(|x| x as f32);
         let mut rgb: Vec<[f32; 3]> = surf
             .iter()
             .map(|s| {
-                s.as_ref().map_or([0.0; 3], |s| {
+                s.as_ref().map_or(bg, |s| {
                     let (px, blocked) = shade(s, light);
                     cast_shadowed += blocked as usize;
                     px.map(|x| x as f32)
@@ -529,8 +530,11 @@ pub fn render(scene: &Scene, seed: u64) -> Rendered {
             .collect();
         for (idx, subs) in &mixed_px {
             let mut acc = [0.0f64; 3];
-            for s in subs.iter().flatten() {
-                let (px, _) = shade(s, light);
+            for s in subs {
+                let px = match s {
+                    Some(s) => shade(s, light).0,
+                    None => scene.light.background,
+                };
                 for c in 0..3 {
                     acc[c] += px[c];
                 }

@@ -224,6 +224,9 @@ pub struct LightSpec {
     /// `I · BRDF · cos θi / r²` is then exact; > 0 makes the unlit limbs faintly visible.
     #[serde(deserialize_with = "non_negative3")]
     pub ambient: [f64; 3],
+    /// Radiance of the background (the black curtain) per channel; default 0.
+    #[serde(deserialize_with = "non_negative3")]
+    pub background: [f64; 3],
 }
 
 /// Camera response per channel: code `z = 255 / (1 + exp(−(ln X − ln_mid)/width))` for
@@ -380,6 +383,7 @@ impl Scene {
                 // Warm halogen; irradiance ≈ 1 at the target (800² mm²).
                 intensity: [640_000.0, 576_000.0, 480_000.0],
                 ambient: [0.0; 3],
+                background: [0.0; 3],
             },
             response: ResponseSpec {
                 ln_mid: [-8.45, -8.5, -8.6],
