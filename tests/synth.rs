@@ -216,6 +216,11 @@ fn clipping_only_at_the_ball_peaks() {
                     ball_clipped += 1;
                 }
             }
+            // The gray card is lit whole at every position (its radiance gives the intensity).
+            let card_dark = (0..r.truth.labels.len())
+                .filter(|&i| r.truth.labels[i] == label::CARD && r.radiance[k].rgb[i][1] <= 0.0)
+                .count();
+            assert_eq!(card_dark, 0, "{preset:?} light {k}");
             // Each ball's brightest pixel is clipped everywhere, all channels.
             for b in 0..s.balls.len() as u8 {
                 let peak = (0..r.truth.labels.len())
@@ -238,6 +243,21 @@ fn clipping_only_at_the_ball_peaks() {
                 }
             }
         }
+        let peak_of = |want: &dyn Fn(u8) -> bool| {
+            r.radiance
+                .iter()
+                .flat_map(|img| img.rgb.iter().zip(&r.truth.labels))
+                .filter(|(_, &l)| want(l))
+                .map(|(p, _)| p[0].max(p[1]).max(p[2]))
+                .fold(0.0f32, f32::max)
+        };
+        let sat = r.truth.response.ln_exposure(1, 254.5).exp() / t0;
+        eprintln!(
+            "{preset:?}: peak radiance target {:.2}, card {:.3}, balls {:.1}; saturation at {t0} s: {sat:.2}",
+            peak_of(&|l| l == label::TARGET),
+            peak_of(&|l| l == label::CARD),
+            peak_of(&|l| l >= label::BALL0),
+        );
         let frac = ball_clipped as f64 / (3 * 7 * ball_px) as f64;
         eprintln!(
             "{preset:?}: ball samples clipped in every exposure: {ball_clipped} ({:.3}%)",
@@ -250,7 +270,7 @@ fn clipping_only_at_the_ball_peaks() {
 #[test]
 fn weights_follow_the_percentile_convention_and_outline_matches() {
     for preset in [Preset::Stripes, Preset::Marble] {
-        let s = small(preset, 320, 240, 1, 1);
+        let s = small(preset, 320, 240, 7, 1);
         let r: Rendered = render(&s, 1);
         let t = &r.truth;
         assert_eq!(
@@ -258,9 +278,16 @@ fn weights_follow_the_percentile_convention_and_outline_matches() {
             [1.0, 1.0],
             "{preset:?}: the presets need no rescaling"
         );
+        // The truth pixels: target, not on the anti-aliased outline.
         let on: Vec<usize> = (0..t.labels.len())
-            .filter(|&i| t.labels[i] == label::TARGET)
+            .filter(|&i| t.labels[i] == label::TARGET && !t.mixed[i])
             .collect();
+        let centres = (0..t.labels.len())
+            .filter(|&i| t.labels[i] == label::TARGET)
+            .count();
+        let mixed = centres - on.len();
+        eprintln!("{preset:?}: {centres} target pixel centres, {mixed} on the outline");
+        assert!(mixed > 0 && mixed < centres / 10, "{mixed} of {centres}");
         for m in 0..2 {
             let mut v: Vec<f64> = on.iter().map(|&i| t.weights[i][m] as f64).collect();
             v.sort_by(f64::total_cmp);
@@ -278,10 +305,20 @@ fn weights_follow_the_percentile_convention_and_outline_matches() {
             shaded > on.len() / 10,
             "{preset:?}: shading lowers γ somewhere"
         );
+        let never_lit = on.iter().filter(|&&i| t.lit[i] == 0).count();
+        eprintln!(
+            "{preset:?}: {never_lit} of {} truth pixels lit by no position",
+            on.len()
+        );
+        assert!(on.iter().all(|&i| t.lit[i] as usize <= t.lights.len()));
+        assert!(never_lit < on.len() / 5, "{never_lit}");
         for &i in &on {
             assert!(t.weights[i][0] + t.weights[i][1] <= 1.0 + 1e-6);
         }
-        // The outline against the labelled pixels.
+        // The outline against the labelled pixel centres.
+        let on: Vec<usize> = (0..t.labels.len())
+            .filter(|&i| t.labels[i] == label::TARGET)
+            .collect();
         let o = t.target.outline;
         let area = std::f64::consts::PI * o.semi_axes[0] * o.semi_axes[1];
         assert!(((on.len() as f64 - area) / area).abs() < TOL_AREA_REL);
@@ -411,4 +448,224 @@ fn bad_scene_files_name_the_file_and_field() {
         assert!(err.contains(line), "{name}: {err}");
     }
     assert!(!dir.path().join("out").exists());
+}
+
+/// The scene-file example in docs/synth.md is the marble preset at 320×240 with seed 7:
+/// the documented defaults are the code's.
+#[test]
+fn documented_scene_file_is_the_marble_preset() {
+    let doc =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/synth.md")).unwrap();
+    let start = doc.find("```toml\n").expect("a toml block") + 8;
+    let len = doc[start..].find("```").unwrap();
+    let parsed = Scene::from_toml_str(&doc[start..start + len], "docs/synth.md").unwrap();
+    let mut want = Scene::preset(Preset::Marble).with_size(320, 240);
+    want.seed = 7;
+    want.preset = Some(Preset::Marble);
+    assert_eq!(parsed, want);
+}
+
+/// Median relative error of the issue's HDR criterion, over pixels unclipped in some
+/// exposure (noiseless radiance with G code in 10..=245 in at least one exposure).
+const TOL_HDR_MEDIAN_REL: f64 = 0.01;
+
+/// End to end: `spherefit replay` merges the synthetic brackets (recovering the response
+/// from the frames alone) close to the noiseless truth.
+#[test]
+fn replayed_hdr_matches_the_noiseless_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene_file = dir.path().join("s.toml");
+    std::fs::write(
+        &scene_file,
+        "[camera]\nwidth = 320\nheight = 240\n[light]\ncount = 2\n",
+    )
+    .unwrap();
+    let rec = dir.path().join("rec");
+    let out = dir.path().join("out");
+    let o = spherefit(&[
+        "synth",
+        "--scene",
+        scene_file.to_str().unwrap(),
+        "--out",
+        rec.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = spherefit(&[
+        "replay",
+        rec.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let scene = Scene::from_toml_file(&rec.join("truth/scene.toml")).unwrap();
+    let times = scene.exposure_times();
+    let r = render(&scene, scene.seed);
+    for k in 0..2 {
+        let truth = &r.radiance[k];
+        let got = imageio::read_hdr_exr(&out.join(format!("hdr/light-{k:02}.exr"))).unwrap();
+        // The merge is relative up to one scale per channel: fix it by the median ratio.
+        let mut rel: Vec<f64> = Vec::new();
+        for c in 0..3 {
+            let usable: Vec<usize> = (0..truth.pixels())
+                .filter(|&i| {
+                    r.truth.labels[i] != label::BACKGROUND
+                        && times.iter().any(|&t| {
+                            let z = r.truth.response.code(c, truth.rgb[i][c] as f64 * t);
+                            (10.0..=245.0).contains(&z)
+                        })
+                })
+                .collect();
+            let valid: Vec<usize> = usable.iter().copied().filter(|&i| got.valid[i]).collect();
+            assert!(
+                valid.len() * 100 >= usable.len() * 99,
+                "light {k} ch {c}: {} of {} valid",
+                valid.len(),
+                usable.len()
+            );
+            let mut ratios: Vec<f64> = valid
+                .iter()
+                .map(|&i| got.rgb[i][c] as f64 / truth.rgb[i][c] as f64)
+                .collect();
+            ratios.sort_by(f64::total_cmp);
+            let s = ratios[ratios.len() / 2];
+            rel.extend(ratios.iter().map(|q| (q / s - 1.0).abs()));
+        }
+        rel.sort_by(f64::total_cmp);
+        let med = rel[rel.len() / 2];
+        eprintln!(
+            "replay light {k}: median relative HDR error {:.3}% over {} samples",
+            med * 100.0,
+            rel.len()
+        );
+        assert!(med <= TOL_HDR_MEDIAN_REL, "light {k}: {med}");
+    }
+}
+
+/// The lights issue's bounds (sphere centre 0.1 px, radius 0.2 px, light position 0.5% of
+/// its distance, intensity 1%), checked on the truth radiance of the default scene with the
+/// core's detectors: the truth files and the renderer agree with the geometry stage's
+/// conventions (pixel centres, pinhole model, mm, intensity units).
+const TOL_CENTRE_PX: f64 = 0.1;
+const TOL_RADIUS_PX: f64 = 0.2;
+/// Light position, the issue's bound. Met at 1280×960 (below); at the default 640×480 the
+/// triangulation from 20 mm balls 200 mm apart is worse conditioned (measured up to 1.4% at
+/// +20°, with peaks and circles still within 0.1 px of the truth).
+const TOL_LIGHT_POS_FRAC: f64 = 0.005;
+const TOL_INTENSITY_FRAC: f64 = 0.01;
+/// Stray-light irradiance for the detection check (0.2% of the light's at the target).
+const AMBIENT: f64 = 0.002;
+/// Image size of the check.
+const SIZE: (u32, u32) = (1280, 960);
+
+#[test]
+fn core_geometry_stage_recovers_the_truth_from_noiseless_radiance() {
+    use spherefit::geometry::{self, Camera, DetectParams, Intrinsics};
+    use spherefit::lights;
+    let mut s = Scene::preset(Preset::Stripes).with_size(SIZE.0, SIZE.1);
+    s.exposures.count = 1;
+    // Faint stray light, so the limbs no position lights are visible to the detector.
+    s.light.ambient = [AMBIENT; 3];
+    let r = render(&s, 1);
+    let t = &r.truth;
+    let cam = Camera::Pinhole(Intrinsics {
+        fx: t.camera.fx,
+        fy: t.camera.fy,
+        cx: t.camera.cx,
+        cy: t.camera.cy,
+        dist: [0.0; 5],
+    });
+    // Max over lights, as a detector sees the spheres.
+    let mut max = r.radiance[0].clone();
+    for img in &r.radiance[1..] {
+        for (m, p) in max.rgb.iter_mut().zip(&img.rgb) {
+            for c in 0..3 {
+                m[c] = m[c].max(p[c]);
+            }
+        }
+    }
+    let found = geometry::find_circles(&max, &DetectParams::default());
+    let truths: Vec<_> = std::iter::once(&t.target).chain(&t.balls).collect();
+    let mut circles = Vec::new();
+    for (k, st) in truths.iter().enumerate() {
+        let o = st.outline;
+        let d = found
+            .iter()
+            .min_by(|a, b| {
+                let da = (a.circle.cx - o.cx).hypot(a.circle.cy - o.cy);
+                let db = (b.circle.cx - o.cx).hypot(b.circle.cy - o.cy);
+                da.total_cmp(&db)
+            })
+            .expect("circles found")
+            .circle;
+        let ce = (d.cx - o.cx).hypot(d.cy - o.cy);
+        let re = (d.r - o.r).abs();
+        eprintln!(
+            "sphere {k}: centre error {ce:.4} px, radius error {re:.4} px (r {:.2})",
+            o.r
+        );
+        circles.push((d, ce, re));
+    }
+    for (k, (_, ce, re)) in circles.iter().enumerate() {
+        assert!(
+            *ce <= TOL_CENTRE_PX && *re <= TOL_RADIUS_PX,
+            "sphere {k}: {ce} {re}"
+        );
+    }
+    let circles: Vec<_> = circles.into_iter().map(|c| c.0).collect();
+    let balls: Vec<_> = (0..t.balls.len())
+        .map(|k| geometry::sphere_from_circle(&cam, &circles[k + 1], t.balls[k].radius_mm))
+        .collect();
+    for (k, light) in t.lights.iter().enumerate() {
+        let peaks: Vec<[f64; 2]> = (0..balls.len())
+            .map(|b| lights::highlight_peak_on(&r.radiance[k], &circles[b + 1], b).unwrap())
+            .collect();
+        for (b, pk) in peaks.iter().enumerate() {
+            let want = light.highlights_px[b];
+            eprintln!(
+                "light {k} ball {b}: peak found {:.3?}, mirror point {:.3?}, off by {:.3} px",
+                pk,
+                want,
+                (pk[0] - want[0]).hypot(pk[1] - want[1])
+            );
+        }
+        let got = lights::light_from_balls(&cam, &balls, &peaks).unwrap();
+        let p = got.position.unwrap();
+        let err = (0..3)
+            .map(|a| (p[a] - light.position_mm[a]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        let frac = err / light.distance_mm;
+        eprintln!(
+            "light {k}: position error {err:.3} mm ({:.4}% of {:.0} mm)",
+            frac * 100.0,
+            light.distance_mm
+        );
+        assert!(frac <= TOL_LIGHT_POS_FRAC, "light {k}: {frac}");
+        // Intensity from the card's centre pixel and the truth pose.
+        let cc = t.card.centre_mm;
+        let [u, v] = [
+            t.camera.cx + t.camera.fx * cc[0] / -cc[2],
+            t.camera.cy - t.camera.fy * cc[1] / -cc[2],
+        ];
+        let idx = v as usize * s.camera.width as usize + u as usize;
+        assert_eq!(t.labels[idx], label::CARD);
+        // The card point under that pixel centre.
+        let (o, d) = cam.ray(u.floor() + 0.5, v.floor() + 0.5);
+        let n = t.card.normal;
+        let tt = ((cc[0] - o[0]) * n[0] + (cc[1] - o[1]) * n[1] + (cc[2] - o[2]) * n[2])
+            / (d[0] * n[0] + d[1] * n[1] + d[2] * n[2]);
+        let x = [0, 1, 2].map(|a| o[a] + tt * d[a]);
+        // Minus the stray light (a dark frame would remove it on the rig).
+        let rad = r.radiance[k].rgb[idx].map(|q| q as f64 - 0.18 / std::f64::consts::PI * AMBIENT);
+        // With the light position recovered above, as the pipeline would.
+        let i = lights::light_intensity(&got, rad, x, n).unwrap();
+        for (ch, (got_i, want)) in i.iter().zip(&light.intensity).enumerate() {
+            let e = (got_i / want - 1.0).abs();
+            eprintln!("light {k} ch {ch}: intensity error {:.4}%", e * 100.0);
+            assert!(
+                e <= TOL_INTENSITY_FRAC,
+                "light {k} ch {ch}: {got_i} vs {want}"
+            );
+        }
+    }
 }

@@ -17,7 +17,7 @@ mod texture;
 
 pub use render::{
     expose, frame_seed, label, light_truth, render, CardTruth, LightTruth, Outline, Pinhole,
-    Rendered, Response, SphereTruth, Truth,
+    Rendered, Response, SphereTruth, Truth, LIT_COS,
 };
 pub use scene::{
     BallSpec, CameraSpec, CardSpec, ExposureSpec, LightSpec, NoiseSpec, Preset, ResponseSpec,
@@ -126,7 +126,7 @@ pub fn write(scene: &Scene, r: &Rendered, dir: &Path) -> anyhow::Result<()> {
             fy: t.camera.fy,
             cx: t.camera.cx,
             cy: t.camera.cy,
-            dist: [0.0; 5],
+            dist: t.camera.dist,
         }),
         geometry: GeometryHints {
             target_radius_mm: Some(scene.target.radius_mm),
@@ -200,13 +200,15 @@ pub fn write_truth(scene: &Scene, r: &Rendered, dir: &Path) -> anyhow::Result<()
     let valid: Vec<f32> = t
         .labels
         .iter()
-        .map(|&l| (l == label::TARGET) as u8 as f32)
+        .zip(&t.mixed)
+        .map(|(&l, &mixed)| (l == label::TARGET && !mixed) as u8 as f32)
         .collect();
+    let lit: Vec<f32> = t.lit.iter().map(|&n| n as f32).collect();
     imageio::write_exr_channels(
         &dir.join("weights.exr"),
         w,
         h,
-        &[("m0", &m0), ("m1", &m1), ("valid", &valid)],
+        &[("m0", &m0), ("m1", &m1), ("valid", &valid), ("lit", &lit)],
     )?;
 
     let lights: Vec<_> = t
@@ -219,6 +221,7 @@ pub fn write_truth(scene: &Scene, r: &Rendered, dir: &Path) -> anyhow::Result<()
                 "distance_mm": l.distance_mm,
                 "intensity": l.intensity,
                 "commanded": l.commanded_deg,
+                "highlights_px": l.highlights_px,
             })
         })
         .collect();
@@ -255,10 +258,11 @@ pub fn write_truth(scene: &Scene, r: &Rendered, dir: &Path) -> anyhow::Result<()
     put(
         "geometry.json",
         pretty(&json!({
-            "pixel_convention": "pixel (i, j) has its centre at (i + 0.5, j + 0.5); ray ((u-cx)/fx, -(v-cy)/fy, -1)",
+            "pixel_convention": "pixel (i, j) has its centre at (i + 0.5, j + 0.5); ray (x, -y, -1) with (x, y) = undistort((u-cx)/fx, (v-cy)/fy), OpenCV k1 k2 p1 p2 k3",
             "camera": {
                 "width": w, "height": h,
                 "fx": t.camera.fx, "fy": t.camera.fy, "cx": t.camera.cx, "cy": t.camera.cy,
+                "dist": t.camera.dist,
             },
             "target": sphere(&t.target),
             "balls": balls,

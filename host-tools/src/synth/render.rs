@@ -1,4 +1,5 @@
-//! The renderer: ray-cast the scene once per pixel centre, shade it per light position
+//! The renderer: ray-cast the scene once per pixel centre (4×4 sub-samples on object
+//! outlines, averaged: anti-aliased edges), shade it per light position
 //! (noiseless radiance, the HDR truth), then expose each radiance image through the
 //! bracket with the response curve, shot noise, read noise, 8-bit quantisation and clipping.
 //!
@@ -41,6 +42,8 @@ pub struct Pinhole {
     pub cx: f64,
     /// Principal point y, pixels.
     pub cy: f64,
+    /// Distortion k1 k2 p1 p2 k3 (OpenCV).
+    pub dist: [f64; 5],
 }
 
 impl Pinhole {
@@ -52,18 +55,38 @@ impl Pinhole {
             fy: f,
             cx: scene.camera.width as f64 / 2.0,
             cy: scene.camera.height as f64 / 2.0,
+            dist: scene.camera.dist,
         }
     }
-    /// Unit ray direction through image point (u, v).
-    pub fn ray(&self, u: f64, v: f64) -> [f64; 3] {
-        normalize([(u - self.cx) / self.fx, -(v - self.cy) / self.fy, -1.0])
+    fn core(&self) -> spherefit::geometry::Intrinsics {
+        spherefit::geometry::Intrinsics {
+            fx: self.fx,
+            fy: self.fy,
+            cx: self.cx,
+            cy: self.cy,
+            dist: self.dist,
+        }
     }
-    /// Image point of camera-frame point `x` (z < 0).
+    /// Unit ray direction through image point (u, v), distortion removed (the core's
+    /// `Camera::ray`, so the renderer and the geometry stage share one model).
+    pub fn ray(&self, u: f64, v: f64) -> [f64; 3] {
+        let [x, y] = if self.dist == [0.0; 5] {
+            [(u - self.cx) / self.fx, (v - self.cy) / self.fy]
+        } else {
+            self.core()
+                .undistort((u - self.cx) / self.fx, (v - self.cy) / self.fy)
+        };
+        normalize([x, -y, -1.0])
+    }
+    /// Image point of camera-frame point `x` (z < 0), distortion applied.
     pub fn project(&self, x: [f64; 3]) -> [f64; 2] {
-        [
-            self.cx + self.fx * x[0] / -x[2],
-            self.cy - self.fy * x[1] / -x[2],
-        ]
+        let (a, b) = (x[0] / -x[2], -x[1] / -x[2]);
+        let [xd, yd] = if self.dist == [0.0; 5] {
+            [a, b]
+        } else {
+            self.core().distort(a, b)
+        };
+        [self.cx + self.fx * xd, self.cy + self.fy * yd]
     }
 }
 
@@ -81,7 +104,8 @@ pub struct SphereTruth {
 }
 
 /// The image of a sphere's silhouette: an ellipse whose major axis points away from the
-/// principal point.
+/// principal point (with lens distortion, the distorted silhouette's extent along those
+/// two axes).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Outline {
     /// Centre x, px.
@@ -114,7 +138,7 @@ pub struct CardTruth {
 }
 
 /// One light position's truth.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct LightTruth {
     /// Arm angle commanded (and reported: the synthetic arm is exact), degrees.
     pub commanded_deg: f64,
@@ -126,6 +150,9 @@ pub struct LightTruth {
     pub distance_mm: f64,
     /// Intensity per channel, radiance units × mm².
     pub intensity: [f64; 3],
+    /// Per ball, the image point of its mirror point (where the normal bisects the
+    /// directions to the light and to the camera: the specular peak's centre), px.
+    pub highlights_px: Vec<[f64; 2]>,
 }
 
 /// Everything a later stage may be checked against.
@@ -137,10 +164,17 @@ pub struct Truth {
     pub materials: [Ward; 2],
     /// Per pixel `[γ0, γ1]`; zero off the target.
     pub weights: Vec<[f32; 2]>,
-    /// Per pixel object label ([`label`]).
+    /// Per pixel object label ([`label`]) of the pixel centre.
     pub labels: Vec<u8>,
+    /// Per pixel: on an outline (its sub-samples hit more than one object); its radiance
+    /// is the sub-sample mean. The target's truth pixels (`weights.exr` `valid`) are the
+    /// target-labelled pixels that are not mixed.
+    pub mixed: Vec<bool>,
+    /// Per truth pixel, the number of light positions with n·l > [`LIT_COS`] (0 elsewhere);
+    /// weights are recoverable only where this is > 0.
+    pub lit: Vec<u8>,
     /// The 99.5th percentile of each material's raw texture weight over the target's
-    /// pixels: the weights were divided by it and the material's ρd, ρs multiplied by it
+    /// whole (not mixed) pixels: the weights were divided by it and the material's ρd, ρs multiplied by it
     /// (1 by construction for the presets, so nothing changes).
     pub weight_scale: [f64; 2],
     /// The target sphere.
@@ -253,7 +287,15 @@ struct Surface {
     label: u8,
     x: [f64; 3],
     n: [f64; 3],
+    /// Raw texture weights (target only).
+    gamma: [f64; 2],
 }
+
+/// n·l above which a truth pixel counts as lit in [`Truth::lit`].
+pub const LIT_COS: f64 = 0.05;
+
+/// Sub-samples per side on outline pixels.
+const SS: usize = 4;
 
 /// Renders `scene` with sensor-noise seed `seed`. The scene must have passed
 /// [`Scene::validate`] (scene files and presets do).
@@ -293,50 +335,88 @@ pub fn render(scene: &Scene, seed: u64) -> Rendered {
         ));
     }
 
-    // Primary rays, once.
+    let c_t = scene.target.centre_mm;
+    let r_t = scene.target.radius_mm;
+    let cast = |u: f64, v: f64| -> Option<Surface> {
+        let d = cam.ray(u, v);
+        let mut best: Option<(f64, u8, [f64; 3])> = None;
+        for (lab, s) in &shapes {
+            if let Some((t, n)) = s.hit([0.0; 3], d, 0.0) {
+                if best.is_none_or(|b| t < b.0) {
+                    best = Some((t, *lab, n));
+                }
+            }
+        }
+        best.map(|(t, label, n)| {
+            let x = scale(d, t);
+            let gamma = if label == label::TARGET {
+                weights(&scene.target.texture, scale(sub(x, c_t), 1.0 / r_t))
+            } else {
+                [0.0; 2]
+            };
+            Surface { label, x, n, gamma }
+        })
+    };
+    let label_of = |s: &Option<Surface>| s.as_ref().map_or(label::BACKGROUND, |s| s.label);
+
+    // Primary rays through the pixel centres, once.
     let mut surf: Vec<Option<Surface>> = Vec::with_capacity(npx);
     for j in 0..h {
         for i in 0..w {
-            let d = cam.ray(i as f64 + 0.5, j as f64 + 0.5);
-            let mut best: Option<(f64, u8, [f64; 3])> = None;
-            for (lab, s) in &shapes {
-                if let Some((t, n)) = s.hit([0.0; 3], d, 0.0) {
-                    if best.is_none_or(|b| t < b.0) {
-                        best = Some((t, *lab, n));
-                    }
-                }
-            }
-            surf.push(best.map(|(t, label, n)| Surface {
-                label,
-                x: scale(d, t),
-                n,
-            }));
+            surf.push(cast(i as f64 + 0.5, j as f64 + 0.5));
         }
     }
-    let labels: Vec<u8> = surf
-        .iter()
-        .map(|s| s.as_ref().map_or(label::BACKGROUND, |s| s.label))
-        .collect();
+    let labels: Vec<u8> = surf.iter().map(label_of).collect();
 
-    // Weights under the convention: divide by each material's 99.5th percentile.
-    let c_t = scene.target.centre_mm;
-    let r_t = scene.target.radius_mm;
+    // Outline pixels: a pixel beside one of another label is cast again with SS×SS
+    // sub-samples; if they do not all hit the pixel centre's object it is *mixed*, and its
+    // radiance is their mean (a sensor integrates over the pixel), so outlines are
+    // anti-aliased. Every other pixel is its centre sample, the model later stages assume.
+    let mut mixed_px: Vec<(usize, Vec<Option<Surface>>)> = Vec::new();
+    let mut mixed = vec![false; npx];
+    for j in 0..h as i64 {
+        for i in 0..w as i64 {
+            let idx = j as usize * w as usize + i as usize;
+            let lab = labels[idx];
+            let edge = (-1..=1).any(|dj: i64| {
+                (-1..=1).any(|di: i64| {
+                    let (x, y) = (i + di, j + dj);
+                    x >= 0
+                        && y >= 0
+                        && x < w as i64
+                        && y < h as i64
+                        && labels[y as usize * w as usize + x as usize] != lab
+                })
+            });
+            if !edge {
+                continue;
+            }
+            let subs: Vec<Option<Surface>> = (0..SS * SS)
+                .map(|q| {
+                    cast(
+                        i as f64 + ((q % SS) as f64 + 0.5) / SS as f64,
+                        j as f64 + ((q / SS) as f64 + 0.5) / SS as f64,
+                    )
+                })
+                .collect();
+            if subs.iter().any(|s| label_of(s) != lab) {
+                mixed[idx] = true;
+                mixed_px.push((idx, subs));
+            }
+        }
+    }
+
+    // Weights under the convention: divide by each material's 99.5th percentile over the
+    // target's whole (not mixed) pixels.
     let raw: Vec<[f64; 2]> = surf
         .iter()
-        .map(|s| match s {
-            Some(s) if s.label == label::TARGET => {
-                weights(&scene.target.texture, scale(sub(s.x, c_t), 1.0 / r_t))
-            }
-            _ => [0.0; 2],
-        })
+        .map(|s| s.as_ref().map_or([0.0; 2], |s| s.gamma))
         .collect();
     let mut weight_scale = [1.0; 2];
     for (m, ws) in weight_scale.iter_mut().enumerate() {
-        let mut v: Vec<f64> = raw
-            .iter()
-            .zip(&labels)
-            .filter(|(_, &l)| l == label::TARGET)
-            .map(|(g, _)| g[m])
+        let mut v: Vec<f64> = (0..npx)
+            .filter(|&i| labels[i] == label::TARGET && !mixed[i])
+            .map(|i| raw[i][m])
             .collect();
         if let Some(p) = percentile(&mut v, 0.995) {
             if p > 0.0 {
@@ -371,47 +451,95 @@ pub fn render(scene: &Scene, seed: u64) -> Rendered {
         rho_s: [0.0; 3],
         beta: 1.0,
     };
+    // Stray light: (ρd + ρs)/π · ambient, whatever the light.
+    let a = scene.light.ambient;
+    let ambient = |s: &Surface| -> [f64; 3] {
+        if a == [0.0; 3] {
+            return [0.0; 3];
+        }
+        let refl = |w: &Ward, c: usize| (w.rho_d[c] + w.rho_s[c]) * core::f64::consts::FRAC_1_PI;
+        core::array::from_fn(|c| {
+            let k = match s.label {
+                label::TARGET => {
+                    s.gamma[0] * refl(&raw_materials[0], c)
+                        + s.gamma[1] * refl(&raw_materials[1], c)
+                }
+                label::CARD => refl(&card_mat, c),
+                k => refl(&ball_mats[(k - label::BALL0) as usize], c),
+            };
+            k * a[c]
+        })
+    };
+    // Radiance of one surface sample, and whether another object shadows it.
+    let shade = |s: &Surface, light: &LightTruth| -> ([f64; 3], bool) {
+        let to_l = sub(light.position_mm, s.x);
+        let r2 = dot(to_l, to_l);
+        let dist = libm::sqrt(r2);
+        let l = scale(to_l, 1.0 / dist);
+        let v = normalize(scale(s.x, -1.0));
+        let amb = ambient(s);
+        let Some(g) = Geometry::new(s.n, l, v) else {
+            return (amb, false);
+        };
+        let blocked = shapes.iter().any(|(lab, sh)| {
+            *lab != s.label && sh.hit(s.x, l, 1e-6).is_some_and(|(t, _)| t < dist)
+        });
+        if blocked {
+            return (amb, true);
+        }
+        let e = light.intensity.map(|i| i / r2);
+        let px = match s.label {
+            label::TARGET => {
+                let a = raw_materials[0].radiance(&g, e);
+                let b = raw_materials[1].radiance(&g, e);
+                core::array::from_fn(|c| s.gamma[0] * a[c] + s.gamma[1] * b[c])
+            }
+            label::CARD => card_mat.radiance(&g, e),
+            k => ball_mats[(k - label::BALL0) as usize].radiance(&g, e),
+        };
+        (core::array::from_fn(|c| px[c] + amb[c]), false)
+    };
+
+    // How many positions light each truth pixel with n·l > LIT_COS (the fit issue's "lit").
+    let lit: Vec<u8> = surf
+        .iter()
+        .enumerate()
+        .map(|(i, s)| match s {
+            Some(s) if s.label == label::TARGET && !mixed[i] => lights
+                .iter()
+                .filter(|l| dot(s.n, normalize(sub(l.position_mm, s.x))) > LIT_COS)
+                .count()
+                .min(255) as u8,
+            _ => 0,
+        })
+        .collect();
 
     let mut cast_shadowed = 0;
     let mut radiance = Vec::with_capacity(lights.len());
     for light in &lights {
-        let p = light.position_mm;
-        let mut rgb = Vec::with_capacity(npx);
-        for (idx, s) in surf.iter().enumerate() {
-            let Some(s) = s else {
-                rgb.push([0.0f32; 3]);
-                continue;
-            };
-            let to_l = sub(p, s.x);
-            let r2 = dot(to_l, to_l);
-            let dist = libm::sqrt(r2);
-            let l = scale(to_l, 1.0 / dist);
-            let v = normalize(scale(s.x, -1.0));
-            let Some(g) = Geometry::new(s.n, l, v) else {
-                rgb.push([0.0f32; 3]);
-                continue;
-            };
-            // Cast shadows: any other object between the point and the light.
-            let blocked = shapes.iter().any(|(lab, sh)| {
-                *lab != s.label && sh.hit(s.x, l, 1e-6).is_some_and(|(t, _)| t < dist)
-            });
-            if blocked {
-                cast_shadowed += 1;
-                rgb.push([0.0f32; 3]);
-                continue;
-            }
-            let e = light.intensity.map(|i| i / r2);
-            let px = match s.label {
-                label::TARGET => {
-                    let a = raw_materials[0].radiance(&g, e);
-                    let b = raw_materials[1].radiance(&g, e);
-                    let gm = raw[idx];
-                    core::array::from_fn(|c| gm[0] * a[c] + gm[1] * b[c])
+        let bg = scene.light.background.map(|x| x as f32);
+        let mut rgb: Vec<[f32; 3]> = surf
+            .iter()
+            .map(|s| {
+                s.as_ref().map_or(bg, |s| {
+                    let (px, blocked) = shade(s, light);
+                    cast_shadowed += blocked as usize;
+                    px.map(|x| x as f32)
+                })
+            })
+            .collect();
+        for (idx, subs) in &mixed_px {
+            let mut acc = [0.0f64; 3];
+            for s in subs {
+                let px = match s {
+                    Some(s) => shade(s, light).0,
+                    None => scene.light.background,
+                };
+                for c in 0..3 {
+                    acc[c] += px[c];
                 }
-                label::CARD => card_mat.radiance(&g, e),
-                k => ball_mats[(k - label::BALL0) as usize].radiance(&g, e),
-            };
-            rgb.push(px.map(|x| x as f32));
+            }
+            rgb[*idx] = acc.map(|x| (x / subs.len() as f64) as f32);
         }
         radiance.push(
             HdrImage::from_parts(w, h, rgb, vec![true; npx]).expect("sizes agree by construction"),
@@ -443,6 +571,8 @@ pub fn render(scene: &Scene, seed: u64) -> Rendered {
         materials,
         weights: weights_px,
         labels,
+        mixed,
+        lit,
         weight_scale,
         target: sphere(c_t, r_t),
         balls: scene
@@ -539,9 +669,31 @@ pub fn light_truth(scene: &Scene) -> Vec<LightTruth> {
                 direction: scale(d, 1.0 / dist),
                 distance_mm: dist,
                 intensity: l.intensity,
+                highlights_px: scene
+                    .balls
+                    .iter()
+                    .map(|b| Pinhole::of(scene).project(mirror_point(b.centre_mm, b.radius_mm, p)))
+                    .collect(),
             }
         })
         .collect()
+}
+
+/// The point of the sphere (c, r) whose normal bisects the directions to `light` and to
+/// the camera at the origin (fixed-point iteration; converges in a few steps for a light
+/// well outside the sphere).
+fn mirror_point(c: [f64; 3], r: f64, light: [f64; 3]) -> [f64; 3] {
+    let mut n = normalize(add(normalize(sub(light, c)), normalize(scale(c, -1.0))));
+    for _ in 0..100 {
+        let x = add(c, scale(n, r));
+        let m = normalize(add(normalize(sub(light, x)), normalize(scale(x, -1.0))));
+        let d = sub(m, n);
+        n = m;
+        if dot(d, d) < 1e-30 {
+            break;
+        }
+    }
+    add(c, scale(n, r))
 }
 
 fn card_truth(scene: &Scene, cam: &Pinhole) -> CardTruth {
@@ -641,4 +793,42 @@ fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
 }
 fn scale(a: [f64; 3], s: f64) -> [f64; 3] {
     [a[0] * s, a[1] * s, a[2] * s]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::scene::Preset;
+
+    /// ray() and project() invert each other, with and without distortion, and agree with
+    /// the core's `Camera` (the geometry stage's model).
+    #[test]
+    fn rays_and_projections_round_trip_and_match_the_core() {
+        let mut s = Scene::preset(Preset::Stripes);
+        for dist in [[0.0; 5], [2.0, -30.0, 0.01, -0.02, 100.0]] {
+            s.camera.dist = dist;
+            let cam = Pinhole::of(&s);
+            let core = spherefit::geometry::Camera::Pinhole(cam.core());
+            for (u, v) in [(0.5, 0.5), (320.0, 240.0), (639.5, 10.25), (101.3, 470.9)] {
+                let d = cam.ray(u, v);
+                let p = cam.project(scale(d, 1500.0));
+                assert!((p[0] - u).abs() < 1e-9 && (p[1] - v).abs() < 1e-9, "{p:?}");
+                let (_, dc) = core.ray(u, v);
+                assert!(dot(d, dc) > 1.0 - 1e-15);
+                let pc = core.project(scale(d, 1500.0)).unwrap();
+                assert!((pc[0] - p[0]).abs() < 1e-9 && (pc[1] - p[1]).abs() < 1e-9);
+            }
+        }
+    }
+
+    #[test]
+    fn mirror_point_bisects_light_and_view() {
+        let c = [100.0, 62.0, -1520.0];
+        let light = [257.0, 274.0, -793.0];
+        let x = mirror_point(c, 20.0, light);
+        let n = normalize(sub(x, c));
+        let h = normalize(add(normalize(sub(light, x)), normalize(scale(x, -1.0))));
+        assert!(dot(n, h) > 1.0 - 1e-14);
+        assert!((libm::sqrt(dot(sub(x, c), sub(x, c))) - 20.0).abs() < 1e-9);
+    }
 }

@@ -69,6 +69,9 @@ pub struct CameraSpec {
     /// Sensor width, mm; `fx = fy = lens_mm / sensor_width_mm · width`.
     #[serde(deserialize_with = "positive")]
     pub sensor_width_mm: f64,
+    /// Lens distortion, OpenCV's k1 k2 p1 p2 k3 (normalised coordinates, OpenCV frame);
+    /// default none.
+    pub dist: [f64; 5],
 }
 
 /// An isotropic Ward material as written in scene files and `truth/material.json`.
@@ -215,6 +218,15 @@ pub struct LightSpec {
     /// Intensity per channel, radiance units × mm².
     #[serde(deserialize_with = "non_negative3")]
     pub intensity: [f64; 3],
+    /// Stray light: irradiance per channel from a uniform, unshadowed environment, added
+    /// at every position to every object as `(ρd + ρs) / π · ambient` (exact for the
+    /// Lambertian part; Ward's lobe reflects ≈ ρs of it). Default 0: the imaging model
+    /// `I · BRDF · cos θi / r²` is then exact; > 0 makes the unlit limbs faintly visible.
+    #[serde(deserialize_with = "non_negative3")]
+    pub ambient: [f64; 3],
+    /// Radiance of the background (the black curtain) per channel; default 0.
+    #[serde(deserialize_with = "non_negative3")]
+    pub background: [f64; 3],
 }
 
 /// Camera response per channel: code `z = 255 / (1 + exp(−(ln X − ln_mid)/width))` for
@@ -314,8 +326,8 @@ impl Scene {
                     kind: TextureKind::Marble,
                     seed: 2,
                     axis: [1.0, 0.6, 0.3],
-                    frequency: 1.5,
-                    warp: 0.6,
+                    frequency: 2.0,
+                    warp: 0.8,
                     transition: 0.3,
                     shading: 0.3,
                     unshaded: 0.5,
@@ -340,6 +352,7 @@ impl Scene {
                 height: 480,
                 lens_mm: 200.0,
                 sensor_width_mm: 36.0,
+                dist: [0.0; 5],
             },
             target: TargetSpec {
                 centre_mm: [0.0, 0.0, -1500.0],
@@ -369,6 +382,8 @@ impl Scene {
                 pivot_mm: None,
                 // Warm halogen; irradiance ≈ 1 at the target (800² mm²).
                 intensity: [640_000.0, 576_000.0, 480_000.0],
+                ambient: [0.0; 3],
+                background: [0.0; 3],
             },
             response: ResponseSpec {
                 ln_mid: [-8.45, -8.5, -8.6],
@@ -454,6 +469,16 @@ impl Scene {
             return Err(format!(
                 "field `camera.width`/`camera.height`: {}x{} is too large",
                 self.camera.width, self.camera.height
+            ));
+        }
+        if let Some(i) = self
+            .camera
+            .dist
+            .iter()
+            .position(|d| !d.is_finite() || d.abs() > 10.0)
+        {
+            return Err(format!(
+                "field `camera.dist[{i}]`: must be a number in -10..=10"
             ));
         }
         if self.exposures.count > 16 {
@@ -628,4 +653,61 @@ fn in_front<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 3], D::Error> {
         |v: &[f64; 3]| v.iter().all(|x| x.is_finite()) && v[2] < 0.0,
         "must be a point in front of the camera (z < 0)",
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_round_trip_through_toml() {
+        for p in [Preset::Stripes, Preset::Marble] {
+            let mut s = Scene::preset(p);
+            s.preset = Some(p);
+            let text = toml::to_string(&s).unwrap();
+            assert_eq!(Scene::from_toml_str(&text, "x.toml").unwrap(), s);
+        }
+    }
+
+    #[test]
+    fn a_file_overrides_only_what_it_names() {
+        let s = Scene::from_toml_str(
+            "preset = \"marble\"\n[light]\ncommanded_deg = [-30.0, 30.0]\n[target.texture]\nwarp = 0.1\n",
+            "f.toml",
+        )
+        .unwrap();
+        let m = Scene::preset(Preset::Marble);
+        assert_eq!(s.commanded_deg(), vec![-30.0, 30.0]);
+        assert_eq!(s.target.texture.warp, 0.1);
+        assert_eq!(s.target.texture.kind, TextureKind::Marble);
+        assert_eq!(s.target.materials, m.target.materials);
+        assert_eq!(s.light.radius_mm, m.light.radius_mm);
+    }
+
+    #[test]
+    fn errors_name_file_field_and_line() {
+        let e = Scene::from_toml_str("[card]\nalbedo = 1.5\n", "card.toml").unwrap_err();
+        assert!(
+            e.contains("card.toml") && e.contains("albedo") && e.contains("line 2"),
+            "{e}"
+        );
+        let e = Scene::from_toml_str(
+            "[card]\nnormal = [0.0, 1.0, 0.0]\nup = [0.0, 2.0, 0.0]\n",
+            "c.toml",
+        )
+        .unwrap_err();
+        assert!(e.contains("c.toml") && e.contains("card.up"), "{e}");
+    }
+
+    #[test]
+    fn default_geometry_matches_the_paper_lens() {
+        let s = Scene::preset(Preset::Stripes);
+        // 200 mm on a 36 mm wide full-frame sensor, 640 px across.
+        assert!((s.focal_px() - 200.0 / 36.0 * 640.0).abs() < 1e-9);
+        assert_eq!(
+            s.commanded_deg(),
+            vec![-60.0, -40.0, -20.0, 0.0, 20.0, 40.0, 60.0]
+        );
+        assert_eq!(s.exposure_times(), vec![0.002, 0.008, 0.032, 0.128]);
+    }
 }
