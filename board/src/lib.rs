@@ -5,7 +5,12 @@
 //! here asks which one it has.
 #![forbid(unsafe_code)]
 
+pub mod clock;
 pub mod devices;
+pub mod gcode;
+pub mod grbl;
+#[cfg(feature = "serial")]
+pub mod grbl_sim;
 pub mod imageio;
 pub mod recording;
 pub mod session;

@@ -1,0 +1,863 @@
+//! The light arm driven by a GRBL 1.1 controller over any byte transport.
+//!
+//! [`GrblArm`] implements [`Arm`] on top of the pure protocol in [`crate::gcode`]: it owns a
+//! transport (`embedded_io::{Read, Write, ReadReady}`: a serial port on the rig, a pty or a
+//! scripted buffer in tests) and an injected [`Clock`] for every timeout, so tests against
+//! scripted peers never sleep.
+//!
+//! Guarantees:
+//! * Bring-up ([`GrblArm::open`]) does not rely on the port open resetting the board: it polls
+//!   `?` until GRBL answers (GRBL ignores input for about a second after power-up), then
+//!   soft-resets with 0x18 and waits for the `Grbl 1.1` banner; each wait has a timeout that
+//!   names what it was waiting for.
+//! * [`Arm::move_to`] returns only after motion has *finished*: `ok` only means "queued", so a
+//!   move is followed by `G4 P0` (whose `ok` waits for the planner to drain) and then `?` is
+//!   polled until the machine reports `Idle`.
+//! * `error:N` and `ALARM:N` become [`GrblError::Error`] / [`GrblError::Alarm`] with GRBL's
+//!   meaning in `Display`. After ALARM:1/2 GRBL answers nothing (not even `?`) until 0x18;
+//!   the arm remembers that and [`Arm::home`] soft-resets before unlocking or homing.
+//! * [`Arm::stop`] sends feed hold `!`, waits (bounded) for the hold to complete, then soft
+//!   reset 0x18 and waits for the banner.
+//!
+//! Units: positions are in the configured units of the one configured axis (mm, or degrees
+//! when GRBL's steps/mm setting holds steps/degree); feeds in units/min; timeouts in
+//! [`Duration`]s on the injected clock.
+
+use core::fmt;
+use std::time::Duration;
+
+use embedded_io::{Read, ReadReady, Write};
+
+use crate::clock::Clock;
+use crate::devices::{Arm, DeviceError};
+use crate::gcode::{
+    alarm_meaning, error_meaning, parse_line, Axis, CharCounter, Coords, FlowError,
+    Line, MachineState, ParseError, Realtime, Response, StatusReport,
+};
+
+/// Longest line accepted from GRBL before the link gives up on it (GRBL's own are < 100).
+pub const MAX_RX_LINE: usize = 256;
+
+/// How the arm drives the controller.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GrblConfig {
+    /// The one axis the arm moves.
+    pub axis: Axis,
+    /// Feed in units/min for G1 moves; `None` uses G0 rapids at GRBL's max rate.
+    pub feed: Option<f64>,
+    /// `home()` runs the `$H` cycle (needs `$22=1`) instead of only unlocking with `$X`.
+    pub home: bool,
+    /// Bring-up: how long to poll `?` for a first answer.
+    pub answer_timeout: Duration,
+    /// Bring-up and stop: how long to wait for the banner after 0x18.
+    pub banner_timeout: Duration,
+    /// Per `ok`/`error:N` of a non-motion line, and per `?` answer.
+    pub reply_timeout: Duration,
+    /// Longest a single move (or the `$H` cycle) may take until `Idle`.
+    pub motion_timeout: Duration,
+    /// Interval between `?` polls while waiting.
+    pub poll_interval: Duration,
+}
+
+impl Default for GrblConfig {
+    fn default() -> Self {
+        GrblConfig {
+            axis: Axis::X,
+            feed: None,
+            home: false,
+            answer_timeout: Duration::from_millis(3000),
+            banner_timeout: Duration::from_millis(2000),
+            reply_timeout: Duration::from_millis(1000),
+            motion_timeout: Duration::from_secs(120),
+            poll_interval: Duration::from_millis(50),
+        }
+    }
+}
+
+/// Something the controller said that does not fit the protocol.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum ProtocolError {
+    /// A received line did not parse.
+    Parse(ParseError),
+    /// Flow control was violated (an `ok` with nothing in flight, a line too long).
+    Flow(FlowError),
+    /// The banner names a version other than 1.1.
+    Version,
+    /// A received line exceeded [`MAX_RX_LINE`] bytes or was not UTF-8.
+    Garbled,
+    /// A status report without a position for the configured axis.
+    NoPosition,
+}
+
+impl fmt::Display for ProtocolError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ProtocolError::Parse(e) => write!(f, "unparseable line from GRBL: {e}"),
+            ProtocolError::Flow(e) => write!(f, "flow control: {e}"),
+            ProtocolError::Version => f.write_str("controller is not GRBL 1.1"),
+            ProtocolError::Garbled => f.write_str("garbled line from the controller"),
+            ProtocolError::NoPosition => f.write_str("status report lacks the arm's axis"),
+        }
+    }
+}
+
+/// Why the arm failed; one variant per decision the caller can make.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum GrblError {
+    /// Nothing useful arrived in time.
+    Timeout {
+        /// What the link was waiting for.
+        waiting_for: &'static str,
+        /// How long it waited, milliseconds.
+        after_ms: u64,
+    },
+    /// `ALARM:N`: motion stopped, controller locked (1 hard limit, 2 soft limit, 3 reset
+    /// during motion, 6..9 homing failures).
+    Alarm(u8),
+    /// `error:N`: the line was rejected.
+    Error(u8),
+    /// The controller said something that breaks the protocol.
+    Protocol(ProtocolError),
+    /// The transport failed.
+    Io(embedded_io::ErrorKind),
+}
+
+impl fmt::Display for GrblError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            GrblError::Timeout {
+                waiting_for,
+                after_ms,
+            } => write!(f, "GRBL: timed out after {after_ms} ms waiting for {waiting_for}"),
+            GrblError::Alarm(n) => write!(f, "GRBL ALARM:{n}: {}", alarm_meaning(*n)),
+            GrblError::Error(n) => write!(f, "GRBL error:{n}: {}", error_meaning(*n)),
+            GrblError::Protocol(p) => write!(f, "GRBL protocol: {p}"),
+            GrblError::Io(k) => write!(f, "GRBL transport I/O error: {k:?}"),
+        }
+    }
+}
+
+impl std::error::Error for GrblError {}
+
+impl From<FlowError> for GrblError {
+    fn from(e: FlowError) -> Self {
+        GrblError::Protocol(ProtocolError::Flow(e))
+    }
+}
+
+fn io_err<E: embedded_io::Error>(e: E) -> GrblError {
+    GrblError::Io(e.kind())
+}
+
+/// What a waiter decides about one received response.
+enum Step<R> {
+    Done(R),
+    Fail(GrblError),
+    Continue,
+}
+
+/// A GRBL 1.1 controller moving the light on one axis.
+pub struct GrblArm<T, C> {
+    io: T,
+    clock: C,
+    cfg: GrblConfig,
+    flow: CharCounter,
+    rx: Vec<u8>,
+    wco: Option<Coords>,
+    /// A critical alarm (ALARM:1/2, or anything before a `[MSG:Reset to continue]`): GRBL
+    /// ignores everything but 0x18 until reset.
+    needs_reset: Option<u8>,
+    version: String,
+    messages: Vec<String>,
+}
+
+impl<T, C> fmt::Debug for GrblArm<T, C> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("GrblArm")
+            .field("cfg", &self.cfg)
+            .field("version", &self.version)
+            .field("needs_reset", &self.needs_reset)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<T, C> GrblArm<T, C>
+where
+    T: Read + Write + ReadReady,
+    C: Clock,
+{
+    /// Brings the controller to a known state (see the module doc) and returns the arm.
+    /// Does not home or unlock: that is [`Arm::home`].
+    pub fn open(io: T, clock: C, cfg: GrblConfig) -> Result<Self, GrblError> {
+        let mut arm = GrblArm {
+            io,
+            clock,
+            cfg,
+            flow: CharCounter::default(),
+            rx: Vec::new(),
+            wco: None,
+            needs_reset: None,
+            version: String::new(),
+            messages: Vec::new(),
+        };
+        arm.bring_up()?;
+        Ok(arm)
+    }
+
+    /// GRBL version from the banner (`1.1h`).
+    pub fn version(&self) -> &str {
+        &self.version
+    }
+
+    /// `[MSG:...]` lines received so far, oldest first.
+    pub fn messages(&self) -> &[String] {
+        &self.messages
+    }
+
+    /// The transport, e.g. to inspect a test double.
+    pub fn transport(&self) -> &T {
+        &self.io
+    }
+
+    /// Asks `?` and returns the report.
+    pub fn status(&mut self) -> Result<StatusReport, GrblError> {
+        if let Some(n) = self.needs_reset {
+            return Err(GrblError::Alarm(n));
+        }
+        self.write_realtime(Realtime::Status)?;
+        let timeout = self.cfg.reply_timeout;
+        self.wait_for("a status report (`?`)", timeout, |r| match r {
+            Response::Status(s) => Step::Done(*s),
+            Response::Alarm(n) => Step::Fail(GrblError::Alarm(*n)),
+            _ => Step::Continue,
+        })
+    }
+
+    fn bring_up(&mut self) -> Result<(), GrblError> {
+        self.drain_input()?;
+        // Phase 1: the board may still be booting (bootloader after a DTR reset, or GRBL's
+        // own start-up) and drops input; keep asking until anything parseable comes back.
+        let start = self.clock.now();
+        let mut answered = false;
+        while self.clock.now() - start < self.cfg.answer_timeout {
+            self.write_realtime(Realtime::Status)?;
+            let poll = self.cfg.poll_interval.max(Duration::from_millis(100));
+            if self.read_response_within(poll)?.is_some() {
+                answered = true;
+                break;
+            }
+        }
+        // Phase 2: soft reset, even with no answer (in a critical alarm `?` is ignored).
+        match self.soft_reset() {
+            Ok(()) => Ok(()),
+            Err(GrblError::Timeout { after_ms, .. }) if !answered => Err(GrblError::Timeout {
+                waiting_for: "any answer to `?` or a banner after soft reset (0x18)",
+                after_ms: after_ms + self.cfg.answer_timeout.as_millis() as u64,
+            }),
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Sends 0x18 and waits for the `Grbl 1.1` banner.
+    fn soft_reset(&mut self) -> Result<(), GrblError> {
+        self.write_realtime(Realtime::SoftReset)?;
+        self.flow.reset();
+        let timeout = self.cfg.banner_timeout;
+        let version = self.wait_for(
+            "the `Grbl 1.1` banner after soft reset (0x18)",
+            timeout,
+            |r| match r {
+                Response::Banner { version } => Step::Done(version.to_string()),
+                _ => Step::Continue,
+            },
+        )?;
+        if !version.starts_with("1.1") {
+            return Err(GrblError::Protocol(ProtocolError::Version));
+        }
+        self.version = version;
+        self.needs_reset = None;
+        Ok(())
+    }
+
+    fn send_line(&mut self, line: Line) -> Result<(), GrblError> {
+        let text = line.encode();
+        while !self.flow.can_send(text.len()) && self.flow.pending() > 0 {
+            let t = self.cfg.reply_timeout;
+            self.wait_ack(t)?;
+        }
+        self.flow.on_send(text.len())?;
+        self.io.write_all(text.as_bytes()).map_err(io_err)?;
+        self.io.flush().map_err(io_err)
+    }
+
+    /// Waits for the `ok`/`error:N` of the oldest line in flight.
+    fn wait_ack(&mut self, timeout: Duration) -> Result<(), GrblError> {
+        let r = self.wait_for("`ok` from the controller", timeout, |r| match r {
+            Response::Ok => Step::Done(None),
+            Response::Error(n) => Step::Done(Some(*n)),
+            Response::Alarm(n) => Step::Fail(GrblError::Alarm(*n)),
+            _ => Step::Continue,
+        })?;
+        self.flow.on_ack()?;
+        match r {
+            None => Ok(()),
+            Some(n) => Err(GrblError::Error(n)),
+        }
+    }
+
+    /// Sends one line and waits for its acknowledgement.
+    fn command(&mut self, line: Line, timeout: Duration) -> Result<(), GrblError> {
+        self.send_line(line)?;
+        self.wait_ack(timeout)
+    }
+
+    /// Polls `?` until `done(state)`; fails on `Alarm`.
+    fn poll_until(
+        &mut self,
+        waiting_for: &'static str,
+        timeout: Duration,
+        done: impl Fn(MachineState) -> bool,
+    ) -> Result<StatusReport, GrblError> {
+        let start = self.clock.now();
+        loop {
+            let s = self.status()?;
+            if done(s.state) {
+                return Ok(s);
+            }
+            if s.state == MachineState::Alarm {
+                return Err(GrblError::Alarm(self.needs_reset.unwrap_or(0)));
+            }
+            if self.clock.now() - start >= timeout {
+                return Err(GrblError::Timeout {
+                    waiting_for,
+                    after_ms: timeout.as_millis() as u64,
+                });
+            }
+            let p = self.cfg.poll_interval;
+            self.clock.sleep(p);
+        }
+    }
+
+    fn position_of(&self, s: &StatusReport) -> Result<f64, GrblError> {
+        s.work_position(self.cfg.axis, self.wco)
+            .ok_or(GrblError::Protocol(ProtocolError::NoPosition))
+    }
+
+    fn write_realtime(&mut self, r: Realtime) -> Result<(), GrblError> {
+        self.io.write_all(&[r.byte()]).map_err(io_err)?;
+        self.io.flush().map_err(io_err)
+    }
+
+    fn drain_input(&mut self) -> Result<(), GrblError> {
+        let mut buf = [0u8; 64];
+        while self.io.read_ready().map_err(io_err)? {
+            if self.io.read(&mut buf).map_err(io_err)? == 0 {
+                break;
+            }
+        }
+        self.rx.clear();
+        Ok(())
+    }
+
+    /// Reads until a complete line is assembled or `deadline` (clock time) passes.
+    fn read_line_until(&mut self, deadline: Duration) -> Result<Option<String>, GrblError> {
+        loop {
+            if let Some(pos) = self.rx.iter().position(|&b| b == b'\n') {
+                let mut line: Vec<u8> = self.rx.drain(..=pos).collect();
+                line.pop();
+                if line.last() == Some(&b'\r') {
+                    line.pop();
+                }
+                if line.is_empty() {
+                    continue;
+                }
+                return String::from_utf8(line)
+                    .map(Some)
+                    .map_err(|_| GrblError::Protocol(ProtocolError::Garbled));
+            }
+            if self.rx.len() > MAX_RX_LINE {
+                self.rx.clear();
+                return Err(GrblError::Protocol(ProtocolError::Garbled));
+            }
+            if self.io.read_ready().map_err(io_err)? {
+                let mut buf = [0u8; 64];
+                let n = self.io.read(&mut buf).map_err(io_err)?;
+                self.rx.extend_from_slice(&buf[..n]);
+                continue;
+            }
+            if self.clock.now() >= deadline {
+                return Ok(None);
+            }
+            self.clock.sleep(Duration::from_millis(1));
+        }
+    }
+
+    /// Bookkeeping every received response goes through before a waiter sees it.
+    fn note(&mut self, r: &Response<'_>) {
+        match r {
+            Response::Alarm(n) => {
+                // Limits (1, 2) and failed homing leave GRBL waiting for a reset; 3 is
+                // reported *after* a reset and only locks.
+                if *n != 3 {
+                    self.needs_reset = Some(*n);
+                }
+            }
+            Response::Status(s) => {
+                if let Some(w) = s.wco {
+                    self.wco = Some(w);
+                }
+            }
+            Response::Message(m) => self.messages.push(m.to_string()),
+            Response::Banner { .. } => self.needs_reset = None,
+            _ => {}
+        }
+    }
+
+    /// The next parseable response within `timeout`, or `None`. Unparseable lines are
+    /// skipped (boot noise), not fatal.
+    fn read_response_within(&mut self, timeout: Duration) -> Result<Option<()>, GrblError> {
+        let deadline = self.clock.now() + timeout;
+        while let Some(line) = self.read_line_until(deadline)? {
+            if let Ok(r) = parse_line(&line) {
+                self.note(&r);
+                return Ok(Some(()));
+            }
+        }
+        Ok(None)
+    }
+
+    fn wait_for<R>(
+        &mut self,
+        waiting_for: &'static str,
+        timeout: Duration,
+        mut f: impl FnMut(&Response<'_>) -> Step<R>,
+    ) -> Result<R, GrblError> {
+        let deadline = self.clock.now() + timeout;
+        loop {
+            let Some(line) = self.read_line_until(deadline)? else {
+                return Err(GrblError::Timeout {
+                    waiting_for,
+                    after_ms: timeout.as_millis() as u64,
+                });
+            };
+            let r = match parse_line(&line) {
+                Ok(r) => r,
+                // GRBL prints nothing else; a stray line is noise from a reboot.
+                Err(ParseError::Empty | ParseError::Unrecognised) => continue,
+                Err(e) => return Err(GrblError::Protocol(ProtocolError::Parse(e))),
+            };
+            self.note(&r);
+            match f(&r) {
+                Step::Done(v) => return Ok(v),
+                Step::Fail(e) => return Err(e),
+                Step::Continue => {}
+            }
+        }
+    }
+
+    fn home_impl(&mut self) -> Result<(), GrblError> {
+        if self.needs_reset.is_some() {
+            self.soft_reset()?;
+        }
+        let s = self.status()?;
+        if self.cfg.home {
+            let t = self.cfg.motion_timeout;
+            self.command(Line::Home, t)?;
+        } else if s.state == MachineState::Alarm {
+            let t = self.cfg.reply_timeout;
+            self.command(Line::Unlock, t)?;
+        }
+        let t = self.cfg.reply_timeout;
+        self.command(Line::Metric, t)?;
+        let t = self.cfg.motion_timeout;
+        self.poll_until("`Idle` after homing", t, |s| s == MachineState::Idle)?;
+        Ok(())
+    }
+
+    /// Sends an absolute move and returns once GRBL has *queued* it (`ok`), without waiting
+    /// for motion. For tests of stopping a machine in motion.
+    #[cfg(test)]
+    pub(crate) fn queue_move(&mut self, position: f64) -> Result<(), GrblError> {
+        let (axis, feed) = (self.cfg.axis, self.cfg.feed);
+        let t = self.cfg.reply_timeout;
+        self.command(Line::MoveAbs { axis, position, feed }, t)
+    }
+
+    fn move_impl(&mut self, position: f64) -> Result<f64, GrblError> {
+        if let Some(n) = self.needs_reset {
+            return Err(GrblError::Alarm(n));
+        }
+        let axis = self.cfg.axis;
+        let feed = self.cfg.feed;
+        self.send_line(Line::MoveAbs {
+            axis,
+            position,
+            feed,
+        })?;
+        self.send_line(Line::SyncDwell)?;
+        let t = self.cfg.reply_timeout;
+        let first = self.wait_ack(t);
+        if let Err(GrblError::Alarm(n)) = first {
+            return Err(GrblError::Alarm(n));
+        }
+        // The dwell's `ok` arrives once the planner is empty: allow the whole move.
+        let t = self.cfg.motion_timeout;
+        let second = self.wait_ack(t);
+        first?;
+        second?;
+        let t = self.cfg.motion_timeout;
+        let s = self.poll_until("`Idle` after the move", t, |s| s == MachineState::Idle)?;
+        self.position_of(&s)
+    }
+
+    fn stop_impl(&mut self) -> Result<(), GrblError> {
+        self.write_realtime(Realtime::FeedHold)?;
+        if self.needs_reset.is_none() {
+            // Resetting after the hold completed keeps the position; a timeout here is not
+            // fatal, the reset below stops the machine regardless.
+            let t = self.cfg.reply_timeout;
+            let _ = self.poll_until("feed hold to complete", t, |s| {
+                matches!(s, MachineState::Hold(0) | MachineState::Idle)
+            });
+        }
+        self.soft_reset()
+    }
+}
+
+impl<T, C> Arm for GrblArm<T, C>
+where
+    T: Read + Write + ReadReady,
+    C: Clock,
+{
+    fn home(&mut self) -> Result<(), DeviceError> {
+        Ok(self.home_impl()?)
+    }
+    fn move_to(&mut self, position: f64) -> Result<f64, DeviceError> {
+        Ok(self.move_impl(position)?)
+    }
+    fn stop(&mut self) -> Result<(), DeviceError> {
+        Ok(self.stop_impl()?)
+    }
+}
+
+/// GRBL's line ending, for peers and simulators.
+pub const EOL: &str = "\r\n";
+
+#[cfg(feature = "serial")]
+pub use serial::{open_serial, SerialOpenError, SerialTransport, DEFAULT_BAUD};
+
+#[cfg(feature = "serial")]
+mod serial {
+    //! A `serialport` TTY wrapped for `embedded_io`.
+    use super::*;
+    use std::io::{Read as _, Write as _};
+
+    /// GRBL 1.1's default baud rate.
+    pub const DEFAULT_BAUD: u32 = 115_200;
+
+    /// A serial port (raw mode, 8N1, no flow control) as an `embedded_io` transport.
+    #[derive(Debug)]
+    pub struct SerialTransport(pub serialport::TTYPort);
+
+    impl embedded_io::ErrorType for SerialTransport {
+        type Error = embedded_io::ErrorKind;
+    }
+
+    impl embedded_io::Read for SerialTransport {
+        fn read(&mut self, buf: &mut [u8]) -> Result<usize, Self::Error> {
+            loop {
+                match self.0.read(buf) {
+                    Ok(n) => return Ok(n),
+                    Err(e) if e.kind() == std::io::ErrorKind::TimedOut => continue,
+                    Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                    Err(e) => return Err(e.kind().into()),
+                }
+            }
+        }
+    }
+
+    impl embedded_io::ReadReady for SerialTransport {
+        fn read_ready(&mut self) -> Result<bool, Self::Error> {
+            use serialport::SerialPort;
+            self.0
+                .bytes_to_read()
+                .map(|n| n > 0)
+                .map_err(|_| embedded_io::ErrorKind::Other)
+        }
+    }
+
+    impl embedded_io::Write for SerialTransport {
+        fn write(&mut self, buf: &[u8]) -> Result<usize, Self::Error> {
+            self.0.write(buf).map_err(|e| e.kind().into())
+        }
+        fn flush(&mut self) -> Result<(), Self::Error> {
+            self.0.flush().map_err(|e| e.kind().into())
+        }
+    }
+
+    /// Opening a serial port failed.
+    #[derive(Debug)]
+    pub struct SerialOpenError {
+        /// The device path.
+        pub path: String,
+        /// What serialport said.
+        pub source: serialport::Error,
+    }
+
+    impl fmt::Display for SerialOpenError {
+        fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            write!(f, "cannot open serial port {}: {}", self.path, self.source)
+        }
+    }
+
+    impl std::error::Error for SerialOpenError {
+        fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+            Some(&self.source)
+        }
+    }
+
+    /// Opens `path` at `baud` (8N1, raw, no flow control) and discards stale input.
+    pub fn open_serial(path: &str, baud: u32) -> Result<SerialTransport, SerialOpenError> {
+        use serialport::SerialPort;
+        let err = |source| SerialOpenError {
+            path: path.to_string(),
+            source,
+        };
+        let port = serialport::new(path, baud)
+            .timeout(Duration::from_millis(100))
+            .open_native()
+            .map_err(err)?;
+        port.clear(serialport::ClearBuffer::Input).map_err(err)?;
+        Ok(SerialTransport(port))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! Against a scripted peer: each line the arm writes may trigger canned replies; time is a
+    //! [`ManualClock`], so timeouts are exercised without sleeping. The pty tests against the
+    //! simulator are in [`crate::grbl_sim`].
+    use super::*;
+    use crate::clock::ManualClock;
+    use std::collections::VecDeque;
+
+    /// A peer that answers each realtime byte / line with replies from a rule list.
+    struct Scripted {
+        written: Vec<u8>,
+        pending_line: Vec<u8>,
+        out: VecDeque<u8>,
+        rules: Vec<(Vec<u8>, VecDeque<&'static str>)>,
+    }
+
+    impl Scripted {
+        fn new(rules: &[(&[u8], &[&'static str])]) -> Self {
+            Scripted {
+                written: Vec::new(),
+                pending_line: Vec::new(),
+                out: VecDeque::new(),
+                rules: rules
+                    .iter()
+                    .map(|(k, v)| (k.to_vec(), v.iter().copied().collect()))
+                    .collect(),
+            }
+        }
+        fn react(&mut self, key: &[u8]) {
+            if let Some((_, replies)) = self.rules.iter_mut().find(|(k, _)| k == key) {
+                // The last reply repeats, so `?` can be polled any number of times.
+                let r = if replies.len() > 1 {
+                    replies.pop_front()
+                } else {
+                    replies.front().copied()
+                };
+                if let Some(r) = r {
+                    for l in r.split('\n') {
+                        self.out.extend(l.bytes().chain(*b"\r\n"));
+                    }
+                }
+            }
+        }
+    }
+
+    impl embedded_io::ErrorType for Scripted {
+        type Error = embedded_io::ErrorKind;
+    }
+    impl Read for Scripted {
+        fn read(&mut self, buf: &mut [u8]) -> Result<usize, Self::Error> {
+            let n = buf.len().min(self.out.len());
+            for b in buf.iter_mut().take(n) {
+                *b = self.out.pop_front().unwrap();
+            }
+            Ok(n)
+        }
+    }
+    impl ReadReady for Scripted {
+        fn read_ready(&mut self) -> Result<bool, Self::Error> {
+            Ok(!self.out.is_empty())
+        }
+    }
+    impl Write for Scripted {
+        fn write(&mut self, buf: &[u8]) -> Result<usize, Self::Error> {
+            for &b in buf {
+                self.written.push(b);
+                if Realtime::from_byte(b).is_some() && self.pending_line.is_empty() {
+                    self.react(&[b]);
+                } else if b == b'\n' {
+                    let line = std::mem::take(&mut self.pending_line);
+                    self.react(&line);
+                } else {
+                    self.pending_line.push(b);
+                }
+            }
+            Ok(buf.len())
+        }
+        fn flush(&mut self) -> Result<(), Self::Error> {
+            Ok(())
+        }
+    }
+
+    const BANNER: &str = "Grbl 1.1h ['$' for help]";
+    const IDLE: &str = "<Idle|MPos:0.000,0.000,0.000|FS:0,0>";
+
+    fn fast_cfg() -> GrblConfig {
+        GrblConfig {
+            motion_timeout: Duration::from_secs(5),
+            ..GrblConfig::default()
+        }
+    }
+
+    #[test]
+    fn bring_up_polls_resets_and_reads_banner() {
+        let peer = Scripted::new(&[(b"?", &[IDLE]), (&[0x18], &[BANNER])]);
+        let clock = ManualClock::new();
+        let arm = GrblArm::open(peer, clock.clone(), fast_cfg()).unwrap();
+        assert_eq!(arm.version(), "1.1h");
+        assert_eq!(arm.transport().written, b"?\x18");
+        assert!(clock.elapsed() < Duration::from_millis(100));
+    }
+
+    #[test]
+    fn silent_peer_times_out_naming_both_waits() {
+        let peer = Scripted::new(&[]);
+        let clock = ManualClock::new();
+        let err = GrblArm::open(peer, clock.clone(), fast_cfg()).unwrap_err();
+        let GrblError::Timeout {
+            waiting_for,
+            after_ms,
+        } = err
+        else {
+            panic!("{err:?}");
+        };
+        assert!(waiting_for.contains("answer to `?`"), "{waiting_for}");
+        assert_eq!(after_ms, 5000);
+        // It waited the configured 3 s of polling plus 2 s for the banner, on the fake clock.
+        assert!(clock.elapsed() >= Duration::from_secs(5));
+        assert!(err.to_string().starts_with("GRBL: timed out after 5000 ms"));
+    }
+
+    #[test]
+    fn wrong_version_is_a_protocol_error() {
+        let peer = Scripted::new(&[(b"?", &[IDLE]), (&[0x18], &["Grbl 0.9j ['$' for help]"])]);
+        let err = GrblArm::open(peer, ManualClock::new(), fast_cfg()).unwrap_err();
+        assert_eq!(err, GrblError::Protocol(ProtocolError::Version));
+    }
+
+    #[test]
+    fn move_sends_absolute_move_then_dwell_and_polls_until_idle() {
+        let peer = Scripted::new(&[
+            (b"?", &[IDLE, "<Run|MPos:5.000,0.000,0.000|FS:500,0>", "<Idle|MPos:12.500,0.000,0.000|FS:0,0>"]),
+            (&[0x18], &[BANNER]),
+            (b"G90 G0 X12.500", &["ok"]),
+            (b"G4 P0", &["ok"]),
+        ]);
+        let mut arm = GrblArm::open(peer, ManualClock::new(), fast_cfg()).unwrap();
+        assert_eq!(arm.move_to(12.5).unwrap(), 12.5);
+        let w = String::from_utf8(arm.transport().written.clone()).unwrap();
+        assert_eq!(w, "?\x18G90 G0 X12.500\nG4 P0\n??");
+    }
+
+    #[test]
+    fn error_n_is_typed_and_the_dwell_ack_is_consumed() {
+        let peer = Scripted::new(&[
+            (b"?", &[IDLE]),
+            (&[0x18], &[BANNER]),
+            (b"G90 G0 X1.000", &["error:9"]),
+            (b"G4 P0", &["ok"]),
+        ]);
+        let mut arm = GrblArm::open(peer, ManualClock::new(), fast_cfg()).unwrap();
+        let e = arm.move_impl(1.0).unwrap_err();
+        assert_eq!(e, GrblError::Error(9));
+        assert!(e.to_string().contains("locked out during alarm"));
+        assert_eq!(arm.flow.pending(), 0, "both lines acknowledged");
+    }
+
+    #[test]
+    fn alarm_during_motion_then_home_resets_and_unlocks() {
+        let peer = Scripted::new(&[
+            (b"?", &[IDLE, "<Alarm|MPos:3.000,0.000,0.000|FS:0,0>", IDLE]),
+            (&[0x18], &[BANNER, "Grbl 1.1h ['$' for help]\n[MSG:'$H'|'$X' to unlock]"]),
+            (b"G90 G0 X50.000", &["ok\nALARM:1\n[MSG:Reset to continue]"]),
+            (b"G4 P0", &[]),
+            (b"$X", &["ok\n[MSG:Caution: Unlocked]"]),
+            (b"G21", &["ok"]),
+        ]);
+        let mut arm = GrblArm::open(peer, ManualClock::new(), fast_cfg()).unwrap();
+        assert_eq!(arm.move_impl(50.0).unwrap_err(), GrblError::Alarm(1));
+        // GRBL now answers nothing but 0x18: the arm does not even ask.
+        assert_eq!(arm.status().unwrap_err(), GrblError::Alarm(1));
+        assert_eq!(arm.move_impl(0.0).unwrap_err(), GrblError::Alarm(1));
+        arm.home_impl().unwrap();
+        let w = String::from_utf8(arm.transport().written.clone()).unwrap();
+        assert!(w.ends_with("G4 P0\n\x18?$X\nG21\n?"), "{w:?}");
+        assert!(arm.messages().iter().any(|m| m == "Reset to continue"));
+    }
+
+    #[test]
+    fn homing_cycle_without_22_is_error_5() {
+        let peer = Scripted::new(&[
+            (b"?", &[IDLE]),
+            (&[0x18], &[BANNER]),
+            (b"$H", &["error:5"]),
+        ]);
+        let cfg = GrblConfig {
+            home: true,
+            ..fast_cfg()
+        };
+        let mut arm = GrblArm::open(peer, ManualClock::new(), cfg).unwrap();
+        let e = arm.home_impl().unwrap_err();
+        assert_eq!(e, GrblError::Error(5));
+        assert!(e.to_string().contains("$22=1"));
+    }
+
+    #[test]
+    fn stop_sends_feed_hold_then_soft_reset() {
+        let peer = Scripted::new(&[
+            (b"?", &[IDLE, "<Hold:1|MPos:3.000,0.000,0.000|FS:0,0>", "<Hold:0|MPos:3.100,0.000,0.000|FS:0,0>"]),
+            (&[0x18], &[BANNER]),
+        ]);
+        let mut arm = GrblArm::open(peer, ManualClock::new(), fast_cfg()).unwrap();
+        arm.stop_impl().unwrap();
+        assert_eq!(arm.transport().written, b"?\x18!??\x18");
+    }
+
+    #[test]
+    fn move_that_never_reaches_idle_times_out() {
+        let peer = Scripted::new(&[
+            (b"?", &[IDLE, "<Run|MPos:1.000,0.000,0.000|FS:500,0>"]),
+            (&[0x18], &[BANNER]),
+            (b"G90 G0 X10.000", &["ok"]),
+            (b"G4 P0", &["ok"]),
+        ]);
+        let clock = ManualClock::new();
+        let mut arm = GrblArm::open(peer, clock.clone(), fast_cfg()).unwrap();
+        let e = arm.move_impl(10.0).unwrap_err();
+        assert_eq!(
+            e,
+            GrblError::Timeout {
+                waiting_for: "`Idle` after the move",
+                after_ms: 5000
+            }
+        );
+    }
+}
