@@ -1,0 +1,534 @@
+//! The rig's TOML configuration (`spherefit-rig --config FILE`).
+//!
+//! Sections: `[camera]` (`device = "/dev/video0"` or `replay = "DIR"`), `[arm]` (`grbl =
+//! "/dev/ttyUSB0"` with baud/axis/units/feed/home, or an `[arm.gpio]` table of step/dir/
+//! enable/home lines), `[console]`, `[session]` (positions, exposures, settle time, output
+//! directory), optional `[geometry]` ([`GeometryHints`]) and `[intrinsics]`.
+//!
+//! Guarantees: unknown keys are errors (`deny_unknown_fields` everywhere), syntax and type
+//! errors carry the file, line and column, and [`Config::validate`] (run by
+//! [`Config::from_toml`]) rejects choices that exclude each other or values that cannot
+//! work, naming the field. After a successful parse every accessor is infallible.
+//!
+//! Units: arm positions in `arm.units` (`deg` or `mm`); exposures in seconds; settle time in
+//! milliseconds; GPIO speeds in units/s and accelerations in units/s².
+
+use core::fmt;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use crate::gcode::Axis;
+use crate::recording::{GeometryHints, Intrinsics};
+
+/// The whole configuration file.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// Where frames come from.
+    pub camera: CameraConfig,
+    /// What moves the light.
+    pub arm: ArmConfig,
+    /// The operator console; absent means status lines on stdout and no commands.
+    #[serde(default)]
+    pub console: Option<ConsoleSection>,
+    /// The capture plan.
+    pub session: SessionConfig,
+    /// Geometry known in advance.
+    #[serde(default)]
+    pub geometry: GeometryHints,
+    /// Pinhole intrinsics; absent means an orthographic view.
+    #[serde(default)]
+    pub intrinsics: Option<Intrinsics>,
+}
+
+/// `[camera]`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    /// V4L2 device path (`/dev/video0`, `/dev/spherefit-camera`).
+    #[serde(default)]
+    pub device: Option<PathBuf>,
+    /// A recording directory to replay instead of a device.
+    #[serde(default)]
+    pub replay: Option<PathBuf>,
+    /// V4L2 fourcc to request (`YUYV`, `GREY`, `RGB3`, `Y16 `, `BA81`, `RG16`, ...).
+    #[serde(default)]
+    pub pixel_format: Option<String>,
+    /// Requested width, pixels.
+    #[serde(default)]
+    pub width: Option<u32>,
+    /// Requested height, pixels.
+    #[serde(default)]
+    pub height: Option<u32>,
+    /// mmap buffers to queue.
+    #[serde(default = "default_buffers")]
+    pub buffers: u32,
+    /// Frames to drop after an exposure change even if they look right (UVC lag).
+    #[serde(default = "default_lag")]
+    pub lag_frames: u32,
+}
+
+fn default_buffers() -> u32 {
+    4
+}
+fn default_lag() -> u32 {
+    2
+}
+
+/// Where the camera's frames come from, once validated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CameraSource<'a> {
+    /// A V4L2 device.
+    Device(&'a Path),
+    /// A recording.
+    Replay(&'a Path),
+}
+
+impl CameraConfig {
+    /// The one source given (checked by [`Config::validate`]).
+    pub fn source(&self) -> CameraSource<'_> {
+        match (&self.device, &self.replay) {
+            (Some(d), _) => CameraSource::Device(d),
+            (None, Some(r)) => CameraSource::Replay(r),
+            // validate() guarantees one is set.
+            (None, None) => CameraSource::Device(Path::new("/dev/video0")),
+        }
+    }
+}
+
+/// Units of arm positions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Units {
+    /// Degrees (a rotary arm; GRBL's steps/mm holds steps/degree).
+    Deg,
+    /// Millimetres.
+    Mm,
+}
+
+impl Units {
+    /// The name recorded in the recording header (`deg`/`mm`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Units::Deg => "deg",
+            Units::Mm => "mm",
+        }
+    }
+}
+
+fn default_units() -> Units {
+    Units::Deg
+}
+fn default_baud() -> u32 {
+    115_200
+}
+fn default_axis() -> Axis {
+    Axis::X
+}
+
+/// `[arm]`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArmConfig {
+    /// Serial port of a GRBL 1.1 controller.
+    #[serde(default)]
+    pub grbl: Option<String>,
+    /// Baud rate for `grbl`.
+    #[serde(default = "default_baud")]
+    pub baud: u32,
+    /// Axis the arm is on (GRBL).
+    #[serde(default = "default_axis")]
+    pub axis: Axis,
+    /// Position units.
+    #[serde(default = "default_units")]
+    pub units: Units,
+    /// Feed for G1 moves, units/min (GRBL); absent = G0 rapids.
+    #[serde(default)]
+    pub feed: Option<f64>,
+    /// Run a homing cycle (`$H`, needs `$22=1`; or the GPIO switch seek) at start.
+    #[serde(default)]
+    pub home: bool,
+    /// A step/dir driver on GPIO lines instead of GRBL.
+    #[serde(default)]
+    pub gpio: Option<GpioArmConfig>,
+}
+
+/// Which arm driver, once validated.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ArmSource<'a> {
+    /// GRBL over a serial port.
+    Grbl(&'a str),
+    /// Step/dir over GPIO.
+    Gpio(&'a GpioArmConfig),
+}
+
+impl ArmConfig {
+    /// The one driver given (checked by [`Config::validate`]).
+    pub fn source(&self) -> ArmSource<'_> {
+        match (&self.grbl, &self.gpio) {
+            (Some(p), _) => ArmSource::Grbl(p),
+            (None, Some(g)) => ArmSource::Gpio(g),
+            (None, None) => ArmSource::Grbl("/dev/ttyUSB0"),
+        }
+    }
+}
+
+/// A GPIO line: an offset on the chip, or the line's name (`"GPIO17"`).
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[serde(untagged)]
+pub enum LineRef {
+    /// Line offset.
+    Offset(u32),
+    /// Line name as the kernel reports it.
+    Name(String),
+}
+
+impl fmt::Display for LineRef {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            LineRef::Offset(o) => write!(f, "line {o}"),
+            LineRef::Name(n) => write!(f, "line \"{n}\""),
+        }
+    }
+}
+
+/// `[arm.gpio]`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GpioArmConfig {
+    /// GPIO character device (`/dev/gpiochip0`).
+    pub chip: PathBuf,
+    /// Step output.
+    pub step: LineRef,
+    /// Direction output.
+    pub dir: LineRef,
+    /// Driver enable output (optional; absent = always enabled).
+    #[serde(default)]
+    pub enable: Option<LineRef>,
+    /// Home limit switch input.
+    pub home: LineRef,
+    /// Microsteps per unit (steps/degree or steps/mm).
+    pub steps_per_unit: f64,
+    /// Cruise speed, units/s.
+    pub max_speed: f64,
+    /// Acceleration, units/s².
+    pub accel: f64,
+    /// Homing seek speed, units/s (default max_speed / 4).
+    #[serde(default)]
+    pub home_speed: Option<f64>,
+    /// Largest travel searched for the switch, units.
+    #[serde(default = "default_home_travel")]
+    pub home_travel: f64,
+    /// Pull-off from the switch after homing, units.
+    #[serde(default = "default_pulloff")]
+    pub pulloff: f64,
+    /// The switch reads low when pressed (normally-open to ground with a pull-up).
+    #[serde(default = "default_true")]
+    pub home_active_low: bool,
+    /// The enable input of the driver is active low (A4988/DRV8825/TMC).
+    #[serde(default = "default_true")]
+    pub enable_active_low: bool,
+    /// Swap the direction sense.
+    #[serde(default)]
+    pub invert_dir: bool,
+}
+
+fn default_home_travel() -> f64 {
+    400.0
+}
+fn default_pulloff() -> f64 {
+    1.0
+}
+fn default_true() -> bool {
+    true
+}
+
+/// `[console]`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConsoleSection {
+    /// Serial tty for the console (`/dev/ttyGS0`, `/dev/ttyAMA0`).
+    pub tty: String,
+    /// Baud rate.
+    #[serde(default = "default_baud")]
+    pub baud: u32,
+    /// Start without waiting for `start`.
+    #[serde(default)]
+    pub autostart: bool,
+}
+
+/// `[session]`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SessionConfig {
+    /// Light (arm) positions, in arm units, visited in order.
+    pub positions: Vec<f64>,
+    /// Exposure bracket taken at every position, seconds.
+    pub exposures_s: Vec<f64>,
+    /// Wait after each move before the bracket (arm vibration), milliseconds.
+    #[serde(default)]
+    pub settle_ms: u64,
+    /// Recording and output directory.
+    pub out: PathBuf,
+}
+
+/// Why a configuration could not be used. Edge error: it carries the file and the position
+/// or field so the technician can fix it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum ConfigError {
+    /// The file could not be read.
+    Io {
+        /// File.
+        path: PathBuf,
+        /// What went wrong.
+        kind: std::io::ErrorKind,
+    },
+    /// TOML syntax, unknown key, or wrong type.
+    Syntax {
+        /// File.
+        path: PathBuf,
+        /// 1-based line, if known.
+        line: usize,
+        /// 1-based column, if known.
+        column: usize,
+        /// The parser's message.
+        message: String,
+    },
+    /// Well-formed but unusable.
+    Invalid {
+        /// File.
+        path: PathBuf,
+        /// Dotted field name (`arm.gpio.steps_per_unit`).
+        field: &'static str,
+        /// Why.
+        reason: &'static str,
+    },
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ConfigError::Io { path, kind } => {
+                write!(f, "{}: cannot read config: {kind}", path.display())
+            }
+            ConfigError::Syntax {
+                path,
+                line,
+                column,
+                message,
+            } => write!(f, "{}:{line}:{column}: {message}", path.display()),
+            ConfigError::Invalid {
+                path,
+                field,
+                reason,
+            } => write!(f, "{}: {field}: {reason}", path.display()),
+        }
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+/// 1-based line and column of byte `offset` in `text`.
+fn line_col(text: &str, offset: usize) -> (usize, usize) {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let column = before.rfind('\n').map_or(before.len(), |i| before.len() - i - 1) + 1;
+    (line, column)
+}
+
+impl Config {
+    /// Reads and validates a config file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
+            path: path.to_path_buf(),
+            kind: e.kind(),
+        })?;
+        Self::from_toml(&text, path)
+    }
+
+    /// Parses and validates `text`; `path` only names the file in errors.
+    pub fn from_toml(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let cfg: Config = toml::from_str(text).map_err(|e| {
+            let (line, column) = e.span().map_or((0, 0), |s| line_col(text, s.start));
+            ConfigError::Syntax {
+                path: path.to_path_buf(),
+                line,
+                column,
+                message: e.message().to_string(),
+            }
+        })?;
+        cfg.validate()
+            .map_err(|(field, reason)| ConfigError::Invalid {
+                path: path.to_path_buf(),
+                field,
+                reason,
+            })?;
+        Ok(cfg)
+    }
+
+    /// Checks the choices the types cannot express; returns the offending field.
+    pub fn validate(&self) -> Result<(), (&'static str, &'static str)> {
+        let c = &self.camera;
+        if c.device.is_some() == c.replay.is_some() {
+            return Err(("camera", "give exactly one of `device` or `replay`"));
+        }
+        if c.buffers < 2 {
+            return Err(("camera.buffers", "at least 2 buffers are needed to stream"));
+        }
+        if matches!(c.width, Some(0)) || matches!(c.height, Some(0)) {
+            return Err(("camera.width", "width and height must be positive"));
+        }
+        if let Some(f) = &c.pixel_format {
+            if f.len() != 4 {
+                return Err(("camera.pixel_format", "a fourcc has exactly 4 characters"));
+            }
+        }
+        let a = &self.arm;
+        if a.grbl.is_some() == a.gpio.is_some() {
+            return Err(("arm", "give exactly one of `grbl` or an [arm.gpio] table"));
+        }
+        if a.baud == 0 {
+            return Err(("arm.baud", "must be positive"));
+        }
+        if let Some(f) = a.feed {
+            if !(f.is_finite() && f > 0.0) {
+                return Err(("arm.feed", "must be a positive number of units/min"));
+            }
+        }
+        if let Some(g) = &a.gpio {
+            let pos = |v: f64| v.is_finite() && v > 0.0;
+            if !pos(g.steps_per_unit) {
+                return Err(("arm.gpio.steps_per_unit", "must be positive"));
+            }
+            if !pos(g.max_speed) {
+                return Err(("arm.gpio.max_speed", "must be positive"));
+            }
+            if !pos(g.accel) {
+                return Err(("arm.gpio.accel", "must be positive"));
+            }
+            if g.home_speed.is_some_and(|v| !pos(v)) {
+                return Err(("arm.gpio.home_speed", "must be positive"));
+            }
+            if !pos(g.home_travel) {
+                return Err(("arm.gpio.home_travel", "must be positive"));
+            }
+            if !(g.pulloff.is_finite() && g.pulloff >= 0.0) {
+                return Err(("arm.gpio.pulloff", "must be zero or positive"));
+            }
+        }
+        let s = &self.session;
+        if s.positions.is_empty() {
+            return Err(("session.positions", "at least one position"));
+        }
+        if s.positions.iter().any(|p| !p.is_finite()) {
+            return Err(("session.positions", "positions must be finite"));
+        }
+        if s.exposures_s.is_empty() {
+            return Err(("session.exposures_s", "at least one exposure"));
+        }
+        if s.exposures_s.iter().any(|e| !(e.is_finite() && *e > 0.0)) {
+            return Err(("session.exposures_s", "exposures must be positive seconds"));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<Config, ConfigError> {
+        Config::from_toml(text, Path::new("test.toml"))
+    }
+
+    #[test]
+    fn example_configs_in_board_parse() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let pi = Config::load(&dir.join("rig-pi.toml")).unwrap();
+        assert_eq!(
+            pi.camera.source(),
+            CameraSource::Device(Path::new("/dev/spherefit-camera"))
+        );
+        assert_eq!(pi.arm.source(), ArmSource::Grbl("/dev/spherefit-arm"));
+        assert_eq!(pi.session.positions.len(), 7);
+        assert_eq!(pi.session.exposures_s.len(), 4);
+        let gpio = Config::load(&dir.join("rig-gpio.toml")).unwrap();
+        let ArmSource::Gpio(g) = gpio.arm.source() else {
+            panic!("rig-gpio.toml has no [arm.gpio]");
+        };
+        assert_eq!(g.step, LineRef::Offset(17));
+        assert_eq!(g.home, LineRef::Name("GPIO23".into()));
+    }
+
+    static MINIMAL: &str = r#"
+[camera]
+replay = "rec"
+[arm]
+grbl = "/dev/ttyUSB0"
+[session]
+positions = [0.0, 30.0]
+exposures_s = [0.01]
+out = "out"
+"#;
+
+    #[test]
+    fn minimal_config_gets_defaults() {
+        let c = parse(MINIMAL).unwrap();
+        assert_eq!(c.camera.source(), CameraSource::Replay(Path::new("rec")));
+        assert_eq!(c.arm.baud, 115_200);
+        assert_eq!(c.arm.axis, Axis::X);
+        assert_eq!(c.arm.units, Units::Deg);
+        assert_eq!(c.camera.buffers, 4);
+        assert_eq!(c.geometry, GeometryHints::default());
+        assert!(c.console.is_none());
+    }
+
+    #[test]
+    fn unknown_key_reports_line_and_column() {
+        let text = MINIMAL.replace("grbl = ", "grbll = ");
+        let e = parse(&text).unwrap_err();
+        let ConfigError::Syntax { line, column, message, .. } = &e else {
+            panic!("{e:?}");
+        };
+        assert_eq!((*line, *column), (5, 1), "{e}");
+        assert!(message.contains("grbll"), "{message}");
+        assert!(e.to_string().starts_with("test.toml:5:1: "), "{e}");
+    }
+
+    #[test]
+    fn wrong_type_reports_position() {
+        let text = MINIMAL.replace("exposures_s = [0.01]", "exposures_s = \"fast\"");
+        let e = parse(&text).unwrap_err();
+        assert!(matches!(e, ConfigError::Syntax { line: 8, column: 15, .. }), "{e}");
+    }
+
+    #[test]
+    fn exclusive_choices_and_bad_values_name_the_field() {
+        let both = MINIMAL.replace("replay = \"rec\"", "replay = \"rec\"\ndevice = \"/dev/video0\"");
+        assert!(matches!(
+            parse(&both),
+            Err(ConfigError::Invalid { field: "camera", .. })
+        ));
+        let no_arm = MINIMAL.replace("grbl = \"/dev/ttyUSB0\"", "");
+        assert!(matches!(
+            parse(&no_arm),
+            Err(ConfigError::Invalid { field: "arm", .. })
+        ));
+        let neg = MINIMAL.replace("[0.01]", "[0.01, -1.0]");
+        let e = parse(&neg).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "test.toml: session.exposures_s: exposures must be positive seconds"
+        );
+        let e = Config::load(Path::new("/nonexistent/rig.toml")).unwrap_err();
+        assert!(matches!(e, ConfigError::Io { .. }));
+    }
+
+    #[test]
+    fn line_col_counts_from_one() {
+        assert_eq!(line_col("ab\ncd", 0), (1, 1));
+        assert_eq!(line_col("ab\ncd", 4), (2, 2));
+    }
+}
