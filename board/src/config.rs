@@ -234,6 +234,25 @@ pub struct GpioArmConfig {
     pub invert_dir: bool,
 }
 
+impl GpioArmConfig {
+    /// The stepper driver's parameters (switch toward negative positions; the pulled-off
+    /// point is position 0).
+    pub fn stepper_config(&self) -> crate::stepper::StepperConfig {
+        let mut c =
+            crate::stepper::StepperConfig::new(self.steps_per_unit, self.max_speed, self.accel);
+        if let Some(h) = self.home_speed {
+            c.home_speed = h;
+            c.home_slow_speed = h / 5.0;
+        }
+        c.home_travel = self.home_travel;
+        c.pulloff = self.pulloff;
+        c.home_active_low = self.home_active_low;
+        c.enable_active_low = self.enable_active_low;
+        c.invert_dir = self.invert_dir;
+        c
+    }
+}
+
 fn default_home_travel() -> f64 {
     400.0
 }

@@ -14,5 +14,8 @@ pub mod grbl;
 #[cfg(feature = "serial")]
 pub mod grbl_sim;
 pub mod imageio;
+#[cfg(feature = "gpio")]
+pub mod linux_gpio;
 pub mod recording;
 pub mod session;
+pub mod stepper;

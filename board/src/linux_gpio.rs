@@ -1,0 +1,133 @@
+//! Linux GPIO pins for the stepper arm (feature `gpio`): thin constructors over
+//! `linux-embedded-hal`'s `CdevPin` (GPIO character device, `/dev/gpiochipN`).
+//!
+//! Lines are found by offset or by the name the kernel reports (`gpioinfo`), requested with
+//! consumer label `spherefit`; outputs start low. Nothing here is tested on hardware in CI:
+//! the stepper logic above these pins is tested with embedded-hal-mock in
+//! [`crate::stepper`].
+
+use core::fmt;
+use std::path::PathBuf;
+
+use embedded_hal::digital::{ErrorType, OutputPin};
+use linux_embedded_hal::gpio_cdev::{Chip, LineRequestFlags};
+use linux_embedded_hal::{CdevPin, CdevPinError, Delay};
+
+use crate::config::{GpioArmConfig, LineRef};
+use crate::stepper::StepperArm;
+
+/// Consumer label the lines are requested with (shown by `gpioinfo`).
+pub const CONSUMER: &str = "spherefit";
+
+/// A driver-enable output that may be absent (enable hard-wired on the driver board).
+pub struct OptionalPin(pub Option<CdevPin>);
+
+impl fmt::Debug for OptionalPin {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(if self.0.is_some() { "OptionalPin(Some)" } else { "OptionalPin(None)" })
+    }
+}
+
+impl ErrorType for OptionalPin {
+    type Error = CdevPinError;
+}
+
+impl OutputPin for OptionalPin {
+    fn set_low(&mut self) -> Result<(), Self::Error> {
+        self.0.as_mut().map_or(Ok(()), |p| p.set_low())
+    }
+    fn set_high(&mut self) -> Result<(), Self::Error> {
+        self.0.as_mut().map_or(Ok(()), |p| p.set_high())
+    }
+}
+
+/// The stepper arm on Linux GPIO.
+pub type GpioStepperArm = StepperArm<CdevPin, CdevPin, OptionalPin, CdevPin, Delay>;
+
+/// A line could not be found or requested.
+#[derive(Debug)]
+pub struct GpioError {
+    /// The chip.
+    pub chip: PathBuf,
+    /// Which line (`line 17`, `line "GPIO23"`, or `chip` when opening the chip failed).
+    pub line: String,
+    /// What failed.
+    pub reason: String,
+}
+
+impl fmt::Display for GpioError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{} {}: {}", self.chip.display(), self.line, self.reason)
+    }
+}
+
+impl std::error::Error for GpioError {}
+
+/// Requests `line` on `chip` as an output (initially low) or an input.
+pub fn request_line(chip: &mut Chip, path: &PathBuf, line: &LineRef, output: bool) -> Result<CdevPin, GpioError> {
+    let err = |reason: String| GpioError {
+        chip: path.clone(),
+        line: line.to_string(),
+        reason,
+    };
+    let l = match line {
+        LineRef::Offset(o) => chip.get_line(*o).map_err(|e| err(e.to_string()))?,
+        LineRef::Name(n) => chip
+            .lines()
+            .find(|l| l.info().ok().and_then(|i| i.name().map(|s| s == n)).unwrap_or(false))
+            .ok_or_else(|| err("no line with this name on the chip".into()))?,
+    };
+    let flags = if output {
+        LineRequestFlags::OUTPUT
+    } else {
+        LineRequestFlags::INPUT
+    };
+    let handle = l.request(flags, 0, CONSUMER).map_err(|e| err(e.to_string()))?;
+    CdevPin::new(handle).map_err(|e| err(e.to_string()))
+}
+
+/// Opens the chip and requests the step, dir, enable and home lines of `cfg`.
+pub fn open_gpio_arm(cfg: &GpioArmConfig) -> Result<GpioStepperArm, GpioError> {
+    let mut chip = Chip::new(&cfg.chip).map_err(|e| GpioError {
+        chip: cfg.chip.clone(),
+        line: "chip".into(),
+        reason: e.to_string(),
+    })?;
+    let step = request_line(&mut chip, &cfg.chip, &cfg.step, true)?;
+    let dir = request_line(&mut chip, &cfg.chip, &cfg.dir, true)?;
+    let enable = match &cfg.enable {
+        Some(l) => OptionalPin(Some(request_line(&mut chip, &cfg.chip, l, true)?)),
+        None => OptionalPin(None),
+    };
+    let home = request_line(&mut chip, &cfg.chip, &cfg.home, false)?;
+    Ok(StepperArm::new(step, dir, enable, home, Delay, cfg.stepper_config()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn missing_chip_names_the_path() {
+        let cfg = GpioArmConfig {
+            chip: "/dev/gpiochip-nonexistent".into(),
+            step: LineRef::Offset(17),
+            dir: LineRef::Offset(27),
+            enable: None,
+            home: LineRef::Name("GPIO23".into()),
+            steps_per_unit: 10.0,
+            max_speed: 10.0,
+            accel: 10.0,
+            home_speed: None,
+            home_travel: 10.0,
+            pulloff: 1.0,
+            home_active_low: true,
+            enable_active_low: true,
+            invert_dir: false,
+        };
+        let Err(e) = open_gpio_arm(&cfg) else {
+            panic!("opened a nonexistent chip");
+        };
+        assert!(e.to_string().starts_with("/dev/gpiochip-nonexistent chip: "), "{e}");
+    }
+}
