@@ -20,3 +20,5 @@ pub mod pixfmt;
 pub mod recording;
 pub mod session;
 pub mod stepper;
+#[cfg(feature = "v4l")]
+pub mod v4l_camera;
