@@ -16,6 +16,7 @@ pub mod grbl_sim;
 pub mod imageio;
 #[cfg(feature = "gpio")]
 pub mod linux_gpio;
+pub mod notify;
 pub mod pixfmt;
 pub mod recording;
 pub mod session;
