@@ -353,7 +353,10 @@ impl std::error::Error for ConfigError {}
 fn line_col(text: &str, offset: usize) -> (usize, usize) {
     let before = &text[..offset.min(text.len())];
     let line = before.matches('\n').count() + 1;
-    let column = before.rfind('\n').map_or(before.len(), |i| before.len() - i - 1) + 1;
+    let column = before
+        .rfind('\n')
+        .map_or(before.len(), |i| before.len() - i - 1)
+        + 1;
     (line, column)
 }
 
@@ -508,7 +511,13 @@ out = "out"
     fn unknown_key_reports_line_and_column() {
         let text = MINIMAL.replace("grbl = ", "grbll = ");
         let e = parse(&text).unwrap_err();
-        let ConfigError::Syntax { line, column, message, .. } = &e else {
+        let ConfigError::Syntax {
+            line,
+            column,
+            message,
+            ..
+        } = &e
+        else {
             panic!("{e:?}");
         };
         assert_eq!((*line, *column), (5, 1), "{e}");
@@ -520,15 +529,31 @@ out = "out"
     fn wrong_type_reports_position() {
         let text = MINIMAL.replace("exposures_s = [0.01]", "exposures_s = \"fast\"");
         let e = parse(&text).unwrap_err();
-        assert!(matches!(e, ConfigError::Syntax { line: 8, column: 15, .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                ConfigError::Syntax {
+                    line: 8,
+                    column: 15,
+                    ..
+                }
+            ),
+            "{e}"
+        );
     }
 
     #[test]
     fn exclusive_choices_and_bad_values_name_the_field() {
-        let both = MINIMAL.replace("replay = \"rec\"", "replay = \"rec\"\ndevice = \"/dev/video0\"");
+        let both = MINIMAL.replace(
+            "replay = \"rec\"",
+            "replay = \"rec\"\ndevice = \"/dev/video0\"",
+        );
         assert!(matches!(
             parse(&both),
-            Err(ConfigError::Invalid { field: "camera", .. })
+            Err(ConfigError::Invalid {
+                field: "camera",
+                ..
+            })
         ));
         let no_arm = MINIMAL.replace("grbl = \"/dev/ttyUSB0\"", "");
         assert!(matches!(

@@ -72,9 +72,9 @@ impl Snapshot {
         };
         let exposure = self.exposure.map_or("-".into(), |e| format!("{e:.3}"));
         let objective = self.objective.map_or("-".into(), |o| format!("{o:.2e}"));
-        let eta = self
-            .eta
-            .map_or("-".into(), |d| format!("{}s", d.as_secs_f64().round() as u64));
+        let eta = self.eta.map_or("-".into(), |d| {
+            format!("{}s", d.as_secs_f64().round() as u64)
+        });
         format!(
             "state={} light={light} exposure={exposure} objective={objective} eta={eta}",
             self.state
@@ -270,8 +270,10 @@ impl<C: Clock> Console<C> {
     /// Returns at once with `autostart`.
     pub fn wait_for_start(&mut self) -> Control {
         if !lock(&self.shared.flags).started {
-            self.shared
-                .line(&format!("event=waiting {} hint=\"type start\"", self.fields()));
+            self.shared.line(&format!(
+                "event=waiting {} hint=\"type start\"",
+                self.fields()
+            ));
         }
         self.block_until(|f| f.started)
     }
@@ -609,9 +611,16 @@ mod tests {
             l[5],
             "event=committed state=capturing light=3/7 exposure=0.040 objective=- eta=84s reported=29.998"
         );
-        assert!(l[6].contains("objective=1.23e-3 eta=84s iterations=12"), "{}", l[6]);
+        assert!(
+            l[6].contains("objective=1.23e-3 eta=84s iterations=12"),
+            "{}",
+            l[6]
+        );
         let w = pairs(&l[7]);
-        assert_eq!(w.last().unwrap(), &("message".into(), "dim \"frame\"?".into()));
+        assert_eq!(
+            w.last().unwrap(),
+            &("message".into(), "dim \"frame\"?".into())
+        );
         for line in &l {
             assert!(!pairs(line).is_empty());
         }
@@ -634,10 +643,16 @@ mod tests {
             "error=\"unknown command: foo\" hint=\"type help\""
         );
         // Shell-looking input is just an unknown command, escaped and truncated.
-        send(&tx, "sh -c \"rm -rf /\" \x1b[2J; cat /etc/passwd > /dev/null\n");
+        send(
+            &tx,
+            "sh -c \"rm -rf /\" \x1b[2J; cat /etc/passwd > /dev/null\n",
+        );
         let e = out.wait_for("unknown command: sh");
         let p = pairs(&e);
-        assert_eq!(p[0].1, "unknown command: sh -c \"rm -rf /\" ?[2J; cat /etc/...");
+        assert_eq!(
+            p[0].1,
+            "unknown command: sh -c \"rm -rf /\" ?[2J; cat /etc/..."
+        );
         assert!(!e.contains('\x1b'));
         send(&tx, &"x".repeat(MAX_COMMAND_LINE + 10));
         send(&tx, "\n");
@@ -679,8 +694,13 @@ mod tests {
         // After resume the console shows the state it paused in, then the session goes on.
         let l = out.lines();
         let p = l.iter().position(|l| l.contains("state=paused")).unwrap();
-        assert!(l[p + 1..].iter().any(|l| l.starts_with("event=state state=capturing")));
-        assert!(l.last().unwrap().starts_with("event=state state=committing"));
+        assert!(l[p + 1..]
+            .iter()
+            .any(|l| l.starts_with("event=state state=capturing")));
+        assert!(l
+            .last()
+            .unwrap()
+            .starts_with("event=state state=committing"));
     }
 
     #[test]
@@ -746,7 +766,10 @@ mod tests {
         }
         let text = String::from_utf8(got).unwrap();
         assert!(text.starts_with("event=hello"), "{text:?}");
-        assert!(text.contains("\r\nevent=status state=idle light=- exposure=- objective=- eta=-\r\n"), "{text:?}");
+        assert!(
+            text.contains("\r\nevent=status state=idle light=- exposure=- objective=- eta=-\r\n"),
+            "{text:?}"
+        );
         c.event(&Event::State(State::Homing));
         let n = master.read(&mut buf).unwrap();
         assert!(String::from_utf8_lossy(&buf[..n]).contains("event=state state=homing"));

@@ -427,7 +427,10 @@ pub fn parse_line(line: &str) -> Result<Response<'_>, ParseError> {
         });
     }
     if let Some(rest) = line.strip_prefix("Grbl ") {
-        let version = rest.split_whitespace().next().ok_or(ParseError::Unrecognised)?;
+        let version = rest
+            .split_whitespace()
+            .next()
+            .ok_or(ParseError::Unrecognised)?;
         return Ok(Response::Banner { version });
     }
     if let Some(rest) = line.strip_prefix('$') {
@@ -517,7 +520,10 @@ impl fmt::Display for FlowError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             FlowError::LineTooLong { len } => {
-                write!(f, "line of {len} bytes exceeds GRBL's {RX_BUFFER_SIZE}-byte buffer")
+                write!(
+                    f,
+                    "line of {len} bytes exceeds GRBL's {RX_BUFFER_SIZE}-byte buffer"
+                )
             }
             FlowError::Full => f.write_str("GRBL receive buffer full"),
             FlowError::UnexpectedAck => f.write_str("acknowledgement with no line in flight"),
@@ -675,7 +681,10 @@ mod tests {
         // MPos with an offset learned from an earlier report.
         let wco = Some(Coords::new(&[1.0, 0.0, 0.0]));
         assert_eq!(h.work_position(Axis::X, wco), Some(-1.0));
-        assert_eq!(parse_line("<Flying|MPos:0,0,0>"), Err(ParseError::BadStatus));
+        assert_eq!(
+            parse_line("<Flying|MPos:0,0,0>"),
+            Err(ParseError::BadStatus)
+        );
         assert_eq!(parse_line("<Idle|MPos:a,0,0>"), Err(ParseError::BadNumber));
     }
 
@@ -691,7 +700,9 @@ mod tests {
         );
         assert_eq!(
             parse_line("[GC:G0 G54 G17 G21 G90 G94 M5 M9 T0 F0 S0]"),
-            Ok(Response::Feedback("GC:G0 G54 G17 G21 G90 G94 M5 M9 T0 F0 S0"))
+            Ok(Response::Feedback(
+                "GC:G0 G54 G17 G21 G90 G94 M5 M9 T0 F0 S0"
+            ))
         );
         assert_eq!(
             parse_line("$22=1"),
@@ -726,9 +737,6 @@ mod tests {
         c.reset();
         assert_eq!((c.used(), c.pending()), (0, 0));
         assert_eq!(c.on_ack(), Err(FlowError::UnexpectedAck));
-        assert_eq!(
-            c.on_send(129),
-            Err(FlowError::LineTooLong { len: 129 })
-        );
+        assert_eq!(c.on_send(129), Err(FlowError::LineTooLong { len: 129 }));
     }
 }

@@ -31,8 +31,8 @@ use embedded_io::{Read, ReadReady, Write};
 use crate::clock::Clock;
 use crate::devices::{Arm, DeviceError};
 use crate::gcode::{
-    alarm_meaning, error_meaning, parse_line, Axis, CharCounter, Coords, FlowError,
-    Line, MachineState, ParseError, Realtime, Response, StatusReport,
+    alarm_meaning, error_meaning, parse_line, Axis, CharCounter, Coords, FlowError, Line,
+    MachineState, ParseError, Realtime, Response, StatusReport,
 };
 
 /// Longest line accepted from GRBL before the link gives up on it (GRBL's own are < 100).
@@ -130,7 +130,10 @@ impl fmt::Display for GrblError {
             GrblError::Timeout {
                 waiting_for,
                 after_ms,
-            } => write!(f, "GRBL: timed out after {after_ms} ms waiting for {waiting_for}"),
+            } => write!(
+                f,
+                "GRBL: timed out after {after_ms} ms waiting for {waiting_for}"
+            ),
             GrblError::Alarm(n) => write!(f, "GRBL ALARM:{n}: {}", alarm_meaning(*n)),
             GrblError::Error(n) => write!(f, "GRBL error:{n}: {}", error_meaning(*n)),
             GrblError::Protocol(p) => write!(f, "GRBL protocol: {p}"),
@@ -397,13 +400,9 @@ where
     /// Bookkeeping every received response goes through before a waiter sees it.
     fn note(&mut self, r: &Response<'_>) {
         match r {
-            Response::Alarm(n) => {
-                // Limits (1, 2) and failed homing leave GRBL waiting for a reset; 3 is
-                // reported *after* a reset and only locks.
-                if *n != 3 {
-                    self.needs_reset = Some(*n);
-                }
-            }
+            // Limits (1, 2) and failed homing leave GRBL waiting for a reset; 3 is
+            // reported *after* a reset and only locks.
+            Response::Alarm(n) if *n != 3 => self.needs_reset = Some(*n),
             Response::Status(s) => {
                 if let Some(w) = s.wco {
                     self.wco = Some(w);
@@ -482,7 +481,14 @@ where
     pub(crate) fn queue_move(&mut self, position: f64) -> Result<(), GrblError> {
         let (axis, feed) = (self.cfg.axis, self.cfg.feed);
         let t = self.cfg.reply_timeout;
-        self.command(Line::MoveAbs { axis, position, feed }, t)
+        self.command(
+            Line::MoveAbs {
+                axis,
+                position,
+                feed,
+            },
+            t,
+        )
     }
 
     fn move_impl(&mut self, position: f64) -> Result<f64, GrblError> {
@@ -766,7 +772,14 @@ mod tests {
     #[test]
     fn move_sends_absolute_move_then_dwell_and_polls_until_idle() {
         let peer = Scripted::new(&[
-            (b"?", &[IDLE, "<Run|MPos:5.000,0.000,0.000|FS:500,0>", "<Idle|MPos:12.500,0.000,0.000|FS:0,0>"]),
+            (
+                b"?",
+                &[
+                    IDLE,
+                    "<Run|MPos:5.000,0.000,0.000|FS:500,0>",
+                    "<Idle|MPos:12.500,0.000,0.000|FS:0,0>",
+                ],
+            ),
             (&[0x18], &[BANNER]),
             (b"G90 G0 X12.500", &["ok"]),
             (b"G4 P0", &["ok"]),
@@ -796,7 +809,13 @@ mod tests {
     fn alarm_during_motion_then_home_resets_and_unlocks() {
         let peer = Scripted::new(&[
             (b"?", &[IDLE, "<Alarm|MPos:3.000,0.000,0.000|FS:0,0>", IDLE]),
-            (&[0x18], &[BANNER, "Grbl 1.1h ['$' for help]\n[MSG:'$H'|'$X' to unlock]"]),
+            (
+                &[0x18],
+                &[
+                    BANNER,
+                    "Grbl 1.1h ['$' for help]\n[MSG:'$H'|'$X' to unlock]",
+                ],
+            ),
             (b"G90 G0 X50.000", &["ok\nALARM:1\n[MSG:Reset to continue]"]),
             (b"G4 P0", &[]),
             (b"$X", &["ok\n[MSG:Caution: Unlocked]"]),
@@ -815,11 +834,7 @@ mod tests {
 
     #[test]
     fn homing_cycle_without_22_is_error_5() {
-        let peer = Scripted::new(&[
-            (b"?", &[IDLE]),
-            (&[0x18], &[BANNER]),
-            (b"$H", &["error:5"]),
-        ]);
+        let peer = Scripted::new(&[(b"?", &[IDLE]), (&[0x18], &[BANNER]), (b"$H", &["error:5"])]);
         let cfg = GrblConfig {
             home: true,
             ..fast_cfg()
@@ -833,7 +848,14 @@ mod tests {
     #[test]
     fn stop_sends_feed_hold_then_soft_reset() {
         let peer = Scripted::new(&[
-            (b"?", &[IDLE, "<Hold:1|MPos:3.000,0.000,0.000|FS:0,0>", "<Hold:0|MPos:3.100,0.000,0.000|FS:0,0>"]),
+            (
+                b"?",
+                &[
+                    IDLE,
+                    "<Hold:1|MPos:3.000,0.000,0.000|FS:0,0>",
+                    "<Hold:0|MPos:3.100,0.000,0.000|FS:0,0>",
+                ],
+            ),
             (&[0x18], &[BANNER]),
         ]);
         let mut arm = GrblArm::open(peer, ManualClock::new(), fast_cfg()).unwrap();

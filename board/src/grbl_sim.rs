@@ -99,7 +99,9 @@ pub struct SimHandle {
 
 impl std::fmt::Debug for SimHandle {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("SimHandle").field("path", &self.path).finish()
+        f.debug_struct("SimHandle")
+            .field("path", &self.path)
+            .finish()
     }
 }
 
@@ -176,9 +178,14 @@ enum Mode {
     Locked,
     /// Critical alarm: only 0x18 is heard.
     Critical,
-    Homing { until: Instant },
+    Homing {
+        until: Instant,
+    },
     /// Feed hold: `decel_until` while decelerating (Hold:1), then Hold:0.
-    Hold { decel_until: Instant, target: f64 },
+    Hold {
+        decel_until: Instant,
+        target: f64,
+    },
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -345,8 +352,7 @@ impl Sim {
                 let moving = self.motion.is_some() && matches!(self.mode, Mode::Idle);
                 let homing = matches!(self.mode, Mode::Homing { .. });
                 let critical = self.mode == Mode::Critical;
-                let hold_done =
-                    matches!(self.mode, Mode::Hold { decel_until, .. } if Instant::now() >= decel_until);
+                let hold_done = matches!(self.mode, Mode::Hold { decel_until, .. } if Instant::now() >= decel_until);
                 let hold_decel = matches!(self.mode, Mode::Hold { .. }) && !hold_done;
                 self.motion = None;
                 self.queue.clear();
@@ -389,15 +395,13 @@ impl Sim {
                 );
                 self.say(&s);
             }
-            b'!' => {
-                if self.mode == Mode::Idle {
-                    if let Some(m) = self.motion.take() {
-                        self.queue.clear();
-                        self.mode = Mode::Hold {
-                            decel_until: Instant::now() + Duration::from_millis(30),
-                            target: m.to,
-                        };
-                    }
+            b'!' if self.mode == Mode::Idle => {
+                if let Some(m) = self.motion.take() {
+                    self.queue.clear();
+                    self.mode = Mode::Hold {
+                        decel_until: Instant::now() + Duration::from_millis(30),
+                        target: m.to,
+                    };
                 }
             }
             b'~' => {
@@ -573,7 +577,10 @@ mod tests {
         }
     }
 
-    fn open(sim: &SimHandle, c: GrblConfig) -> Result<GrblArm<crate::grbl::SerialTransport, StdClock>, GrblError> {
+    fn open(
+        sim: &SimHandle,
+        c: GrblConfig,
+    ) -> Result<GrblArm<crate::grbl::SerialTransport, StdClock>, GrblError> {
         let port = open_serial(sim.path(), DEFAULT_BAUD).expect("open pty slave via serialport");
         GrblArm::open(port, StdClock::new(), c)
     }
@@ -585,7 +592,10 @@ mod tests {
         let arm = open(&sim, cfg()).unwrap();
         let took = t0.elapsed();
         assert_eq!(arm.version(), "1.1h");
-        assert!(took >= Duration::from_millis(300), "answered inside the boot window: {took:?}");
+        assert!(
+            took >= Duration::from_millis(300),
+            "answered inside the boot window: {took:?}"
+        );
         let log = sim.shutdown();
         assert!(log.ignored_bytes >= 1, "no `?` was sent during boot");
         assert_eq!(log.resets, 1);
@@ -621,7 +631,14 @@ mod tests {
             ..SimConfig::default()
         })
         .unwrap();
-        let mut arm = open(&sim, GrblConfig { home: true, ..cfg() }).unwrap();
+        let mut arm = open(
+            &sim,
+            GrblConfig {
+                home: true,
+                ..cfg()
+            },
+        )
+        .unwrap();
         arm.move_to(5.0).unwrap_err(); // locked at boot: error:9
         arm.home().unwrap();
         assert_eq!(arm.move_to(5.0).unwrap(), 5.0);
@@ -655,13 +672,24 @@ mod tests {
         .unwrap();
         let mut arm = open(&sim, cfg()).unwrap();
         arm.home().unwrap();
-        let e = arm.move_to(150.0).unwrap_err().downcast::<GrblError>().unwrap();
+        let e = arm
+            .move_to(150.0)
+            .unwrap_err()
+            .downcast::<GrblError>()
+            .unwrap();
         assert_eq!(*e, GrblError::Alarm(2));
         assert!(e.to_string().contains("soft limit"));
         arm.home().unwrap(); // soft reset + $X
-        let e = arm.move_to(80.0).unwrap_err().downcast::<GrblError>().unwrap();
+        let e = arm
+            .move_to(80.0)
+            .unwrap_err()
+            .downcast::<GrblError>()
+            .unwrap();
         assert_eq!(*e, GrblError::Alarm(1));
-        assert!((sim.position() - 50.0).abs() < 1e-9, "stopped at the switch");
+        assert!(
+            (sim.position() - 50.0).abs() < 1e-9,
+            "stopped at the switch"
+        );
         arm.home().unwrap();
         assert_eq!(arm.move_to(10.0).unwrap(), 10.0);
         let log = sim.shutdown();

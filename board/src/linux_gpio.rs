@@ -7,7 +7,7 @@
 //! [`crate::stepper`].
 
 use core::fmt;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use embedded_hal::digital::{ErrorType, OutputPin};
 use linux_embedded_hal::gpio_cdev::{Chip, LineRequestFlags};
@@ -24,7 +24,11 @@ pub struct OptionalPin(pub Option<CdevPin>);
 
 impl fmt::Debug for OptionalPin {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(if self.0.is_some() { "OptionalPin(Some)" } else { "OptionalPin(None)" })
+        f.write_str(if self.0.is_some() {
+            "OptionalPin(Some)"
+        } else {
+            "OptionalPin(None)"
+        })
     }
 }
 
@@ -64,9 +68,14 @@ impl fmt::Display for GpioError {
 impl std::error::Error for GpioError {}
 
 /// Requests `line` on `chip` as an output (initially low) or an input.
-pub fn request_line(chip: &mut Chip, path: &PathBuf, line: &LineRef, output: bool) -> Result<CdevPin, GpioError> {
+pub fn request_line(
+    chip: &mut Chip,
+    path: &Path,
+    line: &LineRef,
+    output: bool,
+) -> Result<CdevPin, GpioError> {
     let err = |reason: String| GpioError {
-        chip: path.clone(),
+        chip: path.to_path_buf(),
         line: line.to_string(),
         reason,
     };
@@ -74,7 +83,12 @@ pub fn request_line(chip: &mut Chip, path: &PathBuf, line: &LineRef, output: boo
         LineRef::Offset(o) => chip.get_line(*o).map_err(|e| err(e.to_string()))?,
         LineRef::Name(n) => chip
             .lines()
-            .find(|l| l.info().ok().and_then(|i| i.name().map(|s| s == n)).unwrap_or(false))
+            .find(|l| {
+                l.info()
+                    .ok()
+                    .and_then(|i| i.name().map(|s| s == n))
+                    .unwrap_or(false)
+            })
             .ok_or_else(|| err("no line with this name on the chip".into()))?,
     };
     let flags = if output {
@@ -82,7 +96,9 @@ pub fn request_line(chip: &mut Chip, path: &PathBuf, line: &LineRef, output: boo
     } else {
         LineRequestFlags::INPUT
     };
-    let handle = l.request(flags, 0, CONSUMER).map_err(|e| err(e.to_string()))?;
+    let handle = l
+        .request(flags, 0, CONSUMER)
+        .map_err(|e| err(e.to_string()))?;
     CdevPin::new(handle).map_err(|e| err(e.to_string()))
 }
 
@@ -100,7 +116,14 @@ pub fn open_gpio_arm(cfg: &GpioArmConfig) -> Result<GpioStepperArm, GpioError> {
         None => OptionalPin(None),
     };
     let home = request_line(&mut chip, &cfg.chip, &cfg.home, false)?;
-    Ok(StepperArm::new(step, dir, enable, home, Delay, cfg.stepper_config()))
+    Ok(StepperArm::new(
+        step,
+        dir,
+        enable,
+        home,
+        Delay,
+        cfg.stepper_config(),
+    ))
 }
 
 #[cfg(test)]
@@ -128,6 +151,10 @@ mod tests {
         let Err(e) = open_gpio_arm(&cfg) else {
             panic!("opened a nonexistent chip");
         };
-        assert!(e.to_string().starts_with("/dev/gpiochip-nonexistent chip: "), "{e}");
+        assert!(
+            e.to_string()
+                .starts_with("/dev/gpiochip-nonexistent chip: "),
+            "{e}"
+        );
     }
 }

@@ -25,10 +25,12 @@ impl Notifier {
     /// From `$NOTIFY_SOCKET`, `$WATCHDOG_USEC` and `$WATCHDOG_PID` (which must be ours if
     /// set).
     pub fn from_env() -> Self {
-        let socket = std::env::var("NOTIFY_SOCKET").ok().filter(|s| !s.is_empty());
+        let socket = std::env::var("NOTIFY_SOCKET")
+            .ok()
+            .filter(|s| !s.is_empty());
         let pid_ok = std::env::var("WATCHDOG_PID")
             .ok()
-            .map_or(true, |p| p.trim() == std::process::id().to_string());
+            .is_none_or(|p| p.trim() == std::process::id().to_string());
         let watchdog_usec = std::env::var("WATCHDOG_USEC")
             .ok()
             .and_then(|v| v.trim().parse().ok())

@@ -221,7 +221,10 @@ pub fn convert(
         }
         PixelFormat::Rgb24 => {
             for y in 0..height {
-                for (d, &s) in dst[y * width * 3..(y + 1) * width * 3].iter_mut().zip(rows(y)) {
+                for (d, &s) in dst[y * width * 3..(y + 1) * width * 3]
+                    .iter_mut()
+                    .zip(rows(y))
+                {
                     *d = s as u16;
                 }
             }
@@ -244,9 +247,9 @@ pub fn convert(
                 }
             }
         }
-        PixelFormat::Bayer8(cfa) => demosaic(cfa, width, height, dst, |x, y| {
-            src[y * stride + x] as u16
-        }),
+        PixelFormat::Bayer8(cfa) => {
+            demosaic(cfa, width, height, dst, |x, y| src[y * stride + x] as u16)
+        }
         PixelFormat::Bayer16(cfa) => demosaic(cfa, width, height, dst, |x, y| {
             let i = y * stride + 2 * x;
             u16::from_le_bytes([src[i], src[i + 1]])
@@ -429,7 +432,10 @@ mod tests {
         // 3×2 frame, stride 4 (one pad byte per row, the last row unpadded).
         static SRC: [u8; 7] = [1, 2, 3, 99, 4, 5, 6];
         let mut out = Vec::new();
-        assert_eq!(convert(PixelFormat::Grey, &SRC, 3, 2, 4, &mut out), Ok((1, 8)));
+        assert_eq!(
+            convert(PixelFormat::Grey, &SRC, 3, 2, 4, &mut out),
+            Ok((1, 8))
+        );
         assert_eq!(out, [1, 2, 3, 4, 5, 6]);
         assert_eq!(
             convert(PixelFormat::Grey, &SRC[..6], 3, 2, 4, &mut out),
@@ -445,10 +451,16 @@ mod tests {
     fn rgb24_and_y16() {
         static RGB: [u8; 6] = [10, 20, 30, 40, 50, 60];
         let mut out = Vec::new();
-        assert_eq!(convert(PixelFormat::Rgb24, &RGB, 2, 1, 6, &mut out), Ok((3, 8)));
+        assert_eq!(
+            convert(PixelFormat::Rgb24, &RGB, 2, 1, 6, &mut out),
+            Ok((3, 8))
+        );
         assert_eq!(out, [10, 20, 30, 40, 50, 60]);
         static Y16: [u8; 4] = [0x34, 0x12, 0xff, 0xff];
-        assert_eq!(convert(PixelFormat::Y16, &Y16, 2, 1, 4, &mut out), Ok((1, 16)));
+        assert_eq!(
+            convert(PixelFormat::Y16, &Y16, 2, 1, 4, &mut out),
+            Ok((1, 16))
+        );
         assert_eq!(out, [0x1234, 0xffff]);
     }
 
@@ -458,7 +470,10 @@ mod tests {
         // R=255,G=0,B=0 ↔ Y=81 U=90 V=240).
         static SRC: [u8; 8] = [16, 128, 235, 128, 81, 90, 81, 240];
         let mut out = Vec::new();
-        assert_eq!(convert(PixelFormat::Yuyv, &SRC, 4, 1, 8, &mut out), Ok((3, 8)));
+        assert_eq!(
+            convert(PixelFormat::Yuyv, &SRC, 4, 1, 8, &mut out),
+            Ok((3, 8))
+        );
         assert_eq!(&out[0..3], &[0, 0, 0]);
         assert_eq!(&out[3..6], &[255, 255, 255]);
         for px in out[6..].chunks(3) {
@@ -509,8 +524,16 @@ mod tests {
                 Ok((3, 8))
             );
             for y in 0..2 {
-                assert_eq!(&out[(y * 4) * 3..(y * 4) * 3 + 3], &[100, 51, 10], "{cfa:?}");
-                assert_eq!(&out[(y * 4 + 3) * 3..(y * 4 + 4) * 3], &[200, 61, 20], "{cfa:?}");
+                assert_eq!(
+                    &out[(y * 4) * 3..(y * 4) * 3 + 3],
+                    &[100, 51, 10],
+                    "{cfa:?}"
+                );
+                assert_eq!(
+                    &out[(y * 4 + 3) * 3..(y * 4 + 4) * 3],
+                    &[200, 61, 20],
+                    "{cfa:?}"
+                );
             }
             assert_eq!(
                 convert(PixelFormat::Bayer16(cfa), &b16, 4, 2, 8, &mut out),
@@ -532,10 +555,19 @@ mod tests {
         // First frame at 10 ms, mean 40 of 255: reference.
         assert_eq!(g.judge(1_000, 40.0, 255.0, 0.010), Verdict::Accept);
         g.exposure_changed(0.040, 5_000);
-        assert_eq!(g.judge(4_999, 40.0, 255.0, 0.040), Verdict::Drop(Stale::BeforeChange));
-        assert_eq!(g.judge(6_000, 40.0, 255.0, 0.040), Verdict::Drop(Stale::Lag));
+        assert_eq!(
+            g.judge(4_999, 40.0, 255.0, 0.040),
+            Verdict::Drop(Stale::BeforeChange)
+        );
+        assert_eq!(
+            g.judge(6_000, 40.0, 255.0, 0.040),
+            Verdict::Drop(Stale::Lag)
+        );
         // Still as bright as at 10 ms: the camera has not applied 40 ms yet.
-        assert_eq!(g.judge(7_000, 42.0, 255.0, 0.040), Verdict::Drop(Stale::OldBrightness));
+        assert_eq!(
+            g.judge(7_000, 42.0, 255.0, 0.040),
+            Verdict::Drop(Stale::OldBrightness)
+        );
         // Four times brighter (±noise): accepted, and the new reference.
         assert_eq!(g.judge(8_000, 150.0, 255.0, 0.040), Verdict::Accept);
         assert_eq!(g.judge(9_000, 151.0, 255.0, 0.040), Verdict::Accept);

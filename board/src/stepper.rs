@@ -387,7 +387,10 @@ mod tests {
         // First interval from rest, cruise in the middle, symmetric ends, monotone ramp.
         assert_eq!(iv[0], ((2.0 / a).sqrt() * 1e9).round() as u32);
         assert_eq!(iv[1000], 1_000_000);
-        assert_eq!(iv[..100], iv[1900..].iter().rev().copied().collect::<Vec<_>>()[..]);
+        assert_eq!(
+            iv[..100],
+            iv[1900..].iter().rev().copied().collect::<Vec<_>>()[..]
+        );
         assert!(iv[..100].windows(2).all(|w| w[0] > w[1]));
     }
 
@@ -558,7 +561,10 @@ mod tests {
             cfg(),
         );
         let e = arm.move_to(f64::NAN).unwrap_err();
-        assert_eq!(*e.downcast::<StepperError>().unwrap(), StepperError::BadTarget);
+        assert_eq!(
+            *e.downcast::<StepperError>().unwrap(),
+            StepperError::BadTarget
+        );
         let (mut s, mut d, mut e, mut h, _) = arm.release();
         s.done();
         d.done();

@@ -348,7 +348,13 @@ mod tests {
         assert_eq!((0.04 / EXPOSURE_UNIT_S).round() as i64, 400);
         // The constants match the kernel headers the v4l crate was generated from.
         assert_eq!(CID_EXPOSURE_AUTO, v4l::v4l_sys::V4L2_CID_EXPOSURE_AUTO);
-        assert_eq!(CID_EXPOSURE_ABSOLUTE, v4l::v4l_sys::V4L2_CID_EXPOSURE_ABSOLUTE);
-        assert_eq!(EXPOSURE_MANUAL, v4l::v4l_sys::v4l2_exposure_auto_type_V4L2_EXPOSURE_MANUAL as i64);
+        assert_eq!(
+            CID_EXPOSURE_ABSOLUTE,
+            v4l::v4l_sys::V4L2_CID_EXPOSURE_ABSOLUTE
+        );
+        assert_eq!(
+            EXPOSURE_MANUAL,
+            v4l::v4l_sys::v4l2_exposure_auto_type_V4L2_EXPOSURE_MANUAL as i64
+        );
     }
 }
