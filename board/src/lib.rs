@@ -17,8 +17,10 @@ pub mod imageio;
 #[cfg(feature = "gpio")]
 pub mod linux_gpio;
 pub mod notify;
+pub mod pipeline;
 pub mod pixfmt;
 pub mod recording;
+pub mod replay;
 pub mod session;
 pub mod stepper;
 #[cfg(feature = "v4l")]
