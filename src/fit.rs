@@ -345,7 +345,10 @@ impl Fitter {
     /// Observations and validity of light `l` (one per point).
     pub fn observations(&self, l: usize) -> (&[[f32; 3]], &[bool]) {
         let n = self.points.len();
-        (&self.obs[l * n..(l + 1) * n], &self.valid[l * n..(l + 1) * n])
+        (
+            &self.obs[l * n..(l + 1) * n],
+            &self.valid[l * n..(l + 1) * n],
+        )
     }
     /// The current estimate (none before the first successful update).
     pub fn estimate(&self) -> Option<&Estimate> {
@@ -432,7 +435,12 @@ impl Fitter {
         };
         let k = self.config.materials;
         match light.at(p) {
-            Some((g, irr)) => predict_with(&e.materials, &e.weights[point * k..(point + 1) * k], &g, irr),
+            Some((g, irr)) => predict_with(
+                &e.materials,
+                &e.weights[point * k..(point + 1) * k],
+                &g,
+                irr,
+            ),
             None => [0.0; 3],
         }
     }
@@ -440,7 +448,12 @@ impl Fitter {
     /// Residual sums of the current estimate against one light's observations, over the
     /// samples that are valid and lit (`n·l > LIT_COS_MIN`), every channel. The light need
     /// not be one that was fitted (held-out validation).
-    pub fn residual_sums(&self, light: &LightSource, obs: &[[f32; 3]], valid: &[bool]) -> ResidualSums {
+    pub fn residual_sums(
+        &self,
+        light: &LightSource,
+        obs: &[[f32; 3]],
+        valid: &[bool],
+    ) -> ResidualSums {
         let mut s = ResidualSums::default();
         let Some(e) = self.estimate.as_ref() else {
             return s;
@@ -454,7 +467,9 @@ impl Fitter {
             if !o.iter().all(|x| x.is_finite()) {
                 continue;
             }
-            let Some((g, irr)) = light.at(p) else { continue };
+            let Some((g, irr)) = light.at(p) else {
+                continue;
+            };
             let pred = predict_with(&e.materials, &e.weights[i * k..(i + 1) * k], &g, irr);
             for c in 0..3 {
                 let d = pred[c] - o[c] as f64;
@@ -553,7 +568,12 @@ impl Fitter {
 
     /// Runs LM over the `free` entries of the 7K parameter vector; returns (materials,
     /// LM steps, cost).
-    fn fit_brdf(&self, materials: &[Ward], weights: &[f64], free: &[usize]) -> (Vec<Ward>, u32, f64) {
+    fn fit_brdf(
+        &self,
+        materials: &[Ward],
+        weights: &[f64],
+        free: &[usize],
+    ) -> (Vec<Ward>, u32, f64) {
         let base = pack(materials);
         let problem = BrdfProblem {
             fitter: self,
@@ -683,12 +703,21 @@ impl Fitter {
         let k = self.config.materials;
         let n = self.points.len();
         let nl = self.lights.len();
-        let cos_spec = libm::cos(self.config.specular_exclusion_deg * core::f64::consts::PI / 180.0);
+        let cos_spec =
+            libm::cos(self.config.specular_exclusion_deg * core::f64::consts::PI / 180.0);
         let tan2_spec = (1.0 - cos_spec * cos_spec) / (cos_spec * cos_spec);
         // Per-pixel diffuse colour: per-channel median albedo over non-specular samples.
         let mut diffuse = vec![[0.0f64; 3]; n];
-        let mut buf: [Vec<f64>; 3] = [Vec::with_capacity(nl), Vec::with_capacity(nl), Vec::with_capacity(nl)];
-        let mut all: [Vec<f64>; 3] = [Vec::with_capacity(nl), Vec::with_capacity(nl), Vec::with_capacity(nl)];
+        let mut buf: [Vec<f64>; 3] = [
+            Vec::with_capacity(nl),
+            Vec::with_capacity(nl),
+            Vec::with_capacity(nl),
+        ];
+        let mut all: [Vec<f64>; 3] = [
+            Vec::with_capacity(nl),
+            Vec::with_capacity(nl),
+            Vec::with_capacity(nl),
+        ];
         for (i, p) in self.points.iter().enumerate() {
             if !valid_pts[i] {
                 continue;
@@ -701,7 +730,9 @@ impl Fitter {
                 if !self.valid[l * n + i] {
                     continue;
                 }
-                let Some((g, irr)) = light.at(p) else { continue };
+                let Some((g, irr)) = light.at(p) else {
+                    continue;
+                };
                 let o = self.obs[l * n + i];
                 let spec = self.config.model == Model::Ward && g.tan2_delta < tan2_spec;
                 for c in 0..3 {
@@ -716,7 +747,11 @@ impl Fitter {
                 }
             }
             for c in 0..3 {
-                let src = if buf[c].is_empty() { &mut all[c] } else { &mut buf[c] };
+                let src = if buf[c].is_empty() {
+                    &mut all[c]
+                } else {
+                    &mut buf[c]
+                };
                 diffuse[i][c] = median(src).max(0.0);
             }
         }
@@ -751,7 +786,11 @@ impl Fitter {
             let g = cl.labels[j];
             let rd = materials[g].rho_d;
             let nn = dot(rd, rd);
-            weights[i * k + g] = if nn > 0.0 { (dot(diffuse[i], rd) / nn).max(0.0) } else { 0.0 };
+            weights[i * k + g] = if nn > 0.0 {
+                (dot(diffuse[i], rd) / nn).max(0.0)
+            } else {
+                0.0
+            };
         }
         let mut lm_steps = 0;
         if self.config.model == Model::Ward {
@@ -775,7 +814,9 @@ impl Fitter {
             if let Some((_, m)) = best {
                 materials = m;
             }
-            let free: Vec<usize> = (0..k).flat_map(|m| (3..7).map(move |j| m * 7 + j)).collect();
+            let free: Vec<usize> = (0..k)
+                .flat_map(|m| (3..7).map(move |j| m * 7 + j))
+                .collect();
             let (m, it, _) = self.fit_brdf(&materials, &weights, &free);
             materials = m;
             lm_steps += it;
@@ -796,7 +837,8 @@ impl Fitter {
             for (m, mat) in materials.iter().enumerate() {
                 a[m] = w[m] * mat.specular_lobe(g) * g.cos_i;
                 for c in 0..3 {
-                    diff[c] += w[m] * mat.rho_d[c] * core::f64::consts::FRAC_1_PI * g.cos_i * irr[c];
+                    diff[c] +=
+                        w[m] * mat.rho_d[c] * core::f64::consts::FRAC_1_PI * g.cos_i * irr[c];
                 }
             }
             for c in 0..3 {
@@ -925,7 +967,9 @@ fn nnls_small(
                 a[r][q] = g[i][j];
             }
         }
-        let Some(x) = solve_spd(&mut a, &mut b, s) else { continue };
+        let Some(x) = solve_spd(&mut a, &mut b, s) else {
+            continue;
+        };
         if x[..s].iter().any(|&v| v < 0.0 || !v.is_finite()) {
             continue;
         }
@@ -1040,7 +1084,9 @@ impl Residuals for BrdfProblem<'_> {
                         let r = mat.radiance(g, irr);
                         crate::ward::RadianceGrad {
                             value: r,
-                            d_rho_d: core::array::from_fn(|c| irr[c] * g.cos_i * core::f64::consts::FRAC_1_PI),
+                            d_rho_d: core::array::from_fn(|c| {
+                                irr[c] * g.cos_i * core::f64::consts::FRAC_1_PI
+                            }),
                             d_rho_s: [0.0; 3],
                             d_beta: [0.0; 3],
                         }
@@ -1077,7 +1123,11 @@ impl Residuals for BrdfProblem<'_> {
     fn project(&self, x: &mut [f64]) {
         let (lo, hi) = (self.fitter.config.beta_min, self.fitter.config.beta_max);
         for (j, &i) in self.free.iter().enumerate() {
-            x[j] = if i % 7 == 6 { x[j].clamp(lo, hi) } else { x[j].max(0.0) };
+            x[j] = if i % 7 == 6 {
+                x[j].clamp(lo, hi)
+            } else {
+                x[j].max(0.0)
+            };
         }
     }
 
@@ -1336,7 +1386,10 @@ mod tests {
         h[0] = 2.0 * 0.3 + 0.5 * 0.7;
         h[1] = 0.5 * 0.3 + 0.7;
         let x = nnls_small(&g, &h, 2, 0.0);
-        assert!((x[0] - 0.3).abs() < 1e-12 && (x[1] - 0.7).abs() < 1e-12, "{x:?}");
+        assert!(
+            (x[0] - 0.3).abs() < 1e-12 && (x[1] - 0.7).abs() < 1e-12,
+            "{x:?}"
+        );
     }
 
     #[test]
@@ -1346,7 +1399,10 @@ mod tests {
             view: [0.0, 0.0, 1.0],
             position: [0.0; 3],
         };
-        assert_eq!(Fitter::new(FitConfig::default(), vec![]).err(), Some(FitError::NoPoints));
+        assert_eq!(
+            Fitter::new(FitConfig::default(), vec![]).err(),
+            Some(FitError::NoPoints)
+        );
         let cfg = FitConfig {
             materials: 0,
             ..FitConfig::default()

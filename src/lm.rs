@@ -222,7 +222,10 @@ pub fn minimize(problem: &dyn Residuals, x0: &[f64], opts: &LmOptions) -> LmRepo
                 *d = c;
             }
         }
-        let scale: Vec<f64> = diag.iter().map(|&d| if d > 0.0 { d } else { 1.0 }).collect();
+        let scale: Vec<f64> = diag
+            .iter()
+            .map(|&d| if d > 0.0 { d } else { 1.0 })
+            .collect();
         // gtol: max_j |(Jᵀr)_j| / (‖J_j‖ ‖r‖).
         let rnorm = libm::sqrt(ne.cost);
         let mut gmax = 0.0f64;

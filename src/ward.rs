@@ -194,9 +194,17 @@ mod tests {
         let close = |a: f64, b: f64| (a - b).abs() <= TOL_FD * b.abs().max(1e-3);
         for c in 0..3 {
             let d = fd(&|w: &mut Ward, h| w.rho_d[c] += h, c);
-            assert!(close(rg.d_rho_d[c], d), "rho_d {c}: {} vs {d}", rg.d_rho_d[c]);
+            assert!(
+                close(rg.d_rho_d[c], d),
+                "rho_d {c}: {} vs {d}",
+                rg.d_rho_d[c]
+            );
             let d = fd(&|w: &mut Ward, h| w.rho_s[c] += h, c);
-            assert!(close(rg.d_rho_s[c], d), "rho_s {c}: {} vs {d}", rg.d_rho_s[c]);
+            assert!(
+                close(rg.d_rho_s[c], d),
+                "rho_s {c}: {} vs {d}",
+                rg.d_rho_s[c]
+            );
             let d = fd(&|w: &mut Ward, h| w.beta += h, c);
             assert!(close(rg.d_beta[c], d), "beta {c}: {} vs {d}", rg.d_beta[c]);
         }

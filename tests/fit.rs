@@ -76,7 +76,11 @@ fn scene(n_lights: usize, grid: usize, seed: u64) -> Scene {
         // Directions spread over a cone around the view axis (up to ~55° off).
         let phi = 2.0 * std::f64::consts::PI * l as f64 / n_lights as f64 + 0.3;
         let theta = (0.25 + 0.7 * ((l * 7 % n_lights) as f64 / n_lights as f64)).min(0.95);
-        let d = [theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos()];
+        let d = [
+            theta.sin() * phi.cos(),
+            theta.sin() * phi.sin(),
+            theta.cos(),
+        ];
         let position = [
             centre[0] + 6.0 * d[0],
             centre[1] + 6.0 * d[1],
@@ -195,7 +199,11 @@ fn same_input_same_bits() {
     let a = run();
     let b = run();
     assert_eq!(a.objective.to_bits(), b.objective.to_bits());
-    assert!(a.weights.iter().zip(&b.weights).all(|(x, y)| x.to_bits() == y.to_bits()));
+    assert!(a
+        .weights
+        .iter()
+        .zip(&b.weights)
+        .all(|(x, y)| x.to_bits() == y.to_bits()));
     assert_eq!(a.materials, b.materials);
 }
 
@@ -212,7 +220,10 @@ fn read_png16(path: &Path) -> (usize, usize, usize, Vec<u16>) {
             .chunks_exact(2)
             .map(|b| u16::from_be_bytes([b[0], b[1]]))
             .collect(),
-        png::BitDepth::Eight => buf[..info.buffer_size()].iter().map(|&b| b as u16).collect(),
+        png::BitDepth::Eight => buf[..info.buffer_size()]
+            .iter()
+            .map(|&b| b as u16)
+            .collect(),
         d => panic!("{}: bit depth {d:?}", path.display()),
     };
     (info.width as usize, info.height as usize, ch, data)
@@ -277,7 +288,11 @@ fn diligent_ball_holdout_odd_true_normals() {
             position: [0.0; 3],
         });
     }
-    println!("{} mask px, {} used (stride {DILIGENT_STRIDE})", k, points.len());
+    println!(
+        "{} mask px, {} used (stride {DILIGENT_STRIDE})",
+        k,
+        points.len()
+    );
     // Load every image once: (light, obs, valid) with clipped (65535) samples invalid.
     let mut all = Vec::new();
     for (j, name) in names.iter().enumerate() {
@@ -288,7 +303,9 @@ fn diligent_ball_holdout_odd_true_normals() {
         for &idx in &pix {
             let s: [u16; 3] = core::array::from_fn(|c| img[idx * ch + c.min(ch - 1)]);
             valid.push(s.iter().all(|&v| v < 65535));
-            obs.push(core::array::from_fn(|c| (s[c] as f64 / 65535.0 / ints[j][c]) as f32));
+            obs.push(core::array::from_fn(|c| {
+                (s[c] as f64 / 65535.0 / ints[j][c]) as f32
+            }));
         }
         let light = LightSource::Directional {
             direction: dirs[j],

@@ -267,14 +267,22 @@ fn parse(name: &str, text: &str) -> Problem {
             let (lhs, rhs) = t.split_once('=').unwrap();
             if lhs.trim()[1..].parse::<usize>().is_ok() {
                 let v: Vec<f64> = rhs.split_whitespace().map(|w| w.parse().unwrap()).collect();
-                assert_eq!(v.len(), 4, "{name}:{}: want start1 start2 cert sd", lineno + 1);
+                assert_eq!(
+                    v.len(),
+                    4,
+                    "{name}:{}: want start1 start2 cert sd",
+                    lineno + 1
+                );
                 starts[0].push(v[0]);
                 starts[1].push(v[1]);
                 certified.push(v[2]);
             }
         }
     }
-    assert!(!data.is_empty() && !certified.is_empty() && rss.is_finite(), "{name}: parse");
+    assert!(
+        !data.is_empty() && !certified.is_empty() && rss.is_finite(),
+        "{name}: parse"
+    );
     Problem {
         name: name.to_string(),
         starts,
@@ -297,7 +305,11 @@ impl Residuals for Nls<'_> {
         let n = self.params();
         let b: Vec<D> = (0..n).map(|i| D::var(x[i], i)).collect();
         for r in &self.p.data {
-            let y = if self.p.name == "Nelson" { r[0].ln() } else { r[0] };
+            let y = if self.p.name == "Nelson" {
+                r[0].ln()
+            } else {
+                r[0]
+            };
             let m = (self.f)(&b, &r[1..]);
             // residual = model − y, gradient = ∂model/∂b.
             row(m.v - y, &m.g[..n]);
@@ -329,7 +341,12 @@ fn nist_strd_all_27_from_both_starts() {
         })
         .collect();
     names.sort();
-    assert_eq!(names.len(), 27, "want all 27 StRD problems in {}", dir.display());
+    assert_eq!(
+        names.len(),
+        27,
+        "want all 27 StRD problems in {}",
+        dir.display()
+    );
     let opts = LmOptions {
         max_iterations: 20_000,
         ftol: 1e-15,
@@ -350,12 +367,11 @@ fn nist_strd_all_27_from_both_starts() {
         for s in 0..2 {
             let prob = Nls { p: &p, f };
             let r = minimize(&prob, &p.starts[s], &opts);
-            let l = r
-                .x
-                .iter()
-                .zip(&p.certified)
-                .map(|(&e, &c)| lre(e, c))
-                .fold(LRE_CAP, f64::min);
+            let l =
+                r.x.iter()
+                    .zip(&p.certified)
+                    .map(|(&e, &c)| lre(e, c))
+                    .fold(LRE_CAP, f64::min);
             println!(
                 "{:<9} {:>5} {:>8.2} {:>16.10e} {:>16.10e} {:>6} {:>14?}",
                 name,

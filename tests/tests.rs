@@ -1,8 +1,8 @@
 //! Integration tests: replay recorded and real data through the CLI and the libraries.
 //! Topic modules below; shared helpers in `util.rs`.
+mod fit;
 mod lights;
+mod nist;
 mod replay;
 mod synth;
 mod util;
-mod fit;
-mod nist;

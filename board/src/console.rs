@@ -446,6 +446,26 @@ impl<C: Clock> Console<C> {
     }
 }
 
+/// Opens a console tty (raw, 8N1) and returns a reader and a writer on it, for
+/// [`Console::new`].
+#[cfg(feature = "serial")]
+pub fn open_tty(
+    path: &str,
+    baud: u32,
+) -> Result<(serialport::TTYPort, serialport::TTYPort), crate::grbl::SerialOpenError> {
+    let err = |source| crate::grbl::SerialOpenError {
+        path: path.to_string(),
+        source,
+    };
+    let writer = serialport::new(path, baud)
+        // Long reads: the reader thread just waits for the next keystroke.
+        .timeout(Duration::from_secs(3600))
+        .open_native()
+        .map_err(err)?;
+    let reader = writer.try_clone_native().map_err(err)?;
+    Ok((reader, writer))
+}
+
 /// Session-supplied text with control characters made visible (no truncation).
 fn echo_all(s: &str) -> String {
     s.chars()
@@ -741,7 +761,8 @@ mod tests {
         use serialport::{SerialPort, TTYPort};
         let (mut master, slave) = TTYPort::pair().unwrap();
         master.set_timeout(Duration::from_millis(20)).unwrap();
-        let reader = slave.try_clone_native().unwrap();
+        // Opened by path, exactly as the rig opens its console tty.
+        let (reader, slave) = open_tty(&slave.name().unwrap(), 115_200).unwrap();
         let stop = Arc::new(AtomicBool::new(false));
         let mut c = Console::new(
             reader,

@@ -24,6 +24,7 @@
 //! [`Duration`]s on the injected clock.
 
 use core::fmt;
+use std::io::Write as _;
 use std::time::Duration;
 
 use embedded_io::{Read, ReadReady, Write};
@@ -548,6 +549,94 @@ where
     }
 }
 
+/// A transport wrapper that copies the conversation to a readable dump: `> G90 G0 X1.000`
+/// for lines sent, `> [?]` / `> [0x18]` for realtime bytes, `< ok` for lines received. Wraps
+/// any transport, so tracing needs no flag in the arm (like smoltcp's `Tracer`).
+#[derive(Debug)]
+pub struct Trace<T, W> {
+    inner: T,
+    log: W,
+    tx: Vec<u8>,
+    rx: Vec<u8>,
+}
+
+impl<T, W: std::io::Write> Trace<T, W> {
+    /// Traces `inner` into `log`.
+    pub fn new(inner: T, log: W) -> Self {
+        Trace {
+            inner,
+            log,
+            tx: Vec::new(),
+            rx: Vec::new(),
+        }
+    }
+    /// The wrapped transport and the log.
+    pub fn into_parts(self) -> (T, W) {
+        (self.inner, self.log)
+    }
+    /// The log so far.
+    pub fn log(&self) -> &W {
+        &self.log
+    }
+    fn emit(&mut self, dir: char, bytes: &[u8]) {
+        let text = String::from_utf8_lossy(bytes);
+        // Tracing must never break the link: a failed log write is dropped.
+        let _ = writeln!(self.log, "{dir} {}", text.trim_end_matches('\r'));
+    }
+}
+
+impl<T: embedded_io::ErrorType, W> embedded_io::ErrorType for Trace<T, W> {
+    type Error = T::Error;
+}
+
+impl<T: Read, W: std::io::Write> Read for Trace<T, W> {
+    fn read(&mut self, buf: &mut [u8]) -> Result<usize, Self::Error> {
+        let n = self.inner.read(buf)?;
+        for &b in &buf[..n] {
+            if b == b'\n' {
+                let line = std::mem::take(&mut self.rx);
+                if !line.iter().all(|c| c.is_ascii_whitespace()) {
+                    self.emit('<', &line);
+                }
+            } else {
+                self.rx.push(b);
+            }
+        }
+        Ok(n)
+    }
+}
+
+impl<T: ReadReady, W: std::io::Write> ReadReady for Trace<T, W> {
+    fn read_ready(&mut self) -> Result<bool, Self::Error> {
+        self.inner.read_ready()
+    }
+}
+
+impl<T: Write, W: std::io::Write> Write for Trace<T, W> {
+    fn write(&mut self, buf: &[u8]) -> Result<usize, Self::Error> {
+        let n = self.inner.write(buf)?;
+        for &b in &buf[..n] {
+            if b == b'\n' {
+                let line = std::mem::take(&mut self.tx);
+                self.emit('>', &line);
+            } else if self.tx.is_empty() && Realtime::from_byte(b).is_some() {
+                let name = if b == 0x18 {
+                    "[0x18]".to_string()
+                } else {
+                    format!("[{}]", b as char)
+                };
+                self.emit('>', name.as_bytes());
+            } else {
+                self.tx.push(b);
+            }
+        }
+        Ok(n)
+    }
+    fn flush(&mut self) -> Result<(), Self::Error> {
+        self.inner.flush()
+    }
+}
+
 /// GRBL's line ending, for peers and simulators.
 pub const EOL: &str = "\r\n";
 
@@ -558,7 +647,7 @@ pub use serial::{open_serial, SerialOpenError, SerialTransport, DEFAULT_BAUD};
 mod serial {
     //! A `serialport` TTY wrapped for `embedded_io`.
     use super::*;
-    use std::io::{Read as _, Write as _};
+    use std::io::Read as _;
 
     /// GRBL 1.1's default baud rate.
     pub const DEFAULT_BAUD: u32 = 115_200;
@@ -861,6 +950,25 @@ mod tests {
         let mut arm = GrblArm::open(peer, ManualClock::new(), fast_cfg()).unwrap();
         arm.stop_impl().unwrap();
         assert_eq!(arm.transport().written, b"?\x18!??\x18");
+    }
+
+    #[test]
+    fn trace_wrapper_dumps_the_conversation() {
+        let peer = Scripted::new(&[
+            (b"?", &[IDLE]),
+            (&[0x18], &[BANNER]),
+            (b"G90 G0 X2.000", &["ok"]),
+            (b"G4 P0", &["ok"]),
+        ]);
+        let traced = Trace::new(peer, Vec::<u8>::new());
+        let mut arm = GrblArm::open(traced, ManualClock::new(), fast_cfg()).unwrap();
+        assert_eq!(arm.move_impl(2.0).unwrap(), 0.0); // the script reports MPos 0
+        let dump = String::from_utf8(arm.transport().log().clone()).unwrap();
+        assert_eq!(
+            dump,
+            "> [?]\n< <Idle|MPos:0.000,0.000,0.000|FS:0,0>\n> [0x18]\n< Grbl 1.1h ['$' for help]\n\
+             > G90 G0 X2.000\n> G4 P0\n< ok\n< ok\n> [?]\n< <Idle|MPos:0.000,0.000,0.000|FS:0,0>\n"
+        );
     }
 
     #[test]

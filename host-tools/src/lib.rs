@@ -2,7 +2,7 @@
 pub mod calib;
 pub mod cli;
 pub mod lightscmd;
+pub mod outputs;
 pub mod photometric;
 pub mod replaycmd;
 pub mod synth;
-pub mod outputs;

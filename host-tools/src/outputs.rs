@@ -180,7 +180,10 @@ fn write_weights_exr(
         for (i, &p) in layout.pixels.iter().enumerate() {
             v[p] = weights[i * k + m] as f32;
         }
-        list.push(AnyChannel::new(format!("m{m}").as_str(), FlatSamples::F32(v)));
+        list.push(AnyChannel::new(
+            format!("m{m}").as_str(),
+            FlatSamples::F32(v),
+        ));
     }
     let mut v = vec![0.0f32; npx];
     for (i, &p) in layout.pixels.iter().enumerate() {
@@ -364,9 +367,10 @@ mod tests {
         write_outputs(dir.path(), &f, &layout).unwrap();
         let est = f.estimate().unwrap();
 
-        let m: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(dir.path().join("material.json")).unwrap())
-                .unwrap();
+        let m: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.path().join("material.json")).unwrap(),
+        )
+        .unwrap();
         assert_eq!(m["model"], "ward-isotropic");
         assert_eq!(m["materials"].as_array().unwrap().len(), 2);
         assert_eq!(
@@ -400,13 +404,18 @@ mod tests {
         assert_eq!(m0.len(), w * h);
         assert_eq!(m0[pix[3]], est.weights[3 * 2] as f32);
 
-        assert_eq!(read_png(&dir.path().join("weights.png")), (w as u32, h as u32));
+        assert_eq!(
+            read_png(&dir.path().join("weights.png")),
+            (w as u32, h as u32)
+        );
         assert_eq!(
             read_png(&dir.path().join("restored/light-04.png")),
             (2 * w as u32, h as u32)
         );
         for n in 1..=2 {
-            let p = dir.path().join(format!("reference-spheres/material-{n}.png"));
+            let p = dir
+                .path()
+                .join(format!("reference-spheres/material-{n}.png"));
             assert_eq!(read_png(&p), (REFERENCE_SIZE as u32, REFERENCE_SIZE as u32));
         }
     }
