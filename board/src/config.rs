@@ -292,6 +292,19 @@ pub struct SessionConfig {
     pub out: PathBuf,
 }
 
+/// Device overrides from the command line (see [`Config::apply_overrides`]).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Overrides {
+    /// `--camera /dev/video0` or `--camera replay:DIR`.
+    pub camera: Option<String>,
+    /// `--arm grbl:TTY`.
+    pub arm: Option<String>,
+    /// `--console TTY`.
+    pub console: Option<String>,
+    /// `--out DIR`.
+    pub out: Option<PathBuf>,
+}
+
 /// Why a configuration could not be used. Edge error: it carries the file and the position
 /// or field so the technician can fix it.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -388,6 +401,55 @@ impl Config {
                 reason,
             })?;
         Ok(cfg)
+    }
+
+    /// Applies the command-line device overrides (`--camera /dev/video0|replay:DIR`,
+    /// `--arm grbl:TTY`, `--console TTY`, `--out DIR`), then re-validates. An override
+    /// replaces the whole choice (a `--camera replay:DIR` drops `device`, `--arm grbl:TTY`
+    /// drops `[arm.gpio]`).
+    pub fn apply_overrides(&mut self, o: &Overrides) -> Result<(), ConfigError> {
+        let invalid = |field, reason| ConfigError::Invalid {
+            path: PathBuf::from("<command line>"),
+            field,
+            reason,
+        };
+        if let Some(c) = &o.camera {
+            if let Some(dir) = c.strip_prefix("replay:") {
+                if dir.is_empty() {
+                    return Err(invalid("--camera", "replay: needs a directory"));
+                }
+                self.camera.replay = Some(dir.into());
+                self.camera.device = None;
+            } else if c.is_empty() {
+                return Err(invalid("--camera", "give a device path or replay:DIR"));
+            } else {
+                self.camera.device = Some(c.into());
+                self.camera.replay = None;
+            }
+        }
+        if let Some(a) = &o.arm {
+            let Some(tty) = a.strip_prefix("grbl:").filter(|t| !t.is_empty()) else {
+                return Err(invalid(
+                    "--arm",
+                    "expected grbl:TTY (e.g. grbl:/dev/ttyUSB0)",
+                ));
+            };
+            self.arm.grbl = Some(tty.to_string());
+            self.arm.gpio = None;
+        }
+        if let Some(t) = &o.console {
+            let keep = self.console.take();
+            self.console = Some(ConsoleSection {
+                tty: t.clone(),
+                baud: keep.as_ref().map_or(default_baud(), |c| c.baud),
+                autostart: keep.is_some_and(|c| c.autostart),
+            });
+        }
+        if let Some(out) = &o.out {
+            self.session.out = out.clone();
+        }
+        self.validate()
+            .map_err(|(field, reason)| invalid(field, reason))
     }
 
     /// Checks the choices the types cannot express; returns the offending field.
@@ -568,6 +630,46 @@ out = "out"
         );
         let e = Config::load(Path::new("/nonexistent/rig.toml")).unwrap_err();
         assert!(matches!(e, ConfigError::Io { .. }));
+    }
+
+    #[test]
+    fn command_line_overrides_replace_device_choices() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let mut c = Config::load(&dir.join("rig-gpio.toml")).unwrap();
+        c.apply_overrides(&Overrides {
+            camera: Some("replay:/tmp/rec".into()),
+            arm: Some("grbl:/dev/pts/7".into()),
+            console: Some("/dev/ttyGS0".into()),
+            out: Some("/tmp/out".into()),
+        })
+        .unwrap();
+        assert_eq!(
+            c.camera.source(),
+            CameraSource::Replay(Path::new("/tmp/rec"))
+        );
+        assert_eq!(c.arm.source(), ArmSource::Grbl("/dev/pts/7"));
+        let con = c.console.as_ref().unwrap();
+        assert_eq!((con.tty.as_str(), con.autostart), ("/dev/ttyGS0", true));
+        assert_eq!(c.session.out, Path::new("/tmp/out"));
+        c.apply_overrides(&Overrides {
+            camera: Some("/dev/video2".into()),
+            ..Overrides::default()
+        })
+        .unwrap();
+        assert_eq!(
+            c.camera.source(),
+            CameraSource::Device(Path::new("/dev/video2"))
+        );
+        let e = c
+            .apply_overrides(&Overrides {
+                arm: Some("/dev/ttyUSB0".into()),
+                ..Overrides::default()
+            })
+            .unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "<command line>: --arm: expected grbl:TTY (e.g. grbl:/dev/ttyUSB0)"
+        );
     }
 
     #[test]

@@ -953,6 +953,30 @@ mod tests {
     }
 
     #[test]
+    fn stop_resets_even_if_the_hold_never_completes_and_takes_alarm_3() {
+        let peer = Scripted::new(&[
+            (b"?", &[IDLE, "<Hold:1|MPos:3.000,0.000,0.000|FS:0,0>"]),
+            (
+                &[0x18],
+                &[
+                    BANNER,
+                    "ALARM:3\nGrbl 1.1h ['$' for help]\n[MSG:'$H'|'$X' to unlock]",
+                ],
+            ),
+        ]);
+        let clock = ManualClock::new();
+        let mut arm = GrblArm::open(peer, clock.clone(), fast_cfg()).unwrap();
+        let t0 = clock.elapsed();
+        arm.stop_impl().unwrap();
+        // Waited the bounded reply timeout for Hold:0, then reset anyway.
+        assert!(clock.elapsed() - t0 >= fast_cfg().reply_timeout);
+        let w = arm.transport().written.clone();
+        assert_eq!((w[2], *w.last().unwrap()), (b'!', 0x18));
+        // ALARM:3 only locks: no reset is pending, status is asked normally.
+        assert_eq!(arm.needs_reset, None);
+    }
+
+    #[test]
     fn trace_wrapper_dumps_the_conversation() {
         let peer = Scripted::new(&[
             (b"?", &[IDLE]),
