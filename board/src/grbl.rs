@@ -24,7 +24,6 @@
 //! [`Duration`]s on the injected clock.
 
 use core::fmt;
-use std::io::Write as _;
 use std::time::Duration;
 
 use embedded_io::{Read, ReadReady, Write};
@@ -478,7 +477,7 @@ where
 
     /// Sends an absolute move and returns once GRBL has *queued* it (`ok`), without waiting
     /// for motion. For tests of stopping a machine in motion.
-    #[cfg(test)]
+    #[cfg(all(test, feature = "serial"))]
     pub(crate) fn queue_move(&mut self, position: f64) -> Result<(), GrblError> {
         let (axis, feed) = (self.cfg.axis, self.cfg.feed);
         let t = self.cfg.reply_timeout;
@@ -647,7 +646,7 @@ pub use serial::{open_serial, SerialOpenError, SerialTransport, DEFAULT_BAUD};
 mod serial {
     //! A `serialport` TTY wrapped for `embedded_io`.
     use super::*;
-    use std::io::Read as _;
+    use std::io::{Read as _, Write as _};
 
     /// GRBL 1.1's default baud rate.
     pub const DEFAULT_BAUD: u32 = 115_200;
