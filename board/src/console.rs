@@ -120,40 +120,34 @@ impl Shared {
                 "event=help commands=\"{}\" hint=\"one command per line\"",
                 COMMANDS.join(" ")
             ),
-            "start" => {
+            "start" | "pause" | "resume" | "abort" => {
+                // The reply is written while the flags are still locked, so the session
+                // (which reads them under the same lock) cannot print ahead of it.
                 let mut f = lock(&self.flags);
-                if f.started {
-                    error_line("already started", "type status")
-                } else {
-                    f.started = true;
-                    self.wake.notify_all();
-                    "ok command=start".into()
-                }
-            }
-            "pause" => {
-                let mut f = lock(&self.flags);
-                if f.pause {
-                    error_line("already paused", "type resume")
-                } else {
-                    f.pause = true;
-                    "ok command=pause hint=\"pauses at the next step\"".into()
-                }
-            }
-            "resume" => {
-                let mut f = lock(&self.flags);
-                if !f.pause {
-                    error_line("not paused", "type pause")
-                } else {
-                    f.pause = false;
-                    self.wake.notify_all();
-                    "ok command=resume".into()
-                }
-            }
-            "abort" => {
-                let mut f = lock(&self.flags);
-                f.abort = true;
+                let reply = match cmd.as_str() {
+                    "start" if f.started => error_line("already started", "type status"),
+                    "start" => {
+                        f.started = true;
+                        "ok command=start".into()
+                    }
+                    "pause" if f.pause => error_line("already paused", "type resume"),
+                    "pause" => {
+                        f.pause = true;
+                        "ok command=pause hint=\"pauses at the next step\"".into()
+                    }
+                    "resume" if !f.pause => error_line("not paused", "type pause"),
+                    "resume" => {
+                        f.pause = false;
+                        "ok command=resume".into()
+                    }
+                    _ => {
+                        f.abort = true;
+                        "ok command=abort".into()
+                    }
+                };
+                self.line(&reply);
                 self.wake.notify_all();
-                "ok command=abort".into()
+                return;
             }
             _ => error_line(
                 &format!("unknown command: {}", echo_safe(raw.trim())),
@@ -772,27 +766,33 @@ mod tests {
             ConsoleConfig::default(),
         )
         .unwrap();
-        master.write_all(b"status\r").unwrap();
-        let mut got = Vec::new();
-        let mut buf = [0u8; 256];
-        for _ in 0..100 {
-            match master.read(&mut buf) {
-                Ok(n) => got.extend_from_slice(&buf[..n]),
-                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
-                Err(e) => panic!("{e}"),
+        let mut master_w = master.try_clone_native().unwrap();
+        // Reads from the master until `needle` has arrived (bounded: 100 × 20 ms).
+        let mut read_until = |needle: &str| {
+            let mut got = Vec::new();
+            let mut buf = [0u8; 256];
+            for _ in 0..100 {
+                match master.read(&mut buf) {
+                    Ok(n) => got.extend_from_slice(&buf[..n]),
+                    Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
+                    Err(e) => panic!("{e}"),
+                }
+                if String::from_utf8_lossy(&got).contains(needle) {
+                    break;
+                }
             }
-            if String::from_utf8_lossy(&got).contains("event=status") {
-                break;
-            }
-        }
-        let text = String::from_utf8(got).unwrap();
-        assert!(text.starts_with("event=hello"), "{text:?}");
-        assert!(
-            text.contains("\r\nevent=status state=idle light=- exposure=- objective=- eta=-\r\n"),
-            "{text:?}"
+            String::from_utf8(got).unwrap()
+        };
+        let hello = read_until("\r\n");
+        assert!(hello.starts_with("event=hello"), "{hello:?}");
+        master_w.write_all(b"status\r").unwrap();
+        let text = read_until("eta=-\r\n");
+        assert_eq!(
+            text,
+            "event=status state=idle light=- exposure=- objective=- eta=-\r\n"
         );
         c.event(&Event::State(State::Homing));
-        let n = master.read(&mut buf).unwrap();
-        assert!(String::from_utf8_lossy(&buf[..n]).contains("event=state state=homing"));
+        let text = read_until("\r\n");
+        assert!(text.starts_with("event=state state=homing"), "{text:?}");
     }
 }

@@ -451,7 +451,13 @@ where
             match f(&r) {
                 Step::Done(v) => return Ok(v),
                 Step::Fail(e) => return Err(e),
-                Step::Continue => {}
+                Step::Continue => {
+                    // An acknowledgement this waiter does not want still frees its line's
+                    // bytes in GRBL's buffer; keep the counter in step.
+                    if matches!(r, Response::Ok | Response::Error(_)) && self.flow.pending() > 0 {
+                        let _ = self.flow.on_ack();
+                    }
+                }
             }
         }
     }

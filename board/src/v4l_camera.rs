@@ -283,7 +283,11 @@ impl V4lCamera {
             let (buf, meta) = stream.next().map_err(io(&path, "dequeue frame"))?;
             let ts_us = meta.timestamp.sec as u64 * 1_000_000 + meta.timestamp.usec as u64;
             let sequence = meta.sequence as u64;
-            let used = (meta.bytesused as usize).min(buf.len());
+            // Some drivers leave bytesused at 0 for fixed-size raw formats.
+            let used = match meta.bytesused as usize {
+                0 => buf.len(),
+                n => n.min(buf.len()),
+            };
             let (ch, depth) = convert(format, &buf[..used], w, h, stride, &mut self.samples)
                 .map_err(V4lError::Convert)?;
             self.last_frame = Some((ts_us, Instant::now()));
