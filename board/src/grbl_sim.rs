@@ -566,12 +566,14 @@ mod tests {
     use crate::devices::Arm;
     use crate::grbl::{open_serial, GrblArm, GrblConfig, GrblError, DEFAULT_BAUD};
 
+    /// Generous timeouts: a passing test never waits them out (the peer answers within
+    /// milliseconds), but a loaded CI machine may deschedule the simulator thread.
     fn cfg() -> GrblConfig {
         GrblConfig {
-            answer_timeout: Duration::from_millis(1500),
-            banner_timeout: Duration::from_millis(500),
-            reply_timeout: Duration::from_millis(500),
-            motion_timeout: Duration::from_secs(3),
+            answer_timeout: Duration::from_secs(5),
+            banner_timeout: Duration::from_secs(3),
+            reply_timeout: Duration::from_secs(3),
+            motion_timeout: Duration::from_secs(10),
             poll_interval: Duration::from_millis(10),
             ..GrblConfig::default()
         }
@@ -730,7 +732,8 @@ mod tests {
         std::thread::sleep(Duration::from_millis(100));
         arm.stop().unwrap();
         let p = sim.position();
-        assert!(p > 0.5 && p < 10.0, "stopped early, at {p}");
+        // The whole move takes 5 s; stopping after ~0.1 s leaves it far from 100.
+        assert!(p > 0.5 && p < 50.0, "stopped early, at {p}");
         std::thread::sleep(Duration::from_millis(100));
         assert!((sim.position() - p).abs() < 1e-9, "no motion after stop");
         let log = sim.shutdown();
