@@ -21,6 +21,8 @@ pub mod pipeline;
 pub mod pixfmt;
 pub mod recording;
 pub mod replay;
+#[cfg(all(test, feature = "serial"))]
+mod rig_tests;
 pub mod session;
 pub mod stepper;
 #[cfg(feature = "v4l")]
