@@ -186,6 +186,8 @@ fn run_session(signal_after: Option<usize>) -> (Outcome, String, crate::grbl_sim
 #[test]
 fn session_with_grbl_on_a_pty_and_the_console_transcript() {
     let (outcome, transcript, log, committed) = run_session(None);
+    // `cargo test rig_tests -- --nocapture` shows the console transcript.
+    println!("{transcript}");
     assert_eq!(outcome, Outcome::Completed);
     assert_eq!(committed, 3);
     assert_eq!(log.moves, POSITIONS.to_vec());
