@@ -17,12 +17,14 @@ pub mod imageio;
 #[cfg(feature = "gpio")]
 pub mod linux_gpio;
 pub mod notify;
+pub mod outputs;
 pub mod pipeline;
 pub mod pixfmt;
 pub mod recording;
 pub mod replay;
 #[cfg(all(test, feature = "serial"))]
 mod rig_tests;
+pub mod scene;
 pub mod session;
 pub mod stepper;
 #[cfg(feature = "v4l")]

@@ -173,6 +173,7 @@ fn run_session(signal_after: Option<usize>) -> (Outcome, String, crate::grbl_sim
         positions: POSITIONS.to_vec(),
         exposures_s: header.exposures_s.clone(),
         response: ResponsePlan::Linear,
+        fit: spherefit::fit::FitConfig::default(),
     };
     let mut p = Pipeline::new(header, plan, outdir.path()).unwrap();
     let outcome = p
