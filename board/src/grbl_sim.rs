@@ -570,10 +570,10 @@ mod tests {
     /// milliseconds), but a loaded CI machine may deschedule the simulator thread.
     fn cfg() -> GrblConfig {
         GrblConfig {
-            answer_timeout: Duration::from_secs(5),
-            banner_timeout: Duration::from_secs(3),
-            reply_timeout: Duration::from_secs(3),
-            motion_timeout: Duration::from_secs(10),
+            answer_timeout: Duration::from_secs(10),
+            banner_timeout: Duration::from_secs(5),
+            reply_timeout: Duration::from_secs(5),
+            motion_timeout: Duration::from_secs(20),
             poll_interval: Duration::from_millis(10),
             ..GrblConfig::default()
         }

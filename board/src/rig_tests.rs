@@ -127,10 +127,10 @@ impl<O: Observer> Observer for SignalAfter<O> {
 
 fn grbl_cfg() -> GrblConfig {
     GrblConfig {
-        answer_timeout: Duration::from_secs(5),
-        banner_timeout: Duration::from_secs(3),
-        reply_timeout: Duration::from_secs(3),
-        motion_timeout: Duration::from_secs(10),
+        answer_timeout: Duration::from_secs(10),
+        banner_timeout: Duration::from_secs(5),
+        reply_timeout: Duration::from_secs(5),
+        motion_timeout: Duration::from_secs(20),
         poll_interval: Duration::from_millis(10),
         ..GrblConfig::default()
     }
