@@ -703,8 +703,9 @@ pub fn find_circles(image: &HdrImage, params: &DetectParams) -> Vec<DetectedCirc
     let floor0 = hi * 1e-4;
     let logs0 = to_logs(floor0);
     let t0 = otsu(&logs0, libm::logf(hi / floor0));
-    // Second pass: the floor goes to twice the 90th percentile of the background found
-    // by the first, so sensor noise there is flat in the log and fakes no steep drops.
+    // Second pass: the floor goes to twice the 99th percentile of the background found
+    // by the first, so sensor noise there (even sparse speckle on black) is flat in the
+    // log and fakes no steep drops.
     let mut bg: Vec<f32> = lum
         .iter()
         .zip(&logs0)
@@ -712,16 +713,16 @@ pub fn find_circles(image: &HdrImage, params: &DetectParams) -> Vec<DetectedCirc
         .map(|(v, _)| *v)
         .collect();
     bg.sort_unstable_by(|a, b| a.total_cmp(b));
-    let bg90 = bg
-        .get(bg.len().saturating_sub(1) * 9 / 10)
+    let bg99 = bg
+        .get(bg.len().saturating_sub(1) * 99 / 100)
         .copied()
         .unwrap_or(0.0);
-    let floor = (2.0 * bg90).clamp(floor0, hi * 0.5);
+    let floor = (2.0 * bg99).clamp(floor0, hi * 0.5);
     let logs = to_logs(floor);
     let top = libm::logf(hi / floor);
     // Otsu splits two classes; with a dim class (small balls) beside a bright one (the
     // target) it can put the dim one in the background, so anything twice the floor (four
-    // times the background's 90th percentile) is foreground too.
+    // times the background's 99th percentile) is foreground too.
     let t = otsu(&logs, top).min(core::f32::consts::LN_2);
     let mask: Vec<bool> = logs.iter().map(|&v| v > t).collect();
     let (label, sizes) = components(&mask, image.width, image.height);
