@@ -593,14 +593,10 @@ fn photometric_load_names_file_and_line() {
 // (Through `spherefit replay`'s 8-bit merge it was measured by hand, see the report: the
 // replay now runs the fit too, too slow for this suite.)
 
-/// Light positions on the `marble` preset. NOT the issue's 0.5 %: its balls are ~48 px in
-/// radius and this layout's triangulation amplifies peak errors of a few hundredths of a
-/// pixel into ~1 % (see the report); this bound guards against regressions.
-const TOL_RECORDING_POSITION_FRACTION: f64 = 0.02;
-/// Ball image circle centres on the `marble` preset. NOT the issue's 0.1 px: ball 0
-/// measured 0.162 px (a third of each ball's outline is never lit).
-const TOL_RECORDING_CENTRE_PX: f64 = 0.25;
-/// Ball image radii on the `marble` preset: the issue's bound.
+/// Light positions on the `marble` preset: the issue's 0.5 %.
+const TOL_RECORDING_POSITION_FRACTION: f64 = 0.005;
+/// Ball image circles on the `marble` preset: the issue's bounds.
+const TOL_RECORDING_CENTRE_PX: f64 = 0.1;
 const TOL_RECORDING_RADIUS_PX: f64 = 0.2;
 
 fn vec3(v: &serde_json::Value) -> [f64; 3] {
@@ -612,7 +608,9 @@ fn vec3(v: &serde_json::Value) -> [f64; 3] {
 }
 
 #[test]
-#[ignore = "slow (~2.5 min on the shared machine): cargo test -- --ignored synth_recording"]
+// Known to FAIL at the time of writing (ball centres 0.16, 0.18, 0.57 px on truth HDR):
+// the issue's bounds are not met on this preset yet; see the issue-3 report.
+#[ignore = "slow (~2.5 min) and known to fail on the marble preset: cargo test -- --ignored synth_recording"]
 fn synth_recording_light_positions() {
     use spherefit_board::imageio::read_hdr_exr;
     let tmp = tempfile::tempdir().unwrap();
