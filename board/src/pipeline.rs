@@ -681,13 +681,11 @@ impl Pipeline {
 
 /// Writes `code,g_r,g_g,g_b` (g = ln exposure, g(mid) = 0) for every code.
 pub fn write_response_csv(path: &Path, response: &Response) -> Result<(), SessionError> {
-    let tables = [response.table(0), response.table(1), response.table(2)];
+    use std::fmt::Write as _;
+    let t = [response.table(0), response.table(1), response.table(2)];
     let mut text = String::from("code,g_r,g_g,g_b\n");
-    for z in 0..tables[0].len() {
-        text.push_str(&format!(
-            "{z},{},{},{}\n",
-            tables[0][z], tables[1][z], tables[2][z]
-        ));
+    for (z, ((r, g), b)) in t[0].iter().zip(&t[1]).zip(&t[2]).enumerate() {
+        let _ = writeln!(text, "{z},{r},{g},{b}");
     }
     imageio::write_atomically(path, |w| {
         use std::io::Write;

@@ -334,15 +334,10 @@ fn for_each_decoded(
     })
 }
 
-/// `code,g_r,g_g,g_b`, one line per code.
+/// Writes `code,g_r,g_g,g_b` for every code (the pipeline's writer, so `spherefit hdr`
+/// and `spherefit replay` write the same file).
 pub fn write_response_csv(path: &Path, r: &Response) -> Result<()> {
-    use std::fmt::Write as _;
-    let t = [r.table(0), r.table(1), r.table(2)];
-    let mut s = String::from("code,g_r,g_g,g_b\n");
-    for (z, ((r, g), b)) in t[0].iter().zip(&t[1]).zip(&t[2]).enumerate() {
-        let _ = writeln!(s, "{z},{r},{g},{b}");
-    }
-    std::fs::write(path, s).with_context(|| format!("writing {}", path.display()))
+    Ok(spherefit_board::pipeline::write_response_csv(path, r)?)
 }
 
 /// Reads a CSV written by [`write_response_csv`]: per code, (g_r, g_g, g_b).

@@ -1,9 +1,9 @@
 //! spherefit desktop tools: the subcommands of the `spherefit` binary.
 pub mod calib;
 pub mod cli;
-pub mod hdrcmd;
 pub mod democmd;
 pub mod fitcmd;
+pub mod hdrcmd;
 pub mod lightscmd;
 pub mod photometric;
 pub mod replaycmd;

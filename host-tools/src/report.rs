@@ -11,9 +11,9 @@ use spherefit_board::imageio;
 #[derive(Debug, Clone)]
 pub struct MaterialMatch {
     /// Truth ρd, ρs, β.
-    pub truth: ([f64; 3], [f64; 3], f64),
+    pub truth: Params,
     /// Recovered ρd, ρs, β.
-    pub got: ([f64; 3], [f64; 3], f64),
+    pub got: Params,
     /// Index of the recovered material matched to this truth material.
     pub index: usize,
     /// RMSE of the recovered weight map against the truth's, over pixels valid in both.
@@ -80,7 +80,10 @@ fn v3(v: &Value, what: &str) -> anyhow::Result<[f64; 3]> {
     Ok(out)
 }
 
-fn materials(path: &Path) -> anyhow::Result<Vec<([f64; 3], [f64; 3], f64)>> {
+/// ρd, ρs, β of one material.
+pub type Params = ([f64; 3], [f64; 3], f64);
+
+fn materials(path: &Path) -> anyhow::Result<Vec<Params>> {
     let v = json(path)?;
     let list = v["materials"]
         .as_array()
