@@ -679,7 +679,7 @@ fn refine_circle(
 /// in log luminance at least half as steep as the steepest within 6 px of the first circle,
 /// refined to where the profile crosses half-way between its values 1.2 px inside and
 /// 2.5 px outside (a local half-maximum, so shading that falls toward the limb does not
-/// bias it); off-limb edges are trimmed as outliers (see [`refine_circle`]). Blobs whose
+/// bias it); off-limb edges are trimmed as outliers (see `refine_circle`). Blobs whose
 /// inlier edges are not round to `max_rms_fraction`, or cover less than a third of the
 /// outline, are dropped. Sorted by radius, largest first.
 pub fn find_circles(image: &HdrImage, params: &DetectParams) -> Vec<DetectedCircle> {

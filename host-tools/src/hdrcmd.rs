@@ -42,8 +42,8 @@ pub struct HdrArgs {
     #[arg(long, value_name = "TIMES.txt")]
     pub times: PathBuf,
     /// Output EXR (channels R, G, B: relative radiance, 0 where invalid; `valid`: 1 or 0).
-    /// The response is written next to it as <stem>.response.csv (code,g_r,g_g,g_b, with g
-    /// the natural log of relative exposure) and <stem>.response.png (a plot of g against
+    /// The response is written next to it as `<stem>.response.csv` (code,g_r,g_g,g_b, with g
+    /// the natural log of relative exposure) and `<stem>.response.png` (a plot of g against
     /// the code: R, G, B curves, grid lines one unit of ln exposure apart).
     #[arg(long, value_name = "OUT.exr")]
     pub out: PathBuf,

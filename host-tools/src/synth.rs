@@ -7,8 +7,8 @@
 //! non-linear response with shot noise, read noise, quantisation and clipping.
 //!
 //! [`render`] builds everything in memory (tests and other stages use it directly);
-//! [`write`] puts it on disk: the recording through the board's
-//! [`RecordingWriter`](spherefit_board::recording::RecordingWriter), and the truth in
+//! [`write()`] puts it on disk: the recording through the board's
+//! [`RecordingWriter`], and the truth in
 //! `DIR/truth/`. Same scene and seed ⇒ the same frame bytes.
 
 mod render;
