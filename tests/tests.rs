@@ -5,5 +5,6 @@ mod hdr;
 mod lights;
 mod nist;
 mod replay;
+mod session;
 mod synth;
 mod util;

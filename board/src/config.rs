@@ -223,6 +223,10 @@ pub struct GpioArmConfig {
     /// Pull-off from the switch after homing, units.
     #[serde(default = "default_pulloff")]
     pub pulloff: f64,
+    /// The position the arm is at after homing and pull-off, units (the switch is on the
+    /// negative side, so every session position must be above this).
+    #[serde(default)]
+    pub home_position: f64,
     /// The switch reads low when pressed (normally-open to ground with a pull-up).
     #[serde(default = "default_true")]
     pub home_active_low: bool,
@@ -246,6 +250,7 @@ impl GpioArmConfig {
         }
         c.home_travel = self.home_travel;
         c.pulloff = self.pulloff;
+        c.home_position = self.home_position;
         c.home_active_low = self.home_active_low;
         c.enable_active_low = self.enable_active_low;
         c.invert_dir = self.invert_dir;

@@ -22,6 +22,7 @@ pub mod pipeline;
 pub mod pixfmt;
 pub mod recording;
 pub mod replay;
+pub mod rig;
 #[cfg(all(test, feature = "serial"))]
 mod rig_tests;
 pub mod scene;

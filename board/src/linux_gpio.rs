@@ -144,6 +144,7 @@ mod tests {
             home_speed: None,
             home_travel: 10.0,
             pulloff: 1.0,
+            home_position: 0.0,
             home_active_low: true,
             enable_active_low: true,
             invert_dir: false,

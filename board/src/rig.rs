@@ -1,0 +1,594 @@
+//! `spherefit-rig`: the appliance's whole run, as a library function the binary and the tests
+//! share.
+//!
+//! [`run`] loads the TOML config (`--config FILE`), applies the command-line device
+//! overrides, opens the camera (V4L2 or `replay:DIR`), the arm (GRBL over serial or the GPIO
+//! stepper) and the console (the configured tty, or stdin/stdout with autostart when there is
+//! none), then runs the one session [`Pipeline`] with a [`RecordingWriter`] journal into
+//! `OUT/recording` and the results into `OUT`.
+//!
+//! Guarantees:
+//! * Every failure is a [`RigError`] whose message names the device, file or field; nothing
+//!   here panics on bad input.
+//! * A new run refuses an existing `OUT/recording`; `--resume` reopens it, replays its
+//!   committed positions through the pipeline (no journal, no device), then continues on the
+//!   live devices from the first uncommitted position. Resumed and uninterrupted runs feed the
+//!   pipeline the same frames in the same order.
+//! * SIGTERM (the binary registers [`register_sigterm`]) and the console's `abort` take effect
+//!   at the session's next checkpoint: the arm is stopped, the position in flight discarded,
+//!   every committed position stays in the recording, and [`run`] returns
+//!   `Outcome::Aborted`.
+//! * systemd: `READY=1` once the arm is homed, `WATCHDOG=1` from the session's own progress
+//!   ([`Watchdog`]), `STOPPING=1` at the end; all no-ops without `NOTIFY_SOCKET`.
+//! * With a replay camera the plan (positions, bracket) and the header are the recording's
+//!   (a replay camera can only serve what it holds); the live arm still makes every move, and
+//!   the replay arm follows it so the camera serves the matching position.
+//!
+//! Units: arm positions in the config's `arm.units`, exposures in seconds, settle time in ms.
+
+use std::fmt;
+use std::io::{Read, Write};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use crate::clock::StdClock;
+use crate::config::{ArmSource, CameraSource, Config, Overrides};
+use crate::console::{Console, ConsoleConfig};
+#[cfg(feature = "v4l")]
+use crate::devices::Camera;
+use crate::devices::{Arm, DeviceError};
+use crate::notify::{Notifier, Watchdog};
+use crate::pipeline::{NoJournal, Outcome, Pipeline, Plan, ResponsePlan};
+use crate::recording::{Header, RecordingWriter};
+use crate::replay;
+use crate::session::{Control, Event, Observer, Quiet, State};
+
+/// The recording's directory under the output directory.
+pub const RECORDING_DIR: &str = "recording";
+
+/// `spherefit-rig` command line.
+#[derive(Debug, Clone, PartialEq, Eq, clap::Parser)]
+#[command(
+    name = "spherefit-rig",
+    version,
+    about = "The spherefit capture appliance: moves the light arm through the configured \
+             positions, takes an exposure bracket at each, records every frame to \
+             OUT/recording and fits the materials as it goes (results in OUT).",
+    after_help = "Status lines (key=value) and the commands status/start/pause/resume/abort/help \
+                  go over the configured console tty, or stdout/stdin when the config has none \
+                  (then the session starts at once). SIGTERM or `abort` stops the arm and keeps \
+                  every committed position; run again with --resume to finish the session."
+)]
+pub struct RigArgs {
+    /// The TOML config (see board/rig-pi.toml, board/rig-gpio.toml).
+    #[arg(long, value_name = "FILE")]
+    pub config: PathBuf,
+    /// Camera override: a V4L2 device (/dev/videoN) or replay:DIR (a recording).
+    #[arg(long, value_name = "/dev/videoN|replay:DIR")]
+    pub camera: Option<String>,
+    /// Arm override: a GRBL controller on a serial port, grbl:TTY.
+    #[arg(long, value_name = "grbl:TTY")]
+    pub arm: Option<String>,
+    /// Console override: the tty for status lines and commands.
+    #[arg(long, value_name = "TTY")]
+    pub console: Option<String>,
+    /// Output directory override (recording in OUT/recording, results in OUT).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Continue the interrupted recording in OUT/recording from its last committed position.
+    #[arg(long)]
+    pub resume: bool,
+}
+
+impl RigArgs {
+    /// The device overrides for [`Config::apply_overrides`].
+    pub fn overrides(&self) -> Overrides {
+        Overrides {
+            camera: self.camera.clone(),
+            arm: self.arm.clone(),
+            console: self.console.clone(),
+            out: self.out.clone(),
+        }
+    }
+}
+
+/// Why the rig stopped with an error. The message names the device, file or field.
+#[derive(Debug)]
+pub struct RigError(String);
+
+impl RigError {
+    fn new(s: impl Into<String>) -> Self {
+        RigError(s.into())
+    }
+}
+
+impl fmt::Display for RigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for RigError {}
+
+/// Console streams supplied by the caller instead of the configured tty (tests).
+pub struct ConsoleIo {
+    /// Commands in.
+    pub input: Box<dyn Read + Send>,
+    /// Status lines out.
+    pub output: Box<dyn Write + Send>,
+    /// Start without `start`.
+    pub autostart: bool,
+}
+
+impl fmt::Debug for ConsoleIo {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("ConsoleIo")
+            .field("autostart", &self.autostart)
+            .finish_non_exhaustive()
+    }
+}
+
+/// What the caller plugs in instead of what the config names. `Hooks::default()` opens
+/// everything from the config.
+#[derive(Default)]
+pub struct Hooks<'a> {
+    /// An arm to use instead of the configured one (e.g. a stepper over mock pins).
+    pub arm: Option<&'a mut dyn Arm>,
+    /// Console streams instead of the configured tty / stdin-stdout.
+    pub console: Option<ConsoleIo>,
+    /// The stop flag (SIGTERM); a fresh one if `None`.
+    pub stop: Option<Arc<AtomicBool>>,
+}
+
+impl fmt::Debug for Hooks<'_> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Hooks")
+            .field("arm", &self.arm.is_some())
+            .field("console", &self.console)
+            .finish_non_exhaustive()
+    }
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Report {
+    /// Completed, or aborted with the first uncommitted position.
+    pub outcome: Outcome,
+    /// Positions in the recording now.
+    pub committed: usize,
+    /// Positions planned.
+    pub planned: usize,
+    /// Positions replayed from the recording before going live (`--resume`).
+    pub resumed_from: usize,
+    /// The recording directory.
+    pub recording: PathBuf,
+    /// The output directory.
+    pub out: PathBuf,
+}
+
+/// Registers SIGTERM and SIGINT to raise `stop` (the console turns it into an abort at the
+/// next checkpoint).
+pub fn register_sigterm(stop: &Arc<AtomicBool>) -> Result<(), RigError> {
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register(sig, stop.clone()).map_err(|e| {
+            RigError::new(format!("cannot install the handler for signal {sig}: {e}"))
+        })?;
+    }
+    Ok(())
+}
+
+/// Runs the rig as `spherefit-rig` does: devices and console from the config.
+pub fn run(args: &RigArgs) -> Result<Report, RigError> {
+    run_with(args, Hooks::default())
+}
+
+/// Loads and overrides the config as `spherefit-rig` does.
+pub fn load_config(args: &RigArgs) -> Result<Config, RigError> {
+    let mut cfg = Config::load(&args.config).map_err(|e| RigError::new(e.to_string()))?;
+    cfg.apply_overrides(&args.overrides())
+        .map_err(|e| RigError::new(e.to_string()))?;
+    Ok(cfg)
+}
+
+/// [`run`] with some devices plugged in by the caller.
+pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
+    let cfg = load_config(args)?;
+    let stop = hooks.stop.unwrap_or_default();
+    let out = cfg.session.out.clone();
+    let rec_dir = out.join(RECORDING_DIR);
+
+    // Camera, and the header and plan that go with it.
+    let mut source = open_camera(&cfg)?;
+    let (header, positions, exposures_s) = match &source {
+        CameraChoice::Replay { manifest, .. } => {
+            let (p, e) = replay::plan_of(manifest);
+            if p != cfg.session.positions || e != cfg.session.exposures_s {
+                eprintln!(
+                    "spherefit-rig: note: the replay camera serves the recording's positions {p:?} and bracket {e:?} s (the config's [session] lists others)"
+                );
+            }
+            (manifest.header.clone(), p, e)
+        }
+        #[cfg(feature = "v4l")]
+        CameraChoice::Live(cam) => (
+            Header {
+                camera: cam.info(),
+                intrinsics: cfg.intrinsics.clone(),
+                geometry: cfg.geometry.clone(),
+                exposures_s: cfg.session.exposures_s.clone(),
+                arm_units: cfg.arm.units.name().into(),
+            },
+            cfg.session.positions.clone(),
+            cfg.session.exposures_s.clone(),
+        ),
+    };
+    if positions.is_empty() {
+        return Err(RigError::new("the session has no light positions"));
+    }
+
+    // Fail early on the recording directory, before any device is touched.
+    let manifest_path = rec_dir.join("manifest.json");
+    if args.resume && !manifest_path.is_file() {
+        return Err(RigError::new(format!(
+            "--resume: {}: no recording to resume",
+            rec_dir.display()
+        )));
+    }
+    if !args.resume && manifest_path.exists() {
+        return Err(RigError::new(format!(
+            "{}: a recording already exists here; use --resume to continue it or choose another --out",
+            rec_dir.display()
+        )));
+    }
+
+    // The arm.
+    let mut owned_arm: Option<Box<dyn Arm>> = None;
+    let live_arm: &mut dyn Arm = match hooks.arm {
+        Some(a) => a,
+        None => owned_arm.insert(open_arm(&cfg)?).as_mut(),
+    };
+
+    // The console.
+    let mut console = open_console(&cfg, hooks.console, stop.clone())?;
+
+    // The recording: new, or the interrupted one reopened.
+    let mut writer = if args.resume {
+        let w = RecordingWriter::resume(&rec_dir)
+            .map_err(|e| RigError::new(format!("--resume: {e}")))?;
+        check_resumable(&w, &header, &positions)?;
+        w
+    } else {
+        RecordingWriter::create(&rec_dir, header.clone())
+            .map_err(|e| RigError::new(e.to_string()))?
+    };
+    let committed = writer.manifest().positions.len();
+
+    let plan = Plan {
+        positions: positions.clone(),
+        exposures_s,
+        response: ResponsePlan::default_for(header.camera.bit_depth),
+        fit: spherefit::fit::FitConfig::default(),
+    };
+    let mut pipeline =
+        Pipeline::new(header, plan, &out).map_err(|e| RigError::new(e.to_string()))?;
+
+    if committed > 0 {
+        // The committed prefix, from the recording itself.
+        console.event(&Event::Warning(
+            "resuming: replaying the committed positions from the recording",
+        ));
+        let (mut pcam, mut parm, _) =
+            replay::from_manifest(&rec_dir, Arc::new(writer.manifest().clone()));
+        pipeline
+            .run_to(committed, &mut pcam, &mut parm, &mut NoJournal, &mut Quiet)
+            .map_err(|e| {
+                RigError::new(format!("--resume: replaying {}: {e}", rec_dir.display()))
+            })?;
+    }
+
+    // Home, tell systemd we are up, wait for `start` (unless autostart).
+    let notifier = Notifier::from_env();
+    console.event(&Event::State(State::Homing));
+    if let Err(e) = live_arm.home() {
+        console.event(&Event::State(State::Failed));
+        return Err(RigError::new(format!("homing the arm: {e}")));
+    }
+    // Without a notify socket these are no-ops; a lost message only delays systemd.
+    let _ = notifier.ready();
+    console.event(&Event::State(State::Idle));
+    let go = wait_for_start(&mut console, &notifier);
+
+    let settle = Duration::from_millis(cfg.session.settle_ms);
+    let mut observer = SkipHoming {
+        inner: Watchdog::new(console, Notifier::from_env(), StdClock::new()),
+        skip: true,
+    };
+    let result = if go == Control::Abort {
+        let stopped = live_arm.stop();
+        observer.event(&Event::State(State::Aborted));
+        stopped
+            .map(|()| Outcome::Aborted { next: committed })
+            .map_err(|e| RigError::new(format!("stopping the arm on abort: {e}")))
+    } else {
+        let mut arm = Follow {
+            live: live_arm,
+            follower: None,
+            settle,
+            homed: true,
+        };
+        match &mut source {
+            CameraChoice::Replay {
+                camera, arm: rarm, ..
+            } => {
+                // The replay camera serves the position its arm is at: skip the committed
+                // ones, then follow the live arm.
+                for &p in &positions[..committed] {
+                    rarm.move_to(p)
+                        .map_err(|e| RigError::new(format!("replay camera: {e}")))?;
+                }
+                arm.follower = Some(rarm);
+                pipeline.run(camera, &mut arm, &mut writer, &mut observer)
+            }
+            #[cfg(feature = "v4l")]
+            CameraChoice::Live(cam) => pipeline.run(cam, &mut arm, &mut writer, &mut observer),
+        }
+        .map_err(|e| {
+            observer.event(&Event::State(State::Failed));
+            // The position in flight is not committed; the recording stays resumable.
+            let _ = writer.discard_position();
+            RigError::new(e.to_string())
+        })
+    };
+    let _ = notifier.stopping();
+    let outcome = result?;
+    Ok(Report {
+        outcome,
+        committed: writer.manifest().positions.len(),
+        planned: positions.len(),
+        resumed_from: committed,
+        recording: rec_dir,
+        out,
+    })
+}
+
+/// A recording can be resumed by this config only if it was made with the same camera,
+/// bracket and the committed positions are a prefix of the plan.
+fn check_resumable(
+    w: &RecordingWriter,
+    header: &Header,
+    positions: &[f64],
+) -> Result<(), RigError> {
+    let m = w.manifest();
+    let dir = w.dir().display();
+    if m.header.camera != header.camera || m.header.exposures_s != header.exposures_s {
+        return Err(RigError::new(format!(
+            "--resume: {dir}: recorded with another camera or bracket than this config's"
+        )));
+    }
+    if m.positions.len() > positions.len() {
+        return Err(RigError::new(format!(
+            "--resume: {dir}: holds {} positions, the plan only {}",
+            m.positions.len(),
+            positions.len()
+        )));
+    }
+    for (k, (rec, &want)) in m.positions.iter().zip(positions).enumerate() {
+        if rec.commanded != want {
+            return Err(RigError::new(format!(
+                "--resume: {dir}: position {k} was recorded at {} but the plan has {want}",
+                rec.commanded
+            )));
+        }
+    }
+    Ok(())
+}
+
+enum CameraChoice {
+    Replay {
+        camera: replay::ReplayCamera,
+        arm: replay::ReplayArm,
+        manifest: Arc<crate::recording::Manifest>,
+    },
+    #[cfg(feature = "v4l")]
+    Live(crate::v4l_camera::V4lCamera),
+}
+
+fn open_camera(cfg: &Config) -> Result<CameraChoice, RigError> {
+    match cfg.camera.source() {
+        CameraSource::Replay(dir) => {
+            let (camera, arm, manifest) =
+                replay::open(dir).map_err(|e| RigError::new(format!("replay camera: {e}")))?;
+            if manifest.positions.is_empty() {
+                return Err(RigError::new(format!(
+                    "replay camera: {}: the recording has no committed positions",
+                    dir.display()
+                )));
+            }
+            Ok(CameraChoice::Replay {
+                camera,
+                arm,
+                manifest,
+            })
+        }
+        #[cfg(feature = "v4l")]
+        CameraSource::Device(path) => {
+            use crate::v4l_camera::{V4lCamera, V4lConfig};
+            let mut v = V4lConfig::new(path);
+            if let Some(f) = &cfg.camera.pixel_format {
+                let b = f.as_bytes();
+                v.fourcc = Some([b[0], b[1], b[2], b[3]]);
+            }
+            v.width = cfg.camera.width;
+            v.height = cfg.camera.height;
+            v.buffers = cfg.camera.buffers;
+            v.lag_frames = cfg.camera.lag_frames;
+            let cam = V4lCamera::open(v)
+                .map_err(|e| RigError::new(format!("camera {}: {e}", path.display())))?;
+            Ok(CameraChoice::Live(cam))
+        }
+        #[cfg(not(feature = "v4l"))]
+        CameraSource::Device(path) => Err(RigError::new(format!(
+            "camera {}: this build has no V4L2 support (feature `v4l`); use --camera replay:DIR",
+            path.display()
+        ))),
+    }
+}
+
+fn open_arm(cfg: &Config) -> Result<Box<dyn Arm>, RigError> {
+    match cfg.arm.source() {
+        #[cfg(feature = "serial")]
+        ArmSource::Grbl(tty) => {
+            use crate::grbl::{open_serial, GrblArm, GrblConfig};
+            let port =
+                open_serial(tty, cfg.arm.baud).map_err(|e| RigError::new(format!("arm: {e}")))?;
+            let g = GrblConfig {
+                axis: cfg.arm.axis,
+                feed: cfg.arm.feed,
+                home: cfg.arm.home,
+                ..GrblConfig::default()
+            };
+            let arm = GrblArm::open(port, StdClock::new(), g)
+                .map_err(|e| RigError::new(format!("arm: GRBL on {tty}: {e}")))?;
+            Ok(Box::new(arm))
+        }
+        #[cfg(not(feature = "serial"))]
+        ArmSource::Grbl(tty) => Err(RigError::new(format!(
+            "arm grbl:{tty}: this build has no serial support (feature `serial`)"
+        ))),
+        #[cfg(feature = "gpio")]
+        ArmSource::Gpio(g) => {
+            let arm = crate::linux_gpio::open_gpio_arm(g)
+                .map_err(|e| RigError::new(format!("arm: GPIO: {e}")))?;
+            Ok(Box::new(arm))
+        }
+        #[cfg(not(feature = "gpio"))]
+        ArmSource::Gpio(g) => Err(RigError::new(format!(
+            "arm: GPIO on {}: this build has no GPIO support (feature `gpio`)",
+            g.chip.display()
+        ))),
+    }
+}
+
+fn open_console(
+    cfg: &Config,
+    io: Option<ConsoleIo>,
+    stop: Arc<AtomicBool>,
+) -> Result<Console<StdClock>, RigError> {
+    let err = |what: &str, e: std::io::Error| RigError::new(format!("console {what}: {e}"));
+    if let Some(io) = io {
+        let c = ConsoleConfig {
+            autostart: io.autostart,
+            crlf: false,
+        };
+        return Console::new(io.input, io.output, stop, StdClock::new(), c)
+            .map_err(|e| err("(supplied)", e));
+    }
+    match &cfg.console {
+        #[cfg(feature = "serial")]
+        Some(section) => {
+            let (r, w) = crate::console::open_tty(&section.tty, section.baud)
+                .map_err(|e| RigError::new(format!("console: {e}")))?;
+            let c = ConsoleConfig {
+                autostart: section.autostart,
+                crlf: true,
+            };
+            Console::new(r, w, stop, StdClock::new(), c).map_err(|e| err(&section.tty, e))
+        }
+        #[cfg(not(feature = "serial"))]
+        Some(section) => Err(RigError::new(format!(
+            "console {}: this build has no serial support (feature `serial`)",
+            section.tty
+        ))),
+        None => {
+            let c = ConsoleConfig {
+                autostart: true,
+                crlf: false,
+            };
+            Console::new(
+                std::io::stdin(),
+                std::io::stdout(),
+                stop,
+                StdClock::new(),
+                c,
+            )
+            .map_err(|e| err("stdin/stdout", e))
+        }
+    }
+}
+
+/// The live arm, settling after each move, with the replay arm (when the camera is a
+/// replay) following every move so the replay camera serves that position's frames.
+struct Follow<'a> {
+    live: &'a mut dyn Arm,
+    follower: Option<&'a mut replay::ReplayArm>,
+    settle: Duration,
+    /// The rig homed the arm just before the session; the session's own `home()` is then
+    /// a no-op (once).
+    homed: bool,
+}
+
+impl Arm for Follow<'_> {
+    fn home(&mut self) -> Result<(), DeviceError> {
+        if std::mem::take(&mut self.homed) {
+            return Ok(());
+        }
+        self.live.home()
+    }
+    fn move_to(&mut self, position: f64) -> Result<f64, DeviceError> {
+        let reported = self.live.move_to(position)?;
+        if let Some(f) = &mut self.follower {
+            f.move_to(position)?;
+        }
+        if !self.settle.is_zero() {
+            std::thread::sleep(self.settle);
+        }
+        Ok(reported)
+    }
+    fn stop(&mut self) -> Result<(), DeviceError> {
+        self.live.stop()
+    }
+}
+
+/// Waits for the console's `start` (at once with autostart); keeps the systemd watchdog fed
+/// meanwhile, since an idle rig waiting for its operator is not hung.
+fn wait_for_start(console: &mut Console<StdClock>, notifier: &Notifier) -> Control {
+    let Some(every) = notifier.watchdog_interval() else {
+        return console.wait_for_start();
+    };
+    let done = AtomicBool::new(false);
+    std::thread::scope(|s| {
+        s.spawn(|| {
+            while !done.load(Ordering::SeqCst) {
+                let _ = notifier.watchdog();
+                let t0 = std::time::Instant::now();
+                while t0.elapsed() < every && !done.load(Ordering::SeqCst) {
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+            }
+        });
+        let c = console.wait_for_start();
+        done.store(true, Ordering::SeqCst);
+        c
+    })
+}
+
+/// Drops the session's first `State(Homing)`: the rig already homed and reported it.
+struct SkipHoming<O> {
+    inner: O,
+    skip: bool,
+}
+
+impl<O: Observer> Observer for SkipHoming<O> {
+    fn event(&mut self, event: &Event<'_>) {
+        if self.skip && matches!(event, Event::State(State::Homing)) {
+            self.skip = false;
+            return;
+        }
+        self.inner.event(event);
+    }
+    fn checkpoint(&mut self) -> Control {
+        self.inner.checkpoint()
+    }
+}

@@ -1,0 +1,604 @@
+//! The rig's whole session (`spherefit_board::rig::run_with`, what `spherefit-rig` runs) on
+//! the example configs in `board/` as they are, with the device overrides a technician would
+//! type (`--camera replay:DIR --arm grbl:PTY --out DIR`):
+//!
+//! * 7 positions × 4 exposures from a small `synth --scene stripes` recording, with the GRBL
+//!   simulator on a pseudo-terminal, and with a step/dir stepper over test pins;
+//! * `spherefit replay` of the recording the rig wrote gives the rig's `material.json`,
+//!   byte for byte;
+//! * a console transcript that passes through every state, `pause`/`resume` from the
+//!   console, and `abort` mid-session followed by `--resume` to completion.
+//!
+//! The test pins are plain state (not embedded-hal-mock expectation lists): a session makes
+//! tens of thousands of steps, so the pins model the axis instead (step edges move a
+//! position, DIR picks the sign, the home switch closes at a fixed position).
+
+use std::convert::Infallible;
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::{mpsc, Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use spherefit_board::grbl_sim::{spawn_sim_on_pty, SimConfig, SimHandle};
+use spherefit_board::pipeline::Outcome;
+use spherefit_board::recording::read_manifest;
+use spherefit_board::rig::{self, ConsoleIo, Hooks, Report, RigArgs};
+use spherefit_board::stepper::StepperArm;
+use spherefit_host::synth::{render, write, Preset, Scene};
+
+use crate::util;
+
+/// Image size of the source recording: small enough that the 7 incremental fits stay
+/// quick, large enough that the layout (target, balls, card) is found.
+const W: u32 = 480;
+const H: u32 = 360;
+/// How long a console test waits for a line before failing.
+const LINE_WAIT: Duration = Duration::from_secs(60);
+
+fn board_file(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../board")
+        .join(name)
+}
+
+/// The synthetic stripes recording: 7 positions × 4 exposures, W×H.
+fn source_recording(dir: &Path) -> Vec<f64> {
+    let scene = Scene::preset(Preset::Stripes).with_size(W, H);
+    let r = render(&scene, scene.seed);
+    write(&scene, &r, dir).unwrap();
+    let m = read_manifest(dir).unwrap();
+    assert_eq!(m.positions.len(), 7);
+    assert_eq!(m.header.exposures_s.len(), 4);
+    m.positions.iter().map(|p| p.commanded).collect()
+}
+
+fn args(config: &str, src: &Path, arm: Option<&str>, out: &Path, resume: bool) -> RigArgs {
+    RigArgs {
+        config: board_file(config),
+        camera: Some(format!("replay:{}", src.display())),
+        arm: arm.map(|a| format!("grbl:{a}")),
+        console: None,
+        out: Some(out.to_path_buf()),
+        resume,
+    }
+}
+
+fn grbl_sim() -> SimHandle {
+    // rig-pi.toml has home = true: the controller must have $22=1.
+    spawn_sim_on_pty(SimConfig {
+        homing_enabled: true,
+        ..SimConfig::default()
+    })
+    .unwrap()
+}
+
+/// `spherefit replay REC --out OUT`; returns OUT/material.json's bytes.
+fn replay_material(rec: &Path, out: &Path) -> Vec<u8> {
+    let o = Command::new(util::spherefit_bin())
+        .arg("replay")
+        .arg(rec)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "spherefit replay failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    std::fs::read(out.join("material.json")).unwrap()
+}
+
+/// Console output collected in memory.
+#[derive(Clone, Default)]
+struct Transcript(Arc<Mutex<Vec<u8>>>);
+impl Write for Transcript {
+    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+        self.0.lock().unwrap().extend_from_slice(b);
+        Ok(b.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+impl Transcript {
+    fn text(&self) -> String {
+        String::from_utf8(self.0.lock().unwrap().clone()).unwrap()
+    }
+    /// Waits until a line containing `needle` appears; returns the transcript.
+    fn wait_for(&self, needle: &str) -> String {
+        let t0 = Instant::now();
+        loop {
+            let t = self.text();
+            if t.lines().any(|l| l.contains(needle)) {
+                return t;
+            }
+            assert!(
+                t0.elapsed() < LINE_WAIT,
+                "no line with {needle:?} after {LINE_WAIT:?}:\n{t}"
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+/// Console input the test types into.
+struct Keys(mpsc::Receiver<Vec<u8>>, Vec<u8>);
+impl Read for Keys {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        if self.1.is_empty() {
+            match self.0.recv() {
+                Ok(v) => self.1 = v,
+                Err(_) => return Ok(0),
+            }
+        }
+        let n = buf.len().min(self.1.len());
+        buf[..n].copy_from_slice(&self.1[..n]);
+        self.1.drain(..n);
+        Ok(n)
+    }
+}
+
+fn console(autostart: bool) -> (ConsoleIo, mpsc::Sender<Vec<u8>>, Transcript) {
+    let (tx, rx) = mpsc::channel();
+    let out = Transcript::default();
+    let io = ConsoleIo {
+        input: Box::new(Keys(rx, Vec::new())),
+        output: Box::new(out.clone()),
+        autostart,
+    };
+    (io, tx, out)
+}
+
+fn hooks(io: ConsoleIo) -> Hooks<'static> {
+    Hooks {
+        console: Some(io),
+        ..Hooks::default()
+    }
+}
+
+fn assert_outputs(out: &Path) {
+    for f in [
+        "material.json",
+        "weights.exr",
+        "lights.json",
+        "hdr/light-06.exr",
+    ] {
+        assert!(out.join(f).is_file(), "missing {}", out.join(f).display());
+    }
+}
+
+#[test]
+fn session_grbl_pty_full_and_replay_gives_the_same_material() {
+    let tmp = tempfile::tempdir().unwrap();
+    let src = tmp.path().join("src");
+    let positions = source_recording(&src);
+    let sim = grbl_sim();
+    let out = tmp.path().join("rig");
+    let (io, _keys, transcript) = console(true);
+    let t0 = Instant::now();
+    let report = rig::run_with(
+        &args("rig-pi.toml", &src, Some(sim.path()), &out, false),
+        hooks(io),
+    )
+    .unwrap();
+    let rig_s = t0.elapsed().as_secs_f64();
+    let log = sim.shutdown();
+    assert_eq!(report.outcome, Outcome::Completed, "{}", transcript.text());
+    assert_eq!((report.committed, report.planned), (7, 7));
+    assert_eq!(log.moves, positions);
+    assert!(log.lines.iter().any(|l| l == "$H"), "{:?}", log.lines);
+    let m = read_manifest(&out.join("recording")).unwrap();
+    assert_eq!(m.positions.len(), 7);
+    assert!(m.positions.iter().all(|p| p.frames.len() == 4));
+    assert_outputs(&out);
+    let t1 = Instant::now();
+    let replayed = replay_material(&out.join("recording"), &tmp.path().join("replay"));
+    println!(
+        "grbl session: rig {rig_s:.1} s, spherefit replay {:.1} s",
+        t1.elapsed().as_secs_f64()
+    );
+    assert_eq!(
+        replayed,
+        std::fs::read(out.join("material.json")).unwrap(),
+        "spherefit replay of the rig's recording gives another material.json"
+    );
+}
+
+/// The stepper's axis as the test pins see it.
+#[derive(Debug, Default)]
+struct Axis {
+    dir_high: bool,
+    /// Physical position, microsteps (0 = where the arm was at power-up).
+    steps: i64,
+    pulses: u64,
+    enabled_level: Option<bool>,
+}
+type Shared = Arc<Mutex<Axis>>;
+
+struct StepPin(Shared);
+struct DirPin(Shared);
+struct EnablePin(Shared);
+/// Closed at `switch_at` and beyond (toward negative when `negative`).
+struct HomeSwitch {
+    axis: Shared,
+    switch_at: i64,
+    negative: bool,
+    active_low: bool,
+}
+/// Counts the time the driver would have spent waiting.
+struct Delay(Arc<Mutex<u64>>);
+
+impl embedded_hal::digital::ErrorType for StepPin {
+    type Error = Infallible;
+}
+impl embedded_hal::digital::ErrorType for DirPin {
+    type Error = Infallible;
+}
+impl embedded_hal::digital::ErrorType for EnablePin {
+    type Error = Infallible;
+}
+impl embedded_hal::digital::ErrorType for HomeSwitch {
+    type Error = Infallible;
+}
+impl embedded_hal::digital::OutputPin for StepPin {
+    fn set_high(&mut self) -> Result<(), Infallible> {
+        let mut a = self.0.lock().unwrap();
+        a.steps += if a.dir_high { 1 } else { -1 };
+        a.pulses += 1;
+        Ok(())
+    }
+    fn set_low(&mut self) -> Result<(), Infallible> {
+        Ok(())
+    }
+}
+impl embedded_hal::digital::OutputPin for DirPin {
+    fn set_high(&mut self) -> Result<(), Infallible> {
+        self.0.lock().unwrap().dir_high = true;
+        Ok(())
+    }
+    fn set_low(&mut self) -> Result<(), Infallible> {
+        self.0.lock().unwrap().dir_high = false;
+        Ok(())
+    }
+}
+impl embedded_hal::digital::OutputPin for EnablePin {
+    fn set_high(&mut self) -> Result<(), Infallible> {
+        self.0.lock().unwrap().enabled_level = Some(true);
+        Ok(())
+    }
+    fn set_low(&mut self) -> Result<(), Infallible> {
+        self.0.lock().unwrap().enabled_level = Some(false);
+        Ok(())
+    }
+}
+impl embedded_hal::digital::InputPin for HomeSwitch {
+    fn is_high(&mut self) -> Result<bool, Infallible> {
+        let s = self.axis.lock().unwrap().steps;
+        let pressed = if self.negative {
+            s <= self.switch_at
+        } else {
+            s >= self.switch_at
+        };
+        Ok(pressed != self.active_low)
+    }
+    fn is_low(&mut self) -> Result<bool, Infallible> {
+        self.is_high().map(|h| !h)
+    }
+}
+impl embedded_hal::delay::DelayNs for Delay {
+    fn delay_ns(&mut self, ns: u32) {
+        *self.0.lock().unwrap() += u64::from(ns);
+    }
+}
+
+#[test]
+fn session_gpio_stepper_full_and_replay_gives_the_same_material() {
+    let tmp = tempfile::tempdir().unwrap();
+    let src = tmp.path().join("src");
+    let positions = source_recording(&src);
+    let out = tmp.path().join("rig");
+    let a = args("rig-gpio.toml", &src, None, &out, false);
+    let cfg = rig::load_config(&a).unwrap();
+    let gpio = cfg.arm.gpio.clone().expect("rig-gpio.toml has [arm.gpio]");
+    let sc = gpio.stepper_config();
+    // The switch 30 units from where the arm happens to be, on the homing side.
+    let switch_at = if sc.home_negative { -1 } else { 1 } * (30.0 * sc.steps_per_unit) as i64;
+    let axis = Shared::default();
+    let waited = Arc::new(Mutex::new(0u64));
+    let mut arm = StepperArm::new(
+        StepPin(axis.clone()),
+        DirPin(axis.clone()),
+        EnablePin(axis.clone()),
+        HomeSwitch {
+            axis: axis.clone(),
+            switch_at,
+            negative: sc.home_negative,
+            active_low: sc.home_active_low,
+        },
+        Delay(waited.clone()),
+        sc.clone(),
+    );
+    // invert_dir = false in rig-gpio.toml: DIR high is toward positive positions, as the
+    // test pins assume.
+    assert!(!sc.invert_dir);
+    let (io, _keys, transcript) = console(true);
+    let t0 = Instant::now();
+    let report = rig::run_with(
+        &a,
+        Hooks {
+            arm: Some(&mut arm),
+            console: Some(io),
+            stop: None,
+        },
+    )
+    .unwrap();
+    let rig_s = t0.elapsed().as_secs_f64();
+    assert_eq!(report.outcome, Outcome::Completed, "{}", transcript.text());
+    assert_eq!((report.committed, report.planned), (7, 7));
+    let m = read_manifest(&out.join("recording")).unwrap();
+    // Reported positions are whole microsteps of the commanded ones.
+    for (rec, &p) in m.positions.iter().zip(&positions) {
+        let want = (p * sc.steps_per_unit).round() / sc.steps_per_unit;
+        assert_eq!(rec.reported, want, "commanded {p}");
+    }
+    // The axis really is there: home (switch + pull-off, = home_position) plus the way to
+    // the last position.
+    let a = axis.lock().unwrap();
+    let pulloff = (sc.pulloff * sc.steps_per_unit).round() as i64;
+    let home_phys = if sc.home_negative {
+        switch_at + pulloff
+    } else {
+        switch_at - pulloff
+    };
+    let last = (positions[6] * sc.steps_per_unit).round() as i64;
+    let home = (sc.home_position * sc.steps_per_unit).round() as i64;
+    assert_eq!(a.steps - home_phys, last - home, "pulses={}", a.pulses);
+    // stop() is not called on a completed session; the driver stays enabled (active low).
+    assert_eq!(a.enabled_level, Some(!sc.enable_active_low));
+    assert_outputs(&out);
+    let t1 = Instant::now();
+    let replayed = replay_material(&out.join("recording"), &tmp.path().join("replay"));
+    println!(
+        "gpio session: rig {rig_s:.1} s ({} step pulses, {:.1} s of simulated motion), spherefit replay {:.1} s",
+        a.pulses,
+        *waited.lock().unwrap() as f64 * 1e-9,
+        t1.elapsed().as_secs_f64()
+    );
+    assert_eq!(replayed, std::fs::read(out.join("material.json")).unwrap());
+}
+
+/// The `state=` value of every status line, in order.
+fn states(transcript: &str) -> Vec<String> {
+    transcript
+        .lines()
+        .filter(|l| l.starts_with("event=state "))
+        .filter_map(|l| {
+            l.split(' ')
+                .find_map(|kv| kv.strip_prefix("state="))
+                .map(str::to_string)
+        })
+        .collect()
+}
+
+#[test]
+fn session_console_transcript_every_state_pause_abort_and_resume() {
+    let tmp = tempfile::tempdir().unwrap();
+    let src = tmp.path().join("src");
+    source_recording(&src);
+    let out = tmp.path().join("rig");
+
+    // Run 1: wait for `start`, pause after the second commit, resume, abort after the
+    // fourth commit.
+    let sim = grbl_sim();
+    let (io, keys, transcript) = console(false);
+    let a1 = args("rig-pi.toml", &src, Some(sim.path()), &out, false);
+    let report = std::thread::scope(|s| {
+        let run = s.spawn(|| rig::run_with(&a1, hooks(io)));
+        transcript.wait_for("event=waiting state=idle");
+        keys.send(b"start\n".to_vec()).unwrap();
+        transcript.wait_for("event=committed state=committing light=2/7");
+        keys.send(b"pause\n".to_vec()).unwrap();
+        transcript.wait_for("state=paused");
+        keys.send(b"status\n".to_vec()).unwrap();
+        transcript.wait_for("event=status state=paused");
+        keys.send(b"bogus\n".to_vec()).unwrap();
+        transcript.wait_for("error=");
+        keys.send(b"resume\n".to_vec()).unwrap();
+        transcript.wait_for("event=committed state=committing light=4/7");
+        keys.send(b"abort\n".to_vec()).unwrap();
+        run.join().unwrap()
+    })
+    .unwrap();
+    let log = sim.shutdown();
+    let t1 = transcript.text();
+    println!("--- run 1 ---\n{t1}");
+    let Report {
+        outcome, committed, ..
+    } = report;
+    // Abort lands at the checkpoint after the command: during position 5's bracket or
+    // before position 6's move (fit time decides which).
+    let Outcome::Aborted { next } = outcome else {
+        panic!("not aborted: {outcome:?}\n{t1}");
+    };
+    assert!((4..=5).contains(&next), "next={next}");
+    assert_eq!(committed, next);
+    assert_eq!(
+        read_manifest(&out.join("recording"))
+            .unwrap()
+            .positions
+            .len(),
+        next
+    );
+    // The arm was stopped: feed hold then soft reset, the last realtime bytes sent.
+    let rt = &log.realtime;
+    let bang = rt.iter().rposition(|&b| b == b'!').expect("no feed hold");
+    assert_eq!(rt.last(), Some(&0x18), "{rt:?}");
+    assert!(bang < rt.len() - 1);
+    assert!(
+        t1.contains("event=abort") && t1.contains("by=console"),
+        "{t1}"
+    );
+    assert!(!out.join("material.json").exists());
+
+    // The states, line by line: homing, idle (then waiting for start), then per position
+    // moving → capturing → committing → fitting, paused/resumed where `pause` hit, aborted.
+    let s1 = states(&t1);
+    assert_eq!(&s1[..2], ["homing", "idle"], "{s1:?}");
+    let lines: Vec<&str> = t1.lines().collect();
+    let waiting = lines
+        .iter()
+        .position(|l| l.starts_with("event=waiting state=idle"))
+        .expect("no waiting line");
+    assert!(
+        lines[waiting - 1].starts_with("event=state state=idle"),
+        "{t1}"
+    );
+    assert_eq!(lines[waiting + 1], "ok command=start", "{t1}");
+    let p = s1.iter().position(|s| s == "paused").expect("no paused");
+    // After the pause the state line restores where it was (the checkpoint is inside
+    // moving or capturing), and the session goes on.
+    assert!(
+        ["moving", "capturing", "fitting"].contains(&s1[p + 1].as_str()),
+        "{s1:?}"
+    );
+    assert_eq!(s1.last().map(String::as_str), Some("aborted"), "{s1:?}");
+    for k in 0..2 {
+        let from = 2 + 4 * k;
+        assert_eq!(
+            &s1[from..from + 4],
+            ["moving", "capturing", "committing", "fitting"],
+            "position {k}: {s1:?}"
+        );
+    }
+
+    // Run 2: --resume on a fresh controller completes the session.
+    let sim = grbl_sim();
+    let (io, _keys, transcript) = console(true);
+    let report = rig::run_with(
+        &args("rig-pi.toml", &src, Some(sim.path()), &out, true),
+        hooks(io),
+    )
+    .unwrap();
+    let log = sim.shutdown();
+    let t2 = transcript.text();
+    println!("--- run 2 (--resume) ---\n{t2}");
+    assert_eq!(report.outcome, Outcome::Completed, "{t2}");
+    assert_eq!((report.resumed_from, report.committed), (next, 7));
+    // Only the uncommitted positions were moved to.
+    assert_eq!(log.moves.len(), 7 - next);
+    let m = read_manifest(&out.join("recording")).unwrap();
+    assert_eq!(m.positions.len(), 7);
+    assert!(m.positions.iter().all(|p| p.frames.len() == 4));
+    assert_outputs(&out);
+    let s2 = states(&t2);
+    assert_eq!(&s2[..3], ["homing", "idle", "moving"], "{s2:?}");
+    assert_eq!(s2.last().map(String::as_str), Some("done"), "{s2:?}");
+    let every: Vec<&str> = s1.iter().chain(&s2).map(String::as_str).collect();
+    for st in [
+        "idle",
+        "homing",
+        "moving",
+        "capturing",
+        "committing",
+        "fitting",
+        "paused",
+        "aborted",
+        "done",
+    ] {
+        assert!(every.contains(&st), "no state={st}");
+    }
+
+    // Deterministic pipeline: the resumed session's material equals an uninterrupted run's
+    // (`spherefit replay` of the source recording, which the GRBL test shows equals the
+    // rig's own).
+    let whole = replay_material(&src, &tmp.path().join("whole"));
+    assert_eq!(
+        std::fs::read(out.join("material.json")).unwrap(),
+        whole,
+        "resumed material.json differs from an uninterrupted run"
+    );
+}
+
+#[test]
+fn session_example_configs_parse_and_take_the_overrides() {
+    for name in ["rig-pi.toml", "rig-gpio.toml"] {
+        let a = RigArgs {
+            config: board_file(name),
+            camera: Some("replay:/some/recording".into()),
+            arm: Some("grbl:/dev/pts/7".into()),
+            console: Some("/dev/ttyS9".into()),
+            out: Some("/tmp/x".into()),
+            resume: false,
+        };
+        let cfg = rig::load_config(&a).unwrap();
+        assert_eq!(
+            cfg.camera.replay.as_deref(),
+            Some(Path::new("/some/recording"))
+        );
+        assert_eq!(cfg.camera.device, None);
+        assert_eq!(cfg.arm.grbl.as_deref(), Some("/dev/pts/7"));
+        assert!(
+            cfg.arm.gpio.is_none(),
+            "{name}: --arm grbl: drops [arm.gpio]"
+        );
+        assert_eq!(
+            cfg.console.as_ref().map(|c| c.tty.as_str()),
+            Some("/dev/ttyS9")
+        );
+        assert_eq!(cfg.session.out, Path::new("/tmp/x"));
+        assert_eq!(cfg.session.positions.len(), 7);
+        assert_eq!(cfg.session.exposures_s.len(), 4);
+        // As they are, without overrides.
+        let plain = RigArgs {
+            config: board_file(name),
+            camera: None,
+            arm: None,
+            console: None,
+            out: None,
+            resume: false,
+        };
+        rig::load_config(&plain).unwrap();
+    }
+}
+
+#[test]
+fn session_errors_name_the_device_or_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let missing = tmp.path().join("nope");
+    let mut a = args(
+        "rig-pi.toml",
+        &missing,
+        Some("/dev/null"),
+        tmp.path(),
+        false,
+    );
+    let e = rig::run(&a).unwrap_err().to_string();
+    assert!(e.contains("replay camera") && e.contains("nope"), "{e}");
+    a.config = tmp.path().join("absent.toml");
+    let e = rig::run(&a).unwrap_err().to_string();
+    assert!(e.contains("absent.toml"), "{e}");
+    // --resume with nothing to resume names the recording directory.
+    let src = tmp.path().join("src");
+    source_recording(&src);
+    let a = args(
+        "rig-pi.toml",
+        &src,
+        Some("/dev/nonexistent-tty"),
+        tmp.path(),
+        true,
+    );
+    let e = rig::run(&a).unwrap_err().to_string();
+    assert!(e.starts_with("--resume:") && e.contains("recording"), "{e}");
+    // A bad arm port names the port.
+    let a = args(
+        "rig-pi.toml",
+        &src,
+        Some("/dev/nonexistent-tty"),
+        &tmp.path().join("o"),
+        false,
+    );
+    let e = rig::run(&a).unwrap_err().to_string();
+    assert!(e.contains("/dev/nonexistent-tty"), "{e}");
+}
