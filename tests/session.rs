@@ -318,7 +318,7 @@ fn session_gpio_stepper_full_and_replay_gives_the_same_material() {
             active_low: sc.home_active_low,
         },
         Delay(waited.clone()),
-        sc.clone(),
+        sc,
     );
     // invert_dir = false in rig-gpio.toml: DIR high is toward positive positions, as the
     // test pins assume.

@@ -215,7 +215,7 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
         CameraChoice::Live(cam) => (
             Header {
                 camera: cam.info(),
-                intrinsics: cfg.intrinsics.clone(),
+                intrinsics: cfg.intrinsics,
                 geometry: cfg.geometry.clone(),
                 exposures_s: cfg.session.exposures_s.clone(),
                 arm_units: cfg.arm.units.name().into(),
@@ -332,7 +332,9 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
                 pipeline.run(camera, &mut arm, &mut writer, &mut observer)
             }
             #[cfg(feature = "v4l")]
-            CameraChoice::Live(cam) => pipeline.run(cam, &mut arm, &mut writer, &mut observer),
+            CameraChoice::Live(cam) => {
+                pipeline.run(cam.as_mut(), &mut arm, &mut writer, &mut observer)
+            }
         }
         .map_err(|e| {
             observer.event(&Event::State(State::Failed));
@@ -392,7 +394,7 @@ enum CameraChoice {
         manifest: Arc<crate::recording::Manifest>,
     },
     #[cfg(feature = "v4l")]
-    Live(crate::v4l_camera::V4lCamera),
+    Live(Box<crate::v4l_camera::V4lCamera>),
 }
 
 fn open_camera(cfg: &Config) -> Result<CameraChoice, RigError> {
@@ -426,7 +428,7 @@ fn open_camera(cfg: &Config) -> Result<CameraChoice, RigError> {
             v.lag_frames = cfg.camera.lag_frames;
             let cam = V4lCamera::open(v)
                 .map_err(|e| RigError::new(format!("camera {}: {e}", path.display())))?;
-            Ok(CameraChoice::Live(cam))
+            Ok(CameraChoice::Live(Box::new(cam)))
         }
         #[cfg(not(feature = "v4l"))]
         CameraSource::Device(path) => Err(RigError::new(format!(
