@@ -602,3 +602,51 @@ fn session_errors_name_the_device_or_file() {
     let e = rig::run(&a).unwrap_err().to_string();
     assert!(e.contains("/dev/nonexistent-tty"), "{e}");
 }
+
+#[test]
+fn session_sigterm_stops_the_arm_and_keeps_the_committed_positions() {
+    let tmp = tempfile::tempdir().unwrap();
+    let src = tmp.path().join("src");
+    source_recording(&src);
+    let out = tmp.path().join("rig");
+    let sim = grbl_sim();
+    let (io, _keys, transcript) = console(true);
+    let a = args("rig-pi.toml", &src, Some(sim.path()), &out, false);
+    // The binary's handler, installed in this test process: SIGTERM only raises the flag.
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    rig::register_sigterm(&stop).unwrap();
+    let report = std::thread::scope(|s| {
+        let run = s.spawn(|| {
+            rig::run_with(
+                &a,
+                Hooks {
+                    arm: None,
+                    console: Some(io),
+                    stop: Some(stop.clone()),
+                },
+            )
+        });
+        transcript.wait_for("event=committed state=committing light=2/7");
+        signal_hook::low_level::raise(signal_hook::consts::SIGTERM).unwrap();
+        run.join().unwrap()
+    })
+    .unwrap();
+    let log = sim.shutdown();
+    let t = transcript.text();
+    let Outcome::Aborted { next } = report.outcome else {
+        panic!("not aborted: {:?}\n{t}", report.outcome);
+    };
+    // The flag is seen at the checkpoint before position 3's move or inside its bracket.
+    assert!((2..=3).contains(&next), "next={next}\n{t}");
+    assert_eq!(report.committed, next);
+    assert!(t.contains("event=abort") && t.contains("by=signal"), "{t}");
+    assert_eq!(states(&t).last().map(String::as_str), Some("aborted"));
+    let rt = &log.realtime;
+    let bang = rt.iter().rposition(|&b| b == b'!').expect("no feed hold");
+    assert_eq!(rt.last(), Some(&0x18), "{rt:?}");
+    assert!(bang < rt.len() - 1);
+    let rec = out.join("recording");
+    assert_eq!(read_manifest(&rec).unwrap().positions.len(), next);
+    // The position in flight left no frames behind.
+    assert!(!rec.join(format!("frames/light-{next:02}")).exists());
+}
