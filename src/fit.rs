@@ -53,6 +53,15 @@
 //! [`FitConfig::reinit_lights`] lights are known, then warm-started from the previous
 //! estimate.
 //!
+//! **BRDF subset.** With more than [`FitConfig::brdf_points`] points (default 8192), each
+//! update runs the initialisation and the alternation on every ⌈n / cap⌉-th point (a fixed
+//! stride in the caller's order, so deterministic), then solves every point's weights
+//! with those BRDFs (step (b), the support penalty's σ̂² from the subset) and applies the
+//! scale convention over all points. The 7K BRDF parameters are well determined by a few
+//! thousand points; the cost of step (a) no longer grows with the image. Measured: a
+//! 1280×960 synthetic replay (113k target pixels, 7 lights) in 9.5 s instead of ~80 s for
+//! 28k pixels without the cap. 0 turns it off.
+//!
 //! **Guarantees.** Deterministic: same input ⇒ same bits (fixed seeds, fixed loop orders,
 //! no hashing). Memory: 12 + 1 bytes per stored sample plus O(points · K); no per-sample
 //! Jacobian. Bounds: ρd, ρs ≥ 0, β ∈ [`FitConfig::beta_min`, `FitConfig::beta_max`], γ ≥ 0.
@@ -184,6 +193,14 @@ pub struct FitConfig {
     /// trial α and uses the Kaufman Jacobian (module doc). `false` holds the weights
     /// fixed during (a), the plain alternation.
     pub projected: bool,
+    /// At most this many points enter the BRDF step: with more, every ⌈n / cap⌉-th point
+    /// (in the caller's order, a deterministic stride) forms the subset on which the whole
+    /// update (initialisation, alternation) runs, and then every point's weights are solved
+    /// with the subset's BRDFs held (the exact per-point step (b)) and the scale convention
+    /// is applied over all points. 0 = no cap (every point in every step). The BRDFs are 7K
+    /// parameters fitted from `cap · lights · 3` samples, so a few thousand points constrain
+    /// them as well as all of them would, at a fraction of the cost.
+    pub brdf_points: usize,
 }
 
 impl Default for FitConfig {
@@ -204,6 +221,7 @@ impl Default for FitConfig {
             reinit_lights: 3,
             support_penalty: 2.0,
             projected: true,
+            brdf_points: 8192,
         }
     }
 }
@@ -540,6 +558,56 @@ impl Fitter {
     }
 
     fn update(&self) -> Result<Estimate, FitError> {
+        let n = self.points.len();
+        let cap = self.config.brdf_points;
+        if cap == 0 || n <= cap {
+            return self.update_all();
+        }
+        let stride = n.div_ceil(cap);
+        let k = self.config.materials;
+        let idx: Vec<usize> = (0..n).step_by(stride).collect();
+        let mut obs = Vec::with_capacity(idx.len() * self.lights.len());
+        let mut valid = Vec::with_capacity(idx.len() * self.lights.len());
+        for l in 0..self.lights.len() {
+            obs.extend(idx.iter().map(|&i| self.obs[l * n + i]));
+            valid.extend(idx.iter().map(|&i| self.valid[l * n + i]));
+        }
+        let sub = Fitter {
+            config: FitConfig {
+                brdf_points: 0,
+                ..self.config
+            },
+            points: idx.iter().map(|&i| self.points[i]).collect(),
+            lights: self.lights.clone(),
+            obs,
+            valid,
+            estimate: self.estimate.as_ref().map(|e| Estimate {
+                weights: idx
+                    .iter()
+                    .flat_map(|&i| e.weights[i * k..(i + 1) * k].iter().copied())
+                    .collect(),
+                ..e.clone()
+            }),
+        };
+        let se = sub.update_all()?;
+        // σ̂² of the support penalty from the subset's own residuals (the full set's weights
+        // are not known yet).
+        let penalty = sub.penalty_value(&se.materials, &se.weights);
+        let mut materials = se.materials;
+        let mut weights = vec![0.0; n * k];
+        self.solve_weights_with(&materials, &mut weights, penalty);
+        normalise_scale(&mut materials, &mut weights, &self.valid_points(), k);
+        Ok(Estimate {
+            objective: self.objective(&materials, &weights),
+            materials,
+            weights,
+            iterations: se.iterations,
+            lm_iterations: se.lm_iterations,
+            lights: self.lights.len(),
+        })
+    }
+
+    fn update_all(&self) -> Result<Estimate, FitError> {
         let k = self.config.materials;
         let valid_pts = self.valid_points();
         if !valid_pts.iter().any(|&v| v) {
@@ -694,9 +762,14 @@ impl Fitter {
 
     /// Step (b): exact per-point NNLS for the weights.
     fn solve_weights(&self, materials: &[Ward], weights: &mut [f64]) {
+        let penalty = self.penalty_value(materials, weights);
+        self.solve_weights_with(materials, weights, penalty);
+    }
+
+    /// Step (b) with a given support penalty (in radiance², as [`Self::penalty_value`]).
+    fn solve_weights_with(&self, materials: &[Ward], weights: &mut [f64], penalty: f64) {
         let k = materials.len();
         let n = self.points.len();
-        let penalty = self.penalty_value(materials, weights);
         // Per point: the upper triangle of G (K(K+1)/2) then h (K), packed.
         let tri = k * (k + 1) / 2;
         let stride = tri + k;

@@ -538,7 +538,7 @@ fn radial_edge(
     c0: &Circle,
     ux: f64,
     uy: f64,
-) -> Option<f64> {
+) -> Option<(f64, f64)> {
     const REACH: f64 = 6.0;
     const STEP: f64 = 0.1;
     const SIDE: f64 = 1.2;
@@ -587,8 +587,12 @@ fn radial_edge(
         }
         prev = v;
     }
-    found
+    found.map(|r| (r, inside))
 }
+
+/// Edges whose inside level is below this fraction of the median edge's are dropped
+/// (see [`refine_circle`]).
+const DIM_LIMB_FRACTION: f64 = 0.3;
 
 /// Smallest drop of log luminance across one pixel that counts as a limb (ln 1.5).
 const MIN_LIMB_LOG_DROP: f64 = 0.405;
@@ -614,18 +618,34 @@ fn refine_circle(
     let mut c = c0;
     let mut inlier = vec![false; rays];
     let mut pts: Vec<(usize, [f64; 2])> = Vec::with_capacity(rays);
+    let mut levels: Vec<f64> = Vec::with_capacity(rays);
     for _ in 0..3 {
         pts.clear();
         for k in 0..rays {
             let a = 2.0 * core::f64::consts::PI * k as f64 / rays as f64;
             let (ux, uy) = (libm::cos(a), libm::sin(a));
-            if let Some(rr) = radial_edge(lum, logs, w, h, &c, ux, uy) {
+            if let Some((rr, inside)) = radial_edge(lum, logs, w, h, &c, ux, uy) {
                 let (ex, ey) = (c.cx + rr * ux, c.cy + rr * uy);
                 if ex > 0.0 && ey > 0.0 && ex < w as f64 && ey < h as f64 {
                     pts.push((k, [ex, ey]));
+                    levels.push(inside);
                 }
             }
         }
+        // Dim limbs (next to a terminator) are biased inward: the shading still falls
+        // steeply into the limb there. Keep the edges whose inside level is at least
+        // DIM_LIMB_FRACTION of the median edge's.
+        let mut sorted_levels = levels.clone();
+        sorted_levels.sort_unstable_by(|a, b| a.total_cmp(b));
+        if let Some(&med) = sorted_levels.get(sorted_levels.len() / 2) {
+            let mut j = 0;
+            pts.retain(|_| {
+                let keep = levels[j] >= DIM_LIMB_FRACTION * med;
+                j += 1;
+                keep
+            });
+        }
+        levels.clear();
         let all: Vec<[f64; 2]> = pts.iter().map(|p| p.1).collect();
         let fit = fit_circle(&all)?;
         let mut res: Vec<f64> = all

@@ -122,8 +122,12 @@ fn rel(a: f64, b: f64) -> f64 {
 }
 
 fn check_synthetic(n_lights: usize) {
+    check_synthetic_with(n_lights, FitConfig::default());
+}
+
+fn check_synthetic_with(n_lights: usize, config: FitConfig) {
     let sc = scene(n_lights, 56, 7);
-    let mut f = Fitter::new(FitConfig::default(), sc.points.clone()).unwrap();
+    let mut f = Fitter::new(config, sc.points.clone()).unwrap();
     let valid = vec![true; sc.points.len()];
     for (l, o) in sc.lights.iter().zip(&sc.obs) {
         let e = f.add_light(*l, o, &valid).unwrap();
@@ -183,6 +187,19 @@ fn synthetic_two_materials_7_point_lights() {
 #[test]
 fn synthetic_two_materials_12_point_lights() {
     check_synthetic(12);
+}
+
+/// The BRDF step on a subset (every 4th of the ~2300 points), every point's weights
+/// solved afterwards: the same tolerances as the full fit.
+#[test]
+fn synthetic_two_materials_7_point_lights_brdf_subset() {
+    check_synthetic_with(
+        7,
+        FitConfig {
+            brdf_points: 600,
+            ..FitConfig::default()
+        },
+    );
 }
 
 #[test]

@@ -230,7 +230,8 @@ impl Layout {
         let highlights = self
             .ball_circles
             .iter()
-            .map(|b| lights::highlight_peak(hdr, b))
+            .enumerate()
+            .map(|(i, b)| lights::highlight_peak_on(hdr, b, i))
             .collect::<Result<Vec<_>, _>>()?;
         let mut light = lights::light_from_balls(&self.camera, &self.balls, &highlights)?;
         if let Some(card) = &self.card {

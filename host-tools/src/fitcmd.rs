@@ -86,6 +86,9 @@ pub fn run(args: &FitArgs) -> anyhow::Result<()> {
             ModelArg::Ward => Model::Ward,
             ModelArg::Lambert => Model::Lambert,
         },
+        // Every pixel in the BRDF step: the held-out figures of the photometric sets were
+        // measured that way (a single batch fit, where the subset saves little).
+        brdf_points: 0,
         ..FitConfig::default()
     };
     let mut fitter = Fitter::new(config, points).context("setting up the fit")?;
