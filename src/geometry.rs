@@ -366,6 +366,12 @@ pub struct DetectParams {
     pub max_rms_fraction: f64,
     /// Number of radial profiles sampled for the sub-pixel edge.
     pub rays: usize,
+    /// Edges whose inside level (1.2 px in) is below this fraction of the median edge's
+    /// are dropped before the circle fit; 0 keeps them all (the default). For a maximum
+    /// over a light arc, where some limb stays near a terminator under every light (the
+    /// shading still falls steeply into the limb there and biases the edge inward), the
+    /// rig's layout detection uses [`DIM_LIMB_FRACTION`].
+    pub dim_limb_fraction: f64,
 }
 
 impl Default for DetectParams {
@@ -374,6 +380,7 @@ impl Default for DetectParams {
             min_radius: 8.0,
             max_rms_fraction: 0.02,
             rays: 360,
+            dim_limb_fraction: 0.0,
         }
     }
 }
@@ -590,9 +597,10 @@ fn radial_edge(
     found.map(|r| (r, inside))
 }
 
-/// Edges whose inside level is below this fraction of the median edge's are dropped
-/// (see [`refine_circle`]).
-const DIM_LIMB_FRACTION: f64 = 0.3;
+/// [`DetectParams::dim_limb_fraction`] for a maximum over a light arc. Measured on the
+/// synthetic rig at 1280×960 (20°-elevation arc): ball circles biased up to 0.29 px without
+/// it, within 0.05 px with it.
+pub const DIM_LIMB_FRACTION: f64 = 0.3;
 
 /// Smallest drop of log luminance across one pixel that counts as a limb (ln 1.5).
 const MIN_LIMB_LOG_DROP: f64 = 0.405;
@@ -634,13 +642,13 @@ fn refine_circle(
         }
         // Dim limbs (next to a terminator) are biased inward: the shading still falls
         // steeply into the limb there. Keep the edges whose inside level is at least
-        // DIM_LIMB_FRACTION of the median edge's.
+        // `params.dim_limb_fraction` of the median edge's.
         let mut sorted_levels = levels.clone();
         sorted_levels.sort_unstable_by(|a, b| a.total_cmp(b));
         if let Some(&med) = sorted_levels.get(sorted_levels.len() / 2) {
             let mut j = 0;
             pts.retain(|_| {
-                let keep = levels[j] >= DIM_LIMB_FRACTION * med;
+                let keep = levels[j] >= params.dim_limb_fraction * med;
                 j += 1;
                 keep
             });

@@ -121,7 +121,14 @@ pub fn detect_layout(max_image: &HdrImage, header: &Header) -> Result<Layout, Sc
         match (hints.target_circle.as_ref(), hints.ball_circles.len()) {
             (Some(t), n) if n >= 1 => (circle(t), hints.ball_circles.iter().map(circle).collect()),
             _ => {
-                let found = find_circles(max_image, &DetectParams::default());
+                let found = find_circles(
+                    max_image,
+                    &DetectParams {
+                        // A maximum over the arc: drop limb edges near a terminator.
+                        dim_limb_fraction: spherefit::geometry::DIM_LIMB_FRACTION,
+                        ..DetectParams::default()
+                    },
+                );
                 if found.len() < 1 + BALLS {
                     return Err(SceneError::NotFound { found: found.len() });
                 }
