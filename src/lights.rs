@@ -235,53 +235,32 @@ pub fn highlight_peak_on(
     } else {
         (valid_max, base + BLOB_FRACTION * (valid_max - base))
     };
-    // Seed: a pixel at the peak; among clipped pixels, the largest clipped blob wins.
-    let mut label = vec![0u32; bw * bh];
-    let mut best: Option<(f64, f64, f64, usize, u32)> = None; // (sx, sy, sw, count, id)
-    let mut stack = Vec::new();
-    let mut id = 0u32;
-    for start in 0..bw * bh {
-        let Some(v) = vals[start] else { continue };
-        if label[start] != 0 || v < peak || v < thr {
+    // Blobs: 4-connected pixels at or above the threshold. A blob counts if it holds a
+    // pixel at the peak; among clipped pixels, the largest such blob wins.
+    let above: Vec<bool> = vals.iter().map(|v| v.is_some_and(|u| u >= thr)).collect();
+    let (label, sizes) = crate::geometry::components(&above, bw as u32, bh as u32);
+    let mut sums = vec![(0.0f64, 0.0f64, 0.0f64, false); sizes.len()]; // (sx, sy, sw, seeded)
+    for (i, &l) in label.iter().enumerate() {
+        if l == 0 {
             continue;
         }
-        id += 1;
-        label[start] = id;
-        stack.push(start);
-        let (mut sx, mut sy, mut sw, mut count) = (0.0f64, 0.0f64, 0.0f64, 0usize);
-        while let Some(i) = stack.pop() {
-            let (xx, yy) = (i % bw, i / bw);
-            let v = vals[i].unwrap_or(0.0);
-            let wgt = if peak.is_infinite() {
-                1.0
-            } else {
-                (v.min(peak) - thr) as f64 + 1e-12
-            };
-            sx += wgt * (x0 as f64 + xx as f64 + 0.5);
-            sy += wgt * (y0 as f64 + yy as f64 + 0.5);
-            sw += wgt;
-            count += 1;
-            let mut nb = |j: usize| {
-                if label[j] == 0 && vals[j].is_some_and(|u| u >= thr) {
-                    label[j] = id;
-                    stack.push(j);
-                }
-            };
-            if xx > 0 {
-                nb(i - 1);
-            }
-            if xx + 1 < bw {
-                nb(i + 1);
-            }
-            if yy > 0 {
-                nb(i - bw);
-            }
-            if yy + 1 < bh {
-                nb(i + bw);
-            }
-        }
-        if best.is_none_or(|b| count > b.3) {
-            best = Some((sx, sy, sw, count, id));
+        let v = vals[i].unwrap_or(0.0);
+        let (xx, yy) = (i % bw, i / bw);
+        let wgt = if peak.is_infinite() {
+            1.0
+        } else {
+            (v.min(peak) - thr) as f64 + 1e-12
+        };
+        let s = &mut sums[l as usize];
+        s.0 += wgt * (x0 as f64 + xx as f64 + 0.5);
+        s.1 += wgt * (y0 as f64 + yy as f64 + 0.5);
+        s.2 += wgt;
+        s.3 |= v >= peak;
+    }
+    let mut best: Option<(f64, f64, f64, usize, u32)> = None; // (sx, sy, sw, count, id)
+    for (id, (&(sx, sy, sw, seeded), &count)) in sums.iter().zip(&sizes).enumerate().skip(1) {
+        if seeded && best.is_none_or(|b| count > b.3) {
+            best = Some((sx, sy, sw, count, id as u32));
         }
     }
     let Some((sx, sy, sw, _, best_id)) = best else {
