@@ -718,7 +718,7 @@ fn dev(during: &str, source: DeviceError) -> SessionError {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::devices::CameraInfo;
     use crate::recording::{read_manifest, GeometryHints};
@@ -730,7 +730,7 @@ mod tests {
     /// brightest exposure that is still under the shoulder.
     const TOL_LINEAR_MERGE: f32 = 2e-3;
 
-    fn header(w: u32, h: u32) -> Header {
+    pub(crate) fn header(w: u32, h: u32) -> Header {
         Header {
             camera: CameraInfo {
                 pixel_format: "synthetic".into(),
@@ -746,8 +746,10 @@ mod tests {
         }
     }
 
-    /// A linear 16-bit recording of a ramp scene under `lights` positions.
-    fn record(dir: &Path, lights: usize) -> Vec<Vec<f32>> {
+    /// A linear 16-bit recording of a 16×4 ramp scene under `lights` positions (at 0, 10,
+    /// 20, … degrees), three exposures; returns the radiance per light. Shared with the
+    /// rig-level tests.
+    pub(crate) fn record(dir: &Path, lights: usize) -> Vec<Vec<f32>> {
         let (w, h) = (16u32, 4u32);
         let hd = header(w, h);
         let mut wr = RecordingWriter::create(dir, hd.clone()).unwrap();

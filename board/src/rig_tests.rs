@@ -8,15 +8,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc, Mutex};
 use std::time::Duration;
 
-use spherefit::FrameView;
-
 use crate::clock::StdClock;
 use crate::console::{Console, ConsoleConfig};
-use crate::devices::{Arm, CameraInfo, DeviceError, Frame, FrameData};
+use crate::devices::{Arm, DeviceError};
 use crate::grbl::{open_serial, GrblArm, GrblConfig, DEFAULT_BAUD};
 use crate::grbl_sim::{spawn_sim_on_pty, SimConfig};
 use crate::pipeline::{Outcome, Pipeline, Plan, ResponsePlan};
-use crate::recording::{read_manifest, GeometryHints, Header, RecordingWriter};
+use crate::recording::{read_manifest, Header, RecordingWriter};
 use crate::replay;
 use crate::session::{Control, Event, Observer};
 
@@ -43,40 +41,10 @@ impl Arm for Tee<'_> {
 
 const POSITIONS: [f64; 3] = [0.0, 10.0, 20.0];
 
-/// A small linear 16-bit recording: 16×4 ramp under three positions, three exposures.
+/// The pipeline tests' 16×4 ramp recording at `POSITIONS`, three exposures.
 fn record(dir: &Path) -> Header {
-    let (w, h) = (16u32, 4u32);
-    let header = Header {
-        camera: CameraInfo {
-            pixel_format: "synthetic".into(),
-            width: w,
-            height: h,
-            channels: 1,
-            bit_depth: 16,
-        },
-        intrinsics: None,
-        geometry: GeometryHints::default(),
-        exposures_s: vec![0.001, 0.004, 0.016],
-        arm_units: "deg".into(),
-    };
-    let mut wr = RecordingWriter::create(dir, header.clone()).unwrap();
-    for (k, &p) in POSITIONS.iter().enumerate() {
-        wr.begin_position(p).unwrap();
-        for (j, &t) in header.exposures_s.iter().enumerate() {
-            let data: Vec<u16> = (0..w * h)
-                .map(|i| (1000.0 * (1.0 + i as f64) * (1.0 + k as f64) * t).round() as u16)
-                .collect();
-            let frame = Frame {
-                data: FrameData::Ldr(FrameView::new_checked(&data, w, h, 1, 16).unwrap()),
-                sequence: j as u64,
-                timestamp_us: 0,
-                exposure_s: t,
-            };
-            wr.write_frame(&frame, t).unwrap();
-        }
-        wr.commit_position(p).unwrap();
-    }
-    header
+    crate::pipeline::tests::record(dir, POSITIONS.len());
+    read_manifest(dir).unwrap().header
 }
 
 #[derive(Clone, Default)]
