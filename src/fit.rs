@@ -41,6 +41,17 @@
 //! residual per sample; 2 = Akaike's criterion): a material enters a pixel only if it
 //! explains more than noise. The reported objective is always plain (1).
 //!
+//! **Reported weights.** The penalty is a device of the alternation only: once the BRDFs
+//! are final, every point's weights are the exact NNLS minimiser of objective (1) with the
+//! BRDFs held (no penalty), and the scale convention below is applied to those. The
+//! penalty drops a minor material from a mixed pixel and inflates the major one's weight
+//! to make up the radiance; for a material pure on only a few percent of the sphere those
+//! inflated mixed pixels fill the top 0.5 % and move its 99.5th percentile, hence its ρ
+//! scale. Measured on the synthetic marble at 1280×960, 7 lights (`spherefit synth` +
+//! `replay`): pixels 93 % vein + 6 % stone got a vein weight of 1.17 (pure vein = 1), the
+//! pure veins 0.88 after the convention, and the vein ρd came out 15 % high; with the
+//! plain final weights the vein ρd error is 2.7 %.
+//!
 //! **Scale convention.** Q cannot tell `γ_{p,m}·α_m` from `(sγ_{p,m})·(α_m/s)` for the ρ's.
 //! After every update each material's weights are divided by their 99.5th percentile
 //! (nearest rank) over the valid pixels (pixels with at least one usable sample) and that
@@ -56,8 +67,8 @@
 //! **BRDF subset.** With more than [`FitConfig::brdf_points`] points (default 8192), each
 //! update runs the initialisation and the alternation on every ⌈n / cap⌉-th point (a fixed
 //! stride in the caller's order, so deterministic), then solves every point's weights
-//! with those BRDFs (step (b), the support penalty's σ̂² from the subset) and applies the
-//! scale convention over all points. The 7K BRDF parameters are well determined by a few
+//! with those BRDFs (plain NNLS, see "Reported weights") and applies the scale
+//! convention over all points. The 7K BRDF parameters are well determined by a few
 //! thousand points; the cost of step (a) no longer grows with the image. Measured: a
 //! 1280×960 synthetic replay (113k target pixels, 7 lights) in 9.5 s instead of ~80 s for
 //! 28k pixels without the cap. 0 turns it off.
@@ -196,7 +207,7 @@ pub struct FitConfig {
     /// At most this many points enter the BRDF step: with more, every ⌈n / cap⌉-th point
     /// (in the caller's order, a deterministic stride) forms the subset on which the whole
     /// update (initialisation, alternation) runs, and then every point's weights are solved
-    /// with the subset's BRDFs held (the exact per-point step (b)) and the scale convention
+    /// with the subset's BRDFs held (plain NNLS, as every reported weight) and the scale convention
     /// is applied over all points. 0 = no cap (every point in every step). The BRDFs are 7K
     /// parameters fitted from `cap · lights · 3` samples, so a few thousand points constrain
     /// them as well as all of them would, at a fraction of the cost.
@@ -590,12 +601,10 @@ impl Fitter {
             }),
         };
         let se = sub.update_all()?;
-        // σ̂² of the support penalty from the subset's own residuals (the full set's weights
-        // are not known yet).
-        let penalty = sub.penalty_value(&se.materials, &se.weights);
         let mut materials = se.materials;
         let mut weights = vec![0.0; n * k];
-        self.solve_weights_with(&materials, &mut weights, penalty);
+        // The reported weights: plain NNLS (module doc, "Reported weights").
+        self.solve_weights_with(&materials, &mut weights, 0.0);
         normalise_scale(&mut materials, &mut weights, &self.valid_points(), k);
         Ok(Estimate {
             objective: self.objective(&materials, &weights),
@@ -652,6 +661,8 @@ impl Fitter {
                 break;
             }
         }
+        // The reported weights: plain NNLS (module doc, "Reported weights").
+        self.solve_weights_with(&materials, &mut weights, 0.0);
         normalise_scale(&mut materials, &mut weights, &valid_pts, k);
         Ok(Estimate {
             objective: self.objective(&materials, &weights),
