@@ -37,20 +37,19 @@
 //! NNLS lets pure pixels pick up small noise-fitting weights of the other materials, which
 //! drags the materials' colours along that direction (measured: ρ errors grow from 1 % to
 //! 6 % as alternations continue on a synthetic scene). The weight step therefore charges
-//! each nonzero weight [`FitConfig::support_penalty`] `· σ̂²` (σ̂² = the current mean squared
-//! residual per sample; 2 = Akaike's criterion): a material enters a pixel only if it
-//! explains more than noise. The reported objective is always plain (1).
-//!
-//! **Reported weights.** The penalty is a device of the alternation only: once the BRDFs
-//! are final, every point's weights are the exact NNLS minimiser of objective (1) with the
-//! BRDFs held (no penalty), and the scale convention below is applied to those. The
-//! penalty drops a minor material from a mixed pixel and inflates the major one's weight
-//! to make up the radiance; for a material pure on only a few percent of the sphere those
-//! inflated mixed pixels fill the top 0.5 % and move its 99.5th percentile, hence its ρ
-//! scale. Measured on the synthetic marble at 1280×960, 7 lights (`spherefit synth` +
-//! `replay`): pixels 93 % vein + 6 % stone got a vein weight of 1.17 (pure vein = 1), the
-//! pure veins 0.88 after the convention, and the vein ρd came out 15 % high; with the
-//! plain final weights the vein ρd error is 2.7 %.
+//! each nonzero weight of point p [`FitConfig::support_penalty`] `· σ̂²_rel · ō²_p`
+//! (2 = Akaike's criterion), with `σ̂²_rel = Σ residual² / Σ obs²` the current relative
+//! noise level over all usable samples and `ō²_p` the mean squared observation of p's
+//! samples: a material enters a pixel only if it explains more than that pixel's noise.
+//! The noise is modelled as relative (shot noise, exposure and response errors all scale
+//! with the radiance), so a dark pixel is charged for its own noise, not for the bright
+//! pixels' (an absolute σ̂², the mean squared residual, is dominated by the bright and
+//! specular samples). Measured on the synthetic marble at 1280×960 (`spherefit synth` +
+//! `replay`, 7 lights): with the absolute σ̂², pixels 93 % vein + 6 % stone lost their
+//! stone weight and got a vein weight of 1.17 (pure vein = 1); they filled the vein's top
+//! 0.5 %, so the scale convention below put the pure veins at 0.88 and the vein ρd 15 %
+//! high (weight RMSE 0.10); with the relative σ̂² the vein ρd error is 2.3 %, the weight
+//! RMSE 0.071. The reported objective is always plain (1).
 //!
 //! **Scale convention.** Q cannot tell `γ_{p,m}·α_m` from `(sγ_{p,m})·(α_m/s)` for the ρ's.
 //! After every update each material's weights are divided by their 99.5th percentile
@@ -67,8 +66,8 @@
 //! **BRDF subset.** With more than [`FitConfig::brdf_points`] points (default 8192), each
 //! update runs the initialisation and the alternation on every ⌈n / cap⌉-th point (a fixed
 //! stride in the caller's order, so deterministic), then solves every point's weights
-//! with those BRDFs (plain NNLS, see "Reported weights") and applies the scale
-//! convention over all points. The 7K BRDF parameters are well determined by a few
+//! with those BRDFs (step (b), the support penalty's σ̂²_rel from the subset) and applies
+//! the scale convention over all points. The 7K BRDF parameters are well determined by a few
 //! thousand points; the cost of step (a) no longer grows with the image. Measured: a
 //! 1280×960 synthetic replay (113k target pixels, 7 lights) in 9.5 s instead of ~80 s for
 //! 28k pixels without the cap. 0 turns it off.
@@ -196,9 +195,10 @@ pub struct FitConfig {
     pub beta_max: f64,
     /// While at most this many lights are known, each update starts from scratch.
     pub reinit_lights: usize,
-    /// Weight-step support penalty, in units of the current mean squared residual per
-    /// sample: a material enters a pixel's support only if it lowers that pixel's squared
-    /// error by more than this (2 = Akaike). 0 gives plain NNLS on objective (1).
+    /// Weight-step support penalty, in units of the pixel's noise variance per sample
+    /// (relative noise: the current `Σ residual² / Σ obs²` times the pixel's mean squared
+    /// observation): a material enters a pixel's support only if it lowers that pixel's
+    /// squared error by more than this (2 = Akaike). 0 gives plain NNLS on objective (1).
     pub support_penalty: f64,
     /// Step (a) by variable projection: the LM sees the weights re-solved (NNLS) at every
     /// trial α and uses the Kaufman Jacobian (module doc). `false` holds the weights
@@ -207,7 +207,7 @@ pub struct FitConfig {
     /// At most this many points enter the BRDF step: with more, every ⌈n / cap⌉-th point
     /// (in the caller's order, a deterministic stride) forms the subset on which the whole
     /// update (initialisation, alternation) runs, and then every point's weights are solved
-    /// with the subset's BRDFs held (plain NNLS, as every reported weight) and the scale convention
+    /// with the subset's BRDFs held (the exact per-point step (b)) and the scale convention
     /// is applied over all points. 0 = no cap (every point in every step). The BRDFs are 7K
     /// parameters fitted from `cap · lights · 3` samples, so a few thousand points constrain
     /// them as well as all of them would, at a fraction of the cost.
@@ -603,8 +603,10 @@ impl Fitter {
         let se = sub.update_all()?;
         let mut materials = se.materials;
         let mut weights = vec![0.0; n * k];
-        // The reported weights: plain NNLS (module doc, "Reported weights").
-        self.solve_weights_with(&materials, &mut weights, 0.0);
+        // The support penalty's σ̂²_rel from the subset's own residuals (the full set's
+        // weights are not known yet).
+        let penalty = sub.penalty_value(&materials, &se.weights);
+        self.solve_weights_with(&materials, &mut weights, penalty);
         normalise_scale(&mut materials, &mut weights, &self.valid_points(), k);
         Ok(Estimate {
             objective: self.objective(&materials, &weights),
@@ -661,8 +663,6 @@ impl Fitter {
                 break;
             }
         }
-        // The reported weights: plain NNLS (module doc, "Reported weights").
-        self.solve_weights_with(&materials, &mut weights, 0.0);
         normalise_scale(&mut materials, &mut weights, &valid_pts, k);
         Ok(Estimate {
             objective: self.objective(&materials, &weights),
@@ -748,24 +748,26 @@ impl Fitter {
         q
     }
 
-    /// `support_penalty · σ̂²` (module doc), σ̂² the mean squared residual per sample.
+    /// `support_penalty · σ̂²_rel` (module doc): σ̂²_rel = Σ residual² / Σ obs², the
+    /// relative noise level; a point's penalty is this times its mean squared observation
+    /// ([`point_penalty`]).
     fn penalty_value(&self, materials: &[Ward], weights: &[f64]) -> f64 {
         let k = materials.len();
         if self.config.support_penalty <= 0.0 || k < 2 {
             return 0.0;
         }
         let mut q = 0.0;
-        let mut count = 0usize;
+        let mut oo = 0.0;
         self.for_usable(&mut |i, g, irr, o| {
             let pred = predict_with(materials, &weights[i * k..(i + 1) * k], g, irr);
             for c in 0..3 {
                 let d = pred[c] - o[c] as f64;
                 q += d * d;
+                oo += (o[c] as f64) * (o[c] as f64);
             }
-            count += 3;
         });
-        if count > 0 {
-            self.config.support_penalty * q / count as f64
+        if oo > 0.0 {
+            self.config.support_penalty * q / oo
         } else {
             0.0
         }
@@ -777,13 +779,14 @@ impl Fitter {
         self.solve_weights_with(materials, weights, penalty);
     }
 
-    /// Step (b) with a given support penalty (in radiance², as [`Self::penalty_value`]).
+    /// Step (b) with a given relative support penalty (as [`Self::penalty_value`]; each
+    /// point is charged it times its mean squared observation, [`point_penalty`]).
     fn solve_weights_with(&self, materials: &[Ward], weights: &mut [f64], penalty: f64) {
         let k = materials.len();
         let n = self.points.len();
         // Per point: the upper triangle of G (K(K+1)/2) then h (K), packed.
         let tri = k * (k + 1) / 2;
-        let stride = tri + k;
+        let stride = tri + k + 2;
         let mut acc = vec![0.0f64; n * stride];
         self.for_usable(&mut |i, g, irr, o| {
             let mut a = [[0.0f64; 3]; MAX_MATERIALS];
@@ -800,6 +803,8 @@ impl Fitter {
                 row[tri + m] +=
                     a[m][0] * o[0] as f64 + a[m][1] * o[1] as f64 + a[m][2] * o[2] as f64;
             }
+            row[tri + k] += o.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>();
+            row[tri + k + 1] += 3.0;
         });
         for i in 0..n {
             let row = &acc[i * stride..(i + 1) * stride];
@@ -814,7 +819,8 @@ impl Fitter {
                 }
                 h[m] = row[tri + m];
             }
-            let w = nnls_small(&gm, &h, k, penalty);
+            let pen = point_penalty(penalty, row[tri + k], row[tri + k + 1]);
+            let w = nnls_small(&gm, &h, k, pen);
             weights[i * k..(i + 1) * k].copy_from_slice(&w[..k]);
         }
     }
@@ -979,6 +985,16 @@ impl Fitter {
                 materials[m].rho_s[c] = s[m];
             }
         }
+    }
+}
+
+/// A point's support penalty: the relative one times the point's mean squared
+/// observation (`oo` summed over `count` sample channels).
+fn point_penalty(rel: f64, oo: f64, count: f64) -> f64 {
+    if count > 0.0 {
+        rel * oo / count
+    } else {
+        0.0
     }
 }
 
@@ -1264,6 +1280,7 @@ impl Residuals for BrdfProblem<'_> {
 /// are produced pixel by pixel from a per-pixel buffer; no global Jacobian is stored.
 struct ProjectedProblem<'a> {
     inner: BrdfProblem<'a>,
+    /// Relative support penalty ([`Fitter::penalty_value`], per point [`point_penalty`]).
     penalty: f64,
 }
 
@@ -1336,7 +1353,12 @@ impl Residuals for ProjectedProblem<'_> {
                 }
                 rgs.push(r);
             }
-            let gamma = nnls_small(&gm, &h, k, self.penalty);
+            let oo: f64 = samples
+                .iter()
+                .map(|(_, _, o)| o.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>())
+                .sum();
+            let pen = point_penalty(self.penalty, oo, (3 * samples.len()) as f64);
+            let gamma = nnls_small(&gm, &h, k, pen);
             let act: heapless::Vec<usize, MAX_MATERIALS> =
                 (0..k).filter(|&m| gamma[m] > 0.0).collect();
             let s = act.len();
@@ -1423,7 +1445,8 @@ impl Residuals for ProjectedProblem<'_> {
                     }
                 }
             }
-            let gamma = nnls_small(&gm, &h, k, self.penalty);
+            let pen = point_penalty(self.penalty, oo, (3 * samples.len()) as f64);
+            let gamma = nnls_small(&gm, &h, k, pen);
             // ‖Aγ − I‖² = γᵀGγ − 2hᵀγ + IᵀI.
             let mut q = oo;
             for m in 0..k {

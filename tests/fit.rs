@@ -27,24 +27,54 @@ struct Scene {
     obs: Vec<Vec<[f32; 3]>>,
 }
 
+/// The weight pattern of a test scene.
+#[derive(Clone, Copy)]
+enum Pattern {
+    /// Two materials of similar brightness in stripes with linear blends between them.
+    Stripes,
+    /// Marble: a dark material pure on ~6 % of the points (thin veins) with smooth ~20 %
+    /// fringes of mixture into a bright, near-grey base, as the synthetic `marble` preset.
+    Veins,
+}
+
 /// A unit sphere 10 units in front of a pinhole camera, sampled on a grid, two materials
 /// in stripes with linear blends between them and a darker band (shading factor 0.7,
 /// which lowers γ below 1), point lights 6 units from the centre. Noise: 0.5 % relative
 /// plus 1e-4 absolute Gaussian, XorShift64.
 fn scene(n_lights: usize, grid: usize, seed: u64) -> Scene {
+    scene_with(Pattern::Stripes, n_lights, grid, seed)
+}
+
+/// As [`scene`], with the materials and weights of `pattern`.
+fn scene_with(pattern: Pattern, n_lights: usize, grid: usize, seed: u64) -> Scene {
     let centre = [0.0, 0.0, -10.0];
-    let truth_m = [
-        Ward {
-            rho_d: [0.55, 0.25, 0.12],
-            rho_s: [0.25, 0.22, 0.20],
-            beta: 0.12,
-        },
-        Ward {
-            rho_d: [0.12, 0.25, 0.50],
-            rho_s: [0.10, 0.12, 0.15],
-            beta: 0.25,
-        },
-    ];
+    let truth_m = match pattern {
+        Pattern::Stripes => [
+            Ward {
+                rho_d: [0.55, 0.25, 0.12],
+                rho_s: [0.25, 0.22, 0.20],
+                beta: 0.12,
+            },
+            Ward {
+                rho_d: [0.12, 0.25, 0.50],
+                rho_s: [0.10, 0.12, 0.15],
+                beta: 0.25,
+            },
+        ],
+        // The `marble` preset's stone and veins.
+        Pattern::Veins => [
+            Ward {
+                rho_d: [0.78, 0.76, 0.72],
+                rho_s: [0.12, 0.12, 0.12],
+                beta: 0.09,
+            },
+            Ward {
+                rho_d: [0.14, 0.20, 0.16],
+                rho_s: [0.08, 0.08, 0.08],
+                beta: 0.12,
+            },
+        ],
+    };
     let mut points = Vec::new();
     let mut truth_w = Vec::new();
     for j in 0..grid {
@@ -63,9 +93,21 @@ fn scene(n_lights: usize, grid: usize, seed: u64) -> Scene {
                 view,
                 position: pos,
             });
-            // Stripes: t = 1 (material 0), 0 (material 1), linear blends in between.
-            let s = (5.0 * u + 1.5 * v).sin();
-            let t = ((s + 0.4) / 0.8).clamp(0.0, 1.0);
+            let t = match pattern {
+                // Stripes: t = 1 (material 0), 0 (material 1), linear blends in between.
+                Pattern::Stripes => {
+                    let s = (5.0 * u + 1.5 * v).sin();
+                    ((s + 0.4) / 0.8).clamp(0.0, 1.0)
+                }
+                // Veins where |sin| < 0.1, pure base above 0.4, a smoothstep between.
+                Pattern::Veins => {
+                    let s = (std::f64::consts::PI * (1.6 * u + 0.9 * v + 0.3))
+                        .sin()
+                        .abs();
+                    let x = ((s - 0.1) / 0.3).clamp(0.0, 1.0);
+                    x * x * (3.0 - 2.0 * x)
+                }
+            };
             let shade = if v > 0.45 { 0.7 } else { 1.0 };
             truth_w.push([shade * t, shade * (1.0 - t)]);
         }
@@ -126,7 +168,16 @@ fn check_synthetic(n_lights: usize) {
 }
 
 fn check_synthetic_with(n_lights: usize, config: FitConfig) {
-    let sc = scene(n_lights, 56, 7);
+    let (worst_rho, worst_beta, wrmse) = fit_scene(&scene(n_lights, 56, 7), config);
+    assert!(worst_rho <= TOL_RHO_REL, "rho: {worst_rho}");
+    assert!(worst_beta <= TOL_BETA_REL, "beta: {worst_beta}");
+    assert!(wrmse <= TOL_WEIGHT_RMSE, "weights: {wrmse}");
+}
+
+/// Fits `sc` light by light; returns (worst ρ relative error, worst β relative error,
+/// weight RMSE) after matching the material order.
+fn fit_scene(sc: &Scene, config: FitConfig) -> (f64, f64, f64) {
+    let n_lights = sc.lights.len();
     let mut f = Fitter::new(config, sc.points.clone()).unwrap();
     let valid = vec![true; sc.points.len()];
     for (l, o) in sc.lights.iter().zip(&sc.obs) {
@@ -174,9 +225,79 @@ fn check_synthetic_with(n_lights: usize, config: FitConfig) {
          {worst_beta:.4}, weight RMSE {wrmse:.4}",
         sc.points.len()
     );
-    assert!(worst_rho <= TOL_RHO_REL, "rho: {worst_rho}");
-    assert!(worst_beta <= TOL_BETA_REL, "beta: {worst_beta}");
-    assert!(wrmse <= TOL_WEIGHT_RMSE, "weights: {wrmse}");
+    (worst_rho, worst_beta, wrmse)
+}
+
+/// The weight RMSE of per-point plain NNLS with the *true* materials on the scene's noisy
+/// observations (the estimator's floor: what perfect BRDFs would give), over the points
+/// with a usable sample.
+fn true_brdf_weight_rmse(sc: &Scene) -> (f64, f64) {
+    let mut est: Vec<(usize, [f64; 2])> = Vec::new();
+    for (i, p) in sc.points.iter().enumerate() {
+        let (mut g, mut h) = ([[0.0f64; 2]; 2], [0.0f64; 2]);
+        let mut usable = false;
+        for (light, obs) in sc.lights.iter().zip(&sc.obs) {
+            let Some((geo, irr)) = light.at(p) else {
+                continue;
+            };
+            usable = true;
+            let a = sc.truth_m.map(|m| m.radiance(&geo, irr));
+            for c in 0..3 {
+                for m in 0..2 {
+                    h[m] += a[m][c] * obs[i][c] as f64;
+                    for q in 0..2 {
+                        g[m][q] += a[m][c] * a[q][c];
+                    }
+                }
+            }
+        }
+        if !usable {
+            continue;
+        }
+        // NNLS on 2 unknowns: the best feasible of the supports {0}, {1}, {0, 1}.
+        let cost = |w: [f64; 2]| {
+            g[0][0] * w[0] * w[0] + 2.0 * g[0][1] * w[0] * w[1] + g[1][1] * w[1] * w[1]
+                - 2.0 * (h[0] * w[0] + h[1] * w[1])
+        };
+        let mut best = [0.0f64; 2];
+        let det = g[0][0] * g[1][1] - g[0][1] * g[0][1];
+        let mut cands = vec![
+            [(h[0] / g[0][0]).max(0.0), 0.0],
+            [0.0, (h[1] / g[1][1]).max(0.0)],
+        ];
+        if det > 0.0 {
+            let w = [
+                (g[1][1] * h[0] - g[0][1] * h[1]) / det,
+                (g[0][0] * h[1] - g[0][1] * h[0]) / det,
+            ];
+            if w[0] >= 0.0 && w[1] >= 0.0 {
+                cands.push(w);
+            }
+        }
+        for w in cands {
+            if w.iter().all(|x| x.is_finite()) && cost(w) < cost(best) {
+                best = w;
+            }
+        }
+        est.push((i, best));
+    }
+    // The scale convention, as the fit applies it: each material's 99.5th percentile
+    // (nearest rank) over these points is 1.
+    let scale: [f64; 2] = std::array::from_fn(|m| {
+        let mut col: Vec<f64> = est.iter().map(|(_, w)| w[m]).collect();
+        col.sort_by(f64::total_cmp);
+        let rank = (0.995 * col.len() as f64).ceil() as usize;
+        col[rank.clamp(1, col.len()) - 1]
+    });
+    let (mut se, mut se_scaled) = (0.0, 0.0);
+    for (i, w) in &est {
+        for m in 0..2 {
+            se += (w[m] - sc.truth_w[*i][m]).powi(2);
+            se_scaled += (w[m] / scale[m] - sc.truth_w[*i][m]).powi(2);
+        }
+    }
+    let n = (2 * est.len()) as f64;
+    ((se / n).sqrt(), (se_scaled / n).sqrt())
 }
 
 #[test]
@@ -199,6 +320,37 @@ fn synthetic_two_materials_7_point_lights_brdf_subset() {
             brdf_points: 600,
             ..FitConfig::default()
         },
+    );
+}
+
+/// A rare dark material in mixed fringes (the `marble` preset's stone and veins, veins
+/// pure on ~5 % of the points, ~19 % mixed): ρ and β within the issue's 2 % and 3 %, and
+/// the weight RMSE at most [`TOL_WEIGHT_FLOOR_FACTOR`] × the floor that per-point plain
+/// NNLS with the *true* BRDFs reaches on the same observations (0.0183: the dark material's
+/// weights are the noisiest, above the issue's 0.02 target at this noise level).
+#[test]
+fn synthetic_rare_vein_material_7_point_lights() {
+    /// The fit's weight RMSE over the true-BRDF floor (measured 0.0211 / 0.0183 = 1.15).
+    const TOL_WEIGHT_FLOOR_FACTOR: f64 = 1.25;
+    let sc = scene_with(Pattern::Veins, 7, 56, 11);
+    let pure = sc.truth_w.iter().filter(|w| w[1] >= 0.999).count();
+    let mixed = sc
+        .truth_w
+        .iter()
+        .filter(|w| w[0] > 1e-3 && w[1] > 1e-3)
+        .count();
+    let (floor_raw, floor) = true_brdf_weight_rmse(&sc);
+    println!(
+        "veins: {pure} pure-vein and {mixed} mixed points of {}; true-BRDF NNLS weight RMSE \
+         {floor_raw:.4}, {floor:.4} under the scale convention",
+        sc.points.len()
+    );
+    let (worst_rho, worst_beta, wrmse) = fit_scene(&sc, FitConfig::default());
+    assert!(worst_rho <= TOL_RHO_REL, "rho: {worst_rho}");
+    assert!(worst_beta <= TOL_BETA_REL, "beta: {worst_beta}");
+    assert!(
+        wrmse <= TOL_WEIGHT_FLOOR_FACTOR * floor,
+        "weights: {wrmse} against the true-BRDF floor {floor}"
     );
 }
 
