@@ -188,6 +188,16 @@ fn hat_from(code: u16, black: u16, max: u16) -> f32 {
 /// about 50 pixels).
 pub const LAMBDA_REF_SAMPLES: f64 = 50.0;
 
+/// Default smoothness λ (for [`LAMBDA_REF_SAMPLES`] samples). Measured on the synthetic
+/// `stripes` scene at 1280×960, 1000 samples, as the worst |Δg| (R, G, B) over codes
+/// 20..236 against the true curve after the best offset:
+/// - bracket 1/500, 1/160, 1/40, 1/8 s: 0.20, 0.22, 0.44% at λ = 10; 1.94, 1.94, 1.71% at
+///   λ = 50, where the smoothness bends the curve's toe and shoulder;
+/// - bracket 1/500 s, 2 stops apart (geometric, which leaves a ripple of one exposure step
+///   that only the smoothness suppresses): 0.90, 0.79, 0.59% at λ = 10; 2.13, 2.32, 2.05%
+///   at λ = 50.
+pub const DEFAULT_LAMBDA: f64 = 10.0;
+
 /// Observations a code needs before the floor test trusts it.
 const FLOOR_MIN_PAIRS: usize = 10;
 

@@ -68,10 +68,14 @@ impl ResponsePlan {
 /// the fit uses the same 0.05 (`spherefit::fit`).
 pub const MASK_SHADOW_COS: f64 = 0.05;
 
-/// Default Debevec–Malik smoothness.
-pub const DEFAULT_LAMBDA: f64 = 50.0;
-/// Default samples per channel for response recovery.
-pub const DEFAULT_SAMPLES: usize = 150;
+/// Default Debevec–Malik smoothness (see [`spherefit::response::DEFAULT_LAMBDA`]).
+pub const DEFAULT_LAMBDA: f64 = spherefit::response::DEFAULT_LAMBDA;
+/// Default samples per channel for response recovery. Measured on the synthetic `stripes`
+/// scene at 1280×960 (λ = 10, bracket 1/500, 1/160, 1/40, 1/8 s), worst |Δg| (R, G, B) over
+/// codes 20..236 after the best offset: 0.63, 0.89, 0.74% with 150 samples; 0.55, 0.37,
+/// 0.45% with 300; 0.20, 0.22, 0.44% with 1000. The sampler then keeps 32k candidate
+/// pixels: 192 KiB of codes per 8-bit RGB frame.
+pub const DEFAULT_SAMPLES: usize = 1000;
 
 /// What to capture and how.
 #[derive(Debug, Clone)]

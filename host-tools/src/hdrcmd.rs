@@ -30,8 +30,8 @@ pub const FRAME_CACHE_BYTES: usize = 1 << 30;
 /// Default samples per channel for response recovery.
 pub const DEFAULT_SAMPLES: usize = 200;
 
-/// Default Debevec smoothness λ.
-pub const DEFAULT_LAMBDA: f64 = 10.0;
+/// Default Debevec smoothness λ (the pipeline's, [`spherefit::response::DEFAULT_LAMBDA`]).
+pub const DEFAULT_LAMBDA: f64 = spherefit::response::DEFAULT_LAMBDA;
 
 /// Arguments of `spherefit hdr`.
 #[derive(clap::Args, Debug, Clone)]

@@ -22,8 +22,9 @@ pub struct ReplayArgs {
     /// `auto` (recover for ≤ 10-bit codes, linear above).
     #[arg(long, default_value = "auto")]
     pub response: String,
-    /// Smoothness λ for response recovery.
-    #[arg(long, default_value_t = spherefit_board::pipeline::DEFAULT_LAMBDA)]
+    /// Smoothness λ for response recovery, as for 50 samples (it is scaled by
+    /// √(samples / 50)).
+    #[arg(long, value_name = "L", default_value_t = spherefit_board::pipeline::DEFAULT_LAMBDA)]
     pub lambda: f64,
 }
 
@@ -91,8 +92,11 @@ impl Drop for Reporter {
     }
 }
 
-/// Parses `--response`.
+/// Parses `--response` and checks `--lambda`.
 pub fn response_plan(name: &str, lambda: f64, bit_depth: u8) -> anyhow::Result<ResponsePlan> {
+    if !(lambda.is_finite() && lambda >= 0.0) {
+        anyhow::bail!("--lambda {lambda}: must be finite and >= 0");
+    }
     Ok(match name {
         "auto" => match ResponsePlan::default_for(bit_depth) {
             ResponsePlan::Recover { samples, .. } => ResponsePlan::Recover { lambda, samples },
