@@ -47,9 +47,10 @@
 //! specular samples). Measured on the synthetic marble at 1280×960 (`spherefit synth` +
 //! `replay`, 7 lights): with the absolute σ̂², pixels 93 % vein + 6 % stone lost their
 //! stone weight and got a vein weight of 1.17 (pure vein = 1); they filled the vein's top
-//! 0.5 %, so the scale convention below put the pure veins at 0.88 and the vein ρd 15 %
-//! high (weight RMSE 0.10); with the relative σ̂² the vein ρd error is 2.3 %, the weight
-//! RMSE 0.071. The reported objective is always plain (1).
+//! 0.5 %, so the scale convention below put the pure veins at 0.88 and the vein ρd
+//! 14.5 % high (weight RMSE 0.076); with the relative σ̂² the vein ρd error is 2.2 %, the
+//! weight RMSE 0.035 (12 lights: 10.6 % → 1.5 %, 0.061 → 0.026). The reported objective
+//! is always plain (1).
 //!
 //! **Scale convention.** Q cannot tell `γ_{p,m}·α_m` from `(sγ_{p,m})·(α_m/s)` for the ρ's.
 //! After every update each material's weights are divided by their 99.5th percentile
