@@ -187,38 +187,57 @@ pub fn sphere_from_circle(camera: &Camera, circle: &Circle, radius: f64) -> Sphe
             radius: circle.r,
         },
         Camera::Pinhole(_) => {
-            // Least squares for a' with a'·d_i = 1 over the outline rays d_i: a' = a / cos α.
             const N: usize = 72;
-            let mut ata = [[0.0f64; 3]; 3];
-            let mut atb = [0.0f64; 3];
-            for k in 0..N {
-                let t = 2.0 * core::f64::consts::PI * k as f64 / N as f64;
-                let (_, d) = camera.ray(
-                    circle.cx + circle.r * libm::cos(t),
-                    circle.cy + circle.r * libm::sin(t),
-                );
-                for i in 0..3 {
-                    for j in 0..3 {
-                        ata[i][j] += d[i] * d[j];
-                    }
-                    atb[i] += d[i];
-                }
-            }
-            let Some(ap) = solve3(ata, atb) else {
+            let pts: Vec<[f64; 2]> = (0..N)
+                .map(|k| {
+                    let t = 2.0 * core::f64::consts::PI * k as f64 / N as f64;
+                    [
+                        circle.cx + circle.r * libm::cos(t),
+                        circle.cy + circle.r * libm::sin(t),
+                    ]
+                })
+                .collect();
+            sphere_from_outline(camera, &pts, radius).unwrap_or_else(|| {
                 let (_, d) = camera.ray(circle.cx, circle.cy);
-                return Sphere { center: d, radius };
-            };
-            let n = norm(ap);
-            let cos_a = (1.0 / n).min(1.0);
-            let sin_a = libm::sqrt((1.0 - cos_a * cos_a).max(1e-30));
-            let dist = radius / sin_a;
-            let a = scale(ap, 1.0 / n);
-            Sphere {
-                center: scale(a, dist),
-                radius,
-            }
+                Sphere { center: d, radius }
+            })
         }
     }
+}
+
+/// Places a sphere of physical `radius` seen by a pinhole camera from points on its image
+/// outline: their rays `d_i` are tangent to the sphere, a cone `a·d_i = cos α` around the
+/// direction `a` to the centre, at distance `radius / sin α`. Least squares for
+/// `a' = a / cos α` with `a'·d_i = 1`. The outline of a sphere off the optical axis is an
+/// ellipse, not a circle; the points themselves carry that shape, where a circle fitted to
+/// a part of the outline (limbs next to a terminator dropped) does not. `None` for an
+/// orthographic camera, fewer than 3 points, or a degenerate set.
+pub fn sphere_from_outline(camera: &Camera, points: &[[f64; 2]], radius: f64) -> Option<Sphere> {
+    if matches!(camera, Camera::Orthographic) || points.len() < 3 {
+        return None;
+    }
+    let mut ata = [[0.0f64; 3]; 3];
+    let mut atb = [0.0f64; 3];
+    for p in points {
+        let (_, d) = camera.ray(p[0], p[1]);
+        for i in 0..3 {
+            for j in 0..3 {
+                ata[i][j] += d[i] * d[j];
+            }
+            atb[i] += d[i];
+        }
+    }
+    let ap = solve3(ata, atb)?;
+    let n = norm(ap);
+    let cos_a = (1.0 / n).min(1.0);
+    let sin_a = libm::sqrt((1.0 - cos_a * cos_a).max(1e-30));
+    let dist = radius / sin_a;
+    let a = scale(ap, 1.0 / n);
+    let center = scale(a, dist);
+    center
+        .iter()
+        .all(|v| v.is_finite())
+        .then_some(Sphere { center, radius })
 }
 
 /// The first intersection of the ray through (`px`, `py`) with `sphere`, or `None` if it
@@ -386,7 +405,7 @@ impl Default for DetectParams {
 }
 
 /// A circle found by [`find_circles`].
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct DetectedCircle {
     /// The sub-pixel circle.
     pub circle: Circle,
@@ -394,6 +413,10 @@ pub struct DetectedCircle {
     pub rms: f64,
     /// Pixels in the thresholded blob.
     pub area: usize,
+    /// The sub-pixel limb points the circle was fitted to (the inliers): under a pinhole
+    /// camera a sphere's outline is an ellipse, and [`sphere_from_outline`] places the
+    /// sphere from these points without the circle's approximation.
+    pub edges: Vec<[f64; 2]>,
 }
 
 /// Luminance (mean of RGB) of each pixel. An HDR merge marks a pixel invalid when it was
@@ -594,7 +617,33 @@ fn radial_edge(
         }
         prev = v;
     }
-    found.map(|r| (r, inside))
+    let half = found?;
+    // The half-level crossing of interpolated pixel values is biased by up to ±0.08 px with
+    // where the limb falls inside its pixel (a pixel holds its covered fraction, and the
+    // interpolated ramp is not centred on the limb). The covered fraction integrates
+    // exactly instead: the limb is `a + ∫ cover(r) dr` over [a, b] around the half-level
+    // crossing, cover = (value − outside)/(inside(r) − outside), with the inside level
+    // continued linearly from the two pixels inside so that shading toward the limb does
+    // not bias it.
+    let a = half - SIDE;
+    let b = half + OUT;
+    let in_a = at(a);
+    let slope = in_a - at(a - 1.0);
+    let m = ((b - a) / fine) as usize;
+    let mut area = 0.0;
+    for s in 0..=m {
+        let rr = a + s as f64 * fine;
+        let full = (in_a + slope * (rr - a)).max(0.5 * in_a) - outside;
+        if !(full > 0.0) {
+            return Some((half, inside));
+        }
+        let cover = ((at(rr) - outside) / full).clamp(0.0, 1.0);
+        let wgt = if s == 0 || s == m { 0.5 } else { 1.0 };
+        area += wgt * cover * fine;
+    }
+    let r = a + area;
+    // A neighbour or a second edge inside [a, b] spoils the integral: keep the crossing.
+    Some((if libm::fabs(r - half) <= 0.5 { r } else { half }, inside))
 }
 
 /// [`DetectParams::dim_limb_fraction`] for a maximum over a light arc. Measured on the
@@ -621,7 +670,7 @@ fn refine_circle(
     h: usize,
     c0: Circle,
     params: &DetectParams,
-) -> Option<(Circle, f64)> {
+) -> Option<(Circle, f64, Vec<[f64; 2]>)> {
     let rays = params.rays.max(12);
     let mut c = c0;
     let mut inlier = vec![false; rays];
@@ -697,7 +746,7 @@ fn refine_circle(
         .map(|p| p.1)
         .collect();
     let rms = circle_rms(&c, &keep);
-    (rms <= params.max_rms_fraction * c.r).then_some((c, rms))
+    (rms <= params.max_rms_fraction * c.r).then_some((c, rms, keep))
 }
 
 /// Finds bright discs (spheres, balls) in `image`, typically the maximum over all lights.
@@ -766,13 +815,14 @@ pub fn find_circles(image: &HdrImage, params: &DetectParams) -> Vec<DetectedCirc
         if c0.r < params.min_radius {
             continue;
         }
-        let Some((c, rms)) = refine_circle(&lum, &logs, w, h, c0, params) else {
+        let Some((c, rms, edges)) = refine_circle(&lum, &logs, w, h, c0, params) else {
             continue;
         };
         out.push(DetectedCircle {
             circle: c,
             rms,
             area: size,
+            edges,
         });
     }
     out.sort_by(|a, b| b.circle.r.total_cmp(&a.circle.r));

@@ -108,6 +108,19 @@ pub fn highlight_peak_on(
     ball: &Circle,
     index: usize,
 ) -> Result<[f64; 2], LightError> {
+    highlight_blob(hdr, ball, index).map(|b| b.peak)
+}
+
+/// A highlight blob: its image-space peak and the valid pixels above the ball's body level
+/// that carry its shape.
+struct Blob {
+    /// The sub-pixel peak of [`highlight_peak_on`].
+    peak: [f64; 2],
+    /// Valid blob pixels: centre x, centre y, ln(value − base).
+    samples: Vec<[f64; 3]>,
+}
+
+fn highlight_blob(hdr: &HdrImage, ball: &Circle, index: usize) -> Result<Blob, LightError> {
     let (w, h) = (hdr.width as i64, hdr.height as i64);
     let x0 = (libm::floor(ball.cx - ball.r) as i64).clamp(0, w);
     let x1 = (libm::ceil(ball.cx + ball.r) as i64).clamp(0, w);
@@ -275,6 +288,7 @@ pub fn highlight_peak_on(
     let mut atb = [0.0f64; 6];
     let (mut count, mut xmin, mut xmax, mut ymin, mut ymax) =
         (0usize, f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    let mut samples = Vec::new();
     for (i, l) in label.iter().enumerate() {
         if *l != best_id {
             continue;
@@ -297,6 +311,11 @@ pub fn highlight_peak_on(
         }
         // Unweighted: measured better than value weights on noisy 8-bit merges.
         let lv = libm::log(lobe / (peak - base) as f64);
+        samples.push([
+            x0 as f64 + (i % bw) as f64 + 0.5,
+            y0 as f64 + (i / bw) as f64 + 0.5,
+            libm::log(lobe),
+        ]);
         for a in 0..6 {
             for b in 0..6 {
                 ata[a][b] += row[a] * row[b];
@@ -306,23 +325,249 @@ pub fn highlight_peak_on(
         count += 1;
     }
     if count < 9 {
-        return Ok(centroid);
+        return Ok(Blob {
+            peak: centroid,
+            samples,
+        });
     }
     let Some(c) = solve_n(ata, atb) else {
-        return Ok(centroid);
+        return Ok(Blob {
+            peak: centroid,
+            samples,
+        });
     };
     // ∇ = 0: [2c3 c4; c4 2c5] [x y]ᵀ = −[c1 c2]ᵀ; a maximum needs a negative-definite Hessian.
     let (h11, h12, h22) = (2.0 * c[3], c[4], 2.0 * c[5]);
     let det = h11 * h22 - h12 * h12;
     if !(h11 < 0.0 && det > 0.0) {
-        return Ok(centroid);
+        return Ok(Blob {
+            peak: centroid,
+            samples,
+        });
     }
     let vx = (-c[1] * h22 + c[2] * h12) / det;
     let vy = (-c[2] * h11 + c[1] * h12) / det;
     if vx < xmin - 0.5 || vx > xmax + 0.5 || vy < ymin - 0.5 || vy > ymax + 0.5 {
-        return Ok(centroid);
+        return Ok(Blob {
+            peak: centroid,
+            samples,
+        });
     }
-    Ok([centroid[0] + vx, centroid[1] + vy])
+    Ok(Blob {
+        peak: [centroid[0] + vx, centroid[1] + vy],
+        samples,
+    })
+}
+
+/// Fewest unclipped blob pixels for a lobe fit.
+const MIN_LOBE_SAMPLES: usize = 12;
+/// Terms of the lobe's profile in tan²δ (see [`highlight_on_sphere`]).
+const LOBE_PROFILE_TERMS: usize = 4;
+/// The lobe fit's mirror point may move this far (pixels) from the image-space peak; a
+/// fit that moves further has not found the lobe, and the image-space peak stands.
+const MAX_LOBE_SHIFT_PX: f64 = 1.5;
+/// Gauss–Newton steps of the lobe fit, and its finite-difference step (radians).
+const LOBE_ITERATIONS: usize = 30;
+/// See [`LOBE_ITERATIONS`].
+const LOBE_DIFF_STEP: f64 = 1e-7;
+
+/// The highlight on the ball imaged as `circle` and placed as `sphere`, as the image point
+/// of its mirror point: where the ball's normal bisects the view and the light direction
+/// that best explains the blob's shape.
+///
+/// The blob of [`highlight_peak_on`] is fitted, in the ball's normals, with a lobe
+/// Gaussian in the tangent of the half-angle δ between the normal and
+/// `h = (l + v)/|l + v|`, the reflectance of a glossy (isotropic Ward) ball lit by a
+/// light in direction `l`:
+/// `ln(L − L_body) = c − k tan²δ + ½ ln(cos θi / cos θo)`, over `l` (2 parameters), `c`
+/// and `k = 1/α²`. The image-space vertex of [`highlight_peak_on`] is exact only for a
+/// lobe Gaussian in pixels; on a sphere seen off-centre, and around a clipped core where
+/// only the lobe's flanks are measured, the lobe's shape in pixels is skewed and that
+/// vertex is biased by a few hundredths of a pixel, which a 3-ball triangulation turns into
+/// a few tenths of a percent of the light distance. The fit in normals has no such bias.
+/// Too few unclipped pixels, a fit that is no lobe (`k ≤ 0`), or one whose mirror point
+/// moves more than [`MAX_LOBE_SHIFT_PX`]: the image-space peak.
+pub fn highlight_on_sphere(
+    hdr: &HdrImage,
+    camera: &Camera,
+    circle: &Circle,
+    sphere: &Sphere,
+    index: usize,
+) -> Result<[f64; 2], LightError> {
+    let blob = highlight_blob(hdr, circle, index)?;
+    Ok(refine_on_sphere(camera, sphere, &blob).unwrap_or(blob.peak))
+}
+
+/// Normal and view (unit) and ln L of one blob sample.
+type LobeSample = ([f64; 3], [f64; 3], f64);
+
+/// The lobe fit of [`highlight_on_sphere`]; `None` where the image-space peak stands.
+fn refine_on_sphere(camera: &Camera, sphere: &Sphere, blob: &Blob) -> Option<[f64; 2]> {
+    let samples: Vec<LobeSample> = blob
+        .samples
+        .iter()
+        .filter_map(|&[x, y, lv]| surface(camera, sphere, x, y).map(|h| (h.normal, h.view, lv)))
+        .collect();
+    if samples.len() < MIN_LOBE_SAMPLES {
+        return None;
+    }
+    let (_, l0) = mirror_ray(camera, sphere, blob.peak, 0).ok()?;
+    // Tangent basis at l0: l = (l0 + a e1 + b e2)/|…|.
+    let helper = if l0[0].abs() < 0.9 {
+        [1.0, 0.0, 0.0]
+    } else {
+        [0.0, 1.0, 0.0]
+    };
+    let e1 = normalize(cross(helper, l0));
+    let e2 = cross(l0, e1);
+    let dir = |a: f64, b: f64| normalize(add(l0, add(scale(e1, a), scale(e2, b))));
+    let mut res = vec![0.0f64; samples.len()];
+    let (mut a, mut b) = (0.0f64, 0.0f64);
+    let (mut cost, mut k) = lobe_residuals(&samples, dir(a, b), &mut res)?;
+    let mut r1 = vec![0.0f64; samples.len()];
+    let mut r2 = vec![0.0f64; samples.len()];
+    let mut trial = vec![0.0f64; samples.len()];
+    for _ in 0..LOBE_ITERATIONS {
+        lobe_residuals(&samples, dir(a + LOBE_DIFF_STEP, b), &mut r1)?;
+        lobe_residuals(&samples, dir(a, b + LOBE_DIFF_STEP), &mut r2)?;
+        // Gauss–Newton on the projected residual (c and k solved for each direction).
+        let (mut j11, mut j12, mut j22, mut g1, mut g2) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for i in 0..res.len() {
+            let da = (r1[i] - res[i]) / LOBE_DIFF_STEP;
+            let db = (r2[i] - res[i]) / LOBE_DIFF_STEP;
+            j11 += da * da;
+            j12 += da * db;
+            j22 += db * db;
+            g1 += da * res[i];
+            g2 += db * res[i];
+        }
+        let det = j11 * j22 - j12 * j12;
+        if !(det > 0.0) {
+            return None;
+        }
+        let mut sa = -(j22 * g1 - j12 * g2) / det;
+        let mut sb = -(j11 * g2 - j12 * g1) / det;
+        // Halve a step that does not lower the cost.
+        let mut accepted = false;
+        for _ in 0..20 {
+            if let Some((c, kk)) = lobe_residuals(&samples, dir(a + sa, b + sb), &mut trial) {
+                if c <= cost {
+                    a += sa;
+                    b += sb;
+                    cost = c;
+                    k = kk;
+                    core::mem::swap(&mut res, &mut trial);
+                    accepted = true;
+                    break;
+                }
+            }
+            sa *= 0.5;
+            sb *= 0.5;
+        }
+        if !accepted || libm::hypot(sa, sb) < 1e-12 {
+            break;
+        }
+    }
+    if !(k > 0.0) {
+        return None;
+    }
+    let p = mirror_point(camera, sphere, dir(a, b))?;
+    let q = camera.project(p)?;
+    (libm::hypot(q[0] - blob.peak[0], q[1] - blob.peak[1]) <= MAX_LOBE_SHIFT_PX).then_some(q)
+}
+
+/// Residuals of the lobe model for light direction `l` with `c` and `k` at their least
+/// squares values; returns the sum of squares and `k`. `None` if the light is behind a
+/// sample's tangent plane or the linear solve is singular.
+fn lobe_residuals(samples: &[LobeSample], l: [f64; 3], out: &mut [f64]) -> Option<(f64, f64)> {
+    // y = ln L − ½ ln(cos θi / cos θo) = p(t), t = tan²δ, p a polynomial of degree
+    // LOBE_PROFILE_TERMS − 1 (see there); returns p's mean fall over the samples' t as k.
+    const N: usize = LOBE_PROFILE_TERMS;
+    let mut ys = vec![0.0f64; samples.len()];
+    let (mut tmin, mut tmax) = (f64::MAX, 0.0f64);
+    for ((nrm, view, lv), (o, y)) in samples.iter().zip(out.iter_mut().zip(ys.iter_mut())) {
+        let ci = dot(*nrm, l);
+        let co = dot(*nrm, *view);
+        if !(ci > 0.0 && co > 0.0) {
+            return None;
+        }
+        let h = normalize(add(l, *view));
+        let cd = dot(*nrm, h);
+        *o = (1.0 - cd * cd) / (cd * cd);
+        *y = lv - 0.5 * libm::log(ci / co);
+        tmax = tmax.max(*o);
+        tmin = tmin.min(*o);
+    }
+    let out_t_min = tmin;
+    if !(tmax > 0.0) {
+        return None;
+    }
+    // Powers of t / tmax (conditioning).
+    let basis = |t: f64| {
+        let u = t / tmax;
+        let mut b = [1.0f64; N];
+        for m in 1..N {
+            b[m] = b[m - 1] * u;
+        }
+        b
+    };
+    let mut ata = [[0.0f64; N]; N];
+    let mut atb = [0.0f64; N];
+    for (t, y) in out.iter().zip(&ys) {
+        let b = basis(*t);
+        for a in 0..N {
+            for c in 0..N {
+                ata[a][c] += b[a] * b[c];
+            }
+            atb[a] += b[a] * y;
+        }
+    }
+    let coef = solve_n(ata, atb)?;
+    let mut ss = 0.0;
+    for (o, y) in out.iter_mut().zip(&ys) {
+        let b = basis(*o);
+        let r = y - (0..N).map(|m| coef[m] * b[m]).sum::<f64>();
+        *o = r;
+        ss += r * r;
+    }
+    // The mean slope over the samples (a clipped core leaves none near t = 0): the
+    // profile must fall away from the mirror normal.
+    let tmin = out_t_min;
+    let p = |t: f64| {
+        let b = basis(t);
+        (0..N).map(|m| coef[m] * b[m]).sum::<f64>()
+    };
+    let k = (p(tmin) - p(tmax)) / (tmax - tmin).max(f64::MIN_POSITIVE);
+    Some((ss, k))
+}
+
+/// The point of `sphere` whose normal bisects the unit light direction `l` and the view
+/// (fixed-point iteration; converges in a few steps for a ball small against its distance).
+fn mirror_point(camera: &Camera, sphere: &Sphere, l: [f64; 3]) -> Option<[f64; 3]> {
+    let view_at = |x: [f64; 3]| match camera {
+        Camera::Orthographic => [0.0, 0.0, 1.0],
+        Camera::Pinhole(_) => normalize(scale(x, -1.0)),
+    };
+    let mut n = normalize(add(l, view_at(sphere.center)));
+    for _ in 0..50 {
+        let x = add(sphere.center, scale(n, sphere.radius));
+        let m = normalize(add(l, view_at(x)));
+        let d = sub(m, n);
+        n = m;
+        if dot(d, d) < 1e-28 {
+            break;
+        }
+    }
+    let x = add(sphere.center, scale(n, sphere.radius));
+    x.iter().all(|v| v.is_finite()).then_some(x)
+}
+
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 
 /// [`highlight_peak_on`] for a single ball (index 0 in errors).

@@ -13,7 +13,8 @@ use std::fmt;
 
 use spherefit::fit::SurfacePoint;
 use spherefit::geometry::{
-    find_circles, sphere_from_circle, surface, Camera, Circle, DetectParams, Intrinsics, Sphere,
+    find_circles, sphere_from_circle, sphere_from_outline, surface, Camera, Circle, DetectParams,
+    Intrinsics, Sphere,
 };
 use spherefit::lights::{self, Light, LightError};
 use spherefit::HdrImage;
@@ -117,9 +118,17 @@ fn circle(h: &CircleHint) -> Circle {
 pub fn detect_layout(max_image: &HdrImage, header: &Header) -> Result<Layout, SceneError> {
     let hints = &header.geometry;
     let camera = camera_of(header);
-    let (target_circle, mut ball_circles) =
+    // Ball circles with the limb points they were fitted to (none when hinted).
+    let (target_circle, mut ball_circles): (Circle, Vec<(Circle, Vec<[f64; 2]>)>) =
         match (hints.target_circle.as_ref(), hints.ball_circles.len()) {
-            (Some(t), n) if n >= 1 => (circle(t), hints.ball_circles.iter().map(circle).collect()),
+            (Some(t), n) if n >= 1 => (
+                circle(t),
+                hints
+                    .ball_circles
+                    .iter()
+                    .map(|b| (circle(b), Vec::new()))
+                    .collect(),
+            ),
             _ => {
                 let found = find_circles(
                     max_image,
@@ -138,11 +147,14 @@ pub fn detect_layout(max_image: &HdrImage, header: &Header) -> Result<Layout, Sc
                     .as_ref()
                     .map(circle)
                     .unwrap_or(found[0].circle);
-                let balls: Vec<Circle> = found[1..1 + BALLS].iter().map(|d| d.circle).collect();
+                let balls = found[1..1 + BALLS]
+                    .iter()
+                    .map(|d| (d.circle, d.edges.clone()))
+                    .collect();
                 (t, balls)
             }
         };
-    ball_circles.sort_by(|a: &Circle, b: &Circle| a.cx.total_cmp(&b.cx));
+    ball_circles.sort_by(|a, b| a.0.cx.total_cmp(&b.0.cx));
     let radius = |what: &'static str, r: Option<f64>| match (&camera, r) {
         (Camera::Orthographic, _) => Ok(0.0),
         (Camera::Pinhole(_), Some(r)) => Ok(r),
@@ -151,10 +163,16 @@ pub fn detect_layout(max_image: &HdrImage, header: &Header) -> Result<Layout, Sc
     let rt = radius("target_radius_mm", hints.target_radius_mm)?;
     let rb = radius("ball_radius_mm", hints.ball_radius_mm)?;
     let target = sphere_from_circle(&camera, &target_circle, rt);
+    // Detected balls are placed from their limb points (exact for a pinhole camera's
+    // elliptical outline), hinted ones from their circle.
     let balls = ball_circles
         .iter()
-        .map(|c| sphere_from_circle(&camera, c, rb))
+        .map(|(c, edges)| {
+            sphere_from_outline(&camera, edges, rb)
+                .unwrap_or_else(|| sphere_from_circle(&camera, c, rb))
+        })
         .collect();
+    let ball_circles: Vec<Circle> = ball_circles.into_iter().map(|(c, _)| c).collect();
     let card = hints
         .card
         .as_ref()
@@ -238,7 +256,7 @@ impl Layout {
             .ball_circles
             .iter()
             .enumerate()
-            .map(|(i, b)| lights::highlight_peak_on(hdr, b, i))
+            .map(|(i, b)| lights::highlight_on_sphere(hdr, &self.camera, b, &self.balls[i], i))
             .collect::<Result<Vec<_>, _>>()?;
         let mut light = lights::light_from_balls(&self.camera, &self.balls, &highlights)?;
         if let Some(card) = &self.card {
