@@ -617,33 +617,7 @@ fn radial_edge(
         }
         prev = v;
     }
-    let half = found?;
-    // The half-level crossing of interpolated pixel values is biased by up to ±0.08 px with
-    // where the limb falls inside its pixel (a pixel holds its covered fraction, and the
-    // interpolated ramp is not centred on the limb). The covered fraction integrates
-    // exactly instead: the limb is `a + ∫ cover(r) dr` over [a, b] around the half-level
-    // crossing, cover = (value − outside)/(inside(r) − outside), with the inside level
-    // continued linearly from the two pixels inside so that shading toward the limb does
-    // not bias it.
-    let a = half - SIDE;
-    let b = half + OUT;
-    let in_a = at(a);
-    let slope = in_a - at(a - 1.0);
-    let m = ((b - a) / fine) as usize;
-    let mut area = 0.0;
-    for s in 0..=m {
-        let rr = a + s as f64 * fine;
-        let full = (in_a + slope * (rr - a)).max(0.5 * in_a) - outside;
-        if !(full > 0.0) {
-            return Some((half, inside));
-        }
-        let cover = ((at(rr) - outside) / full).clamp(0.0, 1.0);
-        let wgt = if s == 0 || s == m { 0.5 } else { 1.0 };
-        area += wgt * cover * fine;
-    }
-    let r = a + area;
-    // A neighbour or a second edge inside [a, b] spoils the integral: keep the crossing.
-    Some((if libm::fabs(r - half) <= 0.5 { r } else { half }, inside))
+    found.map(|r| (r, inside))
 }
 
 /// [`DetectParams::dim_limb_fraction`] for a maximum over a light arc. Measured on the
