@@ -589,13 +589,16 @@ fn photometric_load_names_file_and_line() {
 
 // ---------------------------------------------------------------------------------------
 // The lead's synthetic recordings (`spherefit synth`): the light calibration on the
-// renderer's noiseless HDR truth (`truth/hdr`), against its truth geometry and lights.
-// (Through `spherefit replay`'s 8-bit merge it was measured by hand, see the report: the
-// replay now runs the fit too, too slow for this suite.)
+// renderer's noiseless HDR truth (`truth/hdr`), against its truth geometry and lights,
+// through the pipeline's own steps (ball circles with dim limbs dropped, balls placed from
+// their limb points, highlights by the lobe fit). Through `spherefit replay`'s 8-bit merge
+// the same is measured end to end by tests/accuracy.rs.
 
-/// Light positions on the `marble` preset: the issue's 0.5 %.
+/// Light positions on the `marble` preset at 1280×960: the issue's 0.5 % (measured on the
+/// noiseless truth: 0.05–0.12 %, 7 lights).
 const TOL_RECORDING_POSITION_FRACTION: f64 = 0.005;
-/// Ball image circles on the `marble` preset: the issue's bounds.
+/// Ball image circles (against the truth outline ellipse's centre and mean semi-axis): the
+/// issue's bounds.
 const TOL_RECORDING_CENTRE_PX: f64 = 0.1;
 const TOL_RECORDING_RADIUS_PX: f64 = 0.2;
 
@@ -608,33 +611,24 @@ fn vec3(v: &serde_json::Value) -> [f64; 3] {
 }
 
 #[test]
-// Known to FAIL at the time of writing (ball centres 0.16, 0.18, 0.57 px on truth HDR):
-// the issue's bounds are not met on this preset yet; see the issue-3 report.
-#[ignore = "slow (~2.5 min) and known to fail on the marble preset: cargo test -- --ignored synth_recording"]
 fn synth_recording_light_positions() {
+    use spherefit::geometry::{sphere_from_outline, DIM_LIMB_FRACTION};
+    use spherefit::lights::highlight_on_sphere;
     use spherefit_board::imageio::read_hdr_exr;
     let tmp = tempfile::tempdir().unwrap();
-    let (rec, out) = (tmp.path().join("rec"), tmp.path().join("out"));
-    let run = |args: &[&std::ffi::OsStr]| {
-        let o = std::process::Command::new(spherefit_bin())
-            .args(args)
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    };
-    run(&[
-        "synth".as_ref(),
-        "--scene".as_ref(),
-        "marble".as_ref(),
-        "--out".as_ref(),
-        rec.as_os_str(),
-    ]);
-    run(&[
-        "replay".as_ref(),
-        "--out".as_ref(),
-        out.as_os_str(),
-        rec.as_os_str(),
-    ]);
+    let (scene, rec) = (tmp.path().join("scene.toml"), tmp.path().join("rec"));
+    // The accuracy scene (tests/accuracy.rs): at the preset's 640×480 the balls are 48 px.
+    std::fs::write(
+        &scene,
+        "preset = \"marble\"\n[camera]\nwidth = 1280\nheight = 960\n",
+    )
+    .unwrap();
+    let o = std::process::Command::new(spherefit_bin())
+        .args(["synth".as_ref(), "--scene".as_ref(), scene.as_os_str()])
+        .args(["--out".as_ref(), rec.as_os_str()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let manifest: serde_json::Value =
         serde_json::from_slice(&std::fs::read(rec.join("manifest.json")).unwrap()).unwrap();
     let k = &manifest["header"]["intrinsics"];
@@ -669,9 +663,16 @@ fn synth_recording_light_positions() {
             }
         }
     }
-    let found = find_circles(&max, &DetectParams::default());
+    let found = find_circles(
+        &max,
+        &DetectParams {
+            dim_limb_fraction: DIM_LIMB_FRACTION,
+            ..DetectParams::default()
+        },
+    );
     let true_balls = geo["balls"].as_array().unwrap();
     let mut ball_circles = Vec::new();
+    let mut balls = Vec::new();
     for (b, tb) in true_balls.iter().enumerate() {
         let tc = &tb["image_circle"];
         let (tx, ty, tr) = (
@@ -681,25 +682,26 @@ fn synth_recording_light_positions() {
         );
         let d = found
             .iter()
-            .map(|f| f.circle)
             .min_by(|a, c| {
-                (a.cx - tx)
-                    .hypot(a.cy - ty)
-                    .total_cmp(&(c.cx - tx).hypot(c.cy - ty))
+                (a.circle.cx - tx)
+                    .hypot(a.circle.cy - ty)
+                    .total_cmp(&(c.circle.cx - tx).hypot(c.circle.cy - ty))
             })
             .unwrap();
-        let (ce, re) = ((d.cx - tx).hypot(d.cy - ty), d.r - tr);
-        eprintln!("recording ball {b}: centre error {ce:.3} px, radius error {re:.3} px");
+        let (ce, re) = ((d.circle.cx - tx).hypot(d.circle.cy - ty), d.circle.r - tr);
+        let s = sphere_from_outline(&cam, &d.edges, ball_r).unwrap();
+        let de = len3(sub3(s.center, vec3(&tb["centre_mm"])));
+        eprintln!(
+            "recording ball {b}: centre error {ce:.3} px, radius error {re:.3} px, \
+             placed {de:.3} mm from its centre"
+        );
         assert!(
             ce <= TOL_RECORDING_CENTRE_PX && re.abs() <= TOL_RECORDING_RADIUS_PX,
             "ball {b}"
         );
-        ball_circles.push(d);
+        ball_circles.push(d.circle);
+        balls.push(s);
     }
-    let balls: Vec<Sphere> = ball_circles
-        .iter()
-        .map(|c| sphere_from_circle(&cam, c, ball_r))
-        .collect();
     let centroid: [f64; 3] = std::array::from_fn(|k| {
         true_balls
             .iter()
@@ -711,8 +713,9 @@ fn synth_recording_light_positions() {
     for (i, (h, t)) in hdrs.iter().zip(truth_lights).enumerate() {
         let peaks: Vec<[f64; 2]> = ball_circles
             .iter()
+            .zip(&balls)
             .enumerate()
-            .map(|(b, c)| highlight_peak_on(h, c, b).unwrap())
+            .map(|(b, (c, s))| highlight_on_sphere(h, &cam, c, s, b).unwrap())
             .collect();
         let l = light_from_balls(&cam, &balls, &peaks).unwrap();
         let want = vec3(&t["position"]);
