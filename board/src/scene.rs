@@ -113,13 +113,16 @@ fn circle(h: &CircleHint) -> Circle {
     }
 }
 
+/// A ball's image circle and the limb points it was fitted to.
+type BallOutline = (Circle, Vec<[f64; 2]>);
+
 /// Establishes the layout from `max_image` (the maximum over the lights so far) and the
 /// header's hints.
 pub fn detect_layout(max_image: &HdrImage, header: &Header) -> Result<Layout, SceneError> {
     let hints = &header.geometry;
     let camera = camera_of(header);
     // Ball circles with the limb points they were fitted to (none when hinted).
-    let (target_circle, mut ball_circles): (Circle, Vec<(Circle, Vec<[f64; 2]>)>) =
+    let (target_circle, mut ball_circles): (Circle, Vec<BallOutline>) =
         match (hints.target_circle.as_ref(), hints.ball_circles.len()) {
             (Some(t), n) if n >= 1 => (
                 circle(t),
