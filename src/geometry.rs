@@ -1057,6 +1057,49 @@ mod tests {
         assert!(err < 1e-3 * dist, "centre error {err}");
     }
 
+    /// An off-axis sphere's outline (an ellipse), half of it seen: the cone fit to the
+    /// points places the sphere exactly, a circle fitted to them does not.
+    #[test]
+    fn sphere_from_outline_is_exact_on_a_partial_elliptical_outline() {
+        let cam = Camera::Pinhole(Intrinsics {
+            dist: [0.0; 5],
+            ..k()
+        });
+        let s = Sphere {
+            center: [-100.0, -62.0, -1450.0],
+            radius: 20.0,
+        };
+        let dist = norm(s.center);
+        let a = scale(s.center, 1.0 / dist);
+        let e1 = normalize([a[2], 0.0, -a[0]]);
+        let e2 = [
+            a[1] * e1[2] - a[2] * e1[1],
+            a[2] * e1[0] - a[0] * e1[2],
+            a[0] * e1[1] - a[1] * e1[0],
+        ];
+        let sin_a = s.radius / dist;
+        let cos_a = libm::sqrt(1.0 - sin_a * sin_a);
+        let pts: Vec<[f64; 2]> = (0..60)
+            .map(|i| {
+                let t = core::f64::consts::PI * i as f64 / 59.0;
+                let d = add(
+                    scale(a, cos_a),
+                    add(
+                        scale(e1, sin_a * libm::cos(t)),
+                        scale(e2, sin_a * libm::sin(t)),
+                    ),
+                );
+                cam.project(scale(d, dist)).unwrap()
+            })
+            .collect();
+        let got = sphere_from_outline(&cam, &pts, s.radius).unwrap();
+        // Exact points: numerical noise only (mm at 1.45 m).
+        const TOL_OUTLINE_MM: f64 = 1e-6;
+        assert!(norm(sub(got.center, s.center)) < TOL_OUTLINE_MM, "{got:?}");
+        assert!(sphere_from_outline(&Camera::Orthographic, &pts, 1.0).is_none());
+        assert!(sphere_from_outline(&cam, &pts[..2], 1.0).is_none());
+    }
+
     #[test]
     fn masks_flag_each_reason() {
         let cam = Camera::Orthographic;

@@ -8,6 +8,10 @@
 //!   weighted centroid if that fit is not a maximum inside it. Clipped pixels (invalid in
 //!   the HDR image) seed the blob and are left out of the fit, so the unclipped ring around
 //!   them fixes the vertex; with no ring, the peak is the centroid of the clipped blob.
+//! - [`highlight_on_sphere`]: the same blob fitted in the ball's normals with a lobe of
+//!   free profile in tan²δ (δ the half-angle), whose light direction gives the mirror point;
+//!   unbiased where the image-space vertex is not (a lobe skewed in pixels, a clipped core,
+//!   an HDR merge that distorts the flank's levels). This is what the rig uses.
 //! - [`light_from_balls`]: each highlight's mirror ray `r = 2(n·v)n − v` from the ball
 //!   surface. One ball, or an orthographic camera: a direction. Two or more balls under a
 //!   pinhole camera: the least-squares point closest to all rays, with their RMS
@@ -856,6 +860,88 @@ mod tests {
             (p[0] - want_x).abs() < TOL_EXACT && (p[1] - want_y).abs() < TOL_EXACT,
             "{p:?} vs {want_x} {want_y}"
         );
+    }
+
+    /// A Ward ball (α = 0.05) under a near point light seen by a pinhole camera, its
+    /// highlight core clipped: the lobe fit finds the image of the mirror point.
+    #[test]
+    fn lobe_fit_finds_the_mirror_point_of_a_clipped_glossy_ball() {
+        use crate::geometry::Intrinsics;
+        let cam = Camera::Pinhole(Intrinsics {
+            fx: 2000.0,
+            fy: 2000.0,
+            cx: 200.0,
+            cy: 200.0,
+            dist: [0.0; 5],
+        });
+        let ball = Sphere {
+            center: [10.0, -5.0, -600.0],
+            radius: 20.0,
+        };
+        let light = [300.0, 400.0, -200.0];
+        let (alpha, rho_s, rho_d) = (0.05f64, 0.6f64, 0.05f64);
+        let (w, h) = (400u32, 400u32);
+        let mut img = HdrImage::new(w, h);
+        let mut peak = 0.0f64;
+        let mut rad = std::vec![0.0f64; (w * h) as usize];
+        for y in 0..h {
+            for x in 0..w {
+                let Some(hit) = surface(&cam, &ball, x as f64 + 0.5, y as f64 + 0.5) else {
+                    continue;
+                };
+                let d = sub(light, hit.point);
+                let l = normalize(d);
+                let (ci, co) = (dot(hit.normal, l), dot(hit.normal, hit.view));
+                if !(ci > 0.0 && co > 0.0) {
+                    continue;
+                }
+                let hv = normalize(add(l, hit.view));
+                let cd = dot(hit.normal, hv);
+                let t2 = (1.0 - cd * cd) / (cd * cd);
+                let spec = rho_s * libm::exp(-t2 / (alpha * alpha))
+                    / (4.0 * core::f64::consts::PI * alpha * alpha * libm::sqrt(ci * co));
+                let e = 1e6 * ci / dot(d, d);
+                let v = (rho_d / core::f64::consts::PI + spec) * e;
+                rad[(y * w + x) as usize] = v;
+                peak = peak.max(v);
+            }
+        }
+        // Clip the core: everything above a quarter of the peak is lost.
+        for (i, &v) in rad.iter().enumerate() {
+            img.rgb[i] = [v as f32; 3];
+            img.valid[i] = v <= 0.25 * peak;
+        }
+        assert!(
+            img.valid.iter().filter(|v| !**v).count() >= 9,
+            "core not clipped"
+        );
+        // The true mirror point: its normal bisects the directions to the light and camera.
+        let mut n = normalize(add(
+            normalize(sub(light, ball.center)),
+            normalize(scale(ball.center, -1.0)),
+        ));
+        for _ in 0..100 {
+            let x = add(ball.center, scale(n, ball.radius));
+            n = normalize(add(normalize(sub(light, x)), normalize(scale(x, -1.0))));
+        }
+        let want = cam
+            .project(add(ball.center, scale(n, ball.radius)))
+            .unwrap();
+        let [cx, cy] = cam.project(ball.center).unwrap();
+        let circle = Circle {
+            cx,
+            cy,
+            r: 2000.0 * ball.radius / libm::sqrt(dot(ball.center, ball.center)),
+        };
+        let got = highlight_on_sphere(&img, &cam, &circle, &ball, 0).unwrap();
+        // Model error only (the light's direction varies over the blob, the diffuse term is
+        // left in): measured 0.0015 px; the image-space vertex is 0.05 px off here.
+        const TOL_MIRROR_POINT_PX: f64 = 0.01;
+        let err = libm::hypot(got[0] - want[0], got[1] - want[1]);
+        let old = highlight_peak(&img, &circle).unwrap();
+        let old_err = libm::hypot(old[0] - want[0], old[1] - want[1]);
+        std::eprintln!("lobe fit {err:.4} px, image-space vertex {old_err:.4} px");
+        assert!(err < TOL_MIRROR_POINT_PX, "{got:?} vs {want:?}");
     }
 
     #[test]

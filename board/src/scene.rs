@@ -5,7 +5,9 @@
 //! The layout is detected from the maximum over the lights merged so far (one light leaves
 //! part of every sphere in shadow; the maximum fills it in), and what the recording's
 //! geometry hints give overrides detection. Pinhole cameras need the physical radii (hints
-//! `target_radius_mm`, `ball_radius_mm`) to place the spheres in depth; the gray card's
+//! `target_radius_mm`, `ball_radius_mm`) to place the spheres in depth; detected balls are
+//! placed from their limb points (`sphere_from_outline`: a pinhole camera images a ball as an
+//! ellipse), and each light's highlights come from `highlight_on_sphere`; the gray card's
 //! pose comes from the hints (`card`), and its measured region is the central part of its
 //! projection.
 
