@@ -139,25 +139,17 @@ fn check(preset: &str, lights: usize, bounds: Bounds) {
     }
 }
 
-// Met in every case: light positions within 0.5% of the distance (worst light 0.33–0.34%)
-// and intensities within 1% (worst light 0.47–0.62%), since the presets' bracket has unequal
-// ratios and the response is recovered from 1000 samples at λ = 10 (a geometric bracket
-// left a ripple of ±0.85% in the response, and intensities off by up to 2%). Stripes meets
-// every target but weight RMSE with 7 lights (0.0219). Marble does not: the vein material,
-// pure on 7.7% of the target, absorbs part of the stone's colour (its ρd too high in every
-// channel) while the lights are as good as on stripes, so this is the fit.
+// Met in every case: light positions within 0.5% of the distance (worst light 0.22–0.27%),
+// intensities within 1% (0.37–0.52%), ρd and ρs within 2% (0.43–0.65%), β within 3%
+// (≤ 0.12%); stripes' weight RMSE within 0.02 (0.0179 and 0.0133). Not met: marble's
+// weight RMSE (0.0365 with 7 lights, 0.0270 with 12), all of it the vein material's, which
+// is pure on 7.7% of the target and dark (ρd 0.14–0.20 against the stone's 0.72–0.78).
+// A look at where that error sits pointed at mixed pixels at vein edges and the stone's
+// highlights; not settled.
 
 #[test]
 fn stripes_7_lights() {
-    check(
-        "stripes",
-        7,
-        Bounds {
-            // Issue: 0.02; reached 0.0219 (material 1).
-            weight_rmse: 0.024,
-            ..ISSUE
-        },
-    );
+    check("stripes", 7, ISSUE);
 }
 
 #[test]
@@ -171,12 +163,8 @@ fn marble_7_lights() {
         "marble",
         7,
         Bounds {
-            // Issue: 2%; reached 14.5% (the vein material, see above).
-            rho_d: 0.16,
-            // Issue: 2%; reached 16.2%.
-            rho_s: 0.18,
-            // Issue: 0.02; reached 0.0763.
-            weight_rmse: 0.084,
+            // Issue: 0.02; reached 0.0365 (the vein material, see above).
+            weight_rmse: 0.040,
             ..ISSUE
         },
     );
@@ -188,12 +176,8 @@ fn marble_12_lights() {
         "marble",
         12,
         Bounds {
-            // Issue: 2%; reached 10.6%.
-            rho_d: 0.117,
-            // Issue: 2%; reached 9.98%.
-            rho_s: 0.11,
-            // Issue: 0.02; reached 0.0609.
-            weight_rmse: 0.067,
+            // Issue: 0.02; reached 0.0270.
+            weight_rmse: 0.030,
             ..ISSUE
         },
     );

@@ -2,7 +2,7 @@
 //! the example configs in `board/` as they are, with the device overrides a technician would
 //! type (`--camera replay:DIR --arm grbl:PTY --out DIR`):
 //!
-//! * 7 positions × 4 exposures from a small `synth --scene stripes` recording, with the GRBL
+//! * 7 positions × 5 exposures from a small `synth --scene stripes` recording, with the GRBL
 //!   simulator on a pseudo-terminal, and with a step/dir stepper over test pins;
 //! * `spherefit replay` of the recording the rig wrote gives the rig's `material.json`,
 //!   byte for byte;
@@ -42,14 +42,14 @@ fn board_file(name: &str) -> PathBuf {
         .join(name)
 }
 
-/// The synthetic stripes recording: 7 positions × 4 exposures, W×H.
+/// The synthetic stripes recording: 7 positions × 5 exposures, W×H.
 fn source_recording(dir: &Path) -> Vec<f64> {
     let scene = Scene::preset(Preset::Stripes).with_size(W, H);
     let r = render(&scene, scene.seed);
     write(&scene, &r, dir).unwrap();
     let m = read_manifest(dir).unwrap();
     assert_eq!(m.positions.len(), 7);
-    assert_eq!(m.header.exposures_s.len(), 4);
+    assert_eq!(m.header.exposures_s.len(), 5);
     m.positions.iter().map(|p| p.commanded).collect()
 }
 
@@ -191,7 +191,7 @@ fn session_grbl_pty_full_and_replay_gives_the_same_material() {
     assert!(log.lines.iter().any(|l| l == "$H"), "{:?}", log.lines);
     let m = read_manifest(&out.join("recording")).unwrap();
     assert_eq!(m.positions.len(), 7);
-    assert!(m.positions.iter().all(|p| p.frames.len() == 4));
+    assert!(m.positions.iter().all(|p| p.frames.len() == 5));
     assert_outputs(&out);
     let t1 = Instant::now();
     let replayed = replay_material(&out.join("recording"), &tmp.path().join("replay"));
@@ -490,7 +490,7 @@ fn session_console_transcript_every_state_pause_abort_and_resume() {
     assert_eq!(log.moves.len(), 7 - next);
     let m = read_manifest(&out.join("recording")).unwrap();
     assert_eq!(m.positions.len(), 7);
-    assert!(m.positions.iter().all(|p| p.frames.len() == 4));
+    assert!(m.positions.iter().all(|p| p.frames.len() == 5));
     assert_outputs(&out);
     let s2 = states(&t2);
     assert_eq!(&s2[..3], ["homing", "idle", "moving"], "{s2:?}");

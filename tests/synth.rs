@@ -175,13 +175,14 @@ fn truth_files_re_render_the_noiseless_radiance() {
     assert!(checked > 3 * 1000, "{checked}");
 }
 
-/// The presets at 320×240 with all 7 lights and 4 exposures: every target and card pixel
-/// is unclipped in some exposure in every channel; each ball's specular peak is clipped in
-/// all of them; nothing else is clipped everywhere; no cast shadows.
+/// The presets at 320×240 with all 7 lights and their 5 exposures: every target and card
+/// pixel is unclipped in some exposure in every channel; each ball's specular peak is
+/// clipped in all but the shortest (1/2000 s, there so that the targets' highlights are seen
+/// below the shoulder); nothing but ball pixels is clipped everywhere; no cast shadows.
 #[test]
 fn clipping_only_at_the_ball_peaks() {
     for preset in [Preset::Stripes, Preset::Marble] {
-        let s = small(preset, 320, 240, 7, 4);
+        let s = small(preset, 320, 240, 7, 5);
         let r = render(&s, 3);
         assert_eq!(r.truth.cast_shadowed, 0, "{preset:?}");
         let t0 = s.exposure_times()[0];
@@ -221,7 +222,8 @@ fn clipping_only_at_the_ball_peaks() {
                 .filter(|&i| r.truth.labels[i] == label::CARD && r.radiance[k].rgb[i][1] <= 0.0)
                 .count();
             assert_eq!(card_dark, 0, "{preset:?} light {k}");
-            // Each ball's brightest pixel is clipped everywhere, all channels.
+            // Each ball's brightest pixel is clipped in all channels in every exposure but
+            // the shortest.
             for b in 0..s.balls.len() as u8 {
                 let peak = (0..r.truth.labels.len())
                     .filter(|&i| r.truth.labels[i] == label::BALL0 + b)
@@ -236,7 +238,7 @@ fn clipping_only_at_the_ball_peaks() {
                         .map(|(_, img)| img.data[peak * 3 + c])
                         .collect();
                     assert!(
-                        clipped_all(peak, c),
+                        codes[1..].iter().all(|&z| z == 255),
                         "{preset:?} light {k} ball {b} ch {c}: radiance {:?} codes {codes:?}",
                         r.radiance[k].rgb[peak]
                     );

@@ -516,7 +516,15 @@ impl Pipeline {
             }
         };
         let n = self.plan.positions.len();
-        let rebuild = !matches!(&self.layout, Some(old) if old.same_as(&layout));
+        // After the last position, any change at all rebuilds: the final estimate then has
+        // every light calibrated on the final layout (the incremental updates used the
+        // layout of their time, which may differ by up to the tolerance each time).
+        let tol = if k + 1 == n {
+            0.0
+        } else {
+            crate::scene::LAYOUT_TOLERANCE_PX
+        };
+        let rebuild = !matches!(&self.layout, Some(old) if old.within(&layout, tol));
         if rebuild {
             let (w, h) = (self.header.camera.width, self.header.camera.height);
             let (pixels, points) = layout.surface_points(w, h);

@@ -248,7 +248,11 @@ pub struct ResponseSpec {
 /// "2 stops apart") the data leave a ripple in the recovered response with a period of one
 /// exposure step undetermined (Grossberg & Nayar 2003), which only the smoothness term
 /// suppresses. Measured on `stripes` at 1280×960 with the replay's defaults, worst error of
-/// the recovered response over codes 20..236: 0.90% (2 stops apart), 0.44% (these ratios).
+/// the recovered response over codes 20..236: 0.90% (4 exposures 2 stops apart from 1/500 s),
+/// 0.44% (1/500, 1/160, 1/40, 1/8 s). The presets start at 1/2000 s so that the targets'
+/// highlights are seen below the response's shoulder (codes ≥ 245 carry little weight and
+/// the smoothness extrapolates them): from 1/500 s marble's highlights merged ~2.5% low and
+/// its ρs came out 2.9% off (7 lights, 1280×960); from 1/2000 s, 0.52%.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ExposureSpec {
@@ -284,7 +288,7 @@ impl Default for Scene {
 impl Scene {
     /// The built-in scene `p`: 640×480, 200 mm lens on a 36 mm sensor (fx ≈ 3556 px), target
     /// r = 40 mm at 1.5 m, three shiny balls r = 20 mm, a 40 mm gray card, 7 light positions
-    /// from −60° to +60° on an 800 mm arc, 4 exposures at 1/500, 1/160, 1/40 and 1/8 s.
+    /// from −60° to +60° on an 800 mm arc, 5 exposures at 1/2000, 1/500, 1/160, 1/40 and 1/8 s.
     pub fn preset(p: Preset) -> Scene {
         let (materials, texture) = match p {
             Preset::Stripes => (
@@ -396,9 +400,9 @@ impl Scene {
                 width: 0.7,
             },
             exposures: ExposureSpec {
-                count: 4,
-                shortest_s: 0.002,
-                ratios: vec![3.125, 4.0, 5.0],
+                count: 5,
+                shortest_s: 0.0005,
+                ratios: vec![4.0, 3.125, 4.0, 5.0],
             },
             noise: NoiseSpec {
                 electrons_at_mid: 20_000.0,
@@ -734,7 +738,7 @@ mod tests {
             s.commanded_deg(),
             vec![-60.0, -40.0, -20.0, 0.0, 20.0, 40.0, 60.0]
         );
-        let want = [0.002, 0.00625, 0.025, 0.125];
+        let want = [0.0005, 0.002, 0.00625, 0.025, 0.125];
         let got = s.exposure_times();
         assert_eq!(got.len(), want.len());
         for (g, w) in got.iter().zip(want) {
