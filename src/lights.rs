@@ -390,7 +390,7 @@ const LOBE_DIFF_STEP: f64 = 1e-7;
 /// vertex is biased by a few hundredths of a pixel, which a 3-ball triangulation turns into
 /// a few tenths of a percent of the light distance. The fit in normals has no such bias.
 /// Too few unclipped pixels, a fit that is no lobe (`k ≤ 0`), or one whose mirror point
-/// moves more than [`MAX_LOBE_SHIFT_PX`]: the image-space peak.
+/// moves more than `MAX_LOBE_SHIFT_PX` (1.5 px): the image-space peak.
 pub fn highlight_on_sphere(
     hdr: &HdrImage,
     camera: &Camera,
