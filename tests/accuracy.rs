@@ -3,10 +3,11 @@
 //! [`spherefit_host::report::compare`], for the `stripes` and `marble` presets with 7 and
 //! 12 lights.
 //!
-//! The scene is each preset with the camera at 1280×960 (the preset's 200 mm lens and 36 mm
+//! The scene is each preset with the camera at 1280×960, written out in the scene file so
+//! that the check does not move with the presets' size (the presets' 200 mm lens and 36 mm
 //! sensor, so fx ≈ 7111 px; balls ≈ 96 px radius, target ≈ 190 px, 113k target pixels):
-//! a lab's 1.2 MP sensor. At the preset's 640×480 the balls are 48 px and triangulate the
-//! 800 mm light to only 1.5–4.3% of its distance (measured on stripes, 7 lights). Ball
+//! a lab's 1.2 MP sensor. At 640×480 the balls are 48 px and triangulated the 800 mm light
+//! to only 1.5–4.3% of its distance (measured on stripes, 7 lights, earlier code). Ball
 //! circles drop dim limb edges (`src/geometry.rs`, `DIM_LIMB_FRACTION`). The fit
 //! runs its BRDF step on the default [`spherefit::fit::FitConfig::brdf_points`] subset (8192
 //! points, a deterministic stride) and solves every pixel's weights afterwards, which keeps

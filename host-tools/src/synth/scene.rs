@@ -286,7 +286,9 @@ impl Default for Scene {
 }
 
 impl Scene {
-    /// The built-in scene `p`: 640×480, 200 mm lens on a 36 mm sensor (fx ≈ 3556 px), target
+    /// The built-in scene `p`: 1280×960 (a 1.2 MP lab camera: at 640×480 the 48 px balls
+    /// triangulate the light only to ~1% of its distance), 200 mm lens on a 36 mm sensor
+    /// (fx ≈ 7111 px), target
     /// r = 40 mm at 1.5 m, three shiny balls r = 20 mm, a 40 mm gray card, 7 light positions
     /// from −60° to +60° on an 800 mm arc, 5 exposures at 1/2000, 1/500, 1/160, 1/40 and 1/8 s.
     pub fn preset(p: Preset) -> Scene {
@@ -358,8 +360,8 @@ impl Scene {
             preset: None,
             seed: 1,
             camera: CameraSpec {
-                width: 640,
-                height: 480,
+                width: 1280,
+                height: 960,
                 lens_mm: 200.0,
                 sensor_width_mm: 36.0,
                 dist: [0.0; 5],
@@ -732,8 +734,8 @@ mod tests {
     #[test]
     fn default_geometry_matches_the_paper_lens() {
         let s = Scene::preset(Preset::Stripes);
-        // 200 mm on a 36 mm wide full-frame sensor, 640 px across.
-        assert!((s.focal_px() - 200.0 / 36.0 * 640.0).abs() < 1e-9);
+        // 200 mm on a 36 mm wide full-frame sensor, 1280 px across.
+        assert!((s.focal_px() - 200.0 / 36.0 * 1280.0).abs() < 1e-9);
         assert_eq!(
             s.commanded_deg(),
             vec![-60.0, -40.0, -20.0, 0.0, 20.0, 40.0, 60.0]
