@@ -47,7 +47,8 @@ pub struct SynthArgs {
     /// Sensor-noise seed (overrides the scene).
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Exposures per light position (overrides the scene).
+    /// Exposures per light position (overrides the scene), from its shortest exposure up by
+    /// its exposure ratios in turn, repeated as needed.
     #[arg(long)]
     pub exposures: Option<usize>,
 }
