@@ -52,6 +52,19 @@
 //! weight RMSE 0.035 (12 lights: 10.6 % → 1.5 %, 0.061 → 0.026). The reported objective
 //! is always plain (1).
 //!
+//! **Weight noise floor.** On the marble preset the vein's weight RMSE is set by the
+//! sensor noise, not by the fit: the vein's colour is nearly parallel to the stone's
+//! (ρd 0.14 0.20 0.16 against 0.78 0.76 0.72), so a stone pixel's noise reads as vein
+//! weight. Measured at 1280×960 (replayed HDR: 0.78 % relative noise per sample and
+//! channel, per-light colour bias under 0.05 %): per-pixel NNLS given the *true* BRDFs,
+//! lights and geometry reaches vein weight RMSE 0.0376 (7 lights) and 0.0294 (12) on the
+//! replayed HDR, and 0.0367 / 0.0283 on the noiseless truth radiance with 0.78 % Gaussian
+//! noise added; this fit gets 0.0365 / 0.0270, at that floor. The floor scales with the
+//! noise: 0.39 % added noise gives 0.0185 (7 lights), and a marble recording with 4× the
+//! photo-electrons and half the read noise (HDR noise 0.48 %) gives this fit 0.0218. The
+//! truth is self-consistent: its weights reproduce its noiseless radiance within 1e-7
+//! relative on every lit sample.
+//!
 //! **Scale convention.** Q cannot tell `γ_{p,m}·α_m` from `(sγ_{p,m})·(α_m/s)` for the ρ's.
 //! After every update each material's weights are divided by their 99.5th percentile
 //! (nearest rank) over the valid pixels (pixels with at least one usable sample) and that
