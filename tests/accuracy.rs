@@ -144,9 +144,11 @@ fn check(preset: &str, lights: usize, bounds: Bounds) {
 // intensities within 1% (0.37–0.52%), ρd and ρs within 2% (0.43–0.65%), β within 3%
 // (≤ 0.12%); stripes' weight RMSE within 0.02 (0.0179 and 0.0133). Not met: marble's
 // weight RMSE (0.0365 with 7 lights, 0.0270 with 12), all of it the vein material's, which
-// is pure on 7.7% of the target and dark (ρd 0.14–0.20 against the stone's 0.72–0.78).
-// A look at where that error sits pointed at mixed pixels at vein edges and the stone's
-// highlights; not settled.
+// is pure on 7.7% of the target and has a colour nearly parallel to the stone's (ρd 0.14
+// 0.20 0.16 against 0.78 0.76 0.72), so the stone pixels' sensor noise reads as vein
+// weight. That is the noise floor, not the fit: per-pixel NNLS given the true BRDFs, lights
+// and geometry reaches 0.038–0.045 (7 lights) and 0.029 (12) on the same replayed HDR
+// (`src/fit.rs` module doc, "Weight noise floor"). The bounds below are the figures reached.
 
 #[test]
 fn stripes_7_lights() {
