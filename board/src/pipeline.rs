@@ -490,7 +490,8 @@ impl Pipeline {
     }
 
     /// Lights and fit after position `k` was merged: re-establishes the layout from the
-    /// running maximum; if it moved, recalibrates every light and rebuilds the fit from the
+    /// running maximum; if it moved by more than [`crate::scene::LAYOUT_TOLERANCE_PX`] (after
+    /// the last position: at all), recalibrates every light and rebuilds the fit from the
     /// merged images, otherwise adds light `k` to the fit incrementally.
     fn update_fit(&mut self, k: usize, observer: &mut dyn Observer) -> Result<(), SessionError> {
         let hdr = &self.hdrs[k];

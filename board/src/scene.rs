@@ -237,13 +237,9 @@ fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
 }
 
 impl Layout {
-    /// Whether `other` is the same layout to within [`LAYOUT_TOLERANCE_PX`].
-    pub fn same_as(&self, other: &Layout) -> bool {
-        self.within(other, LAYOUT_TOLERANCE_PX)
-    }
-
     /// Whether `other` has the same card and every circle within `tol` pixels (centre and
-    /// radius); `tol = 0` asks for identical circles.
+    /// radius): [`LAYOUT_TOLERANCE_PX`] counts as the same layout; `tol = 0` asks for
+    /// identical circles.
     pub fn within(&self, other: &Layout, tol: f64) -> bool {
         let close = |a: &Circle, b: &Circle| {
             (a.cx - b.cx).abs() <= tol && (a.cy - b.cy).abs() <= tol && (a.r - b.r).abs() <= tol
