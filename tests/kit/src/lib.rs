@@ -1,0 +1,7 @@
+//! Test support for spherefit: peers that model real devices, recorded fixtures and
+//! deterministic generators, shared by the integration tests (`tests/`), the board's
+//! tests and the benches.
+//!
+//! Nothing here is a dependency of a production crate: `spherefit-rig` and `spherefit`
+//! never link it (checked with `nm -C` on the release binaries).
+#![forbid(unsafe_code)]
