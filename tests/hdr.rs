@@ -7,7 +7,7 @@ use spherefit::response::{Response, ResponseSampler};
 use spherefit::rng::XorShift64;
 use spherefit::FrameView;
 use spherefit_board::imageio;
-use spherefit_host::hdrcmd;
+use spherefit_host::cmd::hdr as hdrcmd;
 use std::path::Path;
 use std::process::Command;
 

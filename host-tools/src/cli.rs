@@ -1,6 +1,8 @@
-//! Command-line interface.
+//! Command-line interface: the subcommands and their one-line descriptions; each
+//! subcommand's options and work are in `crate::cmd::<name>`.
 use clap::{Parser, Subcommand};
-use std::path::PathBuf;
+
+use crate::cmd;
 
 /// spherefit: relightable textures (Ward BRDFs + material weight map) from reference spheres.
 #[derive(Parser, Debug)]
@@ -17,40 +19,31 @@ pub enum Command {
     /// Without --linear the response is recovered per channel (Debevec–Malik). Codes at or
     /// below a channel's detected floor (black, or a film's fog), and the clipped code, get
     /// weight 0; a pixel with no usable exposure in some channel is invalid (radiance 0).
-    Hdr(crate::hdrcmd::HdrArgs),
+    Hdr(cmd::hdr::Args),
     /// The main job on a built-in default: synthesise a scene, replay it, print what was
     /// recovered against the truth.
-    Demo(crate::democmd::DemoArgs),
+    Demo(cmd::demo::Args),
     /// Compare a replay's outputs with a synthetic recording's truth.
-    Report(crate::democmd::ReportArgs),
+    Report(cmd::report::Args),
     /// Geometry and fit on a photometric set (DiLiGenT layout).
-    Fit(crate::fitcmd::FitArgs),
+    Fit(cmd::fit::Args),
     /// Run the pipeline over a recording (HDR per light, lights, fit) and write OUT/.
-    Replay(crate::replaycmd::ReplayArgs),
+    Replay(cmd::replay::Args),
     /// Light directions from one mirror ball under distant lights (orthographic view).
-    Lights {
-        /// PNG marking the ball (non-zero inside).
-        #[arg(long)]
-        mask: PathBuf,
-        /// Output lights.json.
-        #[arg(long)]
-        out: PathBuf,
-        /// One image per light, in order.
-        #[arg(required = true)]
-        images: Vec<PathBuf>,
-    },
+    Lights(cmd::lights::Args),
     /// Render a synthetic recording with known truth.
-    Synth(crate::synth::SynthArgs),
+    Synth(cmd::synth::Args),
 }
 
+/// Runs the chosen subcommand.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Hdr(a) => crate::hdrcmd::run(&a),
-        Command::Replay(a) => crate::replaycmd::run(&a),
-        Command::Fit(a) => crate::fitcmd::run(&a),
-        Command::Demo(a) => crate::democmd::run_demo(&a),
-        Command::Report(a) => crate::democmd::run_report(&a),
-        Command::Lights { mask, out, images } => crate::lightscmd::run(&mask, &out, &images),
-        Command::Synth(a) => crate::synth::run(&a),
+        Command::Hdr(a) => cmd::hdr::run(&a),
+        Command::Demo(a) => cmd::demo::run(&a),
+        Command::Report(a) => cmd::report::run(&a),
+        Command::Fit(a) => cmd::fit::run(&a),
+        Command::Replay(a) => cmd::replay::run(&a),
+        Command::Lights(a) => cmd::lights::run(&a),
+        Command::Synth(a) => cmd::synth::run(&a),
     }
 }

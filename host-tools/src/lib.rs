@@ -1,11 +1,8 @@
-//! spherefit desktop tools: the subcommands of the `spherefit` binary.
+//! spherefit desktop tools: the subcommands of the `spherefit` binary (`cmd`, dispatched by
+//! `cli`) and the libraries they share.
 pub mod calib;
 pub mod cli;
-pub mod democmd;
-pub mod fitcmd;
-pub mod hdrcmd;
-pub mod lightscmd;
+pub mod cmd;
 pub mod photometric;
-pub mod replaycmd;
 pub mod report;
 pub mod synth;

@@ -11,7 +11,7 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Context};
-use clap::{Args, ValueEnum};
+use clap::ValueEnum;
 use spherefit::fit::{holdout_relative_rmse, FitConfig, Fitter, LightSource, Model, SurfacePoint};
 use spherefit_board::outputs::{write_outputs, OutputLayout};
 
@@ -36,8 +36,8 @@ pub enum Holdout {
 }
 
 /// Arguments of `spherefit fit`.
-#[derive(Args, Debug)]
-pub struct FitArgs {
+#[derive(clap::Args, Debug)]
+pub struct Args {
     /// A DiLiGenT-layout directory: filenames.txt, light_directions.txt,
     /// light_intensities.txt, optional mask.png (not used to find the sphere), 16-bit PNGs.
     #[arg(long)]
@@ -58,7 +58,7 @@ pub struct FitArgs {
 }
 
 /// Runs `spherefit fit`.
-pub fn run(args: &FitArgs) -> anyhow::Result<()> {
+pub fn run(args: &Args) -> anyhow::Result<()> {
     let set = photometric::load(&args.photometric)?;
     let geo = photometric::geometry(&set)?;
     photometric::write_geometry(&args.out, &geo)?;

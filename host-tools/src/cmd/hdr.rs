@@ -35,7 +35,7 @@ pub const DEFAULT_LAMBDA: f64 = spherefit::response::DEFAULT_LAMBDA;
 
 /// Arguments of `spherefit hdr`.
 #[derive(clap::Args, Debug, Clone)]
-pub struct HdrArgs {
+pub struct Args {
     /// Exposure times: one line per image, `<file name> <seconds>` (seconds as a decimal or
     /// a fraction such as 1/250); blank lines and lines starting with `#` are skipped.
     /// Images are matched by file name, without their directory.
@@ -139,7 +139,7 @@ fn parse_seconds(s: &str) -> Option<f64> {
 }
 
 /// Runs `spherefit hdr` and prints a one-line summary.
-pub fn run(args: &HdrArgs) -> Result<()> {
+pub fn run(args: &Args) -> Result<()> {
     let s = merge(args)?;
     let valid = s.image.valid.iter().filter(|v| **v).count();
     println!(
@@ -162,7 +162,7 @@ pub fn run(args: &HdrArgs) -> Result<()> {
 }
 
 /// The whole job; see the module doc.
-pub fn merge(args: &HdrArgs) -> Result<HdrSummary> {
+pub fn merge(args: &Args) -> Result<HdrSummary> {
     let text = std::fs::read_to_string(&args.times)
         .with_context(|| format!("reading {}", args.times.display()))?;
     let times: HashMap<String, f64> = parse_times(&args.times, &text)?.into_iter().collect();

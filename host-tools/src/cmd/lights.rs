@@ -64,8 +64,23 @@ pub fn mirror_ball_lights(mask: &Path, images: &[PathBuf]) -> Result<(Circle, Ve
     Ok((circle, out))
 }
 
-/// Runs the subcommand.
-pub fn run(mask: &Path, out: &Path, images: &[PathBuf]) -> Result<()> {
+/// Arguments of `spherefit lights`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// PNG marking the ball (non-zero inside).
+    #[arg(long)]
+    pub mask: PathBuf,
+    /// Output lights.json.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// One image per light, in order.
+    #[arg(required = true)]
+    pub images: Vec<PathBuf>,
+}
+
+/// Runs `spherefit lights`.
+pub fn run(args: &Args) -> Result<()> {
+    let (mask, out, images) = (&args.mask, &args.out, &args.images);
     if images.is_empty() {
         bail!("no images given");
     }

@@ -5,14 +5,13 @@ use std::io::IsTerminal;
 use std::path::PathBuf;
 
 use anyhow::Context;
-use clap::Args;
 use spherefit_board::pipeline::{NoJournal, Outcome, Pipeline, Plan, ResponsePlan};
 use spherefit_board::replay;
 use spherefit_board::session::{Event, Observer};
 
 /// Arguments of `spherefit replay`.
-#[derive(Args, Debug)]
-pub struct ReplayArgs {
+#[derive(clap::Args, Debug)]
+pub struct Args {
     /// Recording directory (with manifest.json), as the rig or `spherefit synth` wrote it.
     pub recording: PathBuf,
     /// Output directory (created; existing files of the same names are replaced).
@@ -112,7 +111,7 @@ pub fn response_plan(name: &str, lambda: f64, bit_depth: u8) -> anyhow::Result<R
 }
 
 /// Runs `spherefit replay`.
-pub fn run(args: &ReplayArgs) -> anyhow::Result<()> {
+pub fn run(args: &Args) -> anyhow::Result<()> {
     let (mut camera, mut arm, manifest) = replay::open(&args.recording)?;
     if manifest.positions.is_empty() {
         anyhow::bail!(

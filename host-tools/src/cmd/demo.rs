@@ -1,17 +1,15 @@
-//! `spherefit demo` (synthesise a scene, replay it, compare with the truth) and
-//! `spherefit report` (compare any replay output with a synthetic truth).
+//! `spherefit demo`: synthesise a scene, replay it, compare with the truth (the three steps
+//! are `spherefit synth`, `spherefit replay` and `spherefit report`).
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
-use clap::Args;
 
-use crate::replaycmd::{self, ReplayArgs};
-use crate::synth::{self, SynthArgs};
+use crate::cmd::{replay, synth};
 
 /// Arguments of `spherefit demo`.
-#[derive(Args, Debug)]
-pub struct DemoArgs {
+#[derive(clap::Args, Debug)]
+pub struct Args {
     /// Working directory: the recording goes to OUT/recording, the results to OUT/result.
     /// Must be empty, missing, or a previous demo's directory (which is then replaced).
     #[arg(long, default_value = "out/demo")]
@@ -22,16 +20,6 @@ pub struct DemoArgs {
     /// Light positions.
     #[arg(long)]
     pub lights: Option<usize>,
-}
-
-/// Arguments of `spherefit report`.
-#[derive(Args, Debug)]
-pub struct ReportArgs {
-    /// A replay's output directory.
-    pub out: PathBuf,
-    /// The truth directory of the synthetic recording that was replayed (DIR/truth).
-    #[arg(long)]
-    pub truth: PathBuf,
 }
 
 const MARKER: &str = ".spherefit-demo";
@@ -66,18 +54,18 @@ fn prepare(out: &Path) -> anyhow::Result<()> {
 }
 
 /// Runs `spherefit demo`.
-pub fn run_demo(args: &DemoArgs) -> anyhow::Result<()> {
+pub fn run(args: &Args) -> anyhow::Result<()> {
     prepare(&args.out)?;
     let recording = args.out.join("recording");
     let result = args.out.join("result");
-    synth::run(&SynthArgs {
+    synth::run(&synth::Args {
         scene: args.scene.clone(),
         out: recording.clone(),
         lights: args.lights,
         seed: None,
         exposures: None,
     })?;
-    replaycmd::run(&ReplayArgs {
+    replay::run(&replay::Args {
         recording: recording.clone(),
         out: result.clone(),
         response: "auto".into(),
@@ -86,12 +74,5 @@ pub fn run_demo(args: &DemoArgs) -> anyhow::Result<()> {
     let cmp = crate::report::compare(&recording.join("truth"), &result)?;
     println!("\nrecovered vs truth ({}):\n{cmp}", args.scene);
     println!("outputs in {}", result.display());
-    Ok(())
-}
-
-/// Runs `spherefit report`.
-pub fn run_report(args: &ReportArgs) -> anyhow::Result<()> {
-    let cmp = crate::report::compare(&args.truth, &args.out)?;
-    print!("{cmp}");
     Ok(())
 }
