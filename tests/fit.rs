@@ -3,9 +3,12 @@
 use spherefit::fit::{
     holdout_relative_rmse, FitConfig, Fitter, LightSource, Model, SurfacePoint, LIT_COS_MIN,
 };
-use spherefit::rng::XorShift64;
 use spherefit::ward::Ward;
-use std::path::Path;
+use spherefit_host::photometric;
+use spherefit_host::synth::{Preset, Scene};
+use spherefit_testkit::synthetic::{Pattern, SphereScene, STRIPE_MATERIALS};
+
+use crate::util;
 
 /// Issue 4 acceptance: ρd and ρs within 2 % per channel.
 const TOL_RHO_REL: f64 = 0.02;
@@ -14,149 +17,18 @@ const TOL_BETA_REL: f64 = 0.03;
 /// Issue 4 acceptance: weight-map RMSE after matching material order.
 const TOL_WEIGHT_RMSE: f64 = 0.02;
 
-fn normalize(v: [f64; 3]) -> [f64; 3] {
-    let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-    v.map(|x| x / n)
+/// The stripes scene of [`SphereScene`]: a unit sphere 10 units in front of a pinhole
+/// camera, sampled on a `grid`×`grid` lattice, two materials in stripes with linear blends
+/// between them and a darker band (shading factor 0.7, which lowers γ below 1), point
+/// lights 6 units from the centre. Noise: 0.5 % relative plus 1e-4 absolute Gaussian,
+/// XorShift64.
+fn scene(n_lights: usize, grid: usize, seed: u64) -> SphereScene {
+    SphereScene::new(STRIPE_MATERIALS, Pattern::Stripes, n_lights, grid, seed)
 }
 
-struct Scene {
-    points: Vec<SurfacePoint>,
-    truth_w: Vec<[f64; 2]>,
-    truth_m: [Ward; 2],
-    lights: Vec<LightSource>,
-    obs: Vec<Vec<[f32; 3]>>,
-}
-
-/// The weight pattern of a test scene.
-#[derive(Clone, Copy)]
-enum Pattern {
-    /// Two materials of similar brightness in stripes with linear blends between them.
-    Stripes,
-    /// Marble: a dark material pure on ~6 % of the points (thin veins) with smooth ~20 %
-    /// fringes of mixture into a bright, near-grey base, as the synthetic `marble` preset.
-    Veins,
-}
-
-/// A unit sphere 10 units in front of a pinhole camera, sampled on a grid, two materials
-/// in stripes with linear blends between them and a darker band (shading factor 0.7,
-/// which lowers γ below 1), point lights 6 units from the centre. Noise: 0.5 % relative
-/// plus 1e-4 absolute Gaussian, XorShift64.
-fn scene(n_lights: usize, grid: usize, seed: u64) -> Scene {
-    scene_with(Pattern::Stripes, n_lights, grid, seed)
-}
-
-/// As [`scene`], with the materials and weights of `pattern`.
-fn scene_with(pattern: Pattern, n_lights: usize, grid: usize, seed: u64) -> Scene {
-    let centre = [0.0, 0.0, -10.0];
-    let truth_m = match pattern {
-        Pattern::Stripes => [
-            Ward {
-                rho_d: [0.55, 0.25, 0.12],
-                rho_s: [0.25, 0.22, 0.20],
-                beta: 0.12,
-            },
-            Ward {
-                rho_d: [0.12, 0.25, 0.50],
-                rho_s: [0.10, 0.12, 0.15],
-                beta: 0.25,
-            },
-        ],
-        // The `marble` preset's stone and veins.
-        Pattern::Veins => [
-            Ward {
-                rho_d: [0.78, 0.76, 0.72],
-                rho_s: [0.12, 0.12, 0.12],
-                beta: 0.09,
-            },
-            Ward {
-                rho_d: [0.14, 0.20, 0.16],
-                rho_s: [0.08, 0.08, 0.08],
-                beta: 0.12,
-            },
-        ],
-    };
-    let mut points = Vec::new();
-    let mut truth_w = Vec::new();
-    for j in 0..grid {
-        for i in 0..grid {
-            let u = (i as f64 + 0.5) / grid as f64 * 2.0 - 1.0;
-            let v = (j as f64 + 0.5) / grid as f64 * 2.0 - 1.0;
-            let r2 = u * u + v * v;
-            if r2 > 0.95 {
-                continue;
-            }
-            let n = [u, v, (1.0 - r2).sqrt()];
-            let pos = [centre[0] + n[0], centre[1] + n[1], centre[2] + n[2]];
-            let view = normalize(pos.map(|x| -x));
-            points.push(SurfacePoint {
-                normal: n,
-                view,
-                position: pos,
-            });
-            let t = match pattern {
-                // Stripes: t = 1 (material 0), 0 (material 1), linear blends in between.
-                Pattern::Stripes => {
-                    let s = (5.0 * u + 1.5 * v).sin();
-                    ((s + 0.4) / 0.8).clamp(0.0, 1.0)
-                }
-                // Veins where |sin| < 0.1, pure base above 0.4, a smoothstep between.
-                Pattern::Veins => {
-                    let s = (std::f64::consts::PI * (1.6 * u + 0.9 * v + 0.3))
-                        .sin()
-                        .abs();
-                    let x = ((s - 0.1) / 0.3).clamp(0.0, 1.0);
-                    x * x * (3.0 - 2.0 * x)
-                }
-            };
-            let shade = if v > 0.45 { 0.7 } else { 1.0 };
-            truth_w.push([shade * t, shade * (1.0 - t)]);
-        }
-    }
-    let mut rng = XorShift64::new(seed);
-    let mut lights = Vec::new();
-    for l in 0..n_lights {
-        // Directions spread over a cone around the view axis (up to ~55° off).
-        let phi = 2.0 * std::f64::consts::PI * l as f64 / n_lights as f64 + 0.3;
-        let theta = (0.25 + 0.7 * ((l * 7 % n_lights) as f64 / n_lights as f64)).min(0.95);
-        let d = [
-            theta.sin() * phi.cos(),
-            theta.sin() * phi.sin(),
-            theta.cos(),
-        ];
-        let position = [
-            centre[0] + 6.0 * d[0],
-            centre[1] + 6.0 * d[1],
-            centre[2] + 6.0 * d[2],
-        ];
-        lights.push(LightSource::Point {
-            position,
-            intensity: [30.0, 28.0, 26.0],
-        });
-    }
-    let mut obs = Vec::new();
-    for light in &lights {
-        let mut o = Vec::with_capacity(points.len());
-        for (p, w) in points.iter().zip(&truth_w) {
-            let mut val = [0.0f64; 3];
-            if let Some((g, irr)) = light.at(p) {
-                for m in 0..2 {
-                    let r = truth_m[m].radiance(&g, irr);
-                    for c in 0..3 {
-                        val[c] += w[m] * r[c];
-                    }
-                }
-            }
-            o.push(val.map(|x| (x * (1.0 + 0.005 * rng.normal()) + 1e-4 * rng.normal()) as f32));
-        }
-        obs.push(o);
-    }
-    Scene {
-        points,
-        truth_w,
-        truth_m,
-        lights,
-        obs,
-    }
+/// The `marble` preset's stone and veins (`spherefit synth --scene marble`).
+fn marble_materials() -> [Ward; 2] {
+    Scene::preset(Preset::Marble).target.materials.map(Ward::from)
 }
 
 fn rel(a: f64, b: f64) -> f64 {
@@ -176,7 +48,7 @@ fn check_synthetic_with(n_lights: usize, config: FitConfig) {
 
 /// Fits `sc` light by light; returns (worst ρ relative error, worst β relative error,
 /// weight RMSE) after matching the material order.
-fn fit_scene(sc: &Scene, config: FitConfig) -> (f64, f64, f64) {
+fn fit_scene(sc: &SphereScene, config: FitConfig) -> (f64, f64, f64) {
     let n_lights = sc.lights.len();
     let mut f = Fitter::new(config, sc.points.clone()).unwrap();
     let valid = vec![true; sc.points.len()];
@@ -231,7 +103,7 @@ fn fit_scene(sc: &Scene, config: FitConfig) -> (f64, f64, f64) {
 /// The weight RMSE of per-point plain NNLS with the *true* materials on the scene's noisy
 /// observations (the estimator's floor: what perfect BRDFs would give), over the points
 /// with a usable sample.
-fn true_brdf_weight_rmse(sc: &Scene) -> (f64, f64) {
+fn true_brdf_weight_rmse(sc: &SphereScene) -> (f64, f64) {
     let mut est: Vec<(usize, [f64; 2])> = Vec::new();
     for (i, p) in sc.points.iter().enumerate() {
         let (mut g, mut h) = ([[0.0f64; 2]; 2], [0.0f64; 2]);
@@ -332,7 +204,7 @@ fn synthetic_two_materials_7_point_lights_brdf_subset() {
 fn synthetic_rare_vein_material_7_point_lights() {
     /// The fit's weight RMSE over the true-BRDF floor (measured 0.0211 / 0.0183 = 1.15).
     const TOL_WEIGHT_FLOOR_FACTOR: f64 = 1.25;
-    let sc = scene_with(Pattern::Veins, 7, 56, 11);
+    let sc = SphereScene::new(marble_materials(), Pattern::Veins, 7, 56, 11);
     let pure = sc.truth_w.iter().filter(|w| w[1] >= 0.999).count();
     let mixed = sc
         .truth_w
@@ -378,74 +250,32 @@ fn same_input_same_bits() {
 
 // ---------------------------------------------------------------- DiLiGenT ball
 
-fn read_png16(path: &Path) -> (usize, usize, usize, Vec<u16>) {
-    let dec = png::Decoder::new(std::fs::File::open(path).unwrap());
-    let mut r = dec.read_info().unwrap();
-    let mut buf = vec![0u8; r.output_buffer_size()];
-    let info = r.next_frame(&mut buf).unwrap();
-    let ch = info.color_type.samples();
-    let data: Vec<u16> = match info.bit_depth {
-        png::BitDepth::Sixteen => buf[..info.buffer_size()]
-            .chunks_exact(2)
-            .map(|b| u16::from_be_bytes([b[0], b[1]]))
-            .collect(),
-        png::BitDepth::Eight => buf[..info.buffer_size()]
-            .iter()
-            .map(|&b| b as u16)
-            .collect(),
-        d => panic!("{}: bit depth {d:?}", path.display()),
-    };
-    (info.width as usize, info.height as usize, ch, data)
-}
-
-fn read_rows(path: &Path) -> Vec<[f64; 3]> {
-    std::fs::read_to_string(path)
-        .unwrap()
-        .lines()
-        .filter(|l| !l.trim().is_empty())
-        .map(|l| {
-            let v: Vec<f64> = l.split_whitespace().map(|w| w.parse().unwrap()).collect();
-            [v[0], v[1], v[2]]
-        })
-        .collect()
-}
-
 /// Every `DILIGENT_STRIDE`-th mask pixel (row-major order) is used, to keep the test fast.
 const DILIGENT_STRIDE: usize = 8;
 
 #[test]
 fn diligent_ball_holdout_odd_true_normals() {
-    let dir = crate::util::shared_data().join("diligent-ball");
-    let names: Vec<String> = std::fs::read_to_string(dir.join("filenames.txt"))
-        .unwrap()
-        .lines()
-        .map(|s| s.trim().to_string())
-        .filter(|s| !s.is_empty())
-        .collect();
-    let dirs = read_rows(&dir.join("light_directions.txt"));
-    let ints = read_rows(&dir.join("light_intensities.txt"));
-    assert_eq!(names.len(), 96);
-    let (w, h, mch, mask) = read_png16(&dir.join("mask.png"));
-    let raw = std::fs::read(dir.join("Normal_gt_f32le_512x612x3.raw")).unwrap();
-    assert_eq!(raw.len(), w * h * 3 * 4);
-    let normal_at = |idx: usize| -> [f64; 3] {
-        core::array::from_fn(|c| {
-            let o = (idx * 3 + c) * 4;
-            f32::from_le_bytes([raw[o], raw[o + 1], raw[o + 2], raw[o + 3]]) as f64
-        })
-    };
+    let dir = util::shared_data().join("diligent-ball");
+    // The set through the production loader (its text files and mask), the true normals
+    // from the benchmark's raw file.
+    let set = photometric::load(&dir).unwrap();
+    assert_eq!(set.files.len(), 96);
+    let (w, h) = (set.width as usize, set.height as usize);
+    let mask = set.mask.clone().expect("diligent-ball has mask.png");
+    let normals = util::diligent_ball_normals();
+    assert_eq!(normals.len(), w * h);
     let mut pix = Vec::new();
     let mut points = Vec::new();
     let mut k = 0usize;
     for idx in 0..w * h {
-        if mask[idx * mch] == 0 {
+        if !mask[idx] {
             continue;
         }
         k += 1;
         if k % DILIGENT_STRIDE != 0 {
             continue;
         }
-        let n = normal_at(idx);
+        let n = normals[idx];
         let nn = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
         if nn.is_nan() || nn <= 0.5 {
             continue;
@@ -462,22 +292,22 @@ fn diligent_ball_holdout_odd_true_normals() {
         k,
         points.len()
     );
-    // Load every image once: (light, obs, valid) with clipped (65535) samples invalid.
+    // Load every image once: (light, obs, valid) with clipped (65535) samples invalid (the
+    // loader's raw codes, exact in f32).
     let mut all = Vec::new();
-    for (j, name) in names.iter().enumerate() {
-        let (iw, ih, ch, img) = read_png16(&dir.join(name));
-        assert_eq!((iw, ih), (w, h));
+    for j in 0..set.files.len() {
+        let img = set.image(j).unwrap();
         let mut obs = Vec::with_capacity(pix.len());
         let mut valid = Vec::with_capacity(pix.len());
         for &idx in &pix {
-            let s: [u16; 3] = core::array::from_fn(|c| img[idx * ch + c.min(ch - 1)]);
-            valid.push(s.iter().all(|&v| v < 65535));
+            let s = img.rgb[idx];
+            valid.push(img.valid[idx]);
             obs.push(core::array::from_fn(|c| {
-                (s[c] as f64 / 65535.0 / ints[j][c]) as f32
+                (s[c] as f64 / 65535.0 / set.intensities[j][c]) as f32
             }));
         }
         let light = LightSource::Directional {
-            direction: dirs[j],
+            direction: set.directions[j],
             irradiance: [1.0; 3],
         };
         all.push((light, obs, valid));

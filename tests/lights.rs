@@ -1,13 +1,23 @@
 //! Issue 3: lights and geometry on real data (psm-spheres chrome, DiLiGenT ball) and on
 //! scenes rendered here.
-use crate::util::{shared_data, spherefit_bin};
+use crate::util::{
+    self, assert_near, json_vec3, nearest_detection, read_json, rel_err, shared_data, spherefit,
+    Dir,
+};
+use spherefit::geometry::{
+    find_circles, sphere_from_circle, Camera, Circle, DetectParams, Intrinsics, Sphere,
+};
+use spherefit::lights::{card_radiance, highlight_peak_on, light_from_balls, light_intensity};
+use spherefit::HdrImage;
+use spherefit_board::imageio::{self, LdrImage};
 use spherefit_host::photometric;
+use spherefit_testkit::synthetic::{
+    dot, lambert_sphere_codes, len, sub, true_circle, unit, RigScene, AMBIENT, CARD_ALBEDO,
+};
 
 /// Angle in degrees between two vectors.
 fn angle_deg(a: [f64; 3], b: [f64; 3]) -> f64 {
-    let na = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
-    let nb = (b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt();
-    let c = (a[0] * b[0] + a[1] * b[1] + a[2] * b[2]) / (na * nb);
+    let c = dot(a, b) / (len(a) * len(b));
     c.clamp(-1.0, 1.0).acos().to_degrees()
 }
 
@@ -21,17 +31,12 @@ fn diligent_ball_sphere_from_images_alone() {
     let mut set = photometric::load(&dir).unwrap();
     let truth_mask = set.mask.take().expect("diligent-ball has mask.png");
     let geo = photometric::geometry(&set).unwrap();
-    let raw = std::fs::read(dir.join("Normal_gt_f32le_512x612x3.raw")).unwrap();
+    let normals = util::diligent_ball_normals();
     let (w, h) = (612usize, 512usize);
     assert_eq!((geo.width as usize, geo.height as usize), (w, h));
-    assert_eq!(raw.len(), w * h * 3 * 4);
-    let gt = |i: usize, k: usize| {
-        let o = (i * 3 + k) * 4;
-        f32::from_le_bytes([raw[o], raw[o + 1], raw[o + 2], raw[o + 3]]) as f64
-    };
     let (mut sum, mut n, mut missing) = (0.0, 0usize, 0usize);
     for (i, _) in truth_mask.iter().enumerate().filter(|(_, m)| **m) {
-        let t = [gt(i, 0), gt(i, 1), gt(i, 2)];
+        let t = normals[i];
         match geo.normals[i] {
             Some(nrm) => {
                 sum += angle_deg(nrm, t);
@@ -71,22 +76,18 @@ fn chrome_truth() -> Vec<[f64; 3]> {
 #[test]
 fn chrome_ball_directions_via_cli() {
     let dir = shared_data().join("psm-spheres/chrome");
-    let out = tempfile::tempdir().unwrap();
-    let json = out.path().join("lights.json");
+    let out = Dir::new();
+    let json = out.join("lights.json");
     let images: Vec<_> = (0..12)
         .map(|i| dir.join(format!("chrome.{i}.png")))
         .collect();
-    let status = std::process::Command::new(spherefit_bin())
-        .arg("lights")
-        .arg("--mask")
+    spherefit(["lights", "--mask"])
         .arg(dir.join("chrome.mask.png"))
         .arg("--out")
         .arg(&json)
         .args(&images)
-        .status()
-        .unwrap();
-    assert!(status.success());
-    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+        .ok();
+    let v = read_json(&json);
     let lights = v["lights"].as_array().unwrap();
     let truth = chrome_truth();
     assert_eq!(lights.len(), truth.len());
@@ -112,34 +113,22 @@ fn chrome_ball_directions_via_cli() {
 
 #[test]
 fn lights_cli_rejects_bad_input() {
-    let out = tempfile::tempdir().unwrap();
-    let missing = out.path().join("nope.png");
-    let o = std::process::Command::new(spherefit_bin())
-        .args(["lights", "--mask"])
+    let out = Dir::new();
+    let missing = out.join("nope.png");
+    let o = spherefit(["lights", "--mask"])
         .arg(&missing)
         .arg("--out")
-        .arg(out.path().join("l.json"))
+        .arg(out.join("l.json"))
         .arg(&missing)
-        .output()
-        .unwrap();
-    assert!(!o.status.success());
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        err.contains("nope.png") && !err.contains("panicked"),
-        "{err}"
-    );
+        .fails();
+    assert!(o.stderr.contains("nope.png"), "{o}");
 }
 
 // ---------------------------------------------------------------------------------------
-// Synthetic scene: pinhole camera with a ~200 mm lens (36 mm sensor), a target sphere,
-// three shiny balls, an 18 % gray card, one near point light with 1/r² fall-off. Rendered
-// noise-free with 4×4 supersampling per pixel, so edges are anti-aliased like a real lens.
-
-use spherefit::geometry::{
-    find_circles, fit_circle, sphere_from_circle, Camera, Circle, DetectParams, Intrinsics, Sphere,
-};
-use spherefit::lights::{card_radiance, highlight_peak_on, light_from_balls, light_intensity};
-use spherefit::HdrImage;
+// Synthetic scene ([`RigScene::lab`]): pinhole camera with a ~200 mm lens (36 mm sensor),
+// a target sphere, three shiny balls, an 18 % gray card, one near point light with 1/r²
+// fall-off. Rendered noise-free with 4×4 supersampling per pixel, so edges are
+// anti-aliased like a real lens.
 
 /// Light position: the issue's bound, as a fraction of the light's distance from the balls.
 const TOL_LIGHT_POSITION_FRACTION: f64 = 0.005;
@@ -150,195 +139,10 @@ const TOL_CENTRE_PX: f64 = 0.1;
 /// Sphere image radius: the issue's bound (pixels).
 const TOL_RADIUS_PX: f64 = 0.2;
 
-fn sub3(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-fn dot3(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-fn unit(a: [f64; 3]) -> [f64; 3] {
-    let n = dot3(a, a).sqrt();
-    [a[0] / n, a[1] / n, a[2] / n]
-}
-fn len3(a: [f64; 3]) -> f64 {
-    dot3(a, a).sqrt()
-}
-
-struct Scene {
-    cam: Camera,
-    width: u32,
-    height: u32,
-    target: Sphere,
-    balls: [Sphere; 3],
-    /// Card: centre, unit normal, half size (mm), in-plane axes.
-    card_center: [f64; 3],
-    card_normal: [f64; 3],
-    card_half: f64,
-    light: [f64; 3],
-    intensity: [f64; 3],
-}
-
-fn scene() -> Scene {
-    let (width, height) = (1600u32, 1200u32);
-    let fx = 200.0 / 36.0 * width as f64; // 200 mm lens on a 36 mm wide sensor
-    Scene {
-        cam: Camera::Pinhole(Intrinsics {
-            fx,
-            fy: fx,
-            cx: 801.3,
-            cy: 598.7,
-            // Mild barrel distortion, as a calibrated long lens has.
-            dist: [-0.08, 0.3, 2e-4, -1e-4, 0.0],
-        }),
-        width,
-        height,
-        target: Sphere {
-            center: [3.0, 2.0, -2000.0],
-            radius: 40.0,
-        },
-        balls: [
-            Sphere {
-                center: [-130.0, 85.0, -2010.0],
-                radius: 20.0,
-            },
-            Sphere {
-                center: [131.0, 83.0, -1990.0],
-                radius: 20.0,
-            },
-            Sphere {
-                center: [2.0, -100.0, -1960.0],
-                radius: 20.0,
-            },
-        ],
-        card_center: [-120.0, -90.0, -2000.0],
-        card_normal: [0.0, 0.0, 1.0],
-        card_half: 25.0,
-        light: [400.0, 500.0, -800.0],
-        intensity: [3.0e6, 2.5e6, 2.0e6],
-    }
-}
-
-/// Ray/sphere: nearest positive t.
-fn hit_sphere(o: [f64; 3], d: [f64; 3], s: &Sphere) -> Option<f64> {
-    let oc = sub3(o, s.center);
-    let b = dot3(oc, d);
-    let c = dot3(oc, oc) - s.radius * s.radius;
-    let disc = b * b - c;
-    (disc >= 0.0).then(|| -b - disc.sqrt()).filter(|t| *t > 0.0)
-}
-
-/// Radiance along one ray (relative units), ambient term so every object shows its outline.
-fn shade(sc: &Scene, o: [f64; 3], d: [f64; 3]) -> [f64; 3] {
-    const AMBIENT: f64 = 0.01;
-    let mut best: Option<(f64, usize)> = None;
-    let objs = [&sc.target, &sc.balls[0], &sc.balls[1], &sc.balls[2]];
-    for (k, s) in objs.iter().enumerate() {
-        if let Some(t) = hit_sphere(o, d, s) {
-            if best.is_none_or(|b| t < b.0) {
-                best = Some((t, k));
-            }
-        }
-    }
-    // Card plane.
-    let denom = dot3(d, sc.card_normal);
-    if denom.abs() > 1e-12 {
-        let t = dot3(sub3(sc.card_center, o), sc.card_normal) / denom;
-        let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
-        let q = sub3(p, sc.card_center);
-        if t > 0.0
-            && q[0].abs() <= sc.card_half
-            && q[1].abs() <= sc.card_half
-            && best.is_none_or(|b| t < b.0)
-        {
-            best = Some((t, usize::MAX));
-        }
-    }
-    let Some((t, k)) = best else { return [0.0; 3] };
-    let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
-    let to_l = sub3(sc.light, p);
-    let r2 = dot3(to_l, to_l);
-    let l = unit(to_l);
-    let v = [-d[0], -d[1], -d[2]];
-    let (n, rho_d, rho_s): ([f64; 3], [f64; 3], f64) = if k == usize::MAX {
-        (sc.card_normal, [0.18; 3], 0.0)
-    } else if k == 0 {
-        (unit(sub3(p, objs[0].center)), [0.5, 0.4, 0.3], 0.0)
-    } else {
-        (unit(sub3(p, objs[k].center)), [0.05, 0.3, 0.05], 0.3)
-    };
-    let cos_i = dot3(n, l).max(0.0);
-    let cos_r = dot3(n, v).max(1e-6);
-    let mut spec = 0.0;
-    if rho_s > 0.0 && cos_i > 0.0 {
-        const BETA: f64 = 0.02;
-        let h = unit([l[0] + v[0], l[1] + v[1], l[2] + v[2]]);
-        let cd = dot3(n, h).min(1.0);
-        let tan2 = (1.0 - cd * cd) / (cd * cd);
-        spec = rho_s * (-tan2 / (BETA * BETA)).exp()
-            / (4.0 * std::f64::consts::PI * BETA * BETA * (cos_i * cos_r).sqrt());
-    }
-    let mut out = [0.0; 3];
-    for c in 0..3 {
-        let f = rho_d[c] / std::f64::consts::PI + spec;
-        out[c] = sc.intensity[c] / r2 * f * cos_i + AMBIENT * rho_d[c];
-    }
-    out
-}
-
-fn render(sc: &Scene) -> HdrImage {
-    const SS: usize = 4;
-    let mut img = HdrImage::new(sc.width, sc.height);
-    for y in 0..sc.height {
-        for x in 0..sc.width {
-            let mut acc = [0.0f64; 3];
-            for sy in 0..SS {
-                for sx in 0..SS {
-                    let px = x as f64 + (sx as f64 + 0.5) / SS as f64;
-                    let py = y as f64 + (sy as f64 + 0.5) / SS as f64;
-                    let (o, d) = sc.cam.ray(px, py);
-                    let c = shade(sc, o, d);
-                    for k in 0..3 {
-                        acc[k] += c[k] / (SS * SS) as f64;
-                    }
-                }
-            }
-            let i = (y * sc.width + x) as usize;
-            img.rgb[i] = acc.map(|v| v as f32);
-            img.valid[i] = true;
-        }
-    }
-    img
-}
-
-/// The circle best fitting the exact image outline of sphere `s` (its tangent cone,
-/// projected): what a perfect detector would report.
-fn true_circle(cam: &Camera, s: &Sphere) -> Circle {
-    let c = unit(s.center);
-    let sin_a = s.radius / len3(s.center);
-    let cos_a = (1.0 - sin_a * sin_a).sqrt();
-    let u = unit([c[1], -c[0], 0.0]);
-    let v = [
-        c[1] * u[2] - c[2] * u[1],
-        c[2] * u[0] - c[0] * u[2],
-        c[0] * u[1] - c[1] * u[0],
-    ];
-    let pts: Vec<[f64; 2]> = (0..360)
-        .map(|i| {
-            let t = (i as f64).to_radians();
-            let d: Vec<f64> = (0..3)
-                .map(|k| c[k] * cos_a + sin_a * (u[k] * t.cos() + v[k] * t.sin()))
-                .collect();
-            cam.project([d[0] * 1000.0, d[1] * 1000.0, d[2] * 1000.0])
-                .unwrap()
-        })
-        .collect();
-    fit_circle(&pts).unwrap()
-}
-
 #[test]
 fn synthetic_rig_spheres_light_position_and_intensity() {
-    let sc = scene();
-    let img = render(&sc);
+    let sc = RigScene::lab();
+    let img = sc.render();
     let found = find_circles(&img, &DetectParams::default());
     assert_eq!(
         found.len(),
@@ -350,15 +154,7 @@ fn synthetic_rig_spheres_light_position_and_intensity() {
     let mut circles = Vec::new();
     for (k, s) in truth.iter().enumerate() {
         let tc = true_circle(&sc.cam, s);
-        let d = found
-            .iter()
-            .min_by(|a, b| {
-                let da = (a.circle.cx - tc.cx).hypot(a.circle.cy - tc.cy);
-                let db = (b.circle.cx - tc.cx).hypot(b.circle.cy - tc.cy);
-                da.total_cmp(&db)
-            })
-            .unwrap()
-            .circle;
+        let d = nearest_detection(&found, tc.cx, tc.cy).circle;
         let ce = (d.cx - tc.cx).hypot(d.cy - tc.cy);
         let re = (d.r - tc.r).abs();
         eprintln!(
@@ -376,7 +172,7 @@ fn synthetic_rig_spheres_light_position_and_intensity() {
     for (k, b) in balls.iter().enumerate() {
         eprintln!(
             "synthetic ball {k}: 3D centre error {:.3} mm",
-            len3(sub3(b.center, sc.balls[k].center))
+            len(sub(b.center, sc.balls[k].center))
         );
     }
     let peaks: Vec<[f64; 2]> = (0..3)
@@ -387,8 +183,8 @@ fn synthetic_rig_spheres_light_position_and_intensity() {
     let centroid: Vec<f64> = (0..3)
         .map(|k| sc.balls.iter().map(|b| b.center[k]).sum::<f64>() / 3.0)
         .collect();
-    let dist = len3(sub3(sc.light, [centroid[0], centroid[1], centroid[2]]));
-    let perr = len3(sub3(pos, sc.light)) / dist;
+    let dist = len(sub(sc.light, [centroid[0], centroid[1], centroid[2]]));
+    let perr = len(sub(pos, sc.light)) / dist;
     eprintln!(
         "synthetic light: position {pos:.2?} vs {:?}, error {:.4}% of {dist:.0} mm, ray residual {:.3} mm",
         sc.light,
@@ -412,17 +208,17 @@ fn synthetic_rig_spheres_light_position_and_intensity() {
     ];
     let mut rad = card_radiance(&img, rect).unwrap();
     for r in rad.iter_mut() {
-        *r -= 0.01 * 0.18;
+        *r -= AMBIENT * CARD_ALBEDO;
     }
     let (o, d) = sc.cam.ray(
         (rect[0] + rect[2]) as f64 / 2.0,
         (rect[1] + rect[3]) as f64 / 2.0,
     );
-    let t = dot3(sub3(sc.card_center, o), sc.card_normal) / dot3(d, sc.card_normal);
+    let t = dot(sub(sc.card_center, o), sc.card_normal) / dot(d, sc.card_normal);
     let card_point = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
     let got = light_intensity(&light, rad, card_point, sc.card_normal).unwrap();
     for (c, (g, want)) in got.iter().zip(sc.intensity).enumerate() {
-        let e = (g / want - 1.0).abs();
+        let e = rel_err(*g, want);
         eprintln!(
             "synthetic intensity channel {c}: {:.4e} vs {:.4e}, error {:.3}%",
             g,
@@ -450,7 +246,7 @@ fn synthetic_rig_spheres_light_position_and_intensity() {
         .map(|k| highlight_peak_on(&clipped, &circles[k + 1], k).unwrap())
         .collect();
     let light_c = light_from_balls(&sc.cam, &balls, &peaks_c).unwrap();
-    let perr_c = len3(sub3(light_c.position.unwrap(), sc.light)) / dist;
+    let perr_c = len(sub(light_c.position.unwrap(), sc.light)) / dist;
     eprintln!(
         "synthetic clipped highlights ({n_clipped} px): position error {:.4}%, ray residual {:.3} mm",
         perr_c * 100.0,
@@ -460,20 +256,6 @@ fn synthetic_rig_spheres_light_position_and_intensity() {
         perr_c <= TOL_LIGHT_POSITION_FRACTION,
         "clipped position error {perr_c}"
     );
-}
-
-/// Writes a 16-bit RGB PNG.
-fn write_png16(path: &std::path::Path, w: u32, h: u32, rgb: &[[u16; 3]]) {
-    let f = std::fs::File::create(path).unwrap();
-    let mut enc = png::Encoder::new(std::io::BufWriter::new(f), w, h);
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Sixteen);
-    let mut wr = enc.write_header().unwrap();
-    let bytes: Vec<u8> = rgb
-        .iter()
-        .flat_map(|p| p.iter().flat_map(|v| v.to_be_bytes()))
-        .collect();
-    wr.write_image_data(&bytes).unwrap();
 }
 
 /// A tiny DiLiGenT-layout set: a Lambertian sphere (orthographic, 4×4 supersampled) under
@@ -490,26 +272,19 @@ fn write_tiny_set(dir: &std::path::Path) -> Circle {
     let mut dirs = String::new();
     for (k, l) in lights.iter().enumerate() {
         let l = unit(*l);
-        let mut img = vec![[0u16; 3]; (w * h) as usize];
-        for y in 0..h {
-            for x in 0..w {
-                let mut acc = 0.0;
-                for sy in 0..4 {
-                    for sx in 0..4 {
-                        let nx = (x as f64 + (sx as f64 + 0.5) / 4.0 - c.cx) / c.r;
-                        let ny = -(y as f64 + (sy as f64 + 0.5) / 4.0 - c.cy) / c.r;
-                        let q = 1.0 - nx * nx - ny * ny;
-                        if q >= 0.0 {
-                            acc += 0.02 + dot3([nx, ny, q.sqrt()], l).max(0.0);
-                        }
-                    }
-                }
-                let v = (acc / 16.0 * 50000.0) as u16;
-                img[(y * w + x) as usize] = [v, v, v];
-            }
-        }
+        let grey = lambert_sphere_codes(w, h, c, l);
         let name = format!("{:03}.png", k + 1);
-        write_png16(&dir.join(&name), w, h, &img);
+        imageio::write_png(
+            &dir.join(&name),
+            &LdrImage {
+                width: w,
+                height: h,
+                channels: 3,
+                bit_depth: 16,
+                data: grey.iter().flat_map(|&v| [v, v, v]).collect(),
+            },
+        )
+        .unwrap();
         names += &format!("{name}\n");
         dirs += &format!("{} {} {}\n", l[0], l[1], l[2]);
     }
@@ -521,7 +296,7 @@ fn write_tiny_set(dir: &std::path::Path) -> Circle {
 
 #[test]
 fn photometric_geometry_writes_json_and_exr() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = Dir::new();
     let truth = write_tiny_set(tmp.path());
     let set = photometric::load(tmp.path()).unwrap();
     assert!(set.mask.is_none());
@@ -538,10 +313,12 @@ fn photometric_geometry_writes_json_and_exr() {
     );
     let out = tmp.path().join("out");
     photometric::write_geometry(&out, &geo).unwrap();
-    let j: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out.join("geometry.json")).unwrap()).unwrap();
-    assert!((j["radius"].as_f64().unwrap() - geo.circle.r).abs() < 1e-9);
-    assert!((j["center"][0].as_f64().unwrap() - geo.circle.cx).abs() < 1e-9);
+    let j = read_json(&out.join("geometry.json"));
+    // JSON prints the f64 in full: the numbers round-trip.
+    const TOL_JSON_PX: f64 = 1e-9;
+    let field = |v: &serde_json::Value| v.as_f64().expect("a number");
+    assert_near("radius", field(&j["radius"]), geo.circle.r, TOL_JSON_PX);
+    assert_near("centre x", field(&j["center"][0]), geo.circle.cx, TOL_JSON_PX);
     // Read the EXR back: channels X, Y, Z equal the normals (f32), zero off the sphere.
     use exr::prelude::*;
     let img = read()
@@ -570,7 +347,7 @@ fn photometric_geometry_writes_json_and_exr() {
 
 #[test]
 fn photometric_load_names_file_and_line() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = Dir::new();
     write_tiny_set(tmp.path());
     std::fs::write(
         tmp.path().join("light_directions.txt"),
@@ -602,35 +379,24 @@ const TOL_RECORDING_POSITION_FRACTION: f64 = 0.005;
 const TOL_RECORDING_CENTRE_PX: f64 = 0.1;
 const TOL_RECORDING_RADIUS_PX: f64 = 0.2;
 
-fn vec3(v: &serde_json::Value) -> [f64; 3] {
-    [
-        v[0].as_f64().unwrap(),
-        v[1].as_f64().unwrap(),
-        v[2].as_f64().unwrap(),
-    ]
-}
-
 #[test]
 fn synth_recording_light_positions() {
     use spherefit::geometry::{sphere_from_outline, DIM_LIMB_FRACTION};
     use spherefit::lights::highlight_on_sphere;
     use spherefit_board::imageio::read_hdr_exr;
-    let tmp = tempfile::tempdir().unwrap();
-    let (scene, rec) = (tmp.path().join("scene.toml"), tmp.path().join("rec"));
+    let tmp = Dir::new();
     // The accuracy scene (tests/accuracy.rs): at the preset's 640×480 the balls are 48 px.
-    std::fs::write(
-        &scene,
+    let scene = tmp.write(
+        "scene.toml",
         "preset = \"marble\"\n[camera]\nwidth = 1280\nheight = 960\n",
-    )
-    .unwrap();
-    let o = std::process::Command::new(spherefit_bin())
-        .args(["synth".as_ref(), "--scene".as_ref(), scene.as_os_str()])
-        .args(["--out".as_ref(), rec.as_os_str()])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let manifest: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(rec.join("manifest.json")).unwrap()).unwrap();
+    );
+    let rec = tmp.join("rec");
+    spherefit(["synth", "--scene"])
+        .arg(&scene)
+        .arg("--out")
+        .arg(&rec)
+        .ok();
+    let manifest = read_json(&rec.join("manifest.json"));
     let k = &manifest["header"]["intrinsics"];
     let cam = Camera::Pinhole(Intrinsics {
         fx: k["fx"].as_f64().unwrap(),
@@ -642,10 +408,8 @@ fn synth_recording_light_positions() {
     let ball_r = manifest["header"]["geometry"]["ball_radius_mm"]
         .as_f64()
         .unwrap();
-    let truth: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(rec.join("truth/lights.json")).unwrap()).unwrap();
-    let geo: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(rec.join("truth/geometry.json")).unwrap()).unwrap();
+    let truth = read_json(&rec.join("truth/lights.json"));
+    let geo = read_json(&rec.join("truth/geometry.json"));
     let truth_lights = truth["lights"].as_array().unwrap();
     let hdrs: Vec<HdrImage> = (0..truth_lights.len())
         .map(|i| read_hdr_exr(&rec.join(format!("truth/hdr/light-{i:02}.exr"))).unwrap())
@@ -680,17 +444,10 @@ fn synth_recording_light_positions() {
             tc["cy"].as_f64().unwrap(),
             tc["r"].as_f64().unwrap(),
         );
-        let d = found
-            .iter()
-            .min_by(|a, c| {
-                (a.circle.cx - tx)
-                    .hypot(a.circle.cy - ty)
-                    .total_cmp(&(c.circle.cx - tx).hypot(c.circle.cy - ty))
-            })
-            .unwrap();
+        let d = nearest_detection(&found, tx, ty);
         let (ce, re) = ((d.circle.cx - tx).hypot(d.circle.cy - ty), d.circle.r - tr);
         let s = sphere_from_outline(&cam, &d.edges, ball_r).unwrap();
-        let de = len3(sub3(s.center, vec3(&tb["centre_mm"])));
+        let de = len(sub(s.center, json_vec3(&tb["centre_mm"])));
         eprintln!(
             "recording ball {b}: centre error {ce:.3} px, radius error {re:.3} px, \
              placed {de:.3} mm from its centre"
@@ -705,7 +462,7 @@ fn synth_recording_light_positions() {
     let centroid: [f64; 3] = std::array::from_fn(|k| {
         true_balls
             .iter()
-            .map(|b| vec3(&b["centre_mm"])[k])
+            .map(|b| json_vec3(&b["centre_mm"])[k])
             .sum::<f64>()
             / true_balls.len() as f64
     });
@@ -718,9 +475,9 @@ fn synth_recording_light_positions() {
             .map(|(b, (c, s))| highlight_on_sphere(h, &cam, c, s, b).unwrap())
             .collect();
         let l = light_from_balls(&cam, &balls, &peaks).unwrap();
-        let want = vec3(&t["position"]);
+        let want = json_vec3(&t["position"]);
         let got = l.position.unwrap();
-        let e = len3(sub3(got, want)) / len3(sub3(want, centroid));
+        let e = len(sub(got, want)) / len(sub(want, centroid));
         eprintln!(
             "recording light {i}: position error {:.3}% (residual {:.2} mm)",
             e * 100.0,

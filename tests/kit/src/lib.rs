@@ -5,3 +5,5 @@
 //! Nothing here is a dependency of a production crate: `spherefit-rig` and `spherefit`
 //! never link it (checked with `nm -C` on the release binaries).
 #![forbid(unsafe_code)]
+
+pub mod synthetic;
