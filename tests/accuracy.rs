@@ -17,12 +17,9 @@
 //! its bound is the figure reached (measured with the commands in `docs/synth.md`, rounded
 //! up by about 10%) and the comment says why; a regression past it fails.
 
-use std::path::Path;
-use std::process::Command;
-
 use spherefit_host::report::{compare, Comparison};
 
-use crate::util::spherefit_bin;
+use crate::util::{spherefit, Dir};
 
 /// Largest allowed error of each figure (fractions).
 #[derive(Debug, Clone, Copy)]
@@ -57,40 +54,20 @@ const WIDTH: u32 = 1280;
 /// See [`WIDTH`].
 const HEIGHT: u32 = 960;
 
-fn run(args: &[&str]) {
-    let out = Command::new(spherefit_bin())
-        .args(args)
-        .output()
-        .expect("run spherefit");
-    assert!(
-        out.status.success(),
-        "spherefit {args:?} failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
 /// Renders `preset` at [`WIDTH`]×[`HEIGHT`] with `lights` positions, replays it and compares.
 fn case(preset: &str, lights: usize) -> Comparison {
-    let dir = tempfile::tempdir().unwrap();
-    let scene = dir.path().join("scene.toml");
-    std::fs::write(
-        &scene,
+    let dir = Dir::new();
+    let scene = dir.write(
+        "scene.toml",
         format!("preset = \"{preset}\"\n[camera]\nwidth = {WIDTH}\nheight = {HEIGHT}\n"),
-    )
-    .unwrap();
-    let rec = dir.path().join("rec");
-    let out = dir.path().join("out");
-    let s = |p: &Path| p.to_str().unwrap().to_owned();
-    run(&[
-        "synth",
-        "--scene",
-        &s(&scene),
-        "--lights",
-        &lights.to_string(),
-        "--out",
-        &s(&rec),
-    ]);
-    run(&["replay", &s(&rec), "--out", &s(&out)]);
+    );
+    let (rec, out) = (dir.join("rec"), dir.join("out"));
+    spherefit(["synth", "--scene"])
+        .arg(&scene)
+        .args(["--lights", &lights.to_string(), "--out"])
+        .arg(&rec)
+        .ok();
+    spherefit(["replay"]).arg(&rec).arg("--out").arg(&out).ok();
     let c = compare(&rec.join("truth"), &out).unwrap();
     println!("{preset}, {lights} lights:\n{c}");
     c

@@ -1,15 +1,14 @@
 //! HDR stage: response recovery and the streaming merge, against Debevec's own merge of
 //! the Memorial Church bracket, a synthetic bracket with known truth, and 16-bit linear
 //! DiLiGenT frames; plus the `spherefit hdr` command line and its errors.
-use crate::util;
+use crate::util::{self, median, read_response_csv, rel_err, spherefit, Dir};
+use anyhow::{anyhow, Context, Result};
 use spherefit::hdr::HdrAccumulator;
 use spherefit::response::{Response, ResponseSampler};
 use spherefit::rng::XorShift64;
 use spherefit::FrameView;
 use spherefit_board::imageio;
-use spherefit_host::cmd::hdr as hdrcmd;
 use std::path::Path;
-use std::process::Command;
 
 /// OpenCV 5.1's Debevec calibrate + merge with defaults on the same 16 files correlates with
 /// memorial.hdr at 0.988 in log luminance (benches/opencv_compare.py memorial measures it):
@@ -48,24 +47,18 @@ fn correlation(a: &[f64], b: &[f64]) -> f64 {
     sab / (saa * sbb).sqrt()
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    v[v.len() / 2]
-}
-
-fn run_hdr(args: &[&str]) -> std::process::Output {
-    Command::new(util::spherefit_bin())
-        .arg("hdr")
-        .args(args)
-        .output()
-        .expect("run spherefit")
+/// `spherefit hdr ARGS...`.
+fn hdr(args: &[&str]) -> util::Cmd {
+    let mut c = spherefit(["hdr"]);
+    c.args(args);
+    c
 }
 
 #[test]
 fn memorial_matches_debevec_merge_better_than_opencv() {
     let dir = util::shared_data().join("hdr-memorial");
-    let tmp = tempfile::tempdir().unwrap();
-    let out = tmp.path().join("memorial.exr");
+    let tmp = Dir::new();
+    let out = tmp.join("memorial.exr");
     let mut images: Vec<String> = std::fs::read_dir(&dir)
         .unwrap()
         .map(|e| e.unwrap().path())
@@ -84,11 +77,10 @@ fn memorial_matches_debevec_merge_better_than_opencv() {
         "0,0,255",
     ];
     args.extend(images.iter().map(String::as_str));
-    let o = run_hdr(&args);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    hdr(&args).ok();
 
     let ours = imageio::read_hdr_exr(&out).unwrap();
-    let (w, h, reference) = hdrcmd::read_rgbe(&dir.join("memorial.hdr")).unwrap();
+    let (w, h, reference) = read_rgbe(&dir.join("memorial.hdr")).unwrap();
     assert_eq!((w, h), (ours.width, ours.height));
     let first = imageio::read_png(Path::new(&images[0])).unwrap();
     let (mut a, mut b) = (Vec::new(), Vec::new());
@@ -120,7 +112,7 @@ fn memorial_matches_debevec_merge_better_than_opencv() {
     );
     assert!(a.len() > ours.pixels() * 9 / 10, "too few valid pixels");
 
-    let curve = hdrcmd::read_response_csv(&out.with_extension("response.csv")).unwrap();
+    let curve = read_response_csv(&out.with_extension("response.csv"));
     assert_eq!(curve.len(), 256);
     for c in 0..3 {
         assert!(
@@ -193,8 +185,8 @@ fn synthetic_bracket_recovers_response_and_radiance() {
             .collect();
         let s = median(ratio.clone());
         for (r, z) in ratio.into_iter().zip(MID_CODES) {
-            if (r / s - 1.0).abs() > worst {
-                worst = (r / s - 1.0).abs();
+            if rel_err(r, s) > worst {
+                worst = rel_err(r, s);
                 worst_at = (c, z);
             }
         }
@@ -232,7 +224,7 @@ fn synthetic_bracket_recovers_response_and_radiance() {
         }
     }
     let s = median(ratios.clone());
-    let rel: Vec<f64> = ratios.iter().map(|r| (r / s - 1.0).abs()).collect();
+    let rel: Vec<f64> = ratios.iter().map(|&r| rel_err(r, s)).collect();
     let med = median(rel);
     eprintln!(
         "synthetic: radiance median relative error {med:.4} over {} unclipped pixels; {clipped_all} clipped everywhere, {clipped_all_valid} of them valid",
@@ -259,7 +251,7 @@ fn diligent_16bit_goes_through_linear_path() {
     let src = util::shared_data().join("diligent-ball/001.png");
     let base = imageio::read_png(&src).unwrap();
     assert_eq!(base.bit_depth, 16);
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = Dir::new();
     // Exposure 1 is the file; 1/4 and 4 are scaled, re-quantised and clipped copies.
     let scaled = |k: f64| imageio::LdrImage {
         data: base
@@ -272,14 +264,13 @@ fn diligent_16bit_goes_through_linear_path() {
     let mut times = String::new();
     let mut paths = Vec::new();
     for (name, k) in [("quarter.png", 0.25), ("one.png", 1.0), ("four.png", 4.0)] {
-        let p = tmp.path().join(name);
+        let p = tmp.join(name);
         imageio::write_png(&p, &scaled(k)).unwrap();
         times.push_str(&format!("{name} {k}\n"));
         paths.push(p.display().to_string());
     }
-    let tpath = tmp.path().join("times.txt");
-    std::fs::write(&tpath, times).unwrap();
-    let out = tmp.path().join("ball.exr");
+    let tpath = tmp.write("times.txt", times);
+    let out = tmp.join("ball.exr");
     let mut args = vec![
         "--times",
         tpath.to_str().unwrap(),
@@ -289,16 +280,16 @@ fn diligent_16bit_goes_through_linear_path() {
     args.extend(paths.iter().map(String::as_str));
 
     // 16-bit without --linear is refused with a pointer to --linear.
-    let o = run_hdr(&args);
-    assert!(!o.status.success());
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("--linear") && err.contains("16-bit"), "{err}");
+    let o = hdr(&args).fails();
+    assert!(
+        o.stderr.contains("--linear") && o.stderr.contains("16-bit"),
+        "{o}"
+    );
 
     args.insert(0, "--linear");
-    let o = run_hdr(&args);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    hdr(&args).ok();
     let img = imageio::read_hdr_exr(&out).unwrap();
-    let curve = hdrcmd::read_response_csv(&out.with_extension("response.csv")).unwrap();
+    let curve = read_response_csv(&out.with_extension("response.csv"));
     assert_eq!(curve.len(), 65536);
 
     // Radiance is full-scale per second: × 65535 it is the original code.
@@ -308,7 +299,7 @@ fn diligent_16bit_goes_through_linear_path() {
             let z = base.data[i * 3 + c] as f64;
             if (1000.0..60000.0).contains(&z) {
                 assert!(img.valid[i]);
-                rel.push((v as f64 * 65535.0 / z - 1.0).abs());
+                rel.push(rel_err(v as f64 * 65535.0, z));
             }
         }
     }
@@ -340,7 +331,7 @@ fn diligent_16bit_goes_through_linear_path() {
 
 #[test]
 fn cli_errors_name_file_and_line() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = Dir::new();
     let img = imageio::LdrImage {
         width: 2,
         height: 2,
@@ -348,24 +339,20 @@ fn cli_errors_name_file_and_line() {
         bit_depth: 8,
         data: vec![100; 12],
     };
-    let a = tmp.path().join("a.png");
-    let b = tmp.path().join("b.png");
+    let a = tmp.join("a.png");
+    let b = tmp.join("b.png");
     imageio::write_png(&a, &img).unwrap();
     imageio::write_png(&b, &img).unwrap();
-    let times = tmp.path().join("times.txt");
-    let out = tmp.path().join("o.exr");
+    let out = tmp.join("o.exr");
     let run = |text: &str| {
-        std::fs::write(&times, text).unwrap();
-        let o = run_hdr(&[
-            "--times",
-            times.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            a.to_str().unwrap(),
-            b.to_str().unwrap(),
-        ]);
-        assert!(!o.status.success());
-        String::from_utf8_lossy(&o.stderr).into_owned()
+        let times = tmp.write("times.txt", text);
+        spherefit(["hdr", "--times"])
+            .arg(times)
+            .arg("--out")
+            .arg(&out)
+            .args([&a, &b])
+            .fails()
+            .stderr
     };
     let e = run("a.png 1\n");
     assert!(e.contains("b.png") && e.contains("no exposure time"), "{e}");
@@ -412,6 +399,109 @@ fn regression_opencv_24966_clipped_and_black_samples_have_no_weight() {
     let want1 = (resp.log_exposure(0, 60) as f64 - 4f64.ln()).exp();
     // f32 exp/log round trip only.
     const TOL_REL_F32: f64 = 1e-6;
-    assert!((img.rgb[0][0] as f64 / want0 - 1.0).abs() < TOL_REL_F32);
-    assert!((img.rgb[1][0] as f64 / want1 - 1.0).abs() < TOL_REL_F32);
+    assert!(rel_err(img.rgb[0][0] as f64, want0) < TOL_REL_F32);
+    assert!(rel_err(img.rgb[1][0] as f64, want1) < TOL_REL_F32);
+}
+
+// ------------------------------------------------------------------------ reference files
+
+/// Reads a Radiance RGBE `.hdr` (`-Y H +X W` orientation; flat or new-style run-length
+/// scanlines). Returns (width, height, RGB per pixel, row-major, top row first).
+fn read_rgbe(path: &Path) -> Result<(u32, u32, Vec<[f32; 3]>)> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let bad = |m: &str| anyhow!("{}: {m}", path.display());
+    let mut pos = 0;
+    let next_line = |pos: &mut usize| -> Option<String> {
+        let start = *pos;
+        let end = bytes[start..].iter().position(|&b| b == b'\n')? + start;
+        *pos = end + 1;
+        Some(String::from_utf8_lossy(&bytes[start..end]).into_owned())
+    };
+    let magic = next_line(&mut pos).ok_or_else(|| bad("empty file"))?;
+    if !magic.starts_with("#?") {
+        return Err(bad("not a Radiance file (no #? magic)"));
+    }
+    loop {
+        let l = next_line(&mut pos).ok_or_else(|| bad("header does not end"))?;
+        if l.trim().is_empty() {
+            break;
+        }
+        if let Some(fmt) = l.strip_prefix("FORMAT=") {
+            if fmt.trim() != "32-bit_rle_rgbe" {
+                return Err(bad(&format!("unsupported FORMAT={fmt}")));
+            }
+        }
+    }
+    let res = next_line(&mut pos).ok_or_else(|| bad("no resolution line"))?;
+    let f: Vec<&str> = res.split_whitespace().collect();
+    let (h, w) = match f.as_slice() {
+        ["-Y", h, "+X", w] => (
+            h.parse::<usize>().map_err(|_| bad("bad height"))?,
+            w.parse::<usize>().map_err(|_| bad("bad width"))?,
+        ),
+        _ => return Err(bad(&format!("unsupported resolution line `{res}`"))),
+    };
+    let mut out = Vec::with_capacity(w * h);
+    let mut scan = vec![[0u8; 4]; w];
+    let take = |pos: &mut usize, n: usize| -> Result<&[u8]> {
+        let s = bytes
+            .get(*pos..*pos + n)
+            .ok_or_else(|| anyhow!("{}: truncated pixel data", path.display()))?;
+        *pos += n;
+        Ok(s)
+    };
+    for _ in 0..h {
+        let head = take(&mut pos, 4)?;
+        let rle = (8..0x8000).contains(&w)
+            && head[0] == 2
+            && head[1] == 2
+            && ((head[2] as usize) << 8 | head[3] as usize) == w;
+        if rle {
+            for c in 0..4 {
+                let mut x = 0;
+                while x < w {
+                    let count = take(&mut pos, 1)?[0] as usize;
+                    if count > 128 {
+                        let n = count - 128;
+                        let v = take(&mut pos, 1)?[0];
+                        if x + n > w {
+                            return Err(bad("run past the end of a scanline"));
+                        }
+                        scan[x..x + n].iter_mut().for_each(|p| p[c] = v);
+                        x += n;
+                    } else {
+                        if count == 0 || x + count > w {
+                            return Err(bad("bad literal run"));
+                        }
+                        let lit = take(&mut pos, count)?;
+                        for (p, &v) in scan[x..x + count].iter_mut().zip(lit) {
+                            p[c] = v;
+                        }
+                        x += count;
+                    }
+                }
+            }
+        } else {
+            if head[..3] == [1, 1, 1] {
+                return Err(bad("old-style run-length RGBE is not supported"));
+            }
+            scan[0].copy_from_slice(head);
+            for p in scan.iter_mut().skip(1) {
+                p.copy_from_slice(take(&mut pos, 4)?);
+            }
+        }
+        for p in &scan {
+            out.push(if p[3] == 0 {
+                [0.0; 3]
+            } else {
+                let f = 2f32.powi(p[3] as i32 - 136);
+                [
+                    (p[0] as f32 + 0.5) * f,
+                    (p[1] as f32 + 0.5) * f,
+                    (p[2] as f32 + 0.5) * f,
+                ]
+            });
+        }
+    }
+    Ok((w as u32, h as u32, out))
 }

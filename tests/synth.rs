@@ -1,16 +1,13 @@
 //! `spherefit synth`: determinism, truth consistency, clipping, the recording it writes, and
 //! scene-file errors. Small images and few lights keep these quick.
 
-use std::path::Path;
-use std::process::Command;
-
-use serde_json::Value;
 use spherefit::ward::{Geometry, Ward};
 use spherefit_board::devices::{Arm, Camera, FrameData};
 use spherefit_board::imageio;
 use spherefit_host::synth::{label, render, Preset, Rendered, Scene};
+use spherefit_testkit::synthetic::unit;
 
-use crate::util::spherefit_bin;
+use crate::util::{json_vec3, nearest_detection, read_json, rel_err, spherefit, Dir};
 
 /// The truth radiance is stored as f32; an independent f64 re-render agrees to f32 rounding
 /// plus the few ulps the two orders of operations differ by.
@@ -28,27 +25,6 @@ fn small(preset: Preset, w: u32, h: u32, lights: usize, exposures: usize) -> Sce
     s.set_light_count(lights);
     s.exposures.count = exposures;
     s
-}
-
-fn spherefit(args: &[&str]) -> std::process::Output {
-    Command::new(spherefit_bin())
-        .args(args)
-        .output()
-        .expect("run spherefit")
-}
-
-fn json(path: &Path) -> Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
-}
-
-fn v3(v: &Value) -> [f64; 3] {
-    let a = v.as_array().unwrap();
-    [0, 1, 2].map(|i| a[i].as_f64().unwrap())
-}
-
-fn norm(a: [f64; 3]) -> [f64; 3] {
-    let n = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
-    a.map(|x| x / n)
 }
 
 #[test]
@@ -82,41 +58,35 @@ fn same_seed_same_bytes_other_seed_other_noise() {
 /// Independent re-render of target pixels from the files in truth/ only.
 #[test]
 fn truth_files_re_render_the_noiseless_radiance() {
-    let dir = tempfile::tempdir().unwrap();
-    let scene_file = dir.path().join("small.toml");
-    std::fs::write(
-        &scene_file,
+    let dir = Dir::new();
+    let scene_file = dir.write(
+        "small.toml",
         "preset = \"marble\"\n[camera]\nwidth = 128\nheight = 96\n[light]\ncount = 3\n",
-    )
-    .unwrap();
-    let out = dir.path().join("rec");
-    let o = spherefit(&[
-        "synth",
-        "--scene",
-        scene_file.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--exposures",
-        "2",
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    );
+    let out = dir.join("rec");
+    spherefit(["synth", "--scene"])
+        .arg(&scene_file)
+        .arg("--out")
+        .arg(&out)
+        .args(["--exposures", "2"])
+        .ok();
     let truth = out.join("truth");
-    let geo = json(&truth.join("geometry.json"));
-    let lights = json(&truth.join("lights.json"));
-    let mats = json(&truth.join("material.json"));
+    let geo = read_json(&truth.join("geometry.json"));
+    let lights = read_json(&truth.join("lights.json"));
+    let mats = read_json(&truth.join("material.json"));
     let cam = &geo["camera"];
     let f = |k: &str| cam[k].as_f64().unwrap();
     let (fx, fy, cx, cy) = (f("fx"), f("fy"), f("cx"), f("cy"));
     let w = cam["width"].as_u64().unwrap() as usize;
-    let c = v3(&geo["target"]["centre_mm"]);
+    let c = json_vec3(&geo["target"]["centre_mm"]);
     let r = geo["target"]["radius_mm"].as_f64().unwrap();
     let materials: Vec<Ward> = mats["materials"]
         .as_array()
         .unwrap()
         .iter()
         .map(|m| Ward {
-            rho_d: v3(&m["rho_d"]),
-            rho_s: v3(&m["rho_s"]),
+            rho_d: json_vec3(&m["rho_d"]),
+            rho_s: json_vec3(&m["rho_s"]),
             beta: m["beta"].as_f64().unwrap(),
         })
         .collect();
@@ -129,12 +99,12 @@ fn truth_files_re_render_the_noiseless_radiance() {
     let mut checked = 0;
     let mut worst = 0.0f64;
     for (k, l) in all.iter().enumerate() {
-        let p = v3(&l["position"]);
-        let intensity = v3(&l["intensity"]);
+        let p = json_vec3(&l["position"]);
+        let intensity = json_vec3(&l["intensity"]);
         let hdr = imageio::read_hdr_exr(&truth.join(format!("hdr/light-{k:02}.exr"))).unwrap();
         for idx in (0..valid.len()).filter(|&i| valid[i] > 0.5) {
             let (i, j) = ((idx % w) as f64 + 0.5, (idx / w) as f64 + 0.5);
-            let d = norm([(i - cx) / fx, -(j - cy) / fy, -1.0]);
+            let d = unit([(i - cx) / fx, -(j - cy) / fy, -1.0]);
             // Ray-sphere, nearest root.
             let b = d[0] * c[0] + d[1] * c[1] + d[2] * c[2];
             let disc = b * b - (c[0] * c[0] + c[1] * c[1] + c[2] * c[2] - r * r);
@@ -144,7 +114,7 @@ fn truth_files_re_render_the_noiseless_radiance() {
             let n = [0, 1, 2].map(|a| (x[a] - c[a]) / r);
             let to_l = [0, 1, 2].map(|a| p[a] - x[a]);
             let r2 = to_l.iter().map(|v| v * v).sum::<f64>();
-            let lv = norm(to_l);
+            let lv = unit(to_l);
             let v = d.map(|v| -v);
             let expect = match Geometry::new(n, lv, v) {
                 None => [0.0; 3],
@@ -348,25 +318,16 @@ fn weights_follow_the_percentile_convention_and_outline_matches() {
 /// in-memory render of `truth/scene.toml`; a second run writes identical bytes.
 #[test]
 fn cli_writes_a_recording_replay_accepts() {
-    let dir = tempfile::tempdir().unwrap();
-    let scene_file = dir.path().join("s.toml");
-    std::fs::write(&scene_file, "[camera]\nwidth = 96\nheight = 72\n").unwrap();
+    let dir = Dir::new();
+    let scene_file = dir.write("s.toml", "[camera]\nwidth = 96\nheight = 72\n");
     let run = |name: &str| {
-        let out = dir.path().join(name);
-        let o = spherefit(&[
-            "synth",
-            "--scene",
-            scene_file.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--lights",
-            "3",
-            "--exposures",
-            "3",
-            "--seed",
-            "11",
-        ]);
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let out = dir.join(name);
+        spherefit(["synth", "--scene"])
+            .arg(&scene_file)
+            .arg("--out")
+            .arg(&out)
+            .args(["--lights", "3", "--exposures", "3", "--seed", "11"])
+            .ok();
         out
     };
     let a = run("a");
@@ -399,13 +360,14 @@ fn cli_writes_a_recording_replay_accepts() {
     }
     assert_eq!(frames, 9);
     // Refuses to overwrite.
-    let o = spherefit(&["synth", "--scene", "stripes", "--out", a.to_str().unwrap()]);
-    assert!(!o.status.success());
+    spherefit(["synth", "--scene", "stripes", "--out"])
+        .arg(&a)
+        .fails();
 }
 
 #[test]
 fn bad_scene_files_name_the_file_and_field() {
-    let dir = tempfile::tempdir().unwrap();
+    let dir = Dir::new();
     let cases = [
         (
             "unknown.toml",
@@ -434,22 +396,17 @@ fn bad_scene_files_name_the_file_and_field() {
         ),
     ];
     for (name, text, field, line) in cases {
-        let p = dir.path().join(name);
-        std::fs::write(&p, text).unwrap();
-        let o = spherefit(&[
-            "synth",
-            "--scene",
-            p.to_str().unwrap(),
-            "--out",
-            dir.path().join("out").to_str().unwrap(),
-        ]);
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert!(!o.status.success(), "{name}");
-        assert!(!err.contains("panicked"), "{name}: {err}");
-        assert!(err.contains(name) && err.contains(field), "{name}: {err}");
-        assert!(err.contains(line), "{name}: {err}");
+        let p = dir.write(name, text);
+        let o = spherefit(["synth", "--scene"])
+            .arg(&p)
+            .arg("--out")
+            .arg(dir.join("out"))
+            .fails();
+        let err = &o.stderr;
+        assert!(err.contains(name) && err.contains(field), "{name}: {o}");
+        assert!(err.contains(line), "{name}: {o}");
     }
-    assert!(!dir.path().join("out").exists());
+    assert!(!dir.join("out").exists());
 }
 
 /// The scene-file example in docs/synth.md is the marble preset at 320×240 with seed 7:
@@ -475,30 +432,18 @@ const TOL_HDR_MEDIAN_REL: f64 = 0.01;
 /// from the frames alone) close to the noiseless truth.
 #[test]
 fn replayed_hdr_matches_the_noiseless_truth() {
-    let dir = tempfile::tempdir().unwrap();
-    let scene_file = dir.path().join("s.toml");
-    std::fs::write(
-        &scene_file,
+    let dir = Dir::new();
+    let scene_file = dir.write(
+        "s.toml",
         "[camera]\nwidth = 320\nheight = 240\n[light]\ncount = 2\n",
-    )
-    .unwrap();
-    let rec = dir.path().join("rec");
-    let out = dir.path().join("out");
-    let o = spherefit(&[
-        "synth",
-        "--scene",
-        scene_file.to_str().unwrap(),
-        "--out",
-        rec.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let o = spherefit(&[
-        "replay",
-        rec.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    );
+    let (rec, out) = (dir.join("rec"), dir.join("out"));
+    spherefit(["synth", "--scene"])
+        .arg(&scene_file)
+        .arg("--out")
+        .arg(&rec)
+        .ok();
+    spherefit(["replay"]).arg(&rec).arg("--out").arg(&out).ok();
     let scene = Scene::from_toml_file(&rec.join("truth/scene.toml")).unwrap();
     let times = scene.exposure_times();
     let r = render(&scene, scene.seed);
@@ -590,15 +535,7 @@ fn core_geometry_stage_recovers_the_truth_from_noiseless_radiance() {
     let mut circles = Vec::new();
     for (k, st) in truths.iter().enumerate() {
         let o = st.outline;
-        let d = found
-            .iter()
-            .min_by(|a, b| {
-                let da = (a.circle.cx - o.cx).hypot(a.circle.cy - o.cy);
-                let db = (b.circle.cx - o.cx).hypot(b.circle.cy - o.cy);
-                da.total_cmp(&db)
-            })
-            .expect("circles found")
-            .circle;
+        let d = nearest_detection(&found, o.cx, o.cy).circle;
         let ce = (d.cx - o.cx).hypot(d.cy - o.cy);
         let re = (d.r - o.r).abs();
         eprintln!(
@@ -662,7 +599,7 @@ fn core_geometry_stage_recovers_the_truth_from_noiseless_radiance() {
         // With the light position recovered above, as the pipeline would.
         let i = lights::light_intensity(&got, rad, x, n).unwrap();
         for (ch, (got_i, want)) in i.iter().zip(&light.intensity).enumerate() {
-            let e = (got_i / want - 1.0).abs();
+            let e = rel_err(*got_i, *want);
             eprintln!("light {k} ch {ch}: intensity error {:.4}%", e * 100.0);
             assert!(
                 e <= TOL_INTENSITY_FRAC,

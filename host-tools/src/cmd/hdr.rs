@@ -11,9 +11,6 @@
 //!
 //! Units: exposure times in seconds; the EXR holds relative radiance (Debevec's `g(mid) = 0`
 //! scale for a recovered response, full-scale code per second for `--linear`).
-//!
-//! Also here: [`read_rgbe`], a small Radiance `.hdr` (RGBE) reader, for comparing with
-//! reference merges such as Debevec's own `memorial.hdr`.
 
 use anyhow::{anyhow, bail, Context, Result};
 use spherefit::hdr::HdrAccumulator;
@@ -340,28 +337,6 @@ pub fn write_response_csv(path: &Path, r: &Response) -> Result<()> {
     Ok(spherefit_board::pipeline::write_response_csv(path, r)?)
 }
 
-/// Reads a CSV written by [`write_response_csv`]: per code, (g_r, g_g, g_b).
-pub fn read_response_csv(path: &Path) -> Result<Vec<[f32; 3]>> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut out = Vec::new();
-    for (i, line) in text.lines().enumerate().skip(1) {
-        let f: Vec<&str> = line.split(',').collect();
-        let parse = |k: usize| -> Result<f32> {
-            f.get(k).and_then(|v| v.parse().ok()).ok_or_else(|| {
-                anyhow!(
-                    "{}:{}: field {} is not a number",
-                    path.display(),
-                    i + 1,
-                    k + 1
-                )
-            })
-        };
-        out.push([parse(1)?, parse(2)?, parse(3)?]);
-    }
-    Ok(out)
-}
-
 /// Plot size in pixels.
 const PLOT_W: usize = 640;
 const PLOT_H: usize = 400;
@@ -438,107 +413,6 @@ fn line(buf: &mut [u8], a: (f32, f32), b: (f32, f32), col: [u8; 3]) {
             buf[o..o + 3].copy_from_slice(&col);
         }
     }
-}
-
-/// Reads a Radiance RGBE `.hdr` (`-Y H +X W` orientation; flat or new-style run-length
-/// scanlines). Returns (width, height, RGB per pixel, row-major, top row first).
-pub fn read_rgbe(path: &Path) -> Result<(u32, u32, Vec<[f32; 3]>)> {
-    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    let bad = |m: &str| anyhow!("{}: {m}", path.display());
-    let mut pos = 0;
-    let next_line = |pos: &mut usize| -> Option<String> {
-        let start = *pos;
-        let end = bytes[start..].iter().position(|&b| b == b'\n')? + start;
-        *pos = end + 1;
-        Some(String::from_utf8_lossy(&bytes[start..end]).into_owned())
-    };
-    let magic = next_line(&mut pos).ok_or_else(|| bad("empty file"))?;
-    if !magic.starts_with("#?") {
-        return Err(bad("not a Radiance file (no #? magic)"));
-    }
-    loop {
-        let l = next_line(&mut pos).ok_or_else(|| bad("header does not end"))?;
-        if l.trim().is_empty() {
-            break;
-        }
-        if let Some(fmt) = l.strip_prefix("FORMAT=") {
-            if fmt.trim() != "32-bit_rle_rgbe" {
-                return Err(bad(&format!("unsupported FORMAT={fmt}")));
-            }
-        }
-    }
-    let res = next_line(&mut pos).ok_or_else(|| bad("no resolution line"))?;
-    let f: Vec<&str> = res.split_whitespace().collect();
-    let (h, w) = match f.as_slice() {
-        ["-Y", h, "+X", w] => (
-            h.parse::<usize>().map_err(|_| bad("bad height"))?,
-            w.parse::<usize>().map_err(|_| bad("bad width"))?,
-        ),
-        _ => return Err(bad(&format!("unsupported resolution line `{res}`"))),
-    };
-    let mut out = Vec::with_capacity(w * h);
-    let mut scan = vec![[0u8; 4]; w];
-    let take = |pos: &mut usize, n: usize| -> Result<&[u8]> {
-        let s = bytes
-            .get(*pos..*pos + n)
-            .ok_or_else(|| anyhow!("{}: truncated pixel data", path.display()))?;
-        *pos += n;
-        Ok(s)
-    };
-    for _ in 0..h {
-        let head = take(&mut pos, 4)?;
-        let rle = (8..0x8000).contains(&w)
-            && head[0] == 2
-            && head[1] == 2
-            && ((head[2] as usize) << 8 | head[3] as usize) == w;
-        if rle {
-            for c in 0..4 {
-                let mut x = 0;
-                while x < w {
-                    let count = take(&mut pos, 1)?[0] as usize;
-                    if count > 128 {
-                        let n = count - 128;
-                        let v = take(&mut pos, 1)?[0];
-                        if x + n > w {
-                            return Err(bad("run past the end of a scanline"));
-                        }
-                        scan[x..x + n].iter_mut().for_each(|p| p[c] = v);
-                        x += n;
-                    } else {
-                        if count == 0 || x + count > w {
-                            return Err(bad("bad literal run"));
-                        }
-                        let lit = take(&mut pos, count)?;
-                        for (p, &v) in scan[x..x + count].iter_mut().zip(lit) {
-                            p[c] = v;
-                        }
-                        x += count;
-                    }
-                }
-            }
-        } else {
-            if head[..3] == [1, 1, 1] {
-                return Err(bad("old-style run-length RGBE is not supported"));
-            }
-            scan[0].copy_from_slice(head);
-            for p in scan.iter_mut().skip(1) {
-                p.copy_from_slice(take(&mut pos, 4)?);
-            }
-        }
-        for p in &scan {
-            out.push(if p[3] == 0 {
-                [0.0; 3]
-            } else {
-                let f = 2f32.powi(p[3] as i32 - 136);
-                [
-                    (p[0] as f32 + 0.5) * f,
-                    (p[1] as f32 + 0.5) * f,
-                    (p[2] as f32 + 0.5) * f,
-                ]
-            });
-        }
-    }
-    Ok((w as u32, h as u32, out))
 }
 
 #[cfg(test)]
