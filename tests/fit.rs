@@ -28,7 +28,10 @@ fn scene(n_lights: usize, grid: usize, seed: u64) -> SphereScene {
 
 /// The `marble` preset's stone and veins (`spherefit synth --scene marble`).
 fn marble_materials() -> [Ward; 2] {
-    Scene::preset(Preset::Marble).target.materials.map(Ward::from)
+    Scene::preset(Preset::Marble)
+        .target
+        .materials
+        .map(Ward::from)
 }
 
 fn rel(a: f64, b: f64) -> f64 {

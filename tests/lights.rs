@@ -318,7 +318,12 @@ fn photometric_geometry_writes_json_and_exr() {
     const TOL_JSON_PX: f64 = 1e-9;
     let field = |v: &serde_json::Value| v.as_f64().expect("a number");
     assert_near("radius", field(&j["radius"]), geo.circle.r, TOL_JSON_PX);
-    assert_near("centre x", field(&j["center"][0]), geo.circle.cx, TOL_JSON_PX);
+    assert_near(
+        "centre x",
+        field(&j["center"][0]),
+        geo.circle.cx,
+        TOL_JSON_PX,
+    );
     // Read the EXR back: channels X, Y, Z equal the normals (f32), zero off the sphere.
     use exr::prelude::*;
     let img = read()

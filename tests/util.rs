@@ -164,8 +164,8 @@ impl Dir {
 
 /// Reads and parses a JSON file; panics naming the file.
 pub fn read_json(path: &Path) -> serde_json::Value {
-    let text = std::fs::read_to_string(path)
-        .unwrap_or_else(|e| panic!("read {}: {e}", path.display()));
+    let text =
+        std::fs::read_to_string(path).unwrap_or_else(|e| panic!("read {}: {e}", path.display()));
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
@@ -180,8 +180,8 @@ pub fn json_vec3(v: &serde_json::Value) -> [f64; 3] {
 /// Reads a `code,g_r,g_g,g_b` response CSV (`spherefit hdr`, `spherefit replay`, the synth
 /// truth): per code, (g_r, g_g, g_b). Panics naming the file and line.
 pub fn read_response_csv(path: &Path) -> Vec<[f64; 3]> {
-    let text = std::fs::read_to_string(path)
-        .unwrap_or_else(|e| panic!("read {}: {e}", path.display()));
+    let text =
+        std::fs::read_to_string(path).unwrap_or_else(|e| panic!("read {}: {e}", path.display()));
     text.lines()
         .enumerate()
         .skip(1)
@@ -209,8 +209,7 @@ pub fn diligent_ball_normals() -> Vec<[f64; 3]> {
     raw.chunks_exact(12)
         .map(|px| {
             core::array::from_fn(|c| {
-                f32::from_le_bytes([px[4 * c], px[4 * c + 1], px[4 * c + 2], px[4 * c + 3]])
-                    as f64
+                f32::from_le_bytes([px[4 * c], px[4 * c + 1], px[4 * c + 2], px[4 * c + 3]]) as f64
             })
         })
         .collect()
