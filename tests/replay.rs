@@ -1,13 +1,12 @@
 //! `spherefit synth` then `spherefit replay`: what the pipeline recovers from a synthetic
 //! recording against the truth the renderer wrote.
 
-use std::path::Path;
-use std::process::Command;
+use std::path::{Path, PathBuf};
 
 use spherefit_board::imageio;
 use spherefit_board::recording;
 
-use crate::util::spherefit_bin;
+use crate::util::{median, read_json, read_response_csv, rel_err, spherefit, Dir};
 
 /// Recovered response vs truth over mid-range codes, in exposure (the issue's 2%).
 const TOL_RESPONSE_REL: f64 = 0.02;
@@ -16,42 +15,17 @@ const TOL_MERGE_MEDIAN_REL: f64 = 0.01;
 /// Mid-range codes: away from the toe and the shoulder where the hat weight is small.
 const MID_CODES: std::ops::RangeInclusive<usize> = 32..=223;
 
-fn run(args: &[&str]) {
-    let out = Command::new(spherefit_bin())
-        .args(args)
-        .output()
-        .expect("run spherefit");
-    assert!(
-        out.status.success(),
-        "spherefit {args:?} failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
-fn read_csv(path: &Path) -> Vec<[f64; 3]> {
-    std::fs::read_to_string(path)
-        .unwrap()
-        .lines()
-        .skip(1)
-        .map(|l| {
-            let v: Vec<f64> = l.split(',').map(|x| x.trim().parse().unwrap()).collect();
-            [v[1], v[2], v[3]]
-        })
-        .collect()
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
 /// One synthetic stripes recording replayed (shared by the checks below).
-fn synth_and_replay() -> (tempfile::TempDir, tempfile::TempDir) {
-    let rec = tempfile::tempdir().unwrap();
-    let out = tempfile::tempdir().unwrap();
-    let r = rec.path().to_str().unwrap();
-    run(&["synth", "--scene", "stripes", "--out", r]);
-    run(&["replay", r, "--out", out.path().to_str().unwrap()]);
+fn synth_and_replay() -> (Dir, Dir) {
+    let (rec, out) = (Dir::new(), Dir::new());
+    spherefit(["synth", "--scene", "stripes", "--out"])
+        .arg(rec.path())
+        .ok();
+    spherefit(["replay"])
+        .arg(rec.path())
+        .arg("--out")
+        .arg(out.path())
+        .ok();
     (rec, out)
 }
 
@@ -61,8 +35,8 @@ fn hdr_stage_recovers_response_and_radiance() {
 
     // Response: g is defined up to an offset per channel; compare exposures after removing
     // the median offset over mid-range codes.
-    let truth = read_csv(&rec.path().join("truth/response.csv"));
-    let got = read_csv(&out.path().join("response.csv"));
+    let truth = read_response_csv(&rec.join("truth/response.csv"));
+    let got = read_response_csv(&out.join("response.csv"));
     assert_eq!(truth.len(), got.len());
     let mut worst = 0.0f64;
     for c in 0..3 {
@@ -110,7 +84,7 @@ fn hdr_stage_recovers_response_and_radiance() {
             );
             errs.extend(
                 lit.iter()
-                    .map(|&i| (m.rgb[i][c] as f64 / scale / t.rgb[i][c] as f64 - 1.0).abs()),
+                    .map(|&i| rel_err(m.rgb[i][c] as f64 / scale, t.rgb[i][c] as f64)),
             );
         }
         let med = median(errs);
@@ -121,4 +95,130 @@ fn hdr_stage_recovers_response_and_radiance() {
         );
         assert!(med <= TOL_MERGE_MEDIAN_REL, "light {k}: median error {med}");
     }
+}
+
+/// A camera matrix and distortion as OpenCV's `calibrateCamera` sample writes them with
+/// `cv::FileStorage` (YAML, `%.16e` numbers, distortion as a 5×1 matrix, the principal
+/// point in OpenCV's convention: pixel (0, 0)'s centre at (0, 0)).
+fn opencv_calibration_yaml(size: (u32, u32), k: [f64; 4], dist: [f64; 5]) -> String {
+    // `%.16e`: 17 significant digits, exponent sign and two digits.
+    let cv = |x: f64| {
+        let s = format!("{x:.16e}");
+        let (mant, exp) = s.split_once('e').expect("an exponent");
+        let e: i32 = exp.parse().expect("an integer exponent");
+        format!("{mant}e{}{:02}", if e < 0 { '-' } else { '+' }, e.abs())
+    };
+    let [fx, fy, cx, cy] = k;
+    format!(
+        "%YAML:1.0\n---\ncalibration_time: \"Thu 01 Jan 2025 10:00:00 CET\"\nnframes: 24\n\
+         image_width: {}\nimage_height: {}\nboard_width: 9\nboard_height: 6\n\
+         square_size: 2.5e+01\nflags: 0\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n\
+         \x20  dt: d\n   data: [ {}, 0., {}, 0.,\n       {}, {}, 0., 0., 1. ]\n\
+         distortion_coefficients: !!opencv-matrix\n   rows: 5\n   cols: 1\n   dt: d\n\
+         \x20  data: [ {}, {},\n       {}, {}, {} ]\navg_reprojection_error: 3.1e-01\n",
+        size.0,
+        size.1,
+        cv(fx),
+        cv(cx),
+        cv(fy),
+        cv(cy),
+        cv(dist[0]),
+        cv(dist[1]),
+        cv(dist[2]),
+        cv(dist[3]),
+        cv(dist[4]),
+    )
+}
+
+/// `replay --calib FILE`: an OpenCV calibration file's intrinsics replace the recording
+/// header's. A recording whose header has the wrong focal length and principal point
+/// (a wrong guess of the lens) replays to other lights; with the calibration file of the
+/// true camera it replays to exactly the bytes of the correct header. A file made for
+/// another image size is refused before anything is written.
+#[test]
+fn calib_file_replaces_the_header_intrinsics() {
+    let dir = Dir::new();
+    let scene = dir.write(
+        "s.toml",
+        "[camera]\nwidth = 320\nheight = 240\n[light]\ncount = 3\n",
+    );
+    let rec = dir.join("rec");
+    spherefit(["synth", "--scene"])
+        .arg(&scene)
+        .arg("--out")
+        .arg(&rec)
+        .ok();
+    let replay = |name: &str, calib: Option<&Path>| {
+        let out = dir.join(name);
+        let mut c = spherefit(["replay"]);
+        c.arg(&rec).arg("--out").arg(&out);
+        if let Some(f) = calib {
+            c.arg("--calib").arg(f);
+        }
+        let o = c.ok();
+        (out, o.stdout)
+    };
+    let (base, _) = replay("base", None);
+
+    let cam = read_json(&rec.join("truth/geometry.json"))["camera"].clone();
+    let f = |k: &str| cam[k].as_f64().expect("a number");
+    let manifest = rec.join("manifest.json");
+    let mut m = read_json(&manifest);
+    let k = &mut m["header"]["intrinsics"];
+    k["fx"] = (f("fx") * 1.03).into();
+    k["fy"] = (f("fy") * 1.03).into();
+    k["cx"] = (f("cx") + 3.0).into();
+    std::fs::write(&manifest, serde_json::to_string_pretty(&m).unwrap()).unwrap();
+    let (spoiled, _) = replay("spoiled", None);
+    let bytes = |p: PathBuf| std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    assert_ne!(
+        bytes(base.join("lights.json")),
+        bytes(spoiled.join("lights.json")),
+        "the header's intrinsics must matter for this check to mean anything"
+    );
+
+    let size = (320, 240);
+    let truth_k = [f("fx"), f("fy"), f("cx") - 0.5, f("cy") - 0.5];
+    let dist: [f64; 5] = core::array::from_fn(|i| cam["dist"][i].as_f64().expect("a number"));
+    let calib = dir.write("camera.yml", opencv_calibration_yaml(size, truth_k, dist));
+    let (fixed, stdout) = replay("calibrated", Some(&calib));
+    assert!(
+        stdout.contains("intrinsics from") && stdout.contains("camera.yml"),
+        "{stdout}"
+    );
+    for name in [
+        "material.json",
+        "lights.json",
+        "residuals.json",
+        "weights.exr",
+        "response.csv",
+    ] {
+        assert!(
+            bytes(base.join(name)) == bytes(fixed.join(name)),
+            "{name}: replay with --calib differs from the correct header's"
+        );
+    }
+
+    let other = dir.write(
+        "other.yml",
+        opencv_calibration_yaml((640, 480), truth_k, dist),
+    );
+    let out = dir.join("refused");
+    let o = spherefit(["replay"])
+        .arg(&rec)
+        .arg("--out")
+        .arg(&out)
+        .arg("--calib")
+        .arg(&other)
+        .fails();
+    assert!(
+        o.stderr.contains("other.yml")
+            && o.stderr.contains("640x480")
+            && o.stderr.contains("320x240"),
+        "{o}"
+    );
+    assert!(
+        !out.exists(),
+        "nothing is written for a refused calibration"
+    );
 }

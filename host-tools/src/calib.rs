@@ -1,4 +1,4 @@
-//! OpenCV camera calibration files → [`Intrinsics`].
+//! OpenCV camera calibration files → [`Intrinsics`], for `spherefit replay --calib FILE`.
 //!
 //! Reads the two matrices OpenCV's `calibrateCamera` samples write with `FileStorage`:
 //! `camera_matrix` (3×3) and `distortion_coefficients` (1×N or N×1, N = 4, 5, 8, 12, 14),
@@ -6,7 +6,9 @@
 //! as an object). Aliases `cameraMatrix`/`K` and `distCoeffs`/`dist_coeffs`/`D` are accepted.
 //! Only k1 k2 p1 p2 k3 are modelled: non-zero rational or thin-prism terms are refused, not
 //! dropped. OpenCV puts the centre of pixel (0, 0) at (0, 0); spherefit at (0.5, 0.5), so
-//! the principal point is shifted by +0.5 here.
+//! the principal point is shifted by +0.5 here. The image size the calibration was made at
+//! (`image_width`, `image_height`, as OpenCV's sample writes them) is read when present, and
+//! [`for_image`] refuses a file made for another size: intrinsics scale with the image.
 use anyhow::{anyhow, bail, Context, Result};
 use spherefit::geometry::Intrinsics;
 use std::path::Path;
@@ -14,7 +16,7 @@ use std::path::Path;
 const CAMERA_KEYS: [&str; 3] = ["camera_matrix", "cameraMatrix", "K"];
 const DIST_KEYS: [&str; 4] = ["distortion_coefficients", "distCoeffs", "dist_coeffs", "D"];
 
-/// A matrix as read: rows, cols, row-major data, and the line it started on (YAML).
+/// A matrix as read: rows, cols, row-major data.
 #[derive(Debug, Clone, PartialEq)]
 struct Mat {
     rows: usize,
@@ -22,22 +24,91 @@ struct Mat {
     data: Vec<f64>,
 }
 
+/// What a calibration file says about the camera.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Calibration {
+    /// Pinhole intrinsics and distortion, spherefit's pixel convention (centres at i + 0.5).
+    pub intrinsics: Intrinsics,
+    /// `(image_width, image_height)` the calibration was made at, when the file gives them.
+    pub image_size: Option<(u32, u32)>,
+}
+
 /// Reads a YAML or JSON calibration file (by content: JSON starts with `{`).
-pub fn read(path: &Path) -> Result<Intrinsics> {
+pub fn read(path: &Path) -> Result<Calibration> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("{}: cannot read", path.display()))?;
     parse(&text).with_context(|| format!("{}", path.display()))
 }
 
+/// Reads the calibration file at `path` for a camera delivering `width`×`height` images:
+/// refuses a file calibrated at another size (the error names the file and both sizes).
+pub fn for_image(path: &Path, width: u32, height: u32) -> Result<Intrinsics> {
+    let c = read(path)?;
+    if let Some((w, h)) = c.image_size {
+        if (w, h) != (width, height) {
+            bail!(
+                "{}: calibrated for {w}x{h} images, but the camera delivers {width}x{height}",
+                path.display()
+            );
+        }
+    }
+    Ok(c.intrinsics)
+}
+
 /// Parses the text of a calibration file.
-pub fn parse(text: &str) -> Result<Intrinsics> {
-    let (k, d) = if text.trim_start().starts_with('{') {
+pub fn parse(text: &str) -> Result<Calibration> {
+    let (k, d, w, h) = if text.trim_start().starts_with('{') {
         let v: serde_json::Value = serde_json::from_str(text).context("invalid JSON")?;
-        (json_mat(&v, &CAMERA_KEYS)?, json_mat(&v, &DIST_KEYS)?)
+        (
+            json_mat(&v, &CAMERA_KEYS)?,
+            json_mat(&v, &DIST_KEYS)?,
+            json_size(&v, "image_width")?,
+            json_size(&v, "image_height")?,
+        )
     } else {
-        (yaml_mat(text, &CAMERA_KEYS)?, yaml_mat(text, &DIST_KEYS)?)
+        (
+            yaml_mat(text, &CAMERA_KEYS)?,
+            yaml_mat(text, &DIST_KEYS)?,
+            yaml_size(text, "image_width")?,
+            yaml_size(text, "image_height")?,
+        )
     };
-    intrinsics(&k, &d)
+    let image_size = match (w, h) {
+        (Some(w), Some(h)) => Some((w, h)),
+        (None, None) => None,
+        _ => bail!("image_width and image_height: one is given without the other"),
+    };
+    Ok(Calibration {
+        intrinsics: intrinsics(&k, &d)?,
+        image_size,
+    })
+}
+
+/// A top-level `key: N` line (N > 0), if there is one.
+fn yaml_size(text: &str, key: &str) -> Result<Option<u32>> {
+    for (i, l) in text.lines().enumerate() {
+        if let Some(v) = l.strip_prefix(key).and_then(|r| r.strip_prefix(':')) {
+            let v = v.trim();
+            return match v.parse::<u32>() {
+                Ok(n) if n > 0 => Ok(Some(n)),
+                _ => Err(anyhow!(
+                    "line {}: {key}: `{v}` is not a positive integer",
+                    i + 1
+                )),
+            };
+        }
+    }
+    Ok(None)
+}
+
+fn json_size(v: &serde_json::Value, key: &str) -> Result<Option<u32>> {
+    match v.get(key) {
+        None => Ok(None),
+        Some(x) => match x.as_u64().and_then(|n| u32::try_from(n).ok()) {
+            Some(n) if n > 0 => Ok(Some(n)),
+            _ => Err(anyhow!("{key}: `{x}` is not a positive integer")),
+        },
+    }
 }
 
 fn intrinsics(k: &Mat, d: &Mat) -> Result<Intrinsics> {
@@ -206,7 +277,9 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let y = dir.path().join("calib.yml");
         std::fs::write(&y, YAML).unwrap();
-        let k = read(&y).unwrap();
+        let c = read(&y).unwrap();
+        assert_eq!(c.image_size, Some((1280, 960)));
+        let k = c.intrinsics;
         let want = Intrinsics {
             fx: 1501.2,
             fy: 1499.8,
@@ -235,6 +308,8 @@ mod tests {
         )
         .unwrap();
         let kj = read(&j).unwrap();
+        assert_eq!(kj.image_size, None);
+        let kj = kj.intrinsics;
         assert!((kj.cx - 640.0).abs() < TOL_PARSE && (kj.dist[4] - 0.01).abs() < TOL_PARSE);
     }
 
@@ -249,5 +324,25 @@ mod tests {
         assert!(format!("{e:#}").contains("5 values for 1x4"), "{e:#}");
         let e = parse("{\"camera_matrix\": {}}").unwrap_err();
         assert!(format!("{e:#}").contains("rows"), "{e:#}");
+        let e = parse(&YAML.replace("image_height: 960", "image_height: tall")).unwrap_err();
+        assert!(
+            format!("{e:#}").contains("line 4") && format!("{e:#}").contains("image_height"),
+            "{e:#}"
+        );
+        let e = parse(&YAML.replace("image_height: 960\n", "")).unwrap_err();
+        assert!(format!("{e:#}").contains("without the other"), "{e:#}");
+    }
+
+    #[test]
+    fn a_file_for_another_image_size_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let y = dir.path().join("calib.yml");
+        std::fs::write(&y, YAML).unwrap();
+        assert!(for_image(&y, 1280, 960).is_ok());
+        let e = format!("{:#}", for_image(&y, 640, 480).unwrap_err());
+        assert!(
+            e.contains("calib.yml") && e.contains("1280x960") && e.contains("640x480"),
+            "{e}"
+        );
     }
 }

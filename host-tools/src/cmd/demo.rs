@@ -70,6 +70,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         out: result.clone(),
         response: "auto".into(),
         lambda: spherefit_board::pipeline::DEFAULT_LAMBDA,
+        calib: None,
     })?;
     let cmp = crate::report::compare(&recording.join("truth"), &result)?;
     println!("\nrecovered vs truth ({}):\n{cmp}", args.scene);

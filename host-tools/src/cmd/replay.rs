@@ -1,11 +1,16 @@
 //! `spherefit replay DIR --out OUT`: runs the pipeline over a recording, with the
 //! recording's replay devices plugged in where the rig plugs in its camera and arm.
+//!
+//! `--calib FILE` replaces the intrinsics of the recording's header with an OpenCV
+//! calibration file's ([`crate::calib`]): a lab calibrates its camera with OpenCV (or
+//! Bouguet's toolbox, which OpenCV follows), often after the capture, and replays with it.
 
 use std::io::IsTerminal;
 use std::path::PathBuf;
 
 use anyhow::Context;
 use spherefit_board::pipeline::{NoJournal, Outcome, Pipeline, Plan, ResponsePlan};
+use spherefit_board::recording::Intrinsics;
 use spherefit_board::replay;
 use spherefit_board::session::{Event, Observer};
 
@@ -25,6 +30,12 @@ pub struct Args {
     /// √(samples / 50)).
     #[arg(long, value_name = "L", default_value_t = spherefit_board::pipeline::DEFAULT_LAMBDA)]
     pub lambda: f64,
+    /// OpenCV calibration file (YAML or JSON with `camera_matrix` and
+    /// `distortion_coefficients`, as `calibrateCamera` writes them): its pinhole intrinsics
+    /// and distortion replace the recording header's. A file that names another
+    /// `image_width`/`image_height` than the recording's is refused.
+    #[arg(long, value_name = "FILE")]
+    pub calib: Option<PathBuf>,
 }
 
 /// Prints each estimate as a `key=value` line on stdout (the sequence the rig's console
@@ -119,6 +130,26 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             args.recording.display()
         );
     }
+    let mut header = manifest.header.clone();
+    if let Some(path) = &args.calib {
+        let k = crate::calib::for_image(path, header.camera.width, header.camera.height)?;
+        println!(
+            "intrinsics from {}: fx {} fy {} cx {} cy {} dist {:?}",
+            path.display(),
+            k.fx,
+            k.fy,
+            k.cx,
+            k.cy,
+            k.dist
+        );
+        header.intrinsics = Some(Intrinsics {
+            fx: k.fx,
+            fy: k.fy,
+            cx: k.cx,
+            cy: k.cy,
+            dist: k.dist,
+        });
+    }
     let (positions, exposures_s) = replay::plan_of(&manifest);
     let plan = Plan {
         response: response_plan(
@@ -131,7 +162,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         fit: spherefit::fit::FitConfig::default(),
     };
     let frames = (plan.positions.len() * plan.exposures_s.len()) as u64;
-    let mut pipeline = Pipeline::new(manifest.header.clone(), plan, &args.out)
+    let mut pipeline = Pipeline::new(header, plan, &args.out)
         .with_context(|| format!("output directory {}", args.out.display()))?;
     let mut reporter = Reporter::new(frames);
     match pipeline.run(&mut camera, &mut arm, &mut NoJournal, &mut reporter)? {
