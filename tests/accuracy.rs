@@ -19,7 +19,8 @@
 
 use spherefit_host::report::{compare, Comparison};
 
-use crate::util::{spherefit, Dir};
+use crate::util;
+use crate::util::issue3::{TOL_INTENSITY_FRACTION, TOL_LIGHT_POSITION_FRACTION};
 
 /// Largest allowed error of each figure (fractions).
 #[derive(Debug, Clone, Copy)]
@@ -41,8 +42,8 @@ struct Bounds {
 /// The issues' targets: lights (issue 3) within 0.5% of the distance and 1% in intensity;
 /// materials (issue 4) ρd and ρs within 2% per channel, β within 3%, weight RMSE ≤ 0.02.
 const ISSUE: Bounds = Bounds {
-    light_position: 0.005,
-    intensity: 0.01,
+    light_position: TOL_LIGHT_POSITION_FRACTION,
+    intensity: TOL_INTENSITY_FRACTION,
     rho_d: 0.02,
     rho_s: 0.02,
     beta: 0.03,
@@ -56,18 +57,10 @@ const HEIGHT: u32 = 960;
 
 /// Renders `preset` at [`WIDTH`]×[`HEIGHT`] with `lights` positions, replays it and compares.
 fn case(preset: &str, lights: usize) -> Comparison {
-    let dir = Dir::new();
-    let scene = dir.write(
-        "scene.toml",
-        format!("preset = \"{preset}\"\n[camera]\nwidth = {WIDTH}\nheight = {HEIGHT}\n"),
-    );
-    let (rec, out) = (dir.join("rec"), dir.join("out"));
-    spherefit(["synth", "--scene"])
-        .arg(&scene)
-        .args(["--lights", &lights.to_string(), "--out"])
-        .arg(&rec)
-        .ok();
-    spherefit(["replay"]).arg(&rec).arg("--out").arg(&out).ok();
+    let scene = format!("preset = \"{preset}\"\n[camera]\nwidth = {WIDTH}\nheight = {HEIGHT}\n");
+    let (dir, rec) = util::synth(&scene, &["--lights", &lights.to_string()]);
+    let out = dir.join("out");
+    util::replay(&rec, &out, &[]);
     let c = compare(&rec.join("truth"), &out).unwrap();
     println!("{preset}, {lights} lights:\n{c}");
     c

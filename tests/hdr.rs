@@ -47,10 +47,13 @@ fn correlation(a: &[f64], b: &[f64]) -> f64 {
     sab / (saa * sbb).sqrt()
 }
 
-/// `spherefit hdr ARGS...`.
-fn hdr(args: &[&str]) -> util::Cmd {
+/// `spherefit hdr [--linear] --times TIMES --out OUT`, images still to add.
+fn hdr(linear: bool, times: &Path, out: &Path) -> util::Cmd {
     let mut c = spherefit(["hdr"]);
-    c.args(args);
+    if linear {
+        c.arg("--linear");
+    }
+    c.arg("--times").arg(times).arg("--out").arg(out);
     c
 }
 
@@ -67,17 +70,10 @@ fn memorial_matches_debevec_merge_better_than_opencv() {
         .collect();
     images.sort();
     assert_eq!(images.len(), 16);
-    let times = dir.join("exposure_times_seconds.txt");
-    let mut args = vec![
-        "--times",
-        times.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--invalid-color",
-        "0,0,255",
-    ];
-    args.extend(images.iter().map(String::as_str));
-    hdr(&args).ok();
+    hdr(false, &dir.join("exposure_times_seconds.txt"), &out)
+        .args(["--invalid-color", "0,0,255"])
+        .args(&images)
+        .ok();
 
     let ours = imageio::read_hdr_exr(&out).unwrap();
     let (w, h, reference) = read_rgbe(&dir.join("memorial.hdr")).unwrap();
@@ -271,23 +267,15 @@ fn diligent_16bit_goes_through_linear_path() {
     }
     let tpath = tmp.write("times.txt", times);
     let out = tmp.join("ball.exr");
-    let mut args = vec![
-        "--times",
-        tpath.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ];
-    args.extend(paths.iter().map(String::as_str));
 
     // 16-bit without --linear is refused with a pointer to --linear.
-    let o = hdr(&args).fails();
+    let o = hdr(false, &tpath, &out).args(&paths).fails();
     assert!(
         o.stderr.contains("--linear") && o.stderr.contains("16-bit"),
         "{o}"
     );
 
-    args.insert(0, "--linear");
-    hdr(&args).ok();
+    hdr(true, &tpath, &out).args(&paths).ok();
     let img = imageio::read_hdr_exr(&out).unwrap();
     let curve = read_response_csv(&out.with_extension("response.csv"));
     assert_eq!(curve.len(), 65536);
@@ -346,13 +334,7 @@ fn cli_errors_name_file_and_line() {
     let out = tmp.join("o.exr");
     let run = |text: &str| {
         let times = tmp.write("times.txt", text);
-        spherefit(["hdr", "--times"])
-            .arg(times)
-            .arg("--out")
-            .arg(&out)
-            .args([&a, &b])
-            .fails()
-            .stderr
+        hdr(false, &times, &out).args([&a, &b]).fails().stderr
     };
     let e = run("a.png 1\n");
     assert!(e.contains("b.png") && e.contains("no exposure time"), "{e}");

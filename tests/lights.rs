@@ -1,8 +1,11 @@
 //! Issue 3: lights and geometry on real data (psm-spheres chrome, DiLiGenT ball) and on
 //! scenes rendered here.
+use crate::util::issue3::{
+    TOL_CENTRE_PX, TOL_INTENSITY_FRACTION, TOL_LIGHT_POSITION_FRACTION, TOL_RADIUS_PX,
+};
 use crate::util::{
-    self, assert_near, json_vec3, nearest_detection, read_json, rel_err, shared_data, spherefit,
-    Dir,
+    self, assert_near, circle_error, json_vec3, match_detection, read_json, rel_err, shared_data,
+    spherefit, Dir,
 };
 use spherefit::geometry::{
     find_circles, sphere_from_circle, Camera, Circle, DetectParams, Intrinsics, Sphere,
@@ -128,16 +131,7 @@ fn lights_cli_rejects_bad_input() {
 // Synthetic scene ([`RigScene::lab`]): pinhole camera with a ~200 mm lens (36 mm sensor),
 // a target sphere, three shiny balls, an 18 % gray card, one near point light with 1/r²
 // fall-off. Rendered noise-free with 4×4 supersampling per pixel, so edges are
-// anti-aliased like a real lens.
-
-/// Light position: the issue's bound, as a fraction of the light's distance from the balls.
-const TOL_LIGHT_POSITION_FRACTION: f64 = 0.005;
-/// Light intensity: the issue's bound, relative per channel.
-const TOL_INTENSITY_FRACTION: f64 = 0.01;
-/// Sphere image centre: the issue's bound (pixels).
-const TOL_CENTRE_PX: f64 = 0.1;
-/// Sphere image radius: the issue's bound (pixels).
-const TOL_RADIUS_PX: f64 = 0.2;
+// anti-aliased like a real lens. Bounds: the issue's (`util::issue3`).
 
 #[test]
 fn synthetic_rig_spheres_light_position_and_intensity() {
@@ -154,9 +148,8 @@ fn synthetic_rig_spheres_light_position_and_intensity() {
     let mut circles = Vec::new();
     for (k, s) in truth.iter().enumerate() {
         let tc = true_circle(&sc.cam, s);
-        let d = nearest_detection(&found, tc.cx, tc.cy).circle;
-        let ce = (d.cx - tc.cx).hypot(d.cy - tc.cy);
-        let re = (d.r - tc.r).abs();
+        let (d, ce, re) = match_detection(&found, tc.cx, tc.cy, tc.r);
+        let (d, re) = (d.circle, re.abs());
         eprintln!(
             "synthetic sphere {k}: centre error {ce:.4} px, radius error {re:.4} px (r {:.2})",
             tc.r
@@ -301,10 +294,8 @@ fn photometric_geometry_writes_json_and_exr() {
     let set = photometric::load(tmp.path()).unwrap();
     assert!(set.mask.is_none());
     let geo = photometric::geometry(&set).unwrap();
-    let (ce, re) = (
-        (geo.circle.cx - truth.cx).hypot(geo.circle.cy - truth.cy),
-        (geo.circle.r - truth.r).abs(),
-    );
+    let (ce, re) = circle_error(&geo.circle, truth.cx, truth.cy, truth.r);
+    let re = re.abs();
     eprintln!("tiny photometric set: centre error {ce:.4} px, radius error {re:.4} px");
     assert!(
         ce <= TOL_CENTRE_PX && re <= TOL_RADIUS_PX,
@@ -376,31 +367,18 @@ fn photometric_load_names_file_and_line() {
 // their limb points, highlights by the lobe fit). Through `spherefit replay`'s 8-bit merge
 // the same is measured end to end by tests/accuracy.rs.
 
-/// Light positions on the `marble` preset at 1280×960: the issue's 0.5 % (measured on the
-/// noiseless truth: 0.05–0.12 %, 7 lights).
-const TOL_RECORDING_POSITION_FRACTION: f64 = 0.005;
-/// Ball image circles (against the truth outline ellipse's centre and mean semi-axis): the
-/// issue's bounds.
-const TOL_RECORDING_CENTRE_PX: f64 = 0.1;
-const TOL_RECORDING_RADIUS_PX: f64 = 0.2;
+// Bounds: the issue's (`util::issue3`); light positions on the `marble` preset at 1280×960
+// measured 0.05–0.12 % on the noiseless truth (7 lights); ball image circles against the
+// truth outline ellipse's centre and mean semi-axis.
 
 #[test]
 fn synth_recording_light_positions() {
     use spherefit::geometry::{sphere_from_outline, DIM_LIMB_FRACTION};
     use spherefit::lights::highlight_on_sphere;
     use spherefit_board::imageio::read_hdr_exr;
-    let tmp = Dir::new();
     // The accuracy scene (tests/accuracy.rs): at the preset's 640×480 the balls are 48 px.
-    let scene = tmp.write(
-        "scene.toml",
-        "preset = \"marble\"\n[camera]\nwidth = 1280\nheight = 960\n",
-    );
-    let rec = tmp.join("rec");
-    spherefit(["synth", "--scene"])
-        .arg(&scene)
-        .arg("--out")
-        .arg(&rec)
-        .ok();
+    let scene = "preset = \"marble\"\n[camera]\nwidth = 1280\nheight = 960\n";
+    let (_dir, rec) = util::synth(scene, &[]);
     let manifest = read_json(&rec.join("manifest.json"));
     let k = &manifest["header"]["intrinsics"];
     let cam = Camera::Pinhole(Intrinsics {
@@ -449,18 +427,14 @@ fn synth_recording_light_positions() {
             tc["cy"].as_f64().unwrap(),
             tc["r"].as_f64().unwrap(),
         );
-        let d = nearest_detection(&found, tx, ty);
-        let (ce, re) = ((d.circle.cx - tx).hypot(d.circle.cy - ty), d.circle.r - tr);
+        let (d, ce, re) = match_detection(&found, tx, ty, tr);
         let s = sphere_from_outline(&cam, &d.edges, ball_r).unwrap();
         let de = len(sub(s.center, json_vec3(&tb["centre_mm"])));
         eprintln!(
             "recording ball {b}: centre error {ce:.3} px, radius error {re:.3} px, \
              placed {de:.3} mm from its centre"
         );
-        assert!(
-            ce <= TOL_RECORDING_CENTRE_PX && re.abs() <= TOL_RECORDING_RADIUS_PX,
-            "ball {b}"
-        );
+        assert!(ce <= TOL_CENTRE_PX && re.abs() <= TOL_RADIUS_PX, "ball {b}");
         ball_circles.push(d.circle);
         balls.push(s);
     }
@@ -494,5 +468,5 @@ fn synth_recording_light_positions() {
         "recording: worst light position error {:.3}%",
         worst * 100.0
     );
-    assert!(worst <= TOL_RECORDING_POSITION_FRACTION, "worst {worst}");
+    assert!(worst <= TOL_LIGHT_POSITION_FRACTION, "worst {worst}");
 }

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use spherefit_board::imageio;
 use spherefit_board::recording;
 
-use crate::util::{median, read_json, read_response_csv, rel_err, spherefit, Dir};
+use crate::util::{self, median, read_json, read_response_csv, rel_err, spherefit, Dir};
 
 /// Recovered response vs truth over mid-range codes, in exposure (the 2%).
 const TOL_RESPONSE_REL: f64 = 0.02;
@@ -21,11 +21,7 @@ fn synth_and_replay() -> (Dir, Dir) {
     spherefit(["synth", "--scene", "stripes", "--out"])
         .arg(rec.path())
         .ok();
-    spherefit(["replay"])
-        .arg(rec.path())
-        .arg("--out")
-        .arg(out.path())
-        .ok();
+    util::replay(rec.path(), out.path(), &[]);
     (rec, out)
 }
 
@@ -137,25 +133,13 @@ fn opencv_calibration_yaml(size: (u32, u32), k: [f64; 4], dist: [f64; 5]) -> Str
 /// another image size is refused before anything is written.
 #[test]
 fn calib_file_replaces_the_header_intrinsics() {
-    let dir = Dir::new();
-    let scene = dir.write(
-        "s.toml",
-        "[camera]\nwidth = 320\nheight = 240\n[light]\ncount = 3\n",
-    );
-    let rec = dir.join("rec");
-    spherefit(["synth", "--scene"])
-        .arg(&scene)
-        .arg("--out")
-        .arg(&rec)
-        .ok();
+    let scene = "[camera]\nwidth = 320\nheight = 240\n[light]\ncount = 3\n";
+    let (dir, rec) = util::synth(scene, &[]);
     let replay = |name: &str, calib: Option<&Path>| {
         let out = dir.join(name);
-        let mut c = spherefit(["replay"]);
-        c.arg(&rec).arg("--out").arg(&out);
-        if let Some(f) = calib {
-            c.arg("--calib").arg(f);
-        }
-        let o = c.ok();
+        let calib = calib.map(|f| f.to_str().expect("a UTF-8 temporary path"));
+        let extra: Vec<&str> = calib.into_iter().flat_map(|f| ["--calib", f]).collect();
+        let o = util::replay(&rec, &out, &extra);
         (out, o.stdout)
     };
     let (base, _) = replay("base", None);

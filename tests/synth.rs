@@ -7,7 +7,10 @@ use spherefit_board::imageio;
 use spherefit_host::synth::{label, render, Preset, Rendered, Scene};
 use spherefit_testkit::synthetic::unit;
 
-use crate::util::{json_vec3, nearest_detection, read_json, rel_err, spherefit, Dir};
+use crate::util::issue3::{
+    TOL_CENTRE_PX, TOL_INTENSITY_FRACTION, TOL_LIGHT_POSITION_FRACTION, TOL_RADIUS_PX,
+};
+use crate::util::{self, json_vec3, match_detection, read_json, rel_err, spherefit, Dir};
 
 /// The truth radiance is stored as f32; an independent f64 re-render agrees to f32 rounding
 /// plus the few ulps the two orders of operations differ by.
@@ -58,18 +61,8 @@ fn same_seed_same_bytes_other_seed_other_noise() {
 /// Independent re-render of target pixels from the files in truth/ only.
 #[test]
 fn truth_files_re_render_the_noiseless_radiance() {
-    let dir = Dir::new();
-    let scene_file = dir.write(
-        "small.toml",
-        "preset = \"marble\"\n[camera]\nwidth = 128\nheight = 96\n[light]\ncount = 3\n",
-    );
-    let out = dir.join("rec");
-    spherefit(["synth", "--scene"])
-        .arg(&scene_file)
-        .arg("--out")
-        .arg(&out)
-        .args(["--exposures", "2"])
-        .ok();
+    let scene = "preset = \"marble\"\n[camera]\nwidth = 128\nheight = 96\n[light]\ncount = 3\n";
+    let (_dir, out) = util::synth(scene, &["--exposures", "2"]);
     let truth = out.join("truth");
     let geo = read_json(&truth.join("geometry.json"));
     let lights = read_json(&truth.join("lights.json"));
@@ -318,20 +311,15 @@ fn weights_follow_the_percentile_convention_and_outline_matches() {
 /// in-memory render of `truth/scene.toml`; a second run writes identical bytes.
 #[test]
 fn cli_writes_a_recording_replay_accepts() {
-    let dir = Dir::new();
-    let scene_file = dir.write("s.toml", "[camera]\nwidth = 96\nheight = 72\n");
-    let run = |name: &str| {
-        let out = dir.join(name);
-        spherefit(["synth", "--scene"])
-            .arg(&scene_file)
-            .arg("--out")
-            .arg(&out)
-            .args(["--lights", "3", "--exposures", "3", "--seed", "11"])
-            .ok();
-        out
+    let run = || {
+        let scene = "[camera]\nwidth = 96\nheight = 72\n";
+        util::synth(
+            scene,
+            &["--lights", "3", "--exposures", "3", "--seed", "11"],
+        )
     };
-    let a = run("a");
-    let b = run("b");
+    let (_dir_a, a) = run();
+    let (_dir_b, b) = run();
     let scene = Scene::from_toml_file(&a.join("truth/scene.toml")).unwrap();
     assert_eq!(scene.seed, 11);
     let r = render(&scene, scene.seed);
@@ -432,18 +420,10 @@ const TOL_HDR_MEDIAN_REL: f64 = 0.01;
 /// from the frames alone) close to the noiseless truth.
 #[test]
 fn replayed_hdr_matches_the_noiseless_truth() {
-    let dir = Dir::new();
-    let scene_file = dir.write(
-        "s.toml",
-        "[camera]\nwidth = 320\nheight = 240\n[light]\ncount = 2\n",
-    );
-    let (rec, out) = (dir.join("rec"), dir.join("out"));
-    spherefit(["synth", "--scene"])
-        .arg(&scene_file)
-        .arg("--out")
-        .arg(&rec)
-        .ok();
-    spherefit(["replay"]).arg(&rec).arg("--out").arg(&out).ok();
+    let scene = "[camera]\nwidth = 320\nheight = 240\n[light]\ncount = 2\n";
+    let (dir, rec) = util::synth(scene, &[]);
+    let out = dir.join("out");
+    util::replay(&rec, &out, &[]);
     let scene = Scene::from_toml_file(&rec.join("truth/scene.toml")).unwrap();
     let times = scene.exposure_times();
     let r = render(&scene, scene.seed);
@@ -488,17 +468,13 @@ fn replayed_hdr_matches_the_noiseless_truth() {
     }
 }
 
-/// The lights issue's bounds (sphere centre 0.1 px, radius 0.2 px, light position 0.5% of
-/// its distance, intensity 1%), checked on the truth radiance of the default scene with the
-/// core's detectors: the truth files and the renderer agree with the geometry stage's
-/// conventions (pixel centres, pinhole model, mm, intensity units).
-const TOL_CENTRE_PX: f64 = 0.1;
-const TOL_RADIUS_PX: f64 = 0.2;
-/// Light position, the issue's bound. Met at 1280×960 (below); at the default 640×480 the
-/// triangulation from 20 mm balls 200 mm apart is worse conditioned (measured up to 1.4% at
-/// +20°, with peaks and circles still within 0.1 px of the truth).
-const TOL_LIGHT_POS_FRAC: f64 = 0.005;
-const TOL_INTENSITY_FRAC: f64 = 0.01;
+// The lights issue's bounds (`util::issue3`: sphere centre 0.1 px, radius 0.2 px, light
+// position 0.5% of its distance, intensity 1%), checked on the truth radiance of the
+// default scene with the core's detectors: the truth files and the renderer agree with the
+// geometry stage's conventions (pixel centres, pinhole model, mm, intensity units). The
+// light position bound is met at 1280×960 (below); at the default 640×480 the
+// triangulation from 20 mm balls 200 mm apart is worse conditioned (measured up to 1.4% at
+// +20°, with peaks and circles still within 0.1 px of the truth).
 /// Stray-light irradiance for the detection check (0.2% of the light's at the target).
 const AMBIENT: f64 = 0.002;
 /// Image size of the check.
@@ -535,9 +511,8 @@ fn core_geometry_stage_recovers_the_truth_from_noiseless_radiance() {
     let mut circles = Vec::new();
     for (k, st) in truths.iter().enumerate() {
         let o = st.outline;
-        let d = nearest_detection(&found, o.cx, o.cy).circle;
-        let ce = (d.cx - o.cx).hypot(d.cy - o.cy);
-        let re = (d.r - o.r).abs();
+        let (d, ce, re) = match_detection(&found, o.cx, o.cy, o.r);
+        let (d, re) = (d.circle, re.abs());
         eprintln!(
             "sphere {k}: centre error {ce:.4} px, radius error {re:.4} px (r {:.2})",
             o.r
@@ -579,7 +554,7 @@ fn core_geometry_stage_recovers_the_truth_from_noiseless_radiance() {
             frac * 100.0,
             light.distance_mm
         );
-        assert!(frac <= TOL_LIGHT_POS_FRAC, "light {k}: {frac}");
+        assert!(frac <= TOL_LIGHT_POSITION_FRACTION, "light {k}: {frac}");
         // Intensity from the card's centre pixel and the truth pose.
         let cc = t.card.centre_mm;
         let [u, v] = [
@@ -602,7 +577,7 @@ fn core_geometry_stage_recovers_the_truth_from_noiseless_radiance() {
             let e = rel_err(*got_i, *want);
             eprintln!("light {k} ch {ch}: intensity error {:.4}%", e * 100.0);
             assert!(
-                e <= TOL_INTENSITY_FRAC,
+                e <= TOL_INTENSITY_FRACTION,
                 "light {k} ch {ch}: {got_i} vs {want}"
             );
         }

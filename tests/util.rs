@@ -11,7 +11,20 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus};
 
-use spherefit::geometry::DetectedCircle;
+use spherefit::geometry::{Circle, DetectedCircle};
+
+/// The lights issue's (3) bounds, which every test of sphere detection and light calibration
+/// checks (tests/lights.rs, tests/synth.rs, tests/accuracy.rs).
+pub mod issue3 {
+    /// Sphere image centre, pixels.
+    pub const TOL_CENTRE_PX: f64 = 0.1;
+    /// Sphere image radius, pixels.
+    pub const TOL_RADIUS_PX: f64 = 0.2;
+    /// Light position error as a fraction of the light's distance.
+    pub const TOL_LIGHT_POSITION_FRACTION: f64 = 0.005;
+    /// Light intensity, relative per channel.
+    pub const TOL_INTENSITY_FRACTION: f64 = 0.01;
+}
 
 /// `../shared/data` relative to the workspace root.
 pub fn shared_data() -> PathBuf {
@@ -162,6 +175,32 @@ impl Dir {
     }
 }
 
+/// A new temporary directory with a synthetic recording in it: `scene_toml` written to
+/// `DIR/scene.toml`, rendered by `spherefit synth --scene DIR/scene.toml --out DIR/rec
+/// EXTRA...`. Returns the directory and the recording's path.
+pub fn synth(scene_toml: &str, extra: &[&str]) -> (Dir, PathBuf) {
+    let dir = Dir::new();
+    let scene = dir.write("scene.toml", scene_toml);
+    let rec = dir.join("rec");
+    spherefit(["synth", "--scene"])
+        .arg(&scene)
+        .arg("--out")
+        .arg(&rec)
+        .args(extra)
+        .ok();
+    (dir, rec)
+}
+
+/// `spherefit replay REC --out OUT EXTRA...`, which must succeed.
+pub fn replay(rec: &Path, out: &Path, extra: &[&str]) -> Output {
+    spherefit(["replay"])
+        .arg(rec)
+        .arg("--out")
+        .arg(out)
+        .args(extra)
+        .ok()
+}
+
 /// Reads and parses a JSON file; panics naming the file.
 pub fn read_json(path: &Path) -> serde_json::Value {
     let text =
@@ -239,15 +278,28 @@ pub fn assert_near(what: &str, got: f64, want: f64, tol: f64) {
     );
 }
 
-/// The detection whose circle centre is nearest (`cx`, `cy`): matches a true sphere to what
-/// a detector found.
-pub fn nearest_detection(found: &[DetectedCircle], cx: f64, cy: f64) -> &DetectedCircle {
-    found
+/// How far circle `got` is from the true circle (`cx`, `cy`, `r`): the centre distance and the
+/// radius difference `got.r − r`, pixels.
+pub fn circle_error(got: &Circle, cx: f64, cy: f64, r: f64) -> (f64, f64) {
+    ((got.cx - cx).hypot(got.cy - cy), got.r - r)
+}
+
+/// The detection nearest the true circle (`cx`, `cy`, `r`) (matches a true sphere to what a
+/// detector found) and its [`circle_error`].
+pub fn match_detection(
+    found: &[DetectedCircle],
+    cx: f64,
+    cy: f64,
+    r: f64,
+) -> (&DetectedCircle, f64, f64) {
+    let d = found
         .iter()
         .min_by(|a, b| {
             let da = (a.circle.cx - cx).hypot(a.circle.cy - cy);
             let db = (b.circle.cx - cx).hypot(b.circle.cy - cy);
             da.total_cmp(&db)
         })
-        .expect("at least one circle detected")
+        .expect("at least one circle detected");
+    let (ce, re) = circle_error(&d.circle, cx, cy, r);
+    (d, ce, re)
 }

@@ -315,22 +315,23 @@ mod tests {
 
     #[test]
     fn bad_files_name_the_field() {
-        let e = parse(&YAML.replace("1.4998e+03", "oops")).unwrap_err();
-        assert!(
-            format!("{e:#}").contains("line 9") && format!("{e:#}").contains("oops"),
-            "{e:#}"
-        );
-        let e = parse(&YAML.replace("cols: 5", "cols: 4")).unwrap_err();
-        assert!(format!("{e:#}").contains("5 values for 1x4"), "{e:#}");
-        let e = parse("{\"camera_matrix\": {}}").unwrap_err();
-        assert!(format!("{e:#}").contains("rows"), "{e:#}");
-        let e = parse(&YAML.replace("image_height: 960", "image_height: tall")).unwrap_err();
-        assert!(
-            format!("{e:#}").contains("line 4") && format!("{e:#}").contains("image_height"),
-            "{e:#}"
-        );
-        let e = parse(&YAML.replace("image_height: 960\n", "")).unwrap_err();
-        assert!(format!("{e:#}").contains("without the other"), "{e:#}");
+        let cases: [(String, &[&str]); 5] = [
+            (YAML.replace("1.4998e+03", "oops"), &["line 9", "oops"]),
+            (YAML.replace("cols: 5", "cols: 4"), &["5 values for 1x4"]),
+            ("{\"camera_matrix\": {}}".into(), &["rows"]),
+            (
+                YAML.replace("image_height: 960", "image_height: tall"),
+                &["line 4", "image_height"],
+            ),
+            (
+                YAML.replace("image_height: 960\n", ""),
+                &["without the other"],
+            ),
+        ];
+        for (text, want) in cases {
+            let e = format!("{:#}", parse(&text).unwrap_err());
+            assert!(want.iter().all(|w| e.contains(w)), "{e}");
+        }
     }
 
     #[test]

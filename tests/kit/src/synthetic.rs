@@ -494,25 +494,31 @@ mod tests {
         assert!(w.iter().all(|g| g.iter().all(|x| (0.0..=1.0).contains(x))));
     }
 
-    /// The outline of a sphere on the optical axis is centred on the principal point.
+    /// The outline of a sphere on the optical axis of the lab camera without its distortion
+    /// is the circle of radius f·tan(half angle) about the principal point.
     #[test]
     fn true_circle_of_an_axial_sphere_is_centred() {
         const TOL_PX: f64 = 1e-6;
-        let cam = Camera::Pinhole(Intrinsics {
-            fx: 1000.0,
-            fy: 1000.0,
-            cx: 320.0,
-            cy: 240.0,
-            dist: [0.0; 5],
-        });
-        let s = Sphere {
-            center: [0.0, 0.0, -1000.0],
-            radius: 50.0,
+        let Camera::Pinhole(k) = RigScene::lab().cam else {
+            unreachable!("the lab camera is a pinhole")
         };
-        let c = true_circle(&cam, &s);
-        // tan of the half angle, times f.
-        let want_r = 1000.0 * 50.0 / (1000.0f64 * 1000.0 - 50.0 * 50.0).sqrt();
-        assert!((c.cx - 320.0).abs() < TOL_PX && (c.cy - 240.0).abs() < TOL_PX);
+        let cam = Camera::Pinhole(Intrinsics {
+            dist: [0.0; 5],
+            ..k
+        });
+        let (d, r) = (2000.0f64, 40.0);
+        let c = true_circle(
+            &cam,
+            &Sphere {
+                center: [0.0, 0.0, -d],
+                radius: r,
+            },
+        );
+        let want_r = k.fx * r / (d * d - r * r).sqrt();
+        assert!(
+            (c.cx - k.cx).abs() < TOL_PX && (c.cy - k.cy).abs() < TOL_PX,
+            "{c:?}"
+        );
         assert!((c.r - want_r).abs() < TOL_PX, "{c:?} vs {want_r}");
     }
 }
