@@ -6,6 +6,7 @@ pub mod fitcmd;
 pub mod hdrcmd;
 pub mod lightscmd;
 pub mod photometric;
+pub mod render;
 pub mod replaycmd;
 pub mod report;
 pub mod synth;
