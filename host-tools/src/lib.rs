@@ -4,5 +4,6 @@ pub mod calib;
 pub mod cli;
 pub mod cmd;
 pub mod photometric;
+pub mod render;
 pub mod report;
 pub mod synth;
