@@ -7,3 +7,4 @@ pub mod photometric;
 pub mod render;
 pub mod report;
 pub mod synth;
+pub mod texture;
