@@ -39,6 +39,10 @@
 //! All angles in radians unless named `_deg`; the capture geometry is in the result's
 //! units (mm for a pinhole rig, pixels for an orthographic set).
 
+// Index loops over materials and channels read clearer than zipped iterators here, and
+// comparisons are written `!(x > y)` on purpose so that a NaN fails them.
+#![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
+
 use std::fmt;
 use std::path::{Path, PathBuf};
 
@@ -338,7 +342,7 @@ impl Texture {
         geometry: &CaptureGeometry,
         size: u32,
     ) -> Result<(Texture, Coverage), TextureError> {
-        if size < 2 || size > MAX_SIZE || size % 2 != 0 {
+        if !(2..=MAX_SIZE).contains(&size) || size % 2 != 0 {
             return Err(TextureError::Parameter(format!(
                 "--size {size}: the texture side must be even and between 2 and {MAX_SIZE}"
             )));
@@ -571,7 +575,7 @@ impl Texture {
             .other
             .get(&Text::from("spherefit:parameterisation"))
         {
-            if t.to_string() != PARAMETERISATION {
+            if t != &Text::from(PARAMETERISATION) {
                 return Err(invalid(
                     path,
                     format!(
@@ -776,11 +780,14 @@ fn read_channels(path: &Path) -> Result<Planes, TextureError> {
     })
 }
 
+/// The material count, the planes `m0..m{K−1}` and the `valid` flags.
+type WeightPlanes = (usize, Vec<Vec<f32>>, Vec<bool>);
+
 /// `m0..m{K−1}` planes in order and the `valid` flags; names the missing channel.
 fn split_weight_channels(
     path: &Path,
     channels: Vec<(String, Vec<f32>)>,
-) -> Result<(usize, Vec<Vec<f32>>, Vec<bool>), TextureError> {
+) -> Result<WeightPlanes, TextureError> {
     let mut planes: Vec<Option<Vec<f32>>> = Vec::new();
     let mut valid = None;
     for (name, data) in channels {
