@@ -1,0 +1,355 @@
+//! `spherefit render RESULT --out IMG.exr [...]`: the recovered material under any lights,
+//! on the captured sphere itself or on another object (`docs/render.md`).
+//!
+//! Without `--mesh` it renders the captured sphere from the capture camera with the result's
+//! per-pixel weights (the paper's restored spheres, under any lights). With `--mesh` it ray
+//! traces the mesh ([`crate::render`]) with the weights from a texture ([`crate::texture`]).
+//! Both shade through [`crate::shade::MaterialMix`], the core's Ward code (the fit's model).
+//!
+//! Frames: a `--lights` file is in the capture camera's frame, like a result's `lights.json`;
+//! `--light`, `--eye`, `--look-at` are in the *scene frame*: the capture camera's axes with
+//! the origin at the captured sphere's centre (mm for a pinhole rig). A mesh is centred there
+//! and scaled to a bounding radius of `--radius` (100).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context};
+use spherefit::fit::LightSource;
+use spherefit::geometry::Camera;
+
+use crate::render::camera::View;
+use crate::render::mesh::{Builtin, Mesh, SCENE_RADIUS_MM};
+use crate::render::trace::{self, PointLight, RenderOptions, Scene};
+use crate::result::{read_lights, CaptureResult};
+use crate::shade::{self, MaterialMix, Rendered};
+use crate::texture::{Texture, DEFAULT_SIZE};
+
+/// Arguments of `spherefit render`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct Args {
+    /// A result directory (material.json, weights.exr, lights.json, scene.json).
+    pub result: PathBuf,
+    /// The image to write (linear EXR: R, G, B, A = coverage, `unobserved`), plus a
+    /// tone-mapped sRGB IMG.png. With several images (a --lights file), IMG-NN.exr/.png.
+    #[arg(long, value_name = "IMG.exr")]
+    pub out: PathBuf,
+    /// The object: an OBJ file with texture coordinates, or a built-in `sphere`, `torus`,
+    /// `teapot`. Without it: the captured sphere itself, from the capture camera.
+    #[arg(long, value_name = "FILE.obj|sphere|torus|teapot")]
+    pub mesh: Option<String>,
+    /// The weight texture (from `spherefit texture`) for --mesh; without it the result's
+    /// weight map is unwrapped at the default size (512).
+    #[arg(long, value_name = "TEX.exr")]
+    pub texture: Option<PathBuf>,
+    /// With --mesh and no --texture: make the unwrapped texture tile seamlessly.
+    #[arg(long)]
+    pub tile: bool,
+    /// Lights in the lights.json format, in the capture camera's frame: one image per
+    /// light (IMG-NN). Default, without --light: the result's own lights.json.
+    #[arg(long, value_name = "LIGHTS.json", conflicts_with = "light")]
+    pub lights: Option<PathBuf>,
+    /// A point light at X,Y,Z in the scene frame (mm from the captured sphere's centre),
+    /// intensity R,G,B in the result's units (default: the mean of the result's lights).
+    /// Repeatable; all --light lights together make one image.
+    #[arg(long, value_name = "X,Y,Z[:R,G,B]")]
+    pub light: Vec<String>,
+    /// Eye position (scene frame) of a look-at camera (needs --mesh). Default: the capture
+    /// camera itself.
+    #[arg(long, value_name = "X,Y,Z", requires = "mesh")]
+    pub eye: Option<String>,
+    /// What the look-at camera looks at (scene frame).
+    #[arg(long, value_name = "X,Y,Z", default_value = "0,0,0", requires = "eye")]
+    pub look_at: String,
+    /// The look-at camera's up direction.
+    #[arg(long, value_name = "X,Y,Z", default_value = "0,1,0", requires = "eye")]
+    pub up: String,
+    /// The look-at camera's vertical field of view, degrees (default: the capture
+    /// camera's).
+    #[arg(long, value_name = "DEG", requires = "eye")]
+    pub fov: Option<f64>,
+    /// Image size (default: the capture's). With the capture camera the intrinsics are
+    /// scaled to it.
+    #[arg(long, value_name = "WxH", requires = "mesh")]
+    pub size: Option<String>,
+    /// The mesh's bounding radius in the scene (mm).
+    #[arg(long, value_name = "R", default_value_t = SCENE_RADIUS_MM)]
+    pub radius: f64,
+    /// Triangles of a built-in mesh (at least).
+    #[arg(long, value_name = "N", default_value_t = 60_000)]
+    pub triangles: usize,
+    /// Anti-aliasing with --mesh: N×N samples per pixel on a regular grid.
+    #[arg(long, value_name = "N", default_value_t = 2)]
+    pub supersample: u32,
+}
+
+/// Runs `spherefit render`.
+pub fn run(args: &Args) -> anyhow::Result<()> {
+    check_out(&args.out)?;
+    let result = CaptureResult::open(&args.result)?;
+    if args.mesh.is_none() {
+        for (given, what) in [
+            (args.texture.is_some(), "--texture"),
+            (args.tile, "--tile"),
+        ] {
+            if given {
+                bail!("{what} needs --mesh: without a mesh the captured sphere is rendered with its own weight map");
+            }
+        }
+    }
+    let sets = light_sets(args, &result)?;
+    let images = match &args.mesh {
+        None => sets
+            .iter()
+            .map(|lights| shade::captured_sphere(&result, lights))
+            .collect::<Vec<_>>(),
+        Some(m) => render_mesh(args, &result, m, &sets)?,
+    };
+    let paths = shade::write_images(&args.out, &images)?;
+    for (p, img) in paths.iter().zip(&images) {
+        println!(
+            "image={} size={}x{} covered_pixels={} unobserved_pixels={}",
+            p.display(),
+            img.width,
+            img.height,
+            img.coverage.iter().filter(|&&c| c > 0.0).count(),
+            img.unobserved.iter().filter(|&&u| u > 0.5).count(),
+        );
+    }
+    Ok(())
+}
+
+fn check_out(out: &Path) -> anyhow::Result<()> {
+    if out.is_dir() {
+        bail!(
+            "{}: is a directory; --out names the EXR image to write",
+            out.display()
+        );
+    }
+    if out.extension().and_then(|e| e.to_str()) != Some("exr") {
+        bail!("{}: --out must name an .exr file", out.display());
+    }
+    Ok(())
+}
+
+/// The lights of each image to render, in the capture camera's frame.
+fn light_sets(args: &Args, result: &CaptureResult) -> anyhow::Result<Vec<Vec<LightSource>>> {
+    if !args.light.is_empty() {
+        let default = mean_intensity(&result.lights);
+        let c = result.geometry.sphere.center;
+        let one = args
+            .light
+            .iter()
+            .map(|s| {
+                let (p, i) = parse_light(s, default)?;
+                Ok(LightSource::Point {
+                    position: [p[0] + c[0], p[1] + c[1], p[2] + c[2]],
+                    intensity: i,
+                })
+            })
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        return Ok(vec![one]);
+    }
+    let lights = match &args.lights {
+        Some(f) => read_lights(f)?,
+        None => result.lights.clone(),
+    };
+    Ok(lights.into_iter().map(|l| vec![l]).collect())
+}
+
+fn mean_intensity(lights: &[LightSource]) -> Option<[f64; 3]> {
+    let point: Vec<[f64; 3]> = lights
+        .iter()
+        .filter_map(|l| match l {
+            LightSource::Point { intensity, .. } => Some(*intensity),
+            _ => None,
+        })
+        .collect();
+    (!point.is_empty()).then(|| {
+        let n = point.len() as f64;
+        std::array::from_fn(|c| point.iter().map(|i| i[c]).sum::<f64>() / n)
+    })
+}
+
+/// `X,Y,Z[:R,G,B]`.
+pub fn parse_light(s: &str, default: Option<[f64; 3]>) -> anyhow::Result<([f64; 3], [f64; 3])> {
+    let (pos, int) = match s.split_once(':') {
+        Some((p, i)) => (p, Some(i)),
+        None => (s, None),
+    };
+    let p = parse_vec3(pos).with_context(|| format!("--light {s}: position"))?;
+    let i = match int {
+        Some(i) => parse_vec3(i).with_context(|| format!("--light {s}: intensity"))?,
+        None => default.with_context(|| {
+            format!("--light {s}: the result's lights have no intensity to default to; give X,Y,Z:R,G,B")
+        })?,
+    };
+    if i.iter().any(|&x| x < 0.0) {
+        bail!("--light {s}: intensity must not be negative");
+    }
+    Ok((p, i))
+}
+
+/// `X,Y,Z`, three finite numbers.
+pub fn parse_vec3(s: &str) -> anyhow::Result<[f64; 3]> {
+    let parts: Vec<&str> = s.split(',').collect();
+    if parts.len() != 3 {
+        bail!("'{s}': expected three comma-separated numbers");
+    }
+    let mut out = [0.0; 3];
+    for (o, p) in out.iter_mut().zip(&parts) {
+        let x: f64 = p
+            .trim()
+            .parse()
+            .with_context(|| format!("'{s}': '{p}' is not a number"))?;
+        if !x.is_finite() {
+            bail!("'{s}': '{p}' is not finite");
+        }
+        *o = x;
+    }
+    Ok(out)
+}
+
+fn parse_size(s: &str) -> anyhow::Result<(u32, u32)> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .with_context(|| format!("--size {s}: expected WxH"))?;
+    let w: u32 = w.parse().with_context(|| format!("--size {s}: width"))?;
+    let h: u32 = h.parse().with_context(|| format!("--size {s}: height"))?;
+    if w == 0 || h == 0 || w > 16384 || h > 16384 {
+        bail!("--size {s}: each side must be 1..16384");
+    }
+    Ok((w, h))
+}
+
+/// The mesh, built-in or from a file, normalised into the scene.
+pub fn load_mesh(name: &str, triangles: usize, radius: f64) -> anyhow::Result<Mesh> {
+    if !(radius > 0.0 && radius.is_finite()) {
+        bail!("--radius {radius}: must be a positive number");
+    }
+    let mut mesh = match name.parse::<Builtin>() {
+        Ok(b) => b.mesh(triangles.min(5_000_000)),
+        Err(unknown) => {
+            let p = Path::new(name);
+            if p.extension().and_then(|e| e.to_str()).map(|e| e.eq_ignore_ascii_case("obj"))
+                != Some(true)
+            {
+                bail!("--mesh {name}: {unknown}, and not an .obj file");
+            }
+            Mesh::load_obj(p)?
+        }
+    };
+    mesh.normalize(radius)
+        .with_context(|| format!("--mesh {name}"))?;
+    Ok(mesh)
+}
+
+/// The view: the capture camera (scaled to `size`), or a look-at camera.
+fn view_of(args: &Args, result: &CaptureResult) -> anyhow::Result<View> {
+    let g = &result.geometry;
+    let (w, h) = match &args.size {
+        Some(s) => parse_size(s)?,
+        None => (g.width, g.height),
+    };
+    let c = g.sphere.center;
+    match &args.eye {
+        None => {
+            let camera = match g.camera {
+                Camera::Orthographic => Camera::Orthographic,
+                Camera::Pinhole(mut k) => {
+                    let (sx, sy) = (w as f64 / g.width as f64, h as f64 / g.height as f64);
+                    k.fx *= sx;
+                    k.cx *= sx;
+                    k.fy *= sy;
+                    k.cy *= sy;
+                    Camera::Pinhole(k)
+                }
+            };
+            if matches!(camera, Camera::Orthographic) && (w, h) != (g.width, g.height) {
+                bail!("--size: an orthographic capture camera renders at its own size only");
+            }
+            Ok(View::capture(camera, [-c[0], -c[1], -c[2]], w, h)?)
+        }
+        Some(eye) => {
+            let fov = match (args.fov, g.camera) {
+                (Some(f), _) => f,
+                (None, Camera::Pinhole(k)) => 2.0 * (g.height as f64 / 2.0 / k.fy).atan().to_degrees(),
+                (None, Camera::Orthographic) => 30.0,
+            };
+            let v = View::look_at(
+                parse_vec3(eye).context("--eye")?,
+                parse_vec3(&args.look_at).context("--look-at")?,
+                parse_vec3(&args.up).context("--up")?,
+                fov,
+                w,
+                h,
+            )
+            .context("--eye/--look-at/--up/--fov")?;
+            Ok(v)
+        }
+    }
+}
+
+fn render_mesh(
+    args: &Args,
+    result: &CaptureResult,
+    mesh_name: &str,
+    sets: &[Vec<LightSource>],
+) -> anyhow::Result<Vec<Rendered>> {
+    let texture = match &args.texture {
+        Some(p) => {
+            if args.tile {
+                bail!("--tile: the texture {} is used as it is (make a tiled one with `spherefit texture --tile`)", p.display());
+            }
+            Texture::read_exr(p)?
+        }
+        None => {
+            let (t, _) = Texture::unwrap(&result.weights, &result.geometry, DEFAULT_SIZE)?;
+            if args.tile {
+                t.tiled()
+            } else {
+                t
+            }
+        }
+    };
+    if texture.materials() != result.materials.len() {
+        bail!(
+            "{}: the texture has {} material channels, the result {} materials",
+            args.texture.as_deref().unwrap_or(Path::new("texture")).display(),
+            texture.materials(),
+            result.materials.len()
+        );
+    }
+    let mesh = load_mesh(mesh_name, args.triangles, args.radius)?;
+    let scene = Scene::new(mesh);
+    let view = view_of(args, result)?;
+    let c = result.geometry.sphere.center;
+    let mix = MaterialMix::new(&result.materials);
+    let options = RenderOptions {
+        samples_per_side: args.supersample.clamp(1, 16),
+        shadows: true,
+    };
+    let mut out = Vec::new();
+    for set in sets {
+        // Into the scene frame: the origin at the captured sphere's centre.
+        let lights = set
+            .iter()
+            .map(|l| match *l {
+                LightSource::Point {
+                    position,
+                    intensity,
+                } => PointLight::new(
+                    [position[0] - c[0], position[1] - c[1], position[2] - c[2]],
+                    intensity,
+                )
+                .map_err(anyhow::Error::from),
+                LightSource::Directional { .. } => bail!(
+                    "this result's lights are distant (an orthographic photometric set); give point lights with --light X,Y,Z:R,G,B"
+                ),
+            })
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        let shader = shade::TextureShader::new(&mix, &texture, &lights);
+        let img = trace::render(&scene, &lights, &view, &shader, &options);
+        out.push(Rendered::from_trace(img));
+    }
+    Ok(out)
+}
