@@ -7,6 +7,9 @@
 //!
 //! [`HdrImage`] is the owned result of a merge: linear radiance in f32 RGB plus a validity
 //! flag per pixel. An invalid pixel carries no radiance: it is never filled with a guess.
+//!
+//! Also here, for the stages that read brackets of frames (the merge and the response
+//! sampler): the checks they share ([`FrameMismatch`]) and the invalid-colour test.
 
 use alloc::vec;
 use alloc::vec::Vec;
@@ -48,6 +51,134 @@ impl fmt::Display for ImageError {
 }
 
 impl core::error::Error for ImageError {}
+
+/// How a frame does not fit the bracket it is added to: the checks the HDR merge and the
+/// response sampler share ([`crate::hdr::HdrError::Frame`],
+/// [`crate::response::ResponseError::Frame`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
+pub enum FrameMismatch {
+    /// Exposure time not finite or not > 0 (seconds).
+    Exposure(f64),
+    /// The frame's size differs from the bracket's.
+    Size {
+        /// (width, height) expected.
+        expected: (u32, u32),
+        /// (width, height) of the frame.
+        got: (u32, u32),
+    },
+    /// The frame's channel count differs from earlier frames of the bracket.
+    Channels {
+        /// Channels of the first frame.
+        expected: u8,
+        /// Channels of this frame.
+        got: u8,
+    },
+    /// The frame's bit depth differs from the response's or from earlier frames.
+    BitDepth {
+        /// Bit depth expected.
+        expected: u8,
+        /// Bit depth of the frame.
+        got: u8,
+    },
+}
+
+impl fmt::Display for FrameMismatch {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            FrameMismatch::Exposure(t) => write!(f, "exposure time {t} s: must be finite and > 0"),
+            FrameMismatch::Size { expected, got } => write!(
+                f,
+                "frame is {}x{}, expected {}x{}",
+                got.0, got.1, expected.0, expected.1
+            ),
+            FrameMismatch::Channels { expected, got } => {
+                write!(f, "frame has {got} channels, earlier frames {expected}")
+            }
+            FrameMismatch::BitDepth { expected, got } => {
+                write!(f, "frame is {got}-bit, expected {expected}-bit")
+            }
+        }
+    }
+}
+
+impl core::error::Error for FrameMismatch {}
+
+/// The format the frames of one bracket share: channels and bit depth fixed by the first
+/// frame accepted since the last reset.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub(crate) struct BracketFormat {
+    first: Option<(u8, u8)>,
+}
+
+impl BracketFormat {
+    /// Checks one frame exposed for `exposure_s` seconds, in this order: the exposure (finite
+    /// and > 0), the size against `size`, the bit depth against `bit_depth` (a response's,
+    /// if there is one), then channels and bit depth against the first frame. The first
+    /// frame that passes fixes the format.
+    pub(crate) fn check(
+        &mut self,
+        frame: &FrameView,
+        exposure_s: f64,
+        size: (u32, u32),
+        bit_depth: Option<u8>,
+    ) -> Result<(), FrameMismatch> {
+        if !(exposure_s.is_finite() && exposure_s > 0.0) {
+            return Err(FrameMismatch::Exposure(exposure_s));
+        }
+        let got = (frame.width(), frame.height());
+        if got != size {
+            return Err(FrameMismatch::Size {
+                expected: size,
+                got,
+            });
+        }
+        let (channels, depth) = (frame.channels(), frame.bit_depth());
+        if let Some(expected) = bit_depth.filter(|&b| b != depth) {
+            return Err(FrameMismatch::BitDepth {
+                expected,
+                got: depth,
+            });
+        }
+        if let Some((c, b)) = self.first {
+            if c != channels {
+                return Err(FrameMismatch::Channels {
+                    expected: c,
+                    got: channels,
+                });
+            }
+            if b != depth {
+                return Err(FrameMismatch::BitDepth {
+                    expected: b,
+                    got: depth,
+                });
+            }
+        }
+        self.first = Some((channels, depth));
+        Ok(())
+    }
+
+    /// (channels, bit depth) of the first frame since the last reset.
+    pub(crate) fn first(&self) -> Option<(u8, u8)> {
+        self.first
+    }
+
+    /// Forgets the first frame's format (a new bracket).
+    pub(crate) fn reset(&mut self) {
+        self.first = None;
+    }
+}
+
+/// True if pixel `px` (its interleaved samples) equals the invalid colour (a grey pixel
+/// matches when all three components equal its sample).
+#[inline]
+pub(crate) fn is_invalid_colour(px: &[u16], colour: [u16; 3]) -> bool {
+    match px {
+        [r, g, b] => [*r, *g, *b] == colour,
+        [v] => *v == colour[0] && *v == colour[1] && *v == colour[2],
+        _ => false,
+    }
+}
 
 /// A borrowed, validated camera frame: `width × height × channels` interleaved samples,
 /// row-major, each in `0..=max_code()`.

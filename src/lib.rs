@@ -27,6 +27,7 @@ pub mod hdr;
 pub mod image;
 pub mod kmeans;
 pub mod lights;
+pub mod linalg;
 pub mod lm;
 pub mod response;
 pub mod rng;

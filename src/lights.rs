@@ -20,6 +20,8 @@
 //!   gives the irradiance `E` per channel; a point light's intensity is `I = E · r²`
 //!   (radiance units × length²), a distant light's is `E`.
 //!
+//! - [`Light::source`]: the calibrated light as the fit's and the masks' [`LightSource`].
+//!
 //! Errors are [`LightError`] values, one per decision; the caller names the light.
 
 // Comparisons are written `!(x > y)` on purpose throughout: a NaN must fail them.
@@ -27,10 +29,9 @@
 
 use core::fmt;
 
-use crate::geometry::{
-    add, components, dot, normalize, scale, solve3, solve_n, sub, surface, Camera, Circle, Sphere,
-};
+use crate::geometry::{components, neighbours4, surface, Camera, Circle, LightSource, Sphere};
 use crate::image::HdrImage;
+use crate::linalg::{add, cross, dot, normalize, scale, smallest_eigen_sym3, solve, sub};
 use alloc::vec;
 use alloc::vec::Vec;
 
@@ -49,6 +50,25 @@ pub struct Light {
     pub intensity: Option<[f64; 3]>,
     /// RMS closest-approach distance of the mirror rays to `position`.
     pub residual: Option<f64>,
+}
+
+impl Light {
+    /// The light model the fit and the masks use: a point light where the balls
+    /// triangulated a position, a distant one (toward [`direction`](Self::direction))
+    /// otherwise; intensity 1 per channel without a gray card (the ρ's are then relative).
+    pub fn source(&self) -> LightSource {
+        let intensity = self.intensity.unwrap_or([1.0; 3]);
+        match self.position {
+            Some(position) => LightSource::Point {
+                position,
+                intensity,
+            },
+            None => LightSource::Directional {
+                direction: self.direction,
+                irradiance: intensity,
+            },
+        }
+    }
 }
 
 /// Why a light could not be calibrated.
@@ -187,24 +207,12 @@ fn highlight_blob(hdr: &HdrImage, ball: &Circle, index: usize) -> Result<Blob, L
             if id == 0 {
                 continue;
             }
-            let (xx, yy) = (i % bw, i / bw);
             let mut look = |j: usize| {
                 if let Some(v) = vals[j].filter(|v| v.is_finite()) {
                     ring[id as usize] = ring[id as usize].min(v);
                 }
             };
-            if xx > 0 {
-                look(i - 1);
-            }
-            if xx + 1 < bw {
-                look(i + 1);
-            }
-            if yy > 0 {
-                look(i - bw);
-            }
-            if yy + 1 < bh {
-                look(i + bw);
-            }
+            neighbours4(i, bw, bh).for_each(&mut look);
         }
         any_clipped = false;
         for (v, &id) in vals.iter_mut().zip(&label) {
@@ -234,13 +242,7 @@ fn highlight_blob(hdr: &HdrImage, ball: &Circle, index: usize) -> Result<Blob, L
             if !v.is_finite() {
                 continue;
             }
-            let (xx, yy) = (i % bw, i / bw);
-            let clipped = |j: usize| vals[j].is_some_and(|u| u.is_infinite());
-            if (xx > 0 && clipped(i - 1))
-                || (xx + 1 < bw && clipped(i + 1))
-                || (yy > 0 && clipped(i - bw))
-                || (yy + 1 < bh && clipped(i + bw))
-            {
+            if neighbours4(i, bw, bh).any(|j| vals[j].is_some_and(|u| u.is_infinite())) {
                 ring_top = ring_top.max(v);
             }
         }
@@ -255,7 +257,7 @@ fn highlight_blob(hdr: &HdrImage, ball: &Circle, index: usize) -> Result<Blob, L
     // Blobs: 4-connected pixels at or above the threshold. A blob counts if it holds a
     // pixel at the peak; among clipped pixels, the largest such blob wins.
     let above: Vec<bool> = vals.iter().map(|v| v.is_some_and(|u| u >= thr)).collect();
-    let (label, sizes) = crate::geometry::components(&above, bw as u32, bh as u32);
+    let (label, sizes) = components(&above, bw as u32, bh as u32);
     let mut sums = vec![(0.0f64, 0.0f64, 0.0f64, false); sizes.len()]; // (sx, sy, sw, seeded)
     for (i, &l) in label.iter().enumerate() {
         if l == 0 {
@@ -334,7 +336,7 @@ fn highlight_blob(hdr: &HdrImage, ball: &Circle, index: usize) -> Result<Blob, L
             samples,
         });
     }
-    let Some(c) = solve_n(ata, atb) else {
+    let Some(c) = solve(ata, atb) else {
         return Ok(Blob {
             peak: centroid,
             samples,
@@ -526,7 +528,7 @@ fn lobe_residuals(samples: &[LobeSample], l: [f64; 3], out: &mut [f64]) -> Optio
             atb[a] += b[a] * y;
         }
     }
-    let coef = solve_n(ata, atb)?;
+    let coef = solve(ata, atb)?;
     let mut ss = 0.0;
     for (o, y) in out.iter_mut().zip(&ys) {
         let b = basis(*o);
@@ -564,14 +566,6 @@ fn mirror_point(camera: &Camera, sphere: &Sphere, l: [f64; 3]) -> Option<[f64; 3
     }
     let x = add(sphere.center, scale(n, sphere.radius));
     x.iter().all(|v| v.is_finite()).then_some(x)
-}
-
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
 }
 
 /// [`highlight_peak_on`] for a single ball (index 0 in errors).
@@ -636,7 +630,7 @@ pub fn light_from_balls(
     if smallest_eigen_sym3(a) / n < MIN_RAY_SPREAD {
         return Err(LightError::RaysParallel);
     }
-    let x = solve3(a, b).ok_or(LightError::RaysParallel)?;
+    let x = solve(a, b).ok_or(LightError::RaysParallel)?;
     // Every ray must reach the point going forward.
     let mut ss = 0.0;
     for (p, r) in &rays {
@@ -658,30 +652,6 @@ pub fn light_from_balls(
         intensity: None,
         residual: Some(libm::sqrt(ss / n)),
     })
-}
-
-/// Smallest eigenvalue of a symmetric 3×3 matrix (closed form, Smith 1961).
-fn smallest_eigen_sym3(a: [[f64; 3]; 3]) -> f64 {
-    let p1 = a[0][1] * a[0][1] + a[0][2] * a[0][2] + a[1][2] * a[1][2];
-    let q = (a[0][0] + a[1][1] + a[2][2]) / 3.0;
-    if p1 <= 1e-300 {
-        return a[0][0].min(a[1][1]).min(a[2][2]);
-    }
-    let sq = |v: f64| v * v;
-    let p2 = sq(a[0][0] - q) + sq(a[1][1] - q) + sq(a[2][2] - q) + 2.0 * p1;
-    let p = libm::sqrt(p2 / 6.0);
-    let mut bm = a;
-    for (i, row) in bm.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = (*v - if i == j { q } else { 0.0 }) / p;
-        }
-    }
-    let det = bm[0][0] * (bm[1][1] * bm[2][2] - bm[1][2] * bm[2][1])
-        - bm[0][1] * (bm[1][0] * bm[2][2] - bm[1][2] * bm[2][0])
-        + bm[0][2] * (bm[1][0] * bm[2][1] - bm[1][1] * bm[2][0]);
-    let r = (det / 2.0).clamp(-1.0, 1.0);
-    let phi = libm::acos(r) / 3.0;
-    q + 2.0 * p * libm::cos(phi + 2.0 * core::f64::consts::PI / 3.0)
 }
 
 /// Mean radiance of the valid pixels in the pixel rectangle `[x0, y0, x1, y1)` (clamped to

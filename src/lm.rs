@@ -8,7 +8,8 @@
 //! The method follows MINPACK's `lmder` in its scaling and tests and Nielsen (1999) in its
 //! damping update:
 //! - scaling: `D_j = max over iterations of sqrt((JᵀJ)_jj)` (MINPACK `mode = 1`); the step
-//!   solves `(D⁻¹JᵀJD⁻¹ + λI) (Dδ) = −D⁻¹Jᵀr` by Cholesky (nalgebra). A failed
+//!   solves `(D⁻¹JᵀJD⁻¹ + λI) (Dδ) = −D⁻¹Jᵀr` by Cholesky (nalgebra's, through
+//!   `linalg::solve_spd_nalgebra`). A failed
 //!   factorisation raises λ instead of giving up;
 //! - damping: after a step with gain ratio ρ > 0, `λ ← λ·max(1/3, 1 − (2ρ − 1)³)`, `ν ← 2`;
 //!   after a rejected step `λ ← λ·ν`, `ν ← 2ν`;
@@ -27,6 +28,7 @@
 // than zipped iterators in this numeric code.
 #![allow(clippy::needless_range_loop)]
 
+use crate::linalg::{norm_n, solve_spd_nalgebra};
 use alloc::vec;
 use alloc::vec::Vec;
 use core::fmt;
@@ -190,10 +192,6 @@ fn accumulate(problem: &dyn Residuals, x: &[f64]) -> Normal {
     }
 }
 
-fn norm(v: &[f64]) -> f64 {
-    libm::sqrt(v.iter().map(|a| a * a).sum::<f64>())
-}
-
 /// Minimises `Σ r_i(x)²` from `x0` (projected onto the bounds first).
 pub fn minimize(problem: &dyn Residuals, x0: &[f64], opts: &LmOptions) -> LmReport {
     let n = problem.params();
@@ -261,7 +259,7 @@ pub fn minimize(problem: &dyn Residuals, x0: &[f64], opts: &LmOptions) -> LmRepo
             for j in 0..n {
                 md[(j, j)] += lambda;
             }
-            let Some(ch) = md.cholesky() else {
+            let Some(z) = solve_spd_nalgebra(md, &b) else {
                 lambda *= nu;
                 nu *= 2.0;
                 if !lambda.is_finite() || lambda > 1e300 {
@@ -274,7 +272,6 @@ pub fn minimize(problem: &dyn Residuals, x0: &[f64], opts: &LmOptions) -> LmRepo
                 }
                 continue;
             };
-            let z = ch.solve(&b);
             for j in 0..n {
                 trial[j] = x[j] + z[j] / scale[j];
             }
@@ -284,8 +281,8 @@ pub fn minimize(problem: &dyn Residuals, x0: &[f64], opts: &LmOptions) -> LmRepo
             }
             let dx_scaled: Vec<f64> = (0..n).map(|j| step[j] * scale[j]).collect();
             let xs: Vec<f64> = (0..n).map(|j| x[j] * scale[j]).collect();
-            let dnorm = norm(&dx_scaled);
-            let xnorm = norm(&xs);
+            let dnorm = norm_n(&dx_scaled);
+            let xnorm = norm_n(&xs);
             // Predicted cost with the linear model: ‖r + Jδ‖² = cost + 2δᵀJᵀr + δᵀJᵀJδ.
             let mut quad = 0.0;
             let mut lin = 0.0;

@@ -30,14 +30,67 @@
 //! complement (each sample's `ln E_i` couples only to its own rows), so the solve is one
 //! `(max+1)²` Cholesky whatever the number of samples.
 
-use crate::hdr::{check_exposure, is_invalid_colour, HdrError};
-use crate::image::FrameView;
+use crate::image::{is_invalid_colour, BracketFormat, FrameMismatch, FrameView};
+use crate::linalg::{cholesky_in_place, cholesky_solve_in_place};
 use crate::rng::XorShift64;
 use alloc::vec;
 use alloc::vec::Vec;
+use core::fmt;
 
 /// Deepest code for which a table is recovered: the solve is a dense `(2^bits)²` system.
 pub const MAX_TABLE_BITS: u8 = 10;
+
+/// Why a frame could not be sampled, a response not recovered, or a table not used.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
+pub enum ResponseError {
+    /// The frame does not fit the bracket (exposure, size, channels, bit depth).
+    Frame(FrameMismatch),
+    /// A tabulated response is only recovered for codes of at most [`MAX_TABLE_BITS`]
+    /// bits; use a linear response for deeper data.
+    UnsupportedBitDepth(u8),
+    /// A parameter (λ, black level, table length or value) is out of range.
+    InvalidParameter,
+    /// Response recovery needs at least two frames with different exposures.
+    TooFewFrames(usize),
+    /// Too few sample pixels are well exposed in two or more frames.
+    TooFewSamples(usize),
+    /// The least-squares system was singular (e.g. all exposures equal).
+    Singular,
+    /// A supplied response table is not monotonic non-decreasing.
+    NotMonotonic,
+}
+
+impl fmt::Display for ResponseError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ResponseError::Frame(e) => fmt::Display::fmt(e, f),
+            ResponseError::UnsupportedBitDepth(b) => write!(
+                f,
+                "{b}-bit codes: response recovery supports at most {MAX_TABLE_BITS} bits; use a linear response"
+            ),
+            ResponseError::InvalidParameter => write!(f, "parameter out of range"),
+            ResponseError::TooFewFrames(n) => write!(
+                f,
+                "{n} frame(s): response recovery needs at least 2 exposures"
+            ),
+            ResponseError::TooFewSamples(n) => write!(
+                f,
+                "only {n} sample pixel(s) are well exposed in two or more frames"
+            ),
+            ResponseError::Singular => write!(f, "least-squares system is singular"),
+            ResponseError::NotMonotonic => write!(f, "response table is not monotonic"),
+        }
+    }
+}
+
+impl core::error::Error for ResponseError {}
+
+impl From<FrameMismatch> for ResponseError {
+    fn from(e: FrameMismatch) -> Self {
+        ResponseError::Frame(e)
+    }
+}
 
 /// A camera response; see the module doc.
 #[derive(Debug, Clone, PartialEq)]
@@ -73,20 +126,24 @@ impl Response {
 
     /// A tabulated response, checked: bit depth 1..=[`MAX_TABLE_BITS`], `2^bits` finite
     /// entries per channel, monotonic non-decreasing, black levels below the maximum.
-    pub fn from_table(bit_depth: u8, black: [u16; 3], g: [Vec<f32>; 3]) -> Result<Self, HdrError> {
+    pub fn from_table(
+        bit_depth: u8,
+        black: [u16; 3],
+        g: [Vec<f32>; 3],
+    ) -> Result<Self, ResponseError> {
         if bit_depth == 0 || bit_depth > MAX_TABLE_BITS {
-            return Err(HdrError::UnsupportedBitDepth(bit_depth));
+            return Err(ResponseError::UnsupportedBitDepth(bit_depth));
         }
         let n = 1usize << bit_depth;
         if black.iter().any(|&b| b as usize >= n - 1) {
-            return Err(HdrError::InvalidParameter);
+            return Err(ResponseError::InvalidParameter);
         }
         for t in &g {
             if t.len() != n || t.iter().any(|v| !v.is_finite()) {
-                return Err(HdrError::InvalidParameter);
+                return Err(ResponseError::InvalidParameter);
             }
             if t.windows(2).any(|p| p[1] < p[0]) {
-                return Err(HdrError::NotMonotonic);
+                return Err(ResponseError::NotMonotonic);
             }
         }
         Ok(Response::Table {
@@ -220,8 +277,8 @@ pub struct ResponseSampler {
     /// Candidates that showed the invalid colour.
     masked: Vec<bool>,
     ln_t: Vec<f64>,
-    /// (channels, bit depth) of the first frame.
-    format: Option<(u8, u8)>,
+    /// Channels and bit depth of the first frame.
+    format: BracketFormat,
     invalid_colour: Option<[u16; 3]>,
 }
 
@@ -263,7 +320,7 @@ impl ResponseSampler {
             rough: vec![[0.0; 3]; m],
             masked: vec![false; m],
             ln_t: Vec::new(),
-            format: None,
+            format: BracketFormat::default(),
             invalid_colour: None,
         }
     }
@@ -279,30 +336,21 @@ impl ResponseSampler {
         self.ln_t.len()
     }
 
+    /// Forgets every frame added (a bracket abandoned half-way); the candidate pixels and
+    /// the invalid colour stay.
+    pub fn reset(&mut self) {
+        self.codes.clear();
+        self.rough.iter_mut().for_each(|r| *r = [0.0; 3]);
+        self.masked.iter_mut().for_each(|m| *m = false);
+        self.ln_t.clear();
+        self.format.reset();
+    }
+
     /// Records the candidates' codes in one frame exposed for `exposure_s` seconds.
-    pub fn add(&mut self, frame: &FrameView, exposure_s: f64) -> Result<(), HdrError> {
-        let t = check_exposure(exposure_s)?;
-        if (frame.width(), frame.height()) != (self.width, self.height) {
-            return Err(HdrError::SizeMismatch {
-                expected: (self.width, self.height),
-                got: (frame.width(), frame.height()),
-            });
-        }
-        if let Some((c, b)) = self.format {
-            if c != frame.channels() {
-                return Err(HdrError::ChannelMismatch {
-                    expected: c,
-                    got: frame.channels(),
-                });
-            }
-            if b != frame.bit_depth() {
-                return Err(HdrError::BitDepthMismatch {
-                    expected: b,
-                    got: frame.bit_depth(),
-                });
-            }
-        }
-        self.format = Some((frame.channels(), frame.bit_depth()));
+    pub fn add(&mut self, frame: &FrameView, exposure_s: f64) -> Result<(), ResponseError> {
+        self.format
+            .check(frame, exposure_s, (self.width, self.height), None)?;
+        let t = exposure_s;
         let (w, h) = (self.width as usize, self.height as usize);
         let ch = frame.channels() as usize;
         let s = frame.samples();
@@ -341,22 +389,22 @@ impl ResponseSampler {
     /// This matters: with exposure times in geometric progression (a usual bracket) the data
     /// leave a periodic component of `g` (period: one exposure step) undetermined
     /// (Grossberg & Nayar 2003), and only the smoothness term suppresses it.
-    pub fn solve(&self, lambda: f64) -> Result<Response, HdrError> {
+    pub fn solve(&self, lambda: f64) -> Result<Response, ResponseError> {
         if !(lambda.is_finite() && lambda >= 0.0) {
-            return Err(HdrError::InvalidParameter);
+            return Err(ResponseError::InvalidParameter);
         }
-        let Some((channels, bit_depth)) = self.format else {
-            return Err(HdrError::TooFewFrames(0));
+        let Some((channels, bit_depth)) = self.format.first() else {
+            return Err(ResponseError::TooFewFrames(0));
         };
         if bit_depth > MAX_TABLE_BITS {
-            return Err(HdrError::UnsupportedBitDepth(bit_depth));
+            return Err(ResponseError::UnsupportedBitDepth(bit_depth));
         }
         let frames = self.ln_t.len();
         if frames < 2 {
-            return Err(HdrError::TooFewFrames(frames));
+            return Err(ResponseError::TooFewFrames(frames));
         }
         if self.ln_t.iter().all(|&l| l == self.ln_t[0]) {
-            return Err(HdrError::Singular);
+            return Err(ResponseError::Singular);
         }
         let max = ((1u32 << bit_depth) - 1) as u16;
         let solve_channels = if channels == 1 { 1 } else { 3 };
@@ -366,7 +414,7 @@ impl ResponseSampler {
             black[c] = self.detect_black(c, max);
             let chosen = self.choose_samples(c, black[c], max);
             if chosen.len() < 2 {
-                return Err(HdrError::TooFewSamples(chosen.len()));
+                return Err(ResponseError::TooFewSamples(chosen.len()));
             }
             g[c] = self.gsolve(c, &chosen, black[c], max, lambda)?;
         }
@@ -489,7 +537,7 @@ impl ResponseSampler {
         black: u16,
         max: u16,
         lambda: f64,
-    ) -> Result<Vec<f32>, HdrError> {
+    ) -> Result<Vec<f32>, ResponseError> {
         let n = max as usize + 1;
         // λ is Debevec's for LAMBDA_REF_SAMPLES samples; scaled so that the balance of data
         // and smoothness does not depend on the sample count (see `solve`).
@@ -543,7 +591,11 @@ impl ResponseSampler {
         // g(mid) = 0 fixes the offset.
         let mid = n / 2;
         s[mid * n + mid] += 1.0;
-        let mut g = cholesky_solve(&mut s, &mut r, n).ok_or(HdrError::Singular)?;
+        if !cholesky_in_place(&mut s, n, n, 0.0) {
+            return Err(ResponseError::Singular);
+        }
+        cholesky_solve_in_place(&s, n, n, &mut r);
+        let mut g = r;
         let offset = g[mid];
         g.iter_mut().for_each(|v| *v -= offset);
         let weights: Vec<f64> = (0..n)
@@ -553,50 +605,10 @@ impl ResponseSampler {
         let offset = g[mid];
         let out: Vec<f32> = g.iter().map(|v| (v - offset) as f32).collect();
         if out.iter().any(|v| !v.is_finite()) || out.windows(2).any(|p| p[1] < p[0]) {
-            return Err(HdrError::Singular);
+            return Err(ResponseError::Singular);
         }
         Ok(out)
     }
-}
-
-/// Solves `S x = r` for symmetric positive-definite `S` (row-major `n × n`, overwritten by
-/// its Cholesky factor); `None` if `S` is not positive definite.
-fn cholesky_solve(s: &mut [f64], r: &mut [f64], n: usize) -> Option<Vec<f64>> {
-    for j in 0..n {
-        let mut d = s[j * n + j];
-        for k in 0..j {
-            d -= s[j * n + k] * s[j * n + k];
-        }
-        if d.is_nan() || d <= 0.0 || !d.is_finite() {
-            return None;
-        }
-        let d = libm::sqrt(d);
-        s[j * n + j] = d;
-        for i in j + 1..n {
-            let (ri, rj) = (i * n, j * n);
-            let mut v = s[ri + j];
-            for k in 0..j {
-                v -= s[ri + k] * s[rj + k];
-            }
-            s[ri + j] = v / d;
-        }
-    }
-    // L y = r, then Lᵀ x = y.
-    for i in 0..n {
-        let mut v = r[i];
-        for k in 0..i {
-            v -= s[i * n + k] * r[k];
-        }
-        r[i] = v / s[i * n + i];
-    }
-    for i in (0..n).rev() {
-        let mut v = r[i];
-        for k in i + 1..n {
-            v -= s[k * n + i] * r[k];
-        }
-        r[i] = v / s[i * n + i];
-    }
-    Some(r.to_vec())
 }
 
 /// Weighted isotonic regression in place: the closest non-decreasing sequence (pool
@@ -658,7 +670,7 @@ mod tests {
         assert!(t.is_monotonic());
         assert_eq!(
             Response::from_table(8, [0; 3], [vec![1.0, 0.0], vec![], vec![]]),
-            Err(HdrError::InvalidParameter)
+            Err(ResponseError::InvalidParameter)
         );
     }
 
@@ -759,16 +771,16 @@ mod tests {
         let data = [100u16; 3 * 16];
         let f = FrameView::new_checked(&data, 4, 4, 3, 8).unwrap();
         let mut s = ResponseSampler::new(4, 4, 10);
-        assert_eq!(s.solve(10.0), Err(HdrError::TooFewFrames(0)));
+        assert_eq!(s.solve(10.0), Err(ResponseError::TooFewFrames(0)));
         s.add(&f, 1.0).unwrap();
-        assert_eq!(s.solve(10.0), Err(HdrError::TooFewFrames(1)));
+        assert_eq!(s.solve(10.0), Err(ResponseError::TooFewFrames(1)));
         s.add(&f, 1.0).unwrap();
-        assert_eq!(s.solve(10.0), Err(HdrError::Singular));
-        assert_eq!(s.solve(f64::NAN), Err(HdrError::InvalidParameter));
+        assert_eq!(s.solve(10.0), Err(ResponseError::Singular));
+        assert_eq!(s.solve(f64::NAN), Err(ResponseError::InvalidParameter));
         let f16 = FrameView::new_checked(&data, 4, 4, 3, 16).unwrap();
         let mut s = ResponseSampler::new(4, 4, 10);
         s.add(&f16, 1.0).unwrap();
         s.add(&f16, 2.0).unwrap();
-        assert_eq!(s.solve(10.0), Err(HdrError::UnsupportedBitDepth(16)));
+        assert_eq!(s.solve(10.0), Err(ResponseError::UnsupportedBitDepth(16)));
     }
 }

@@ -15,6 +15,8 @@
 // than zipped iterators in this numeric code.
 #![allow(clippy::needless_range_loop)]
 
+use crate::linalg::{add, dot, norm};
+
 /// One isotropic Ward material: 7 numbers (ρd RGB, ρs RGB, β).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Ward {
@@ -47,8 +49,8 @@ impl Geometry {
         if cos_i <= 0.0 || cos_r <= 0.0 {
             return None;
         }
-        let h = [l[0] + v[0], l[1] + v[1], l[2] + v[2]];
-        let hn = libm::sqrt(dot(h, h));
+        let h = add(l, v);
+        let hn = norm(h);
         if hn <= 0.0 {
             return None;
         }
@@ -125,11 +127,6 @@ impl Ward {
         }
         out
     }
-}
-
-/// Dot product of two 3-vectors.
-pub fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
 #[cfg(test)]

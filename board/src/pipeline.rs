@@ -21,10 +21,10 @@
 use std::fmt;
 use std::path::{Path, PathBuf};
 
-use spherefit::fit::{Estimate, FitConfig, Fitter, LightSource};
-use spherefit::hdr::{HdrAccumulator, HdrError};
+use spherefit::fit::{Estimate, FitConfig, Fitter};
+use spherefit::hdr::{BracketMerger, HdrError};
 use spherefit::lights::Light;
-use spherefit::response::{Response, ResponseSampler};
+use spherefit::response::Response;
 use spherefit::HdrImage;
 
 use crate::devices::{Arm, Camera, DeviceError, Frame, FrameData};
@@ -203,27 +203,14 @@ pub enum Outcome {
     },
 }
 
-/// A bracket held only while the response is being recovered from it.
-#[derive(Debug)]
-struct HeldFrame {
-    width: u32,
-    height: u32,
-    channels: u8,
-    bit_depth: u8,
-    data: Vec<u16>,
-    exposure_s: f64,
-}
-
 /// The pipeline state that persists across positions.
 #[derive(Debug)]
 pub struct Pipeline {
     header: Header,
     plan: Plan,
     out: PathBuf,
-    response: Option<Response>,
-    acc: HdrAccumulator,
-    sampler: Option<ResponseSampler>,
-    held: Vec<HeldFrame>,
+    /// The HDR merge; it holds the calibration bracket while the response is recovered.
+    merger: BracketMerger,
     /// A merged HDR delivered as such by the source, for the position in flight.
     pending_hdr: Option<HdrImage>,
     /// Merged HDR per processed position.
@@ -254,21 +241,20 @@ impl Pipeline {
             SessionError::Stage(format!("{}: cannot create: {e}", hdr_dir.display()))
         })?;
         let (w, h) = (header.camera.width, header.camera.height);
-        let (response, sampler) = match &plan.response {
-            ResponsePlan::Linear => (Some(Response::linear(header.camera.bit_depth)), None),
-            ResponsePlan::Given(r) => (Some(r.clone()), None),
-            ResponsePlan::Recover { samples, .. } => {
-                (None, Some(ResponseSampler::new(w, h, *samples)))
+        let merger = match &plan.response {
+            ResponsePlan::Linear => {
+                BracketMerger::new(w, h, Response::linear(header.camera.bit_depth))
+            }
+            ResponsePlan::Given(r) => BracketMerger::new(w, h, r.clone()),
+            ResponsePlan::Recover { lambda, samples } => {
+                BracketMerger::recovering(w, h, *samples, *lambda)
             }
         };
         Ok(Pipeline {
-            acc: HdrAccumulator::new(w, h),
+            merger,
             header,
             plan,
             out: out.to_path_buf(),
-            response,
-            sampler,
-            held: Vec::new(),
             pending_hdr: None,
             hdrs: Vec::new(),
             max_image: None,
@@ -285,7 +271,7 @@ impl Pipeline {
 
     /// The response in use (once known).
     pub fn response(&self) -> Option<&Response> {
-        self.response.as_ref()
+        self.merger.response()
     }
 
     /// The merged HDR images so far, one per processed position.
@@ -392,11 +378,8 @@ impl Pipeline {
         }
         let stopped = arm.stop();
         journal.discard_position()?;
-        self.acc.reset();
+        self.merger.discard();
         self.pending_hdr = None;
-        if k == 0 {
-            self.held.clear();
-        }
         observer.event(&Event::State(State::Aborted));
         stopped.map_err(|e| dev("stopping the arm on abort", e))?;
         Ok(Some(Outcome::Aborted { next: k }))
@@ -420,28 +403,11 @@ impl Pipeline {
         view: spherefit::FrameView<'_>,
         exposure_s: f64,
     ) -> Result<(), SessionError> {
-        let hdr_err = |source| SessionError::Hdr { k, source };
-        {
-            match &self.response {
-                Some(r) => self.acc.push(&view, exposure_s, r).map_err(hdr_err),
-                None => {
-                    let sampler = self
-                        .sampler
-                        .as_mut()
-                        .ok_or_else(|| SessionError::Stage("no response and no sampler".into()))?;
-                    sampler.add(&view, exposure_s).map_err(hdr_err)?;
-                    self.held.push(HeldFrame {
-                        width: view.width(),
-                        height: view.height(),
-                        channels: view.channels(),
-                        bit_depth: view.bit_depth(),
-                        data: view.samples().to_vec(),
-                        exposure_s,
-                    });
-                    Ok(())
-                }
-            }
-        }
+        // Merged, or (calibration bracket) sampled and held until `finish_position`.
+        self.merger
+            .push(&view, exposure_s)
+            .map(|_| ())
+            .map_err(|source| SessionError::Hdr { k, source })
     }
 }
 
@@ -453,40 +419,19 @@ impl Pipeline {
             return Ok(img);
         }
         let hdr_err = |source| SessionError::Hdr { k, source };
-        if self.response.is_none() {
-            let lambda = match self.plan.response {
-                ResponsePlan::Recover { lambda, .. } => lambda,
-                _ => DEFAULT_LAMBDA,
-            };
-            let sampler = self
-                .sampler
-                .take()
-                .ok_or_else(|| SessionError::Stage("no response and no sampler".into()))?;
-            let response = sampler.solve(lambda).map_err(hdr_err)?;
-            write_response_csv(&self.out.join("response.csv"), &response)?;
-            for f in std::mem::take(&mut self.held) {
-                let view = spherefit::FrameView::new_checked(
-                    &f.data,
-                    f.width,
-                    f.height,
-                    f.channels,
-                    f.bit_depth,
-                )
-                .map_err(|e| hdr_err(e.into()))?;
-                self.acc
-                    .push(&view, f.exposure_s, &response)
-                    .map_err(hdr_err)?;
+        if self.merger.response().is_none() {
+            // The calibration bracket: recover the response, then merge the held frames.
+            self.merger.solve().map_err(hdr_err)?;
+            if let Some(response) = self.merger.response() {
+                write_response_csv(&self.out.join("response.csv"), response)?;
             }
-            self.response = Some(response);
         }
-        if self.acc.frames() == 0 {
+        if self.merger.frames() == 0 {
             return Err(SessionError::Stage(format!(
                 "position {k}: no frames were accepted"
             )));
         }
-        let hdr = self.acc.finish();
-        self.acc.reset();
-        Ok(hdr)
+        self.merger.finish().map_err(hdr_err)
     }
 
     /// Lights and fit after position `k` was merged: re-establishes the layout from the
@@ -577,7 +522,7 @@ impl Pipeline {
                 "no gray card in the geometry hints: light intensities unknown, rho values are relative",
             ));
         }
-        let source = light_source(&light);
+        let source = light.source();
         let obs: Vec<[f32; 3]> = pixels.iter().map(|&p| hdr.rgb[p as usize]).collect();
         let valid: Vec<bool> = pixels.iter().map(|&p| hdr.valid[p as usize]).collect();
         let added = if update {
@@ -646,15 +591,11 @@ impl Pipeline {
         std::fs::create_dir_all(&masks)
             .map_err(|e| SessionError::Stage(format!("{}: cannot create: {e}", masks.display())))?;
         for (k, (hdr, light)) in self.hdrs.iter().zip(&self.lights).enumerate() {
-            let at = match light.position {
-                Some(p) => spherefit::geometry::LightAt::Point(p),
-                None => spherefit::geometry::LightAt::Direction(light.direction),
-            };
             let m = spherefit::geometry::masks(
                 hdr,
                 &layout.camera,
                 &layout.target,
-                &at,
+                &light.source(),
                 MASK_SHADOW_COS,
                 0.0,
             );
@@ -705,22 +646,6 @@ pub fn write_response_csv(path: &Path, response: &Response) -> Result<(), Sessio
         w.write_all(text.as_bytes()).map_err(|e| e.to_string())
     })?;
     Ok(())
-}
-
-/// The fit's light model for a calibrated light: a point light where the balls
-/// triangulated a position, a distant one otherwise; unit intensity without a gray card.
-pub fn light_source(light: &Light) -> LightSource {
-    let intensity = light.intensity.unwrap_or([1.0; 3]);
-    match light.position {
-        Some(position) => LightSource::Point {
-            position,
-            intensity,
-        },
-        None => LightSource::Directional {
-            direction: light.direction,
-            irradiance: intensity,
-        },
-    }
 }
 
 fn dev(during: &str, source: DeviceError) -> SessionError {

@@ -195,13 +195,13 @@ pub fn detect_layout(max_image: &HdrImage, header: &Header) -> Result<Layout, Sc
 /// The card's central region: the bounding box of the projection of a square of half the
 /// card's size, rotated any way, stays inside the card.
 fn card_region(camera: &Camera, card: &CardHint, width: u32, height: u32) -> Option<CardRegion> {
-    let n = spherefit::geometry::normalize(card.normal);
+    let n = spherefit::linalg::normalize(card.normal);
     let up = if n[1].abs() < 0.9 {
         [0.0, 1.0, 0.0]
     } else {
         [1.0, 0.0, 0.0]
     };
-    let u = spherefit::geometry::normalize(cross(up, n));
+    let u = spherefit::linalg::normalize(cross(up, n));
     let v = cross(n, u);
     let s = card.size / 4.0;
     let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);

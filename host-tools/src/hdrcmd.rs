@@ -2,12 +2,13 @@
 //! plus a `valid` channel) and writes the camera response next to it (CSV and a PNG plot).
 //!
 //! Flow: the times file is parsed and every image is matched to its time first (errors name
-//! `file:line`, or the image without a time), so nothing is decoded for a bad job. Then,
-//! unless `--linear`, pass 1 feeds each decoded frame to a [`ResponseSampler`] and solves
-//! Debevec–Malik; pass 2 folds each frame into an [`HdrAccumulator`]. Frames decoded in pass
-//! 1 are kept for pass 2 only while they fit in [`FRAME_CACHE_BYTES`]; beyond that they are
-//! decoded again, so memory stays bounded for any bracket. Decoding runs on a second thread,
-//! one frame ahead of the merge.
+//! `file:line`, or the image without a time), so nothing is decoded for a bad job. Then each
+//! decoded frame goes to the core's [`BracketMerger`] (the pipeline's merge): with
+//! `--linear` it is merged at once; otherwise it is sampled for Debevec–Malik and held
+//! while the held frames fit in [`FRAME_CACHE_BYTES`], the response is solved and the held
+//! frames merged, and the frames beyond that bound are decoded again and merged, so memory
+//! stays bounded for any bracket. Decoding runs on a second thread, one frame ahead of the
+//! merge.
 //!
 //! Units: exposure times in seconds; the EXR holds relative radiance (Debevec's `g(mid) = 0`
 //! scale for a recovered response, full-scale code per second for `--linear`).
@@ -16,8 +17,8 @@
 //! reference merges such as Debevec's own `memorial.hdr`.
 
 use anyhow::{anyhow, bail, Context, Result};
-use spherefit::hdr::HdrAccumulator;
-use spherefit::response::{Response, ResponseSampler};
+use spherefit::hdr::{BracketMerger, Pushed};
+use spherefit::response::Response;
 use spherefit::HdrImage;
 use spherefit_board::imageio::{self, LdrImage};
 use std::collections::HashMap;
@@ -188,89 +189,62 @@ pub fn merge(args: &HdrArgs) -> Result<HdrSummary> {
         bail!("--samples {}: need at least 2", args.samples);
     }
 
-    let mut cache: Vec<Option<LdrImage>> = Vec::with_capacity(bracket.len());
-    let response = if args.linear {
-        None
-    } else {
-        if bracket.len() < 2 {
-            bail!("response recovery needs at least 2 exposures (or pass --linear)");
-        }
-        let mut sampler: Option<ResponseSampler> = None;
-        let mut first: Option<(u32, u32, u8, u8)> = None;
-        let mut cached_bytes = 0usize;
-        for_each_decoded(&bracket, |i, img| {
-            let (path, t) = &bracket[i];
-            check_same(&mut first, path, &img)?;
-            if img.bit_depth > spherefit::response::MAX_TABLE_BITS {
-                bail!(
-                    "{}: {}-bit input: the response is only recovered for 8-bit images; pass --linear for linear data",
-                    path.display(),
-                    img.bit_depth
-                );
-            }
-            let s = sampler.get_or_insert_with(|| {
-                let mut s = ResponseSampler::new(img.width, img.height, args.samples);
-                s.set_invalid_colour(args.invalid_color);
-                s
-            });
-            let view = img.view().with_context(|| format!("{}", path.display()))?;
-            s.add(&view, *t)
-                .with_context(|| format!("{}", path.display()))?;
-            let bytes = img.data.len() * 2;
-            if cached_bytes + bytes <= FRAME_CACHE_BYTES {
-                cached_bytes += bytes;
-                cache.push(Some(img));
-            } else {
-                cache.push(None);
-            }
-            Ok(())
-        })?;
-        let sampler = sampler.ok_or_else(|| anyhow!("no images"))?;
-        Some(
-            sampler
-                .solve(args.lambda)
-                .context("recovering the camera response")?,
-        )
-    };
-
-    let mut acc: Option<HdrAccumulator> = None;
+    if !args.linear && bracket.len() < 2 {
+        bail!("response recovery needs at least 2 exposures (or pass --linear)");
+    }
+    // Pass 1: every frame into the merger (linear: merged; else sampled for the response
+    // and held while they fit in FRAME_CACHE_BYTES). Then solve, and pass 2 decodes again
+    // the frames that were only sampled.
+    let mut merger: Option<BracketMerger> = None;
+    let mut again: Vec<usize> = Vec::new();
     let mut first: Option<(u32, u32, u8, u8)> = None;
-    let mut used: Option<Response> = response.clone();
-    let mut fold = |i: usize, img: &LdrImage| -> Result<()> {
+    for_each_decoded(&bracket, |i, img| {
         let (path, t) = &bracket[i];
-        check_same(&mut first, path, img)?;
-        let resp = used.get_or_insert_with(|| Response::linear(img.bit_depth));
-        let a = acc.get_or_insert_with(|| {
-            let mut a = HdrAccumulator::new(img.width, img.height);
-            a.set_invalid_colour(args.invalid_color);
-            a
+        check_same(&mut first, path, &img)?;
+        if !args.linear && img.bit_depth > spherefit::response::MAX_TABLE_BITS {
+            bail!(
+                "{}: {}-bit input: the response is only recovered for 8-bit images; pass --linear for linear data",
+                path.display(),
+                img.bit_depth
+            );
+        }
+        let m = merger.get_or_insert_with(|| {
+            let mut m = if args.linear {
+                BracketMerger::new(img.width, img.height, Response::linear(img.bit_depth))
+            } else {
+                BracketMerger::recovering(img.width, img.height, args.samples, args.lambda)
+            };
+            m.set_invalid_colour(args.invalid_color);
+            m.set_hold_limit(FRAME_CACHE_BYTES);
+            m
         });
         let view = img.view().with_context(|| format!("{}", path.display()))?;
-        a.push(&view, *t, resp)
-            .with_context(|| format!("{}", path.display()))
-    };
-    {
-        let cached: Vec<bool> = (0..bracket.len())
-            .map(|i| cache.get(i).is_some_and(|c| c.is_some()))
-            .collect();
-        for (i, img) in cache.iter().enumerate() {
-            if let Some(img) = img {
-                fold(i, img)?;
-            }
+        let pushed = m
+            .push(&view, *t)
+            .with_context(|| format!("{}", path.display()))?;
+        if pushed == Pushed::SampledOnly {
+            again.push(i);
         }
-        let rest: Vec<(PathBuf, f64)> = bracket
-            .iter()
-            .zip(&cached)
-            .filter(|(_, c)| !**c)
-            .map(|(b, _)| b.clone())
-            .collect();
-        let index: Vec<usize> = (0..bracket.len()).filter(|&i| !cached[i]).collect();
-        for_each_decoded(&rest, |k, img| fold(index[k], &img))?;
-    }
-    drop(cache);
-    let acc = acc.ok_or_else(|| anyhow!("no images"))?;
-    let response = used.ok_or_else(|| anyhow!("no images"))?;
-    let image = acc.finish();
+        Ok(())
+    })?;
+    let mut merger = merger.ok_or_else(|| anyhow!("no images"))?;
+    merger.solve().context("recovering the camera response")?;
+    let rest: Vec<(PathBuf, f64)> = again.iter().map(|&i| bracket[i].clone()).collect();
+    let mut first: Option<(u32, u32, u8, u8)> = None;
+    for_each_decoded(&rest, |k, img| {
+        let (path, t) = &rest[k];
+        check_same(&mut first, path, &img)?;
+        let view = img.view().with_context(|| format!("{}", path.display()))?;
+        merger
+            .push(&view, *t)
+            .with_context(|| format!("{}", path.display()))?;
+        Ok(())
+    })?;
+    let image = merger.finish().context("merging the bracket")?;
+    let response = merger
+        .response()
+        .cloned()
+        .ok_or_else(|| anyhow!("no response"))?;
 
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;

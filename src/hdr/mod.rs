@@ -18,54 +18,31 @@
 //! Units: exposure times in seconds; radiance in the response's relative units per second
 //! (for [`Response::Linear`], full-scale code per second).
 
-use crate::image::{FrameView, HdrImage, ImageError};
-use crate::response::Response;
+mod bracket;
+
+pub use bracket::{BracketMerger, Pushed};
+
+use crate::image::{
+    is_invalid_colour, BracketFormat, FrameMismatch, FrameView, HdrImage, ImageError,
+};
+use crate::response::{Response, ResponseError};
 use alloc::vec;
 use alloc::vec::Vec;
 use core::fmt;
 
-/// Why a frame could not be merged or a response could not be recovered.
+/// Why a frame could not be merged, or (in a [`BracketMerger`]) the response recovered.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[non_exhaustive]
 pub enum HdrError {
     /// The frame itself is malformed.
     Image(ImageError),
-    /// The frame's size differs from the accumulator's or sampler's.
-    SizeMismatch {
-        /// (width, height) expected.
-        expected: (u32, u32),
-        /// (width, height) of the frame.
-        got: (u32, u32),
-    },
-    /// The frame's channel count differs from earlier frames of the bracket.
-    ChannelMismatch {
-        /// Channels of the first frame.
-        expected: u8,
-        /// Channels of this frame.
-        got: u8,
-    },
-    /// The frame's bit depth differs from the response's or from earlier frames.
-    BitDepthMismatch {
-        /// Bit depth expected.
-        expected: u8,
-        /// Bit depth of the frame.
-        got: u8,
-    },
-    /// Exposure time not finite or not > 0 (seconds).
-    Exposure(f64),
-    /// A tabulated response is only recovered for codes of at most
-    /// [`crate::response::MAX_TABLE_BITS`] bits; use a linear response for deeper data.
-    UnsupportedBitDepth(u8),
-    /// A parameter (λ, sample count, table) is out of range.
-    InvalidParameter,
-    /// Response recovery needs at least two frames with different exposures.
-    TooFewFrames(usize),
-    /// Too few sample pixels are well exposed in two or more frames.
-    TooFewSamples(usize),
-    /// The least-squares system was singular (e.g. all exposures equal).
-    Singular,
-    /// A supplied response table is not monotonic non-decreasing.
-    NotMonotonic,
+    /// The frame does not fit the bracket (exposure, size, channels, bit depth).
+    Frame(FrameMismatch),
+    /// Sampling a frame for, or recovering, the camera response failed.
+    Response(ResponseError),
+    /// Frames were sampled for the response but not held ([`Pushed::SampledOnly`]), and
+    /// this many of them were not pushed again after [`BracketMerger::solve`].
+    NotMerged(usize),
 }
 
 impl From<ImageError> for HdrError {
@@ -74,64 +51,34 @@ impl From<ImageError> for HdrError {
     }
 }
 
+impl From<FrameMismatch> for HdrError {
+    fn from(e: FrameMismatch) -> Self {
+        HdrError::Frame(e)
+    }
+}
+
+impl From<ResponseError> for HdrError {
+    fn from(e: ResponseError) -> Self {
+        HdrError::Response(e)
+    }
+}
+
 impl fmt::Display for HdrError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             HdrError::Image(e) => write!(f, "bad frame: {e}"),
-            HdrError::SizeMismatch { expected, got } => write!(
+            HdrError::Frame(e) => fmt::Display::fmt(e, f),
+            // The response's own message: it already says what failed.
+            HdrError::Response(e) => fmt::Display::fmt(e, f),
+            HdrError::NotMerged(n) => write!(
                 f,
-                "frame is {}x{}, expected {}x{}",
-                got.0, got.1, expected.0, expected.1
+                "{n} frame(s) sampled for the response were not pushed again after the solve"
             ),
-            HdrError::ChannelMismatch { expected, got } => {
-                write!(f, "frame has {got} channels, earlier frames {expected}")
-            }
-            HdrError::BitDepthMismatch { expected, got } => {
-                write!(f, "frame is {got}-bit, expected {expected}-bit")
-            }
-            HdrError::Exposure(t) => write!(f, "exposure time {t} s: must be finite and > 0"),
-            HdrError::UnsupportedBitDepth(b) => write!(
-                f,
-                "{b}-bit codes: response recovery supports at most {} bits; use a linear response",
-                crate::response::MAX_TABLE_BITS
-            ),
-            HdrError::InvalidParameter => write!(f, "parameter out of range"),
-            HdrError::TooFewFrames(n) => {
-                write!(
-                    f,
-                    "{n} frame(s): response recovery needs at least 2 exposures"
-                )
-            }
-            HdrError::TooFewSamples(n) => write!(
-                f,
-                "only {n} sample pixel(s) are well exposed in two or more frames"
-            ),
-            HdrError::Singular => write!(f, "least-squares system is singular"),
-            HdrError::NotMonotonic => write!(f, "response table is not monotonic"),
         }
     }
 }
 
 impl core::error::Error for HdrError {}
-
-/// Checks an exposure time once: finite and > 0.
-pub(crate) fn check_exposure(t: f64) -> Result<f64, HdrError> {
-    if t.is_finite() && t > 0.0 {
-        Ok(t)
-    } else {
-        Err(HdrError::Exposure(t))
-    }
-}
-
-/// True if pixel `px` (its interleaved samples) equals the invalid colour.
-#[inline]
-pub(crate) fn is_invalid_colour(px: &[u16], colour: [u16; 3]) -> bool {
-    match px {
-        [r, g, b] => [*r, *g, *b] == colour,
-        [v] => *v == colour[0] && *v == colour[1] && *v == colour[2],
-        _ => false,
-    }
-}
 
 /// Entries per channel in the lookup table: every `u16` code, so indexing by a code can
 /// never go out of bounds (codes above the frame's maximum stay at weight 0).
@@ -148,8 +95,8 @@ pub struct HdrAccumulator {
     masked: Vec<bool>,
     invalid_colour: Option<[u16; 3]>,
     frames: usize,
-    /// (channels, bit depth) of the first frame since the last reset.
-    format: Option<(u8, u8)>,
+    /// Channels and bit depth of the first frame since the last reset.
+    format: BracketFormat,
     /// Per channel `LUT_LEN` entries of [w, w·(g − ln t)]; allocated on the first push.
     lut: Vec<[f32; 2]>,
 }
@@ -165,7 +112,7 @@ impl HdrAccumulator {
             masked: vec![false; n],
             invalid_colour: None,
             frames: 0,
-            format: None,
+            format: BracketFormat::default(),
             lut: Vec::new(),
         }
     }
@@ -187,43 +134,20 @@ impl HdrAccumulator {
         exposure_s: f64,
         response: &Response,
     ) -> Result<(), HdrError> {
-        let t = check_exposure(exposure_s)?;
-        if (frame.width(), frame.height()) != (self.width, self.height) {
-            return Err(HdrError::SizeMismatch {
-                expected: (self.width, self.height),
-                got: (frame.width(), frame.height()),
-            });
-        }
-        if frame.bit_depth() != response.bit_depth() {
-            return Err(HdrError::BitDepthMismatch {
-                expected: response.bit_depth(),
-                got: frame.bit_depth(),
-            });
-        }
-        let channels = frame.channels();
-        if let Some((c, b)) = self.format {
-            if c != channels {
-                return Err(HdrError::ChannelMismatch {
-                    expected: c,
-                    got: channels,
-                });
-            }
-            if b != frame.bit_depth() {
-                return Err(HdrError::BitDepthMismatch {
-                    expected: b,
-                    got: frame.bit_depth(),
-                });
-            }
-        }
-        self.format = Some((channels, frame.bit_depth()));
+        self.format.check(
+            frame,
+            exposure_s,
+            (self.width, self.height),
+            Some(response.bit_depth()),
+        )?;
+        let (t, channels) = (exposure_s, frame.channels());
         self.build_lut(frame.max_code(), t, response);
 
+        // Views of exactly LUT_LEN entries (`build_lut` keeps 3 × LUT_LEN): indexing them
+        // with a u16 code needs no bounds check.
         let (l0, rest) = self.lut.split_at(LUT_LEN);
         let (l1, l2) = rest.split_at(LUT_LEN);
-        // Fixed-length views: indexing them with a u16 code needs no bounds check.
-        let l0: &[[f32; 2]; LUT_LEN] = l0.try_into().map_err(|_| HdrError::Singular)?;
-        let l1: &[[f32; 2]; LUT_LEN] = l1.try_into().map_err(|_| HdrError::Singular)?;
-        let l2: &[[f32; 2]; LUT_LEN] = l2.try_into().map_err(|_| HdrError::Singular)?;
+        let l2 = &l2[..LUT_LEN];
         let samples = frame.samples();
         match (channels, self.invalid_colour) {
             (3, None) => {
@@ -350,7 +274,7 @@ impl HdrAccumulator {
         self.acc.iter_mut().for_each(|a| *a = [0.0; 6]);
         self.masked.iter_mut().for_each(|m| *m = false);
         self.frames = 0;
-        self.format = None;
+        self.format.reset();
     }
 }
 
@@ -455,19 +379,22 @@ mod tests {
         let f = FrameView::new_checked(&d, 1, 2, 3, 8).unwrap();
         assert!(matches!(
             acc.push(&f, 1.0, &resp),
-            Err(HdrError::SizeMismatch { .. })
+            Err(HdrError::Frame(FrameMismatch::Size { .. }))
         ));
         let f = FrameView::new_checked(&d, 2, 1, 3, 8).unwrap();
-        assert_eq!(acc.push(&f, 0.0, &resp), Err(HdrError::Exposure(0.0)));
+        assert_eq!(
+            acc.push(&f, 0.0, &resp),
+            Err(HdrError::Frame(FrameMismatch::Exposure(0.0)))
+        );
         assert!(matches!(
             acc.push(&f, 1.0, &Response::linear(16)),
-            Err(HdrError::BitDepthMismatch { .. })
+            Err(HdrError::Frame(FrameMismatch::BitDepth { .. }))
         ));
         let g = FrameView::new_checked(&d[..2], 2, 1, 1, 8).unwrap();
         acc.push(&f, 1.0, &resp).unwrap();
         assert!(matches!(
             acc.push(&g, 1.0, &resp),
-            Err(HdrError::ChannelMismatch { .. })
+            Err(HdrError::Frame(FrameMismatch::Channels { .. }))
         ));
     }
 }

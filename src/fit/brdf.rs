@@ -1,0 +1,398 @@
+//! Step (a): the BRDF parameters as a Levenberg–Marquardt problem, with the weights held
+//! (`BrdfProblem`) or re-solved at every trial point (`ProjectedProblem`, variable
+//! projection with Kaufman's Jacobian).
+
+// Index loops over parallel small arrays (channels, materials, parameters) read clearer
+// than zipped iterators in this numeric code.
+#![allow(clippy::needless_range_loop)]
+
+use super::weights::{nnls_small, point_penalty, solve_spd};
+use super::{Fitter, Model, MAX_MATERIALS};
+use crate::lm::{minimize, Residuals};
+use crate::ward::{Geometry, RadianceGrad, Ward};
+use alloc::vec;
+use alloc::vec::Vec;
+
+/// `f(point, samples)` with all usable (geometry, irradiance, obs) samples of one point.
+type PointVisitor<'a> = dyn FnMut(usize, &[(Geometry, [f64; 3], [f32; 3])]) + 'a;
+
+impl Fitter {
+    pub(super) fn params_per_material(&self) -> usize {
+        match self.config.model {
+            Model::Ward => 7,
+            Model::Lambert => 3,
+        }
+    }
+
+    /// Index into the 7K full parameter vector of the i-th model parameter.
+    pub(super) fn full_index(&self, i: usize) -> usize {
+        match self.config.model {
+            Model::Ward => i,
+            Model::Lambert => (i / 3) * 7 + i % 3,
+        }
+    }
+
+    /// Runs LM over the `free` entries of the 7K parameter vector; returns (materials,
+    /// LM steps, cost).
+    pub(super) fn fit_brdf(
+        &self,
+        materials: &[Ward],
+        weights: &[f64],
+        free: &[usize],
+    ) -> (Vec<Ward>, u32, f64) {
+        let base = pack(materials);
+        let problem = BrdfProblem {
+            fitter: self,
+            weights,
+            base: &base,
+            free,
+        };
+        let x0: Vec<f64> = free.iter().map(|&i| base[i]).collect();
+        let r = if self.config.projected {
+            let pp = ProjectedProblem {
+                inner: problem,
+                penalty: self.penalty_value(materials, weights),
+            };
+            minimize(&pp, &x0, &self.config.lm)
+        } else {
+            minimize(&problem, &x0, &self.config.lm)
+        };
+        let mut full = base.clone();
+        for (j, &i) in free.iter().enumerate() {
+            full[i] = r.x[j];
+        }
+        (unpack(&full), r.iterations, r.cost)
+    }
+}
+
+/// Step (a) as an LM problem: residuals `Σ_m γ_{p,m} L_c(α_m) − I` over usable samples,
+/// parameters the `free` entries of the 7K vector `base`.
+struct BrdfProblem<'a> {
+    fitter: &'a Fitter,
+    weights: &'a [f64],
+    base: &'a [f64],
+    free: &'a [usize],
+}
+
+impl BrdfProblem<'_> {
+    fn full(&self, x: &[f64]) -> Vec<Ward> {
+        let mut f = self.base.to_vec();
+        for (j, &i) in self.free.iter().enumerate() {
+            f[i] = x[j];
+        }
+        unpack(&f)
+    }
+}
+
+impl Residuals for BrdfProblem<'_> {
+    fn params(&self) -> usize {
+        self.free.len()
+    }
+
+    fn for_each(&self, x: &[f64], row: &mut dyn FnMut(f64, &[f64])) {
+        let mats = self.full(x);
+        let k = mats.len();
+        let nfull = 7 * k;
+        // Map full index → free slot.
+        let mut slot = vec![usize::MAX; nfull];
+        for (j, &i) in self.free.iter().enumerate() {
+            slot[i] = j;
+        }
+        let mut grad = vec![0.0f64; self.free.len()];
+        let lambert = self.fitter.config.model == Model::Lambert;
+        self.fitter.for_usable(&mut |i, g, irr, o| {
+            let w = &self.weights[i * k..(i + 1) * k];
+            let mut rg = [None; MAX_MATERIALS];
+            for (m, mat) in mats.iter().enumerate() {
+                if w[m] != 0.0 {
+                    rg[m] = Some(if lambert {
+                        let r = mat.radiance(g, irr);
+                        RadianceGrad {
+                            value: r,
+                            d_rho_d: core::array::from_fn(|c| {
+                                irr[c] * g.cos_i * core::f64::consts::FRAC_1_PI
+                            }),
+                            d_rho_s: [0.0; 3],
+                            d_beta: [0.0; 3],
+                        }
+                    } else {
+                        mat.radiance_grad(g, irr)
+                    });
+                }
+            }
+            for c in 0..3 {
+                let mut pred = 0.0;
+                grad.iter_mut().for_each(|v| *v = 0.0);
+                for m in 0..k {
+                    let Some(r) = rg[m] else { continue };
+                    pred += w[m] * r.value[c];
+                    let base = m * 7;
+                    let s = slot[base + c];
+                    if s != usize::MAX {
+                        grad[s] = w[m] * r.d_rho_d[c];
+                    }
+                    let s = slot[base + 3 + c];
+                    if s != usize::MAX {
+                        grad[s] = w[m] * r.d_rho_s[c];
+                    }
+                    let s = slot[base + 6];
+                    if s != usize::MAX {
+                        grad[s] = w[m] * r.d_beta[c];
+                    }
+                }
+                row(pred - o[c] as f64, &grad);
+            }
+        });
+    }
+
+    fn project(&self, x: &mut [f64]) {
+        let (lo, hi) = (self.fitter.config.beta_min, self.fitter.config.beta_max);
+        for (j, &i) in self.free.iter().enumerate() {
+            x[j] = if i % 7 == 6 {
+                x[j].clamp(lo, hi)
+            } else {
+                x[j].max(0.0)
+            };
+        }
+    }
+
+    fn cost(&self, x: &[f64]) -> f64 {
+        self.fitter.objective(&self.full(x), self.weights)
+    }
+}
+
+/// Step (a) by variable projection (Golub–Pereyra with Kaufman's Jacobian): for each trial
+/// α every pixel's weights are re-solved (penalised NNLS, support fixed per evaluation), the
+/// residual is `A_p(α)γ_p(α) − I_p`, and its Jacobian row is the fixed-γ row projected off
+/// the span of the pixel's active material columns: `J_p = (I − A_S G_S⁻¹ A_Sᵀ) B_p`. Rows
+/// are produced pixel by pixel from a per-pixel buffer; no global Jacobian is stored.
+struct ProjectedProblem<'a> {
+    inner: BrdfProblem<'a>,
+    /// Relative support penalty ([`Fitter::penalty_value`], per point [`point_penalty`]).
+    penalty: f64,
+}
+
+impl ProjectedProblem<'_> {
+    /// Visits each point with its usable samples: `f(point, samples)`.
+    fn per_point(&self, mats: &[Ward], f: &mut PointVisitor<'_>) {
+        let ft = self.inner.fitter;
+        let n = ft.points.len();
+        let mut buf = Vec::with_capacity(ft.lights.len());
+        let _ = mats;
+        for (i, p) in ft.points.iter().enumerate() {
+            buf.clear();
+            for (l, light) in ft.lights.iter().enumerate() {
+                if !ft.valid[l * n + i] {
+                    continue;
+                }
+                if let Some((g, irr)) = light.at(p) {
+                    buf.push((g, irr, ft.obs[l * n + i]));
+                }
+            }
+            if !buf.is_empty() {
+                f(i, &buf);
+            }
+        }
+    }
+}
+
+impl Residuals for ProjectedProblem<'_> {
+    fn params(&self) -> usize {
+        self.inner.free.len()
+    }
+
+    fn for_each(&self, x: &[f64], row: &mut dyn FnMut(f64, &[f64])) {
+        let mats = self.inner.full(x);
+        let k = mats.len();
+        let nf = self.inner.free.len();
+        let mut slot = vec![usize::MAX; 7 * k];
+        for (j, &i) in self.inner.free.iter().enumerate() {
+            slot[i] = j;
+        }
+        let lambert = self.inner.fitter.config.model == Model::Lambert;
+        let mut rgs: Vec<[RadianceGrad; MAX_MATERIALS]> = Vec::new();
+        let mut brow = vec![0.0f64; nf];
+        let mut jrow = vec![0.0f64; nf];
+        self.per_point(&mats, &mut |_i, samples| {
+            rgs.clear();
+            let mut gm = [[0.0f64; MAX_MATERIALS]; MAX_MATERIALS];
+            let mut h = [0.0f64; MAX_MATERIALS];
+            for (g, irr, o) in samples {
+                let mut r = [RadianceGrad {
+                    value: [0.0; 3],
+                    d_rho_d: [0.0; 3],
+                    d_rho_s: [0.0; 3],
+                    d_beta: [0.0; 3],
+                }; MAX_MATERIALS];
+                for (m, mat) in mats.iter().enumerate() {
+                    r[m] = mat.radiance_grad(g, *irr);
+                    if lambert {
+                        r[m].d_rho_s = [0.0; 3];
+                        r[m].d_beta = [0.0; 3];
+                    }
+                }
+                for c in 0..3 {
+                    for m in 0..k {
+                        h[m] += r[m].value[c] * o[c] as f64;
+                        for q in 0..k {
+                            gm[m][q] += r[m].value[c] * r[q].value[c];
+                        }
+                    }
+                }
+                rgs.push(r);
+            }
+            let oo: f64 = samples
+                .iter()
+                .map(|(_, _, o)| o.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>())
+                .sum();
+            let pen = point_penalty(self.penalty, oo, (3 * samples.len()) as f64);
+            let gamma = nnls_small(&gm, &h, k, pen);
+            let act: heapless::Vec<usize, MAX_MATERIALS> =
+                (0..k).filter(|&m| gamma[m] > 0.0).collect();
+            let s = act.len();
+            // D = G_S⁻¹ C, C = A_Sᵀ B (s × nf), accumulated over this pixel's rows.
+            let mut cmat = vec![0.0f64; s * nf];
+            for (si, (_, _, _)) in samples.iter().enumerate() {
+                let r = &rgs[si];
+                for c in 0..3 {
+                    fill_row(&mut brow, r, &gamma, k, c, &slot);
+                    for (a, &m) in act.iter().enumerate() {
+                        let av = r[m].value[c];
+                        for j in 0..nf {
+                            cmat[a * nf + j] += av * brow[j];
+                        }
+                    }
+                }
+            }
+            let mut dmat = vec![0.0f64; s * nf];
+            if s > 0 {
+                let mut gs = [[0.0f64; MAX_MATERIALS]; MAX_MATERIALS];
+                for (a, &m) in act.iter().enumerate() {
+                    for (b, &q) in act.iter().enumerate() {
+                        gs[a][b] = gm[m][q];
+                    }
+                }
+                for j in 0..nf {
+                    let mut rhs = [0.0f64; MAX_MATERIALS];
+                    for a in 0..s {
+                        rhs[a] = cmat[a * nf + j];
+                    }
+                    let mut gcopy = gs;
+                    if let Some(sol) = solve_spd(&mut gcopy, &rhs, s) {
+                        for a in 0..s {
+                            dmat[a * nf + j] = sol[a];
+                        }
+                    }
+                }
+            }
+            for (si, (_, _, o)) in samples.iter().enumerate() {
+                let r = &rgs[si];
+                for c in 0..3 {
+                    fill_row(&mut brow, r, &gamma, k, c, &slot);
+                    let mut pred = 0.0;
+                    for m in 0..k {
+                        pred += gamma[m] * r[m].value[c];
+                    }
+                    for j in 0..nf {
+                        let mut v = brow[j];
+                        for (a, &m) in act.iter().enumerate() {
+                            v -= r[m].value[c] * dmat[a * nf + j];
+                        }
+                        jrow[j] = v;
+                    }
+                    row(pred - o[c] as f64, &jrow);
+                }
+            }
+        });
+    }
+
+    fn project(&self, x: &mut [f64]) {
+        self.inner.project(x)
+    }
+
+    fn cost(&self, x: &[f64]) -> f64 {
+        let mats = self.inner.full(x);
+        let k = mats.len();
+        let mut total = 0.0;
+        self.per_point(&mats, &mut |_i, samples| {
+            let mut gm = [[0.0f64; MAX_MATERIALS]; MAX_MATERIALS];
+            let mut h = [0.0f64; MAX_MATERIALS];
+            let mut oo = 0.0;
+            for (g, irr, o) in samples {
+                let mut a = [[0.0f64; 3]; MAX_MATERIALS];
+                for (m, mat) in mats.iter().enumerate() {
+                    a[m] = mat.radiance(g, *irr);
+                }
+                for c in 0..3 {
+                    oo += (o[c] as f64) * (o[c] as f64);
+                    for m in 0..k {
+                        h[m] += a[m][c] * o[c] as f64;
+                        for q in 0..k {
+                            gm[m][q] += a[m][c] * a[q][c];
+                        }
+                    }
+                }
+            }
+            let pen = point_penalty(self.penalty, oo, (3 * samples.len()) as f64);
+            let gamma = nnls_small(&gm, &h, k, pen);
+            // ‖Aγ − I‖² = γᵀGγ − 2hᵀγ + IᵀI.
+            let mut q = oo;
+            for m in 0..k {
+                q -= 2.0 * h[m] * gamma[m];
+                for p in 0..k {
+                    q += gamma[m] * gm[m][p] * gamma[p];
+                }
+            }
+            total += q.max(0.0);
+        });
+        total
+    }
+}
+
+/// The fixed-γ Jacobian row of channel `c` of one sample into `out` (free-parameter slots).
+fn fill_row(
+    out: &mut [f64],
+    r: &[RadianceGrad; MAX_MATERIALS],
+    gamma: &[f64; MAX_MATERIALS],
+    k: usize,
+    c: usize,
+    slot: &[usize],
+) {
+    out.iter_mut().for_each(|v| *v = 0.0);
+    for m in 0..k {
+        let w = gamma[m];
+        let base = m * 7;
+        let s = slot[base + c];
+        if s != usize::MAX {
+            out[s] = w * r[m].d_rho_d[c];
+        }
+        let s = slot[base + 3 + c];
+        if s != usize::MAX {
+            out[s] = w * r[m].d_rho_s[c];
+        }
+        let s = slot[base + 6];
+        if s != usize::MAX {
+            out[s] += w * r[m].d_beta[c];
+        }
+    }
+}
+
+fn pack(materials: &[Ward]) -> Vec<f64> {
+    let mut x = Vec::with_capacity(materials.len() * 7);
+    for m in materials {
+        x.extend_from_slice(&m.rho_d);
+        x.extend_from_slice(&m.rho_s);
+        x.push(m.beta);
+    }
+    x
+}
+
+fn unpack(x: &[f64]) -> Vec<Ward> {
+    x.chunks_exact(7)
+        .map(|c| Ward {
+            rho_d: [c[0], c[1], c[2]],
+            rho_s: [c[3], c[4], c[5]],
+            beta: c[6],
+        })
+        .collect()
+}
