@@ -396,3 +396,134 @@ fn unpack(x: &[f64]) -> Vec<Ward> {
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fit::{FitConfig, LightSource, SurfacePoint};
+    use crate::geometry::{surface, Camera, Sphere};
+
+    /// Worst |FD − J| over a column, relative to the column's largest entry. Central
+    /// differences with a 1e-6 relative step have a truncation error near 1e-12; what is
+    /// left is Kaufman's dropped term, proportional to the residual, which the f32-rounded
+    /// observations keep near 1e-7 relative: measured worst 7.7e-8 (parameter 10). A row
+    /// without the projection, with a flipped β term or an unweighted ρs term misses by
+    /// 0.37 to 2 (checked by breaking each on purpose).
+    const TOL_FD_JACOBIAN: f64 = 1e-6;
+
+    /// Two Ward materials mixed in every point (so each point's NNLS keeps both, and its
+    /// support does not change under a small step), seen under four point lights, with
+    /// observations rendered from the same model: the residual is zero up to f32 rounding,
+    /// where Kaufman's projected Jacobian is the exact Jacobian of the projected residual.
+    fn problem() -> (Fitter, Vec<Ward>) {
+        let ward = |rho_d, rho_s, beta| Ward { rho_d, rho_s, beta };
+        let truth = vec![
+            ward([0.6, 0.4, 0.3], [0.3, 0.25, 0.2], 0.15),
+            ward([0.2, 0.5, 0.7], [0.1, 0.2, 0.15], 0.3),
+        ];
+        // A radius-10 sphere seen orthographically (pixel units), on a 6×6 grid of pixels.
+        let (cam, sphere) = (
+            Camera::Orthographic,
+            Sphere {
+                center: [0.0; 3],
+                radius: 10.0,
+            },
+        );
+        let grid = (0..36).map(|k| (k % 6, k / 6));
+        let points: Vec<SurfacePoint> = grid
+            .clone()
+            .filter_map(|(i, j)| {
+                surface(&cam, &sphere, -6.0 + 2.4 * i as f64, -6.0 + 2.4 * j as f64)
+            })
+            .map(SurfacePoint::from)
+            .collect();
+        assert_eq!(points.len(), 36);
+        let gammas: Vec<[f64; 2]> = grid
+            .map(|(i, j)| {
+                let g0 = 0.3 + 0.05 * (i + j) as f64;
+                [g0, 1.2 - g0]
+            })
+            .collect();
+        let mut f = Fitter::new(FitConfig::default(), points.clone()).unwrap();
+        for &position in &[
+            [60.0, 40.0, 80.0],
+            [-50.0, 20.0, 90.0],
+            [10.0, -70.0, 70.0],
+            [0.0, 0.0, 100.0],
+        ] {
+            let light = LightSource::Point {
+                position,
+                intensity: [1.0e4, 1.1e4, 0.9e4],
+            };
+            let obs: Vec<[f32; 3]> = points
+                .iter()
+                .zip(&gammas)
+                .map(|(p, g)| match light.at(p) {
+                    Some((geo, irr)) => {
+                        let a = truth[0].radiance(&geo, irr);
+                        let b = truth[1].radiance(&geo, irr);
+                        core::array::from_fn(|c| (g[0] * a[c] + g[1] * b[c]) as f32)
+                    }
+                    None => [0.0; 3],
+                })
+                .collect();
+            f.push_light(light, &obs, &vec![true; points.len()])
+                .unwrap();
+        }
+        (f, truth)
+    }
+
+    /// Every projected residual and its Jacobian row at `x`.
+    fn rows(p: &ProjectedProblem<'_>, x: &[f64]) -> Vec<(f64, Vec<f64>)> {
+        let mut out = Vec::new();
+        p.for_each(x, &mut |r, g| out.push((r, g.to_vec())));
+        out
+    }
+
+    #[test]
+    fn projected_jacobian_rows_match_finite_differences() {
+        let (fitter, truth) = problem();
+        let base = pack(&truth);
+        let free: Vec<usize> = (0..base.len()).collect();
+        let weights = vec![0.0; fitter.points().len() * truth.len()];
+        let p = ProjectedProblem {
+            inner: BrdfProblem {
+                fitter: &fitter,
+                weights: &weights,
+                base: &base,
+                free: &free,
+            },
+            penalty: 0.0,
+        };
+        let at = rows(&p, &base);
+        assert!(at.len() > 300, "{} residuals", at.len());
+        let r_max = at.iter().fold(0.0f64, |m, (r, _)| m.max(r.abs()));
+        let o_max = fitter
+            .observations(0)
+            .0
+            .iter()
+            .flatten()
+            .fold(0.0f32, |m, &v| m.max(v));
+        assert!(r_max < 1e-6 * o_max as f64, "residual {r_max} is not ~0");
+        for j in 0..free.len() {
+            let h = 1e-6 * base[j].abs().max(1e-3);
+            let (mut xp, mut xm) = (base.clone(), base.clone());
+            xp[j] += h;
+            xm[j] -= h;
+            let (rp, rm) = (rows(&p, &xp), rows(&p, &xm));
+            assert_eq!((rp.len(), rm.len()), (at.len(), at.len()));
+            let (mut err, mut scale) = (0.0f64, 0.0f64);
+            for i in 0..at.len() {
+                let fd = (rp[i].0 - rm[i].0) / (2.0 * h);
+                err = err.max((fd - at[i].1[j]).abs());
+                scale = scale.max(at[i].1[j].abs());
+            }
+            assert!(scale > 0.0, "parameter {j}: zero column");
+            assert!(
+                err <= TOL_FD_JACOBIAN * scale,
+                "parameter {j}: |FD − J| = {err:e}, column max {scale:e}, ratio {:e}",
+                err / scale
+            );
+        }
+    }
+}
