@@ -8,7 +8,7 @@
 //! sensor, so fx ≈ 7111 px; balls ≈ 96 px radius, target ≈ 190 px, 113k target pixels):
 //! a lab's 1.2 MP sensor. At 640×480 the balls are 48 px and triangulated the 800 mm light
 //! to only 1.5–4.3% of its distance (measured on stripes, 7 lights, earlier code). Ball
-//! circles drop dim limb edges (`src/geometry.rs`, `DIM_LIMB_FRACTION`). The fit
+//! circles drop dim limb edges (`src/geometry/detect.rs`, `DIM_LIMB_FRACTION`). The fit
 //! runs its BRDF step on the default [`spherefit::fit::FitConfig::brdf_points`] subset (8192
 //! points, a deterministic stride) and solves every pixel's weights afterwards, which keeps
 //! a replay at 10–35 s in release.
@@ -148,7 +148,7 @@ fn check(preset: &str, lights: usize, bounds: Bounds) {
 // 0.20 0.16 against 0.78 0.76 0.72), so the stone pixels' sensor noise reads as vein
 // weight. That is the noise floor, not the fit: per-pixel NNLS given the true BRDFs, lights
 // and geometry reaches 0.038–0.045 (7 lights) and 0.029 (12) on the same replayed HDR
-// (`src/fit.rs` module doc, "Weight noise floor"). The bounds below are the figures reached.
+// (`docs/fit.md`, "The marble's weight noise floor"). The bounds below are the figures reached.
 
 #[test]
 fn stripes_7_lights() {
