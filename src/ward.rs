@@ -86,6 +86,28 @@ impl Ward {
     }
 }
 
+/// What the camera sees of a mix of materials: `Σ_m weights[m] · materials[m].radiance(g,
+/// irradiance)`, materials with weight 0 skipped. The fit's prediction and every render use
+/// this one sum.
+pub fn mix_radiance(
+    materials: &[Ward],
+    weights: &[f64],
+    g: &Geometry,
+    irradiance: [f64; 3],
+) -> [f64; 3] {
+    let mut out = [0.0; 3];
+    for (mat, &w) in materials.iter().zip(weights) {
+        if w == 0.0 {
+            continue;
+        }
+        let r = mat.radiance(g, irradiance);
+        for c in 0..3 {
+            out[c] += w * r[c];
+        }
+    }
+    out
+}
+
 /// Radiance per channel with its partial derivatives (see [`Ward::radiance_grad`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RadianceGrad {

@@ -33,6 +33,10 @@ pub enum Command {
     Lights(cmd::lights::Args),
     /// Render a synthetic recording with known truth.
     Synth(cmd::synth::Args),
+    /// Unwrap a result's weight map into a square UV texture (EXR + PNG preview).
+    Texture(cmd::texture::Args),
+    /// Render a result's material under any lights: on the captured sphere, or on a mesh.
+    Render(cmd::render::Args),
 }
 
 /// Runs the chosen subcommand.
@@ -45,5 +49,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Replay(a) => cmd::replay::run(&a),
         Command::Lights(a) => cmd::lights::run(&a),
         Command::Synth(a) => cmd::synth::run(&a),
+        Command::Texture(a) => cmd::texture::run(&a),
+        Command::Render(a) => cmd::render::run(&a),
     }
 }

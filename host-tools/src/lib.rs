@@ -6,5 +6,7 @@ pub mod cmd;
 pub mod photometric;
 pub mod render;
 pub mod report;
+pub mod result;
+pub mod shade;
 pub mod synth;
 pub mod texture;

@@ -191,7 +191,10 @@ pub fn read_scene(path: &Path) -> anyhow::Result<CaptureGeometry> {
             let mut dist = [0.0; 5];
             if let Some(d) = cam["dist"].as_array() {
                 if d.len() != 5 {
-                    bail!("{}: camera.dist: needs 5 numbers (k1 k2 p1 p2 k3)", path.display());
+                    bail!(
+                        "{}: camera.dist: needs 5 numbers (k1 k2 p1 p2 k3)",
+                        path.display()
+                    );
                 }
                 for (i, x) in d.iter().enumerate() {
                     dist[i] = num(x, path, &format!("camera.dist[{i}]"))?;

@@ -654,17 +654,24 @@ impl Fitter {
 }
 
 fn predict_with(materials: &[Ward], w: &[f64], g: &Geometry, irr: [f64; 3]) -> [f64; 3] {
-    let mut out = [0.0; 3];
-    for (m, mat) in materials.iter().enumerate() {
-        if w[m] == 0.0 {
-            continue;
-        }
-        let r = mat.radiance(g, irr);
-        for c in 0..3 {
-            out[c] += w[m] * r[c];
-        }
+    crate::ward::mix_radiance(materials, w, g, irr)
+}
+
+/// The radiance toward the viewer of a point with material weights `weights` under
+/// `light`: objective (1)'s model `Σ_m γ_m · E · f_m · cos θi`, lit wherever `n·l > 0` (a
+/// render's light, unlike the fit's samples, is not cut at [`LIT_COS_MIN`]) and 0 where the
+/// light is behind the surface or the point faces away. What `spherefit render` and a
+/// result's `restored/` images are made of.
+pub fn relight(
+    materials: &[Ward],
+    weights: &[f64],
+    point: &SurfacePoint,
+    light: &LightSource,
+) -> [f64; 3] {
+    match light.at_above(point, 0.0) {
+        Some((g, irr)) => crate::ward::mix_radiance(materials, weights, &g, irr),
+        None => [0.0; 3],
     }
-    out
 }
 
 /// Held-out validation: relative RMSE `sqrt(Σ(pred − obs)² / Σ obs²)` of the fitter's

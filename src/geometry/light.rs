@@ -69,6 +69,12 @@ impl LightSource {
     /// (The direction is `d / r` here, not [`toward`](Self::toward)'s `d · (1/r)`: the
     /// fit's outputs are pinned to these bits.)
     pub fn at(&self, p: &SurfacePoint) -> Option<(Geometry, [f64; 3])> {
+        self.at_above(p, LIT_COS_MIN)
+    }
+
+    /// [`at`](Self::at) with another threshold: `None` when `n·l ≤ cos_min`. A renderer
+    /// lights every point with `n·l > 0` (`cos_min = 0`); the fit excludes grazing light.
+    pub fn at_above(&self, p: &SurfacePoint, cos_min: f64) -> Option<(Geometry, [f64; 3])> {
         let (l, e) = match *self {
             LightSource::Directional {
                 direction,
@@ -87,7 +93,7 @@ impl LightSource {
                 (d.map(|x| x / r), intensity.map(|i| i / r2))
             }
         };
-        if dot(p.normal, l) <= LIT_COS_MIN {
+        if dot(p.normal, l) <= cos_min {
             return None;
         }
         Geometry::new(p.normal, l, p.view).map(|g| (g, e))

@@ -5,6 +5,8 @@ pub mod demo;
 pub mod fit;
 pub mod hdr;
 pub mod lights;
+pub mod render;
 pub mod replay;
 pub mod report;
 pub mod synth;
+pub mod texture;

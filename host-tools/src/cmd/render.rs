@@ -87,10 +87,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     check_out(&args.out)?;
     let result = CaptureResult::open(&args.result)?;
     if args.mesh.is_none() {
-        for (given, what) in [
-            (args.texture.is_some(), "--texture"),
-            (args.tile, "--tile"),
-        ] {
+        for (given, what) in [(args.texture.is_some(), "--texture"), (args.tile, "--tile")] {
             if given {
                 bail!("{what} needs --mesh: without a mesh the captured sphere is rendered with its own weight map");
             }
@@ -230,7 +227,9 @@ pub fn load_mesh(name: &str, triangles: usize, radius: f64) -> anyhow::Result<Me
         Ok(b) => b.mesh(triangles.min(5_000_000)),
         Err(unknown) => {
             let p = Path::new(name);
-            if p.extension().and_then(|e| e.to_str()).map(|e| e.eq_ignore_ascii_case("obj"))
+            if p.extension()
+                .and_then(|e| e.to_str())
+                .map(|e| e.eq_ignore_ascii_case("obj"))
                 != Some(true)
             {
                 bail!("--mesh {name}: {unknown}, and not an .obj file");
@@ -272,7 +271,9 @@ fn view_of(args: &Args, result: &CaptureResult) -> anyhow::Result<View> {
         Some(eye) => {
             let fov = match (args.fov, g.camera) {
                 (Some(f), _) => f,
-                (None, Camera::Pinhole(k)) => 2.0 * (g.height as f64 / 2.0 / k.fy).atan().to_degrees(),
+                (None, Camera::Pinhole(k)) => {
+                    2.0 * (g.height as f64 / 2.0 / k.fy).atan().to_degrees()
+                }
                 (None, Camera::Orthographic) => 30.0,
             };
             let v = View::look_at(
@@ -314,7 +315,10 @@ fn render_mesh(
     if texture.materials() != result.materials.len() {
         bail!(
             "{}: the texture has {} material channels, the result {} materials",
-            args.texture.as_deref().unwrap_or(Path::new("texture")).display(),
+            args.texture
+                .as_deref()
+                .unwrap_or(Path::new("texture"))
+                .display(),
             texture.materials(),
             result.materials.len()
         );

@@ -52,7 +52,10 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
 /// directory, is not `.exr`, or lies inside the result it is made from.
 pub fn check_output(out: &Path, result: &Path) -> anyhow::Result<PathBuf> {
     if out.is_dir() {
-        bail!("{}: is a directory; --out names the EXR file to write", out.display());
+        bail!(
+            "{}: is a directory; --out names the EXR file to write",
+            out.display()
+        );
     }
     if out.extension().and_then(|e| e.to_str()) != Some("exr") {
         bail!("{}: --out must name an .exr file", out.display());
@@ -64,8 +67,12 @@ pub fn check_output(out: &Path, result: &Path) -> anyhow::Result<PathBuf> {
             .canonicalize(),
         result.canonicalize(),
     ) {
-        if o.starts_with(&r) && r.join("weights.exr") == o.join(out.file_name().unwrap_or_default()) {
-            bail!("{}: would overwrite the result's own weight map", out.display());
+        if o.starts_with(&r) && r.join("weights.exr") == o.join(out.file_name().unwrap_or_default())
+        {
+            bail!(
+                "{}: would overwrite the result's own weight map",
+                out.display()
+            );
         }
     }
     Ok(out.with_extension("png"))
