@@ -219,6 +219,10 @@ pub struct Estimate {
     pub lm_iterations: u32,
     /// Number of lights used.
     pub lights: usize,
+    /// How the last update converged: the relative RMSE `sqrt(Q / Σ obs²)` over the usable
+    /// samples of the points the alternation ran on (the BRDF subset when capped), after the
+    /// initialisation or warm start and after each alternation.
+    pub convergence: Vec<f64>,
 }
 
 /// Squared-error sums of a prediction against observations (see
@@ -534,6 +538,7 @@ impl Fitter {
             iterations: se.iterations,
             lm_iterations: se.lm_iterations,
             lights: self.lights.len(),
+            convergence: se.convergence,
         })
     }
 
@@ -561,6 +566,9 @@ impl Fitter {
             }
         };
         let mut objective = self.objective(&materials, &weights);
+        let sq_obs = self.sq_obs();
+        let relative = |q: f64| if sq_obs > 0.0 { (q / sq_obs).sqrt() } else { 0.0 };
+        let mut convergence = vec![relative(objective)];
         let mut iterations = 0;
         while iterations < self.config.max_alternations {
             iterations += 1;
@@ -576,6 +584,7 @@ impl Fitter {
             // (b) weights, BRDFs held.
             self.solve_weights(&materials, &mut weights);
             let q = self.objective(&materials, &weights);
+            convergence.push(relative(q));
             let done = objective - q <= self.config.tolerance * objective;
             objective = q.min(objective);
             if done {
@@ -590,7 +599,19 @@ impl Fitter {
             iterations,
             lm_iterations,
             lights: self.lights.len(),
+            convergence,
         })
+    }
+
+    /// Σ obs² over the usable samples.
+    fn sq_obs(&self) -> f64 {
+        let mut oo = 0.0;
+        self.for_usable(&mut |_, _, _, o| {
+            for &x in o {
+                oo += (x as f64) * (x as f64);
+            }
+        });
+        oo
     }
 
     /// Calls `f(point, light, geometry, irradiance, obs)` for every usable sample, light
