@@ -6,7 +6,7 @@ use spherefit::hdr::HdrAccumulator;
 use spherefit::response::{Response, ResponseSampler};
 use spherefit::rng::XorShift64;
 use spherefit::FrameView;
-use spherefit_board::imageio;
+use spherefit_board::storage::imageio;
 use spherefit_host::hdrcmd;
 use std::path::Path;
 use std::process::Command;

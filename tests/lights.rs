@@ -614,7 +614,7 @@ fn vec3(v: &serde_json::Value) -> [f64; 3] {
 fn synth_recording_light_positions() {
     use spherefit::geometry::{sphere_from_outline, DIM_LIMB_FRACTION};
     use spherefit::lights::highlight_on_sphere;
-    use spherefit_board::imageio::read_hdr_exr;
+    use spherefit_board::storage::imageio::read_hdr_exr;
     let tmp = tempfile::tempdir().unwrap();
     let (scene, rec) = (tmp.path().join("scene.toml"), tmp.path().join("rec"));
     // The accuracy scene (tests/accuracy.rs): at the preset's 640×480 the balls are 48 px.

@@ -4,8 +4,7 @@
 use std::path::Path;
 use std::process::Command;
 
-use spherefit_board::imageio;
-use spherefit_board::recording;
+use spherefit_board::storage::{self, imageio};
 
 use crate::util::spherefit_bin;
 
@@ -75,7 +74,7 @@ fn hdr_stage_recovers_response_and_radiance() {
     println!("response: worst relative exposure error over codes {MID_CODES:?}: {worst:.4}");
     assert!(worst <= TOL_RESPONSE_REL, "response off by {worst}");
 
-    let manifest = recording::read_manifest(rec.path()).unwrap();
+    let manifest = storage::read_manifest(rec.path()).unwrap();
     for k in 0..manifest.positions.len() {
         let name = format!("hdr/light-{k:02}.exr");
         let t = imageio::read_hdr_exr(&rec.path().join("truth").join(&name)).unwrap();
@@ -86,7 +85,7 @@ fn hdr_stage_recovers_response_and_radiance() {
             .iter()
             .min_by(|a, b| a.exposure_reported_s.total_cmp(&b.exposure_reported_s))
             .unwrap();
-        let f = recording::read_frame(rec.path(), &manifest.header, shortest).unwrap();
+        let f = storage::read_frame(rec.path(), &manifest.header, shortest).unwrap();
         let mut clipped = 0;
         for i in 0..m.pixels() {
             if (0..3).any(|c| f.data[i * 3 + c] >= 255) {

@@ -1,4 +1,4 @@
-//! The rig's whole session (`spherefit_board::rig::run_with`, what `spherefit-rig` runs) on
+//! The rig's whole session (`spherefit_board::app::run_with`, what `spherefit-rig` runs) on
 //! the example configs in `board/` as they are, with the device overrides a technician would
 //! type (`--camera replay:DIR --arm grbl:PTY --out DIR`):
 //!
@@ -9,23 +9,33 @@
 //! * a console transcript that passes through every state, `pause`/`resume` from the
 //!   console, and `abort` mid-session followed by `--resume` to completion.
 //!
+//! Then the pipeline itself on the test kit's small ramp recording: replay, re-recording,
+//! abort and resume, and a stop flag raised after a commit with the GRBL driver on the pty
+//! peer and the console as observer.
+//!
 //! The test pins are plain state (not embedded-hal-mock expectation lists): a session makes
 //! tens of thousands of steps, so the pins model the axis instead (step edges move a
 //! position, DIR picks the sign, the home switch closes at a fixed position).
 
 use std::convert::Infallible;
-use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
-use spherefit_board::grbl_sim::{spawn_sim_on_pty, SimConfig, SimHandle};
-use spherefit_board::pipeline::Outcome;
-use spherefit_board::recording::read_manifest;
-use spherefit_board::rig::{self, ConsoleIo, Hooks, Report, RigArgs};
-use spherefit_board::stepper::StepperArm;
+use spherefit::fit::FitConfig;
+use spherefit_board::app::{self, Console, ConsoleConfig, ConsoleIo, Hooks, Report, RigArgs};
+use spherefit_board::clock::StdClock;
+use spherefit_board::device::{open_serial, Arm, DeviceError, GrblArm, StepperArm, DEFAULT_BAUD};
+use spherefit_board::session::{
+    Control, Event, NoJournal, Observer, Outcome, Pipeline, Plan, Quiet, ResponsePlan,
+};
+use spherefit_board::storage::{imageio, read_manifest, replay, Header, RecordingWriter};
 use spherefit_host::synth::{render, write, Preset, Scene};
+use spherefit_testkit::grbl_peer::{self, GrblPeer, PeerConfig};
+use spherefit_testkit::recording::ramp;
+use spherefit_testkit::transcript::{states, Keys, Transcript};
 
 use crate::util;
 
@@ -33,8 +43,6 @@ use crate::util;
 /// quick, large enough that the layout (target, balls, card) is found.
 const W: u32 = 480;
 const H: u32 = 360;
-/// How long a console test waits for a line before failing.
-const LINE_WAIT: Duration = Duration::from_secs(60);
 
 fn board_file(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -64,11 +72,11 @@ fn args(config: &str, src: &Path, arm: Option<&str>, out: &Path, resume: bool) -
     }
 }
 
-fn grbl_sim() -> SimHandle {
+fn grbl_sim() -> GrblPeer {
     // rig-pi.toml has home = true: the controller must have $22=1.
-    spawn_sim_on_pty(SimConfig {
+    GrblPeer::spawn(PeerConfig {
         homing_enabled: true,
-        ..SimConfig::default()
+        ..PeerConfig::default()
     })
     .unwrap()
 }
@@ -90,61 +98,11 @@ fn replay_material(rec: &Path, out: &Path) -> Vec<u8> {
     std::fs::read(out.join("material.json")).unwrap()
 }
 
-/// Console output collected in memory.
-#[derive(Clone, Default)]
-struct Transcript(Arc<Mutex<Vec<u8>>>);
-impl Write for Transcript {
-    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
-        self.0.lock().unwrap().extend_from_slice(b);
-        Ok(b.len())
-    }
-    fn flush(&mut self) -> std::io::Result<()> {
-        Ok(())
-    }
-}
-impl Transcript {
-    fn text(&self) -> String {
-        String::from_utf8(self.0.lock().unwrap().clone()).unwrap()
-    }
-    /// Waits until a line containing `needle` appears; returns the transcript.
-    fn wait_for(&self, needle: &str) -> String {
-        let t0 = Instant::now();
-        loop {
-            let t = self.text();
-            if t.lines().any(|l| l.contains(needle)) {
-                return t;
-            }
-            assert!(
-                t0.elapsed() < LINE_WAIT,
-                "no line with {needle:?} after {LINE_WAIT:?}:\n{t}"
-            );
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    }
-}
-
-/// Console input the test types into.
-struct Keys(mpsc::Receiver<Vec<u8>>, Vec<u8>);
-impl Read for Keys {
-    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        if self.1.is_empty() {
-            match self.0.recv() {
-                Ok(v) => self.1 = v,
-                Err(_) => return Ok(0),
-            }
-        }
-        let n = buf.len().min(self.1.len());
-        buf[..n].copy_from_slice(&self.1[..n]);
-        self.1.drain(..n);
-        Ok(n)
-    }
-}
-
 fn console(autostart: bool) -> (ConsoleIo, mpsc::Sender<Vec<u8>>, Transcript) {
-    let (tx, rx) = mpsc::channel();
+    let (keys, tx) = Keys::new();
     let out = Transcript::default();
     let io = ConsoleIo {
-        input: Box::new(Keys(rx, Vec::new())),
+        input: Box::new(keys),
         output: Box::new(out.clone()),
         autostart,
     };
@@ -178,7 +136,7 @@ fn session_grbl_pty_full_and_replay_gives_the_same_material() {
     let out = tmp.path().join("rig");
     let (io, _keys, transcript) = console(true);
     let t0 = Instant::now();
-    let report = rig::run_with(
+    let report = app::run_with(
         &args("rig-pi.toml", &src, Some(sim.path()), &out, false),
         hooks(io),
     )
@@ -189,6 +147,27 @@ fn session_grbl_pty_full_and_replay_gives_the_same_material() {
     assert_eq!((report.committed, report.planned), (7, 7));
     assert_eq!(log.moves, positions);
     assert!(log.lines.iter().any(|l| l == "$H"), "{:?}", log.lines);
+    // Every move is synced to the end of motion by a dwell (`G4 P0`).
+    assert_eq!(log.lines.iter().filter(|l| *l == "G4 P0").count(), 7);
+    let t = transcript.text();
+    for state in [
+        "homing",
+        "moving",
+        "capturing",
+        "committing",
+        "fitting",
+        "done",
+    ] {
+        assert!(
+            t.contains(&format!("event=state state={state}")),
+            "no state={state} in\n{t}"
+        );
+    }
+    assert!(
+        t.contains("event=committed state=committing light=7/7"),
+        "{t}"
+    );
+    assert!(t.contains(&format!("reported={:.3}", positions[6])), "{t}");
     let m = read_manifest(&out.join("recording")).unwrap();
     assert_eq!(m.positions.len(), 7);
     assert!(m.positions.iter().all(|p| p.frames.len() == 5));
@@ -300,7 +279,7 @@ fn session_gpio_stepper_full_and_replay_gives_the_same_material() {
     let positions = source_recording(&src);
     let out = tmp.path().join("rig");
     let a = args("rig-gpio.toml", &src, None, &out, false);
-    let cfg = rig::load_config(&a).unwrap();
+    let cfg = app::load_config(&a).unwrap();
     let gpio = cfg.arm.gpio.clone().expect("rig-gpio.toml has [arm.gpio]");
     let sc = gpio.stepper_config();
     // The switch 30 units from where the arm happens to be, on the homing side.
@@ -325,7 +304,7 @@ fn session_gpio_stepper_full_and_replay_gives_the_same_material() {
     assert!(!sc.invert_dir);
     let (io, _keys, transcript) = console(true);
     let t0 = Instant::now();
-    let report = rig::run_with(
+    let report = app::run_with(
         &a,
         Hooks {
             arm: Some(&mut arm),
@@ -369,19 +348,6 @@ fn session_gpio_stepper_full_and_replay_gives_the_same_material() {
     assert_eq!(replayed, std::fs::read(out.join("material.json")).unwrap());
 }
 
-/// The `state=` value of every status line, in order.
-fn states(transcript: &str) -> Vec<String> {
-    transcript
-        .lines()
-        .filter(|l| l.starts_with("event=state "))
-        .filter_map(|l| {
-            l.split(' ')
-                .find_map(|kv| kv.strip_prefix("state="))
-                .map(str::to_string)
-        })
-        .collect()
-}
-
 #[test]
 fn session_console_transcript_every_state_pause_abort_and_resume() {
     let tmp = tempfile::tempdir().unwrap();
@@ -395,7 +361,7 @@ fn session_console_transcript_every_state_pause_abort_and_resume() {
     let (io, keys, transcript) = console(false);
     let a1 = args("rig-pi.toml", &src, Some(sim.path()), &out, false);
     let report = std::thread::scope(|s| {
-        let run = s.spawn(|| rig::run_with(&a1, hooks(io)));
+        let run = s.spawn(|| app::run_with(&a1, hooks(io)));
         transcript.wait_for("event=waiting state=idle");
         keys.send(b"start\n".to_vec()).unwrap();
         transcript.wait_for("event=committed state=committing light=2/7");
@@ -476,7 +442,7 @@ fn session_console_transcript_every_state_pause_abort_and_resume() {
     // Run 2: --resume on a fresh controller completes the session.
     let sim = grbl_sim();
     let (io, _keys, transcript) = console(true);
-    let report = rig::run_with(
+    let report = app::run_with(
         &args("rig-pi.toml", &src, Some(sim.path()), &out, true),
         hooks(io),
     )
@@ -532,7 +498,7 @@ fn session_example_configs_parse_and_take_the_overrides() {
             out: Some("/tmp/x".into()),
             resume: false,
         };
-        let cfg = rig::load_config(&a).unwrap();
+        let cfg = app::load_config(&a).unwrap();
         assert_eq!(
             cfg.camera.replay.as_deref(),
             Some(Path::new("/some/recording"))
@@ -559,7 +525,7 @@ fn session_example_configs_parse_and_take_the_overrides() {
             out: None,
             resume: false,
         };
-        rig::load_config(&plain).unwrap();
+        app::load_config(&plain).unwrap();
     }
 }
 
@@ -574,10 +540,10 @@ fn session_errors_name_the_device_or_file() {
         tmp.path(),
         false,
     );
-    let e = rig::run(&a).unwrap_err().to_string();
+    let e = app::run(&a).unwrap_err().to_string();
     assert!(e.contains("replay camera") && e.contains("nope"), "{e}");
     a.config = tmp.path().join("absent.toml");
-    let e = rig::run(&a).unwrap_err().to_string();
+    let e = app::run(&a).unwrap_err().to_string();
     assert!(e.contains("absent.toml"), "{e}");
     // --resume with nothing to resume names the recording directory.
     let src = tmp.path().join("src");
@@ -589,7 +555,7 @@ fn session_errors_name_the_device_or_file() {
         tmp.path(),
         true,
     );
-    let e = rig::run(&a).unwrap_err().to_string();
+    let e = app::run(&a).unwrap_err().to_string();
     assert!(e.starts_with("--resume:") && e.contains("recording"), "{e}");
     // A bad arm port names the port.
     let a = args(
@@ -599,7 +565,7 @@ fn session_errors_name_the_device_or_file() {
         &tmp.path().join("o"),
         false,
     );
-    let e = rig::run(&a).unwrap_err().to_string();
+    let e = app::run(&a).unwrap_err().to_string();
     assert!(e.contains("/dev/nonexistent-tty"), "{e}");
 }
 
@@ -613,11 +579,11 @@ fn session_sigterm_stops_the_arm_and_keeps_the_committed_positions() {
     let (io, _keys, transcript) = console(true);
     let a = args("rig-pi.toml", &src, Some(sim.path()), &out, false);
     // The binary's handler, installed in this test process: SIGTERM only raises the flag.
-    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
-    rig::register_sigterm(&stop).unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    app::register_sigterm(&stop).unwrap();
     let report = std::thread::scope(|s| {
         let run = s.spawn(|| {
-            rig::run_with(
+            app::run_with(
                 &a,
                 Hooks {
                     arm: None,
@@ -649,4 +615,222 @@ fn session_sigterm_stops_the_arm_and_keeps_the_committed_positions() {
     assert_eq!(read_manifest(&rec).unwrap().positions.len(), next);
     // The position in flight left no frames behind.
     assert!(!rec.join(format!("frames/light-{next:02}")).exists());
+}
+
+// The pipeline itself, on the ramp recording of the test kit (16×4, linear 16-bit, three
+// exposures): replay, re-recording, abort and resume; then with the GRBL driver on the pty
+// peer and the console as observer.
+
+/// Relative tolerance of a linear merge of unclipped 16-bit codes: quantisation of the
+/// brightest exposure that is still under the shoulder.
+const TOL_LINEAR_MERGE: f32 = 2e-3;
+
+fn ramp_plan(dir: &Path) -> (Header, Plan) {
+    let m = read_manifest(dir).unwrap();
+    let (positions, exposures_s) = replay::plan_of(&m);
+    (
+        m.header.clone(),
+        Plan {
+            positions,
+            exposures_s,
+            response: ResponsePlan::Linear,
+            fit: FitConfig::default(),
+        },
+    )
+}
+
+#[test]
+fn session_pipeline_replay_merges_each_position_and_rerecording_is_lossless() {
+    let rec = tempfile::tempdir().unwrap();
+    let truth = ramp(rec.path(), 3);
+    let out = tempfile::tempdir().unwrap();
+    let (header, plan) = ramp_plan(rec.path());
+    let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
+    let mut p = Pipeline::new(header.clone(), plan.clone(), out.path()).unwrap();
+    let outcome = p
+        .run(&mut cam, &mut arm, &mut NoJournal, &mut Quiet)
+        .unwrap();
+    assert_eq!(outcome, Outcome::Completed);
+    assert_eq!(p.processed(), 3);
+    // Linear response in full-scale units: radiance = code / max / t.
+    for (k, img) in p.hdrs().iter().enumerate() {
+        for (i, px) in img.rgb.iter().enumerate() {
+            let want = truth[k][i] / 65535.0;
+            let rel = (px[0] - want).abs() / want;
+            assert!(
+                img.valid[i] && rel < TOL_LINEAR_MERGE,
+                "k={k} i={i} rel={rel}"
+            );
+        }
+        let on_disk =
+            imageio::read_hdr_exr(&out.path().join(format!("hdr/light-{k:02}.exr"))).unwrap();
+        assert_eq!(&on_disk, img);
+    }
+    // The rig's path: the same pipeline, a recording journal. Its recording replays to
+    // the same bits.
+    let rec2 = tempfile::tempdir().unwrap();
+    let out2 = tempfile::tempdir().unwrap();
+    let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
+    let mut writer = RecordingWriter::create(rec2.path(), header.clone()).unwrap();
+    let mut p2 = Pipeline::new(header, plan, out2.path()).unwrap();
+    p2.run(&mut cam, &mut arm, &mut writer, &mut Quiet).unwrap();
+    assert_eq!(p2.hdrs(), p.hdrs());
+    assert_eq!(read_manifest(rec2.path()).unwrap().positions.len(), 3);
+}
+
+/// Aborts at the checkpoint after `0` more continues.
+struct AbortAfter(usize);
+impl Observer for AbortAfter {
+    fn event(&mut self, _: &Event<'_>) {}
+    fn checkpoint(&mut self) -> Control {
+        if self.0 == 0 {
+            Control::Abort
+        } else {
+            self.0 -= 1;
+            Control::Continue
+        }
+    }
+}
+
+#[test]
+fn session_pipeline_abort_discards_the_position_in_flight_and_resume_completes() {
+    let rec = tempfile::tempdir().unwrap();
+    ramp(rec.path(), 3);
+    let (header, plan) = ramp_plan(rec.path());
+    let rig = tempfile::tempdir().unwrap();
+    let out = tempfile::tempdir().unwrap();
+    let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
+    let mut writer = RecordingWriter::create(rig.path(), header.clone()).unwrap();
+    let mut p = Pipeline::new(header.clone(), plan.clone(), out.path()).unwrap();
+    // Checkpoints: one before each move and each exposure (4 per position): abort in
+    // the middle of the second position's bracket.
+    let outcome = p
+        .run(&mut cam, &mut arm, &mut writer, &mut AbortAfter(6))
+        .unwrap();
+    assert_eq!(outcome, Outcome::Aborted { next: 1 });
+    assert_eq!(read_manifest(rig.path()).unwrap().positions.len(), 1);
+    assert!(!rig.path().join("frames/light-01").exists());
+    drop(writer);
+
+    // --resume: a fresh pipeline replays the committed prefix from the rig's own
+    // recording, then continues on the live devices into the reopened recording.
+    let out2 = tempfile::tempdir().unwrap();
+    let mut writer = RecordingWriter::resume(rig.path()).unwrap();
+    let committed = writer.manifest().positions.len();
+    let (mut pcam, mut parm, _) = replay::open(rig.path()).unwrap();
+    let mut p2 = Pipeline::new(header.clone(), plan.clone(), out2.path()).unwrap();
+    p2.run_to(committed, &mut pcam, &mut parm, &mut NoJournal, &mut Quiet)
+        .unwrap();
+    // The live arm is still where the abort left it; the live camera continues.
+    let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
+    arm.move_to(plan.positions[0]).unwrap();
+    let outcome = p2.run(&mut cam, &mut arm, &mut writer, &mut Quiet).unwrap();
+    assert_eq!(outcome, Outcome::Completed);
+    assert_eq!(read_manifest(rig.path()).unwrap().positions.len(), 3);
+
+    // Same result as an uninterrupted run.
+    let out3 = tempfile::tempdir().unwrap();
+    let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
+    let mut p3 = Pipeline::new(header, plan, out3.path()).unwrap();
+    p3.run(&mut cam, &mut arm, &mut NoJournal, &mut Quiet)
+        .unwrap();
+    assert_eq!(p2.hdrs(), p3.hdrs());
+}
+
+/// Raises the stop flag (as the SIGTERM handler would) once `after` positions committed.
+struct SignalAfter<O> {
+    inner: O,
+    after: usize,
+    stop: Arc<AtomicBool>,
+}
+impl<O: Observer> Observer for SignalAfter<O> {
+    fn event(&mut self, e: &Event<'_>) {
+        if let Event::Committed { k, .. } = e {
+            if k + 1 == self.after {
+                self.stop.store(true, Ordering::SeqCst);
+            }
+        }
+        self.inner.event(e);
+    }
+    fn checkpoint(&mut self) -> Control {
+        self.inner.checkpoint()
+    }
+}
+
+/// Moves the live arm and mirrors the move to the replay arm; reports the live position.
+struct Tee<'a> {
+    live: &'a mut dyn Arm,
+    replay: replay::ReplayArm,
+}
+
+impl Arm for Tee<'_> {
+    fn home(&mut self) -> Result<(), DeviceError> {
+        self.live.home()?;
+        self.replay.home()
+    }
+    fn move_to(&mut self, position: f64) -> Result<f64, DeviceError> {
+        let reported = self.live.move_to(position)?;
+        self.replay.move_to(position)?;
+        Ok(reported)
+    }
+    fn stop(&mut self) -> Result<(), DeviceError> {
+        self.live.stop()
+    }
+}
+
+#[test]
+fn session_pipeline_stop_flag_after_a_commit_stops_the_grbl_arm_before_the_next_move() {
+    let rec = tempfile::tempdir().unwrap();
+    ramp(rec.path(), 3);
+    let (header, plan) = ramp_plan(rec.path());
+    let (mut cam, replay_arm, _) = replay::open(rec.path()).unwrap();
+    let sim = GrblPeer::spawn(PeerConfig::default()).unwrap();
+    let port = open_serial(sim.path(), DEFAULT_BAUD).unwrap();
+    let mut grbl = GrblArm::open(port, StdClock::new(), grbl_peer::arm_config()).unwrap();
+    let mut arm = Tee {
+        live: &mut grbl,
+        replay: replay_arm,
+    };
+    let (keys, _typing) = Keys::new();
+    let out = Transcript::default();
+    let stop = Arc::new(AtomicBool::new(false));
+    let console = Console::new(
+        keys,
+        out.clone(),
+        stop.clone(),
+        StdClock::new(),
+        ConsoleConfig {
+            autostart: true,
+            crlf: false,
+        },
+    )
+    .unwrap();
+    let mut observer = SignalAfter {
+        inner: console,
+        after: 2,
+        stop,
+    };
+    let rec2 = tempfile::tempdir().unwrap();
+    let outdir = tempfile::tempdir().unwrap();
+    let mut writer = RecordingWriter::create(rec2.path(), header.clone()).unwrap();
+    let mut p = Pipeline::new(header, plan.clone(), outdir.path()).unwrap();
+    let outcome = p
+        .run(&mut cam, &mut arm, &mut writer, &mut observer)
+        .unwrap();
+    drop(writer);
+    let log = sim.shutdown();
+    let t = out.text();
+    // The flag was raised at the second commit: the next checkpoint (before the third
+    // move) stops the session.
+    assert_eq!(outcome, Outcome::Aborted { next: 2 }, "{t}");
+    assert_eq!(read_manifest(rec2.path()).unwrap().positions.len(), 2);
+    assert!(t.contains("event=abort") && t.contains("by=signal"), "{t}");
+    assert!(t.contains("event=state state=aborted"), "{t}");
+    // stop(): feed hold, then soft reset, after the bring-up reset; no third move.
+    let rt = &log.realtime;
+    let bang = rt.iter().rposition(|&b| b == b'!').expect("no feed hold");
+    assert_eq!(rt.last(), Some(&0x18), "{rt:?}");
+    assert!(bang < rt.len() - 1);
+    assert_eq!(log.resets, 2);
+    assert_eq!(log.moves, plan.positions[..2].to_vec());
 }

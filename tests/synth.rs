@@ -6,8 +6,8 @@ use std::process::Command;
 
 use serde_json::Value;
 use spherefit::ward::{Geometry, Ward};
-use spherefit_board::devices::{Arm, Camera, FrameData};
-use spherefit_board::imageio;
+use spherefit_board::device::{Arm, Camera, FrameData};
+use spherefit_board::storage::imageio;
 use spherefit_host::synth::{label, render, Preset, Rendered, Scene};
 
 use crate::util::spherefit_bin;
@@ -374,7 +374,7 @@ fn cli_writes_a_recording_replay_accepts() {
     let scene = Scene::from_toml_file(&a.join("truth/scene.toml")).unwrap();
     assert_eq!(scene.seed, 11);
     let r = render(&scene, scene.seed);
-    let (mut cam, mut arm, manifest) = spherefit_board::replay::open(&a).unwrap();
+    let (mut cam, mut arm, manifest) = spherefit_board::storage::replay::open(&a).unwrap();
     assert_eq!(manifest.positions.len(), 3);
     assert_eq!(manifest.header.exposures_s.len(), 3);
     arm.home().unwrap();

@@ -1,32 +1,29 @@
 //! The capture session shared by the rig (`spherefit-rig`) and replay (`spherefit replay`).
 //!
-//! One pipeline, two sets of devices: a [`session`] (see `pipeline`) drives a camera and a light arm through
-//! traits; the rig plugs in V4L2 and GRBL/GPIO, replay plugs in a recording on disk. Nothing
+//! One pipeline, two sets of devices: the [`session`]'s [`session::Pipeline`] drives a camera
+//! and a light arm through the [`device`] traits; the rig plugs in V4L2 and GRBL/GPIO, replay
+//! plugs in a recording on disk ([`storage::ReplayCamera`], [`storage::ReplayArm`]). Nothing
 //! here asks which one it has.
+//!
+//! Rooms, and who may import whom (an arrow is "imports"):
+//!
+//! ```text
+//! app ──► session ──► storage ──► device ──► protocol
+//!  │         │                      │
+//!  └─────────┴──────────────────────┴──────► clock
+//! ```
+//!
+//! * [`protocol`]: wire formats, pure (G-code); imports nothing of this crate.
+//! * [`device`]: the `Camera`/`Arm` traits and the hardware drivers.
+//! * [`storage`]: the recording, replay devices, image files, the fit's outputs.
+//! * [`session`]: the pipeline, its events and observers, the scene analysis.
+//! * [`app`]: `spherefit-rig`'s run, config, console, systemd notification.
+//! * [`clock`]: injected time for everything that waits.
 #![forbid(unsafe_code)]
 
+pub mod app;
 pub mod clock;
-pub mod config;
-pub mod console;
-pub mod devices;
-pub mod gcode;
-pub mod grbl;
-#[cfg(feature = "serial")]
-pub mod grbl_sim;
-pub mod imageio;
-#[cfg(feature = "gpio")]
-pub mod linux_gpio;
-pub mod notify;
-pub mod outputs;
-pub mod pipeline;
-pub mod pixfmt;
-pub mod recording;
-pub mod replay;
-pub mod rig;
-#[cfg(all(test, feature = "serial"))]
-mod rig_tests;
-pub mod scene;
+pub mod device;
+pub mod protocol;
 pub mod session;
-pub mod stepper;
-#[cfg(feature = "v4l")]
-pub mod v4l_camera;
+pub mod storage;

@@ -1,5 +1,5 @@
 //! `spherefit-rig`: the headless appliance. Parses the command line, installs the SIGTERM
-//! flag and hands over to [`spherefit_board::rig::run`]; exit status 0 when the session
+//! flag and hands over to [`spherefit_board::app::run`]; exit status 0 when the session
 //! completed or was stopped cleanly (SIGTERM/`abort`: resume with `--resume`), 1 on an error.
 #![forbid(unsafe_code)]
 
@@ -8,18 +8,18 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 use clap::Parser;
-use spherefit_board::pipeline::Outcome;
-use spherefit_board::rig::{self, Hooks, RigArgs, RigError};
+use spherefit_board::app::{self, Hooks, RigArgs, RigError};
+use spherefit_board::session::Outcome;
 
 fn run() -> Result<(), RigError> {
     let args = RigArgs::parse();
     let stop = Arc::new(AtomicBool::new(false));
-    rig::register_sigterm(&stop)?;
+    app::register_sigterm(&stop)?;
     let hooks = Hooks {
         stop: Some(stop),
         ..Hooks::default()
     };
-    let report = rig::run_with(&args, hooks)?;
+    let report = app::run_with(&args, hooks)?;
     match report.outcome {
         Outcome::Completed => eprintln!(
             "spherefit-rig: session complete: {} positions in {}, results in {}",

@@ -81,7 +81,7 @@ pub fn run_demo(args: &DemoArgs) -> anyhow::Result<()> {
         recording: recording.clone(),
         out: result.clone(),
         response: "auto".into(),
-        lambda: spherefit_board::pipeline::DEFAULT_LAMBDA,
+        lambda: spherefit_board::session::DEFAULT_LAMBDA,
     })?;
     let cmp = crate::report::compare(&recording.join("truth"), &result)?;
     println!("\nrecovered vs truth ({}):\n{cmp}", args.scene);

@@ -13,7 +13,7 @@ use std::path::PathBuf;
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
 use spherefit::fit::{holdout_relative_rmse, FitConfig, Fitter, LightSource, Model, SurfacePoint};
-use spherefit_board::outputs::{write_outputs, OutputLayout};
+use spherefit_board::storage::{write_outputs, OutputLayout};
 
 use crate::photometric;
 

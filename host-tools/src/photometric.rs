@@ -14,7 +14,7 @@
 use anyhow::{anyhow, bail, Context, Result};
 use spherefit::geometry::{find_circles, surface, Camera, Circle, DetectParams, Sphere};
 use spherefit::HdrImage;
-use spherefit_board::imageio::{self, LdrImage};
+use spherefit_board::storage::imageio::{self, LdrImage};
 use std::path::{Path, PathBuf};
 
 /// Reads a PNG (8 or 16 bit) through the board's image I/O; errors name the file.

@@ -6,9 +6,9 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Args;
-use spherefit_board::pipeline::{NoJournal, Outcome, Pipeline, Plan, ResponsePlan};
-use spherefit_board::replay;
 use spherefit_board::session::{Event, Observer};
+use spherefit_board::session::{NoJournal, Outcome, Pipeline, Plan, ResponsePlan};
+use spherefit_board::storage::replay;
 
 /// Arguments of `spherefit replay`.
 #[derive(Args, Debug)]
@@ -24,7 +24,7 @@ pub struct ReplayArgs {
     pub response: String,
     /// Smoothness λ for response recovery, as for 50 samples (it is scaled by
     /// √(samples / 50)).
-    #[arg(long, value_name = "L", default_value_t = spherefit_board::pipeline::DEFAULT_LAMBDA)]
+    #[arg(long, value_name = "L", default_value_t = spherefit_board::session::DEFAULT_LAMBDA)]
     pub lambda: f64,
 }
 
@@ -105,7 +105,7 @@ pub fn response_plan(name: &str, lambda: f64, bit_depth: u8) -> anyhow::Result<R
         "linear" => ResponsePlan::Linear,
         "recover" => ResponsePlan::Recover {
             lambda,
-            samples: spherefit_board::pipeline::DEFAULT_SAMPLES,
+            samples: spherefit_board::session::DEFAULT_SAMPLES,
         },
         other => anyhow::bail!("--response {other:?}: expected auto, linear or recover"),
     })

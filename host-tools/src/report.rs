@@ -5,7 +5,7 @@ use std::path::Path;
 
 use anyhow::{bail, Context};
 use serde_json::Value;
-use spherefit_board::imageio;
+use spherefit_board::storage::imageio;
 
 /// One material, truth against recovered.
 #[derive(Debug, Clone)]

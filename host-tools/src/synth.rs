@@ -28,9 +28,9 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
 use serde_json::json;
-use spherefit_board::devices::{CameraInfo, Frame, FrameData};
-use spherefit_board::imageio::{self, LdrImage};
-use spherefit_board::recording::{CardHint, GeometryHints, Header, Intrinsics, RecordingWriter};
+use spherefit_board::device::{CameraInfo, Frame, FrameData};
+use spherefit_board::storage::imageio::{self, LdrImage};
+use spherefit_board::storage::{CardHint, GeometryHints, Header, Intrinsics, RecordingWriter};
 
 /// `spherefit synth` arguments.
 #[derive(clap::Args, Debug, Clone)]

@@ -14,7 +14,7 @@
 use spherefit::rng::XorShift64;
 use spherefit::ward::{Geometry, Ward};
 use spherefit::HdrImage;
-use spherefit_board::imageio::LdrImage;
+use spherefit_board::storage::imageio::LdrImage;
 
 use super::scene::{cross, dot, ResponseSpec, Scene};
 use super::texture::{normalize, weights};

@@ -5,3 +5,7 @@
 //! Nothing here is a dependency of a production crate: `spherefit-rig` and `spherefit`
 //! never link it (checked with `nm -C` on the release binaries).
 #![forbid(unsafe_code)]
+
+pub mod grbl_peer;
+pub mod recording;
+pub mod transcript;

@@ -12,9 +12,9 @@
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
-use crate::devices::{Arm, Camera, CameraInfo, DeviceError, Frame, FrameData};
-use crate::imageio;
-use crate::recording::{self, Manifest, RecordingError};
+use super::recording::{self, Manifest, RecordingError};
+use crate::device::{Arm, Camera, CameraInfo, DeviceError, Frame, FrameData};
+use crate::storage::imageio;
 
 #[derive(Debug)]
 struct Cursor {
@@ -191,7 +191,7 @@ impl Camera for ReplayCamera {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::recording::{GeometryHints, Header, RecordingWriter};
+    use crate::storage::{GeometryHints, Header, RecordingWriter};
     use spherefit::FrameView;
 
     #[test]

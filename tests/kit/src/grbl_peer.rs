@@ -1,22 +1,22 @@
 //! A GRBL-1.1-like controller on a real pseudo-terminal, for tests of the arm and of whole
-//! sessions (feature `serial`).
+//! sessions.
 //!
-//! [`spawn_sim_on_pty`] opens a pty pair, runs the simulator on the master side in a thread
-//! and hands back the slave path (`/dev/pts/N`), which the code under test opens exactly as
-//! the rig opens `/dev/ttyUSB0` ([`crate::grbl::open_serial`]).
+//! [`GrblPeer::spawn`] opens a pty pair, runs the peer on the master side in a thread and
+//! hands back the slave path (`/dev/pts/N`), which the code under test opens exactly as the
+//! rig opens `/dev/ttyUSB0` ([`spherefit_board::device::open_serial`]).
 //!
 //! What it simulates (real time, not a model of acceleration):
-//! * power-up: input is dropped for [`SimConfig::boot_ignore`], then, if
-//!   [`SimConfig::banner_at_boot`] (a board reset by DTR on open), the banner is printed;
+//! * power-up: input is dropped for [`PeerConfig::boot_ignore`], then, if
+//!   [`PeerConfig::banner_at_boot`] (a board reset by DTR on open), the banner is printed;
 //! * `?` status reports (`<Idle|MPos:..|FS:..>`, `Run`, `Hold:1`/`Hold:0`, `Alarm`, `Home`);
 //! * 0x18: banner (plus `ALARM:3` first if reset during motion); `!` hold / `~` resume;
-//! * moves (`G90 G0/G1 X..`) at [`SimConfig::rate_per_s`], `ok` when queued; `G4 P0`
+//! * moves (`G90 G0/G1 X..`) at [`PeerConfig::rate_per_s`], `ok` when queued; `G4 P0`
 //!   acknowledged only once motion is finished; `$X`, `$H` (error:5 without `$22=1`), `$$`;
-//! * alarms: a target outside [`SimConfig::soft_limits`] → `ALARM:2`, crossing
-//!   [`SimConfig::hard_limit_at`] → `ALARM:1`; both followed by `[MSG:Reset to continue]`
+//! * alarms: a target outside [`PeerConfig::soft_limits`] → `ALARM:2`, crossing
+//!   [`PeerConfig::hard_limit_at`] → `ALARM:1`; both followed by `[MSG:Reset to continue]`
 //!   and silence (even to `?`) until 0x18, after which the machine is alarm-locked;
 //! * G-code while locked → `error:9`; unknown lines → `error:20`;
-//! * an RX-buffer check: more than 128 unacknowledged line bytes sets [`SimLog::overflow`].
+//! * an RX-buffer check: more than 128 unacknowledged line bytes sets [`PeerLog::overflow`].
 
 use std::collections::VecDeque;
 use std::io::{Read, Write};
@@ -27,11 +27,12 @@ use std::time::{Duration, Instant};
 
 use serialport::{SerialPort, TTYPort};
 
-use crate::gcode::{Axis, RX_BUFFER_SIZE};
+use spherefit_board::device::GrblConfig;
+use spherefit_board::protocol::gcode::{Axis, EOL, RX_BUFFER_SIZE};
 
 /// How the simulated controller behaves.
 #[derive(Debug, Clone, PartialEq)]
-pub struct SimConfig {
+pub struct PeerConfig {
     /// Input is ignored this long after spawn (GRBL's ~1 s boot).
     pub boot_ignore: Duration,
     /// Print the banner when boot ends (the board was reset by opening the port); `false`
@@ -53,9 +54,9 @@ pub struct SimConfig {
     pub axis: Axis,
 }
 
-impl Default for SimConfig {
+impl Default for PeerConfig {
     fn default() -> Self {
-        SimConfig {
+        PeerConfig {
             boot_ignore: Duration::from_millis(300),
             banner_at_boot: false,
             homing_enabled: false,
@@ -71,7 +72,7 @@ impl Default for SimConfig {
 
 /// What the simulator received, for assertions.
 #[derive(Debug, Clone, Default, PartialEq)]
-pub struct SimLog {
+pub struct PeerLog {
     /// Complete lines received (without `\n`), including ones dropped while booting.
     pub lines: Vec<String>,
     /// Realtime bytes received after boot, in order (`?`, `!`, `~`, 0x18).
@@ -87,31 +88,31 @@ pub struct SimLog {
 }
 
 /// A running simulator. Dropping it stops the thread.
-pub struct SimHandle {
+pub struct GrblPeer {
     path: String,
     stop: Arc<AtomicBool>,
-    log: Arc<Mutex<SimLog>>,
+    log: Arc<Mutex<PeerLog>>,
     position: Arc<Mutex<f64>>,
     thread: Option<JoinHandle<()>>,
     // Held open so the master never sees a hang-up between the test's opens.
     _slave: TTYPort,
 }
 
-impl std::fmt::Debug for SimHandle {
+impl std::fmt::Debug for GrblPeer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("SimHandle")
+        f.debug_struct("GrblPeer")
             .field("path", &self.path)
             .finish()
     }
 }
 
-impl SimHandle {
+impl GrblPeer {
     /// The pty slave path to open as the controller's serial port.
     pub fn path(&self) -> &str {
         &self.path
     }
     /// A snapshot of what was received so far.
-    pub fn log(&self) -> SimLog {
+    pub fn log(&self) -> PeerLog {
         self.log.lock().map(|l| l.clone()).unwrap_or_default()
     }
     /// Current simulated machine position of the axis.
@@ -119,7 +120,7 @@ impl SimHandle {
         self.position.lock().map(|p| *p).unwrap_or(f64::NAN)
     }
     /// Stops the simulator and returns the final log.
-    pub fn shutdown(mut self) -> SimLog {
+    pub fn shutdown(mut self) -> PeerLog {
         self.stop_thread();
         self.log()
     }
@@ -131,41 +132,43 @@ impl SimHandle {
     }
 }
 
-impl Drop for SimHandle {
+impl Drop for GrblPeer {
     fn drop(&mut self) {
         self.stop_thread();
     }
 }
 
-/// Opens a pty pair and runs a simulated GRBL 1.1 on its master side.
-pub fn spawn_sim_on_pty(cfg: SimConfig) -> std::io::Result<SimHandle> {
-    let (mut master, slave) = TTYPort::pair().map_err(std::io::Error::from)?;
-    master
-        .set_timeout(Duration::from_millis(2))
-        .map_err(std::io::Error::from)?;
-    let path = slave
-        .name()
-        .ok_or_else(|| std::io::Error::other("pty slave has no name"))?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let log = Arc::new(Mutex::new(SimLog::default()));
-    let position = Arc::new(Mutex::new(0.0));
-    let thread = {
-        let (stop, log, position) = (stop.clone(), log.clone(), position.clone());
-        std::thread::Builder::new()
-            .name("grbl-sim".into())
-            .spawn(move || {
-                let mut sim = Sim::new(cfg, log, position);
-                sim.run(&mut master, &stop);
-            })?
-    };
-    Ok(SimHandle {
-        path,
-        stop,
-        log,
-        position,
-        thread: Some(thread),
-        _slave: slave,
-    })
+impl GrblPeer {
+    /// Opens a pty pair and runs a simulated GRBL 1.1 on its master side.
+    pub fn spawn(cfg: PeerConfig) -> std::io::Result<GrblPeer> {
+        let (mut master, slave) = TTYPort::pair().map_err(std::io::Error::from)?;
+        master
+            .set_timeout(Duration::from_millis(2))
+            .map_err(std::io::Error::from)?;
+        let path = slave
+            .name()
+            .ok_or_else(|| std::io::Error::other("pty slave has no name"))?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let log = Arc::new(Mutex::new(PeerLog::default()));
+        let position = Arc::new(Mutex::new(0.0));
+        let thread = {
+            let (stop, log, position) = (stop.clone(), log.clone(), position.clone());
+            std::thread::Builder::new()
+                .name("grbl-peer".into())
+                .spawn(move || {
+                    let mut sim = Sim::new(cfg, log, position);
+                    sim.run(&mut master, &stop);
+                })?
+        };
+        Ok(GrblPeer {
+            path,
+            stop,
+            log,
+            position,
+            thread: Some(thread),
+            _slave: slave,
+        })
+    }
 }
 
 const BANNER: &str = "Grbl 1.1h ['$' for help]";
@@ -197,7 +200,7 @@ struct Motion {
 }
 
 struct Sim {
-    cfg: SimConfig,
+    cfg: PeerConfig,
     mode: Mode,
     boot_until: Instant,
     pos: f64,
@@ -207,12 +210,12 @@ struct Sim {
     partial: Vec<u8>,
     unacked_bytes: VecDeque<usize>,
     out: Vec<u8>,
-    log: Arc<Mutex<SimLog>>,
+    log: Arc<Mutex<PeerLog>>,
     shared_pos: Arc<Mutex<f64>>,
 }
 
 impl Sim {
-    fn new(cfg: SimConfig, log: Arc<Mutex<SimLog>>, shared_pos: Arc<Mutex<f64>>) -> Self {
+    fn new(cfg: PeerConfig, log: Arc<Mutex<PeerLog>>, shared_pos: Arc<Mutex<f64>>) -> Self {
         let boot_until = Instant::now() + cfg.boot_ignore;
         Sim {
             cfg,
@@ -230,7 +233,7 @@ impl Sim {
         }
     }
 
-    fn with_log(&self, f: impl FnOnce(&mut SimLog)) {
+    fn with_log(&self, f: impl FnOnce(&mut PeerLog)) {
         if let Ok(mut l) = self.log.lock() {
             f(&mut l)
         }
@@ -239,7 +242,7 @@ impl Sim {
     fn say(&mut self, s: &str) {
         if !self.cfg.silent {
             self.out.extend_from_slice(s.as_bytes());
-            self.out.extend_from_slice(b"\r\n");
+            self.out.extend_from_slice(EOL.as_bytes());
         }
     }
 
@@ -557,39 +560,46 @@ impl Sim {
     }
 }
 
+/// How an arm under test talks to this peer: generous timeouts (a passing test never waits
+/// them out, since the peer answers within milliseconds, but a loaded CI machine may
+/// deschedule the peer's thread) and a 10 ms status poll.
+pub fn arm_config() -> GrblConfig {
+    GrblConfig {
+        answer_timeout: Duration::from_secs(10),
+        banner_timeout: Duration::from_secs(5),
+        reply_timeout: Duration::from_secs(5),
+        motion_timeout: Duration::from_secs(20),
+        poll_interval: Duration::from_millis(10),
+        ..GrblConfig::default()
+    }
+}
+
 #[cfg(test)]
 mod tests {
-    //! The arm against the simulator over a real pty, opened through the same
-    //! `serialport` path as `/dev/ttyUSB0` on the rig.
+    //! The arm (`spherefit_board::device::GrblArm`) against the peer over a real pty, opened
+    //! through the same `serialport` path as `/dev/ttyUSB0` on the rig: the driver's tier-b
+    //! tests, here because the peer is.
     use super::*;
-    use crate::clock::StdClock;
-    use crate::devices::Arm;
-    use crate::grbl::{open_serial, GrblArm, GrblConfig, GrblError, DEFAULT_BAUD};
+    use spherefit_board::clock::StdClock;
+    use spherefit_board::device::{
+        open_serial, Arm, GrblArm, GrblError, SerialTransport, DEFAULT_BAUD,
+    };
 
-    /// Generous timeouts: a passing test never waits them out (the peer answers within
-    /// milliseconds), but a loaded CI machine may deschedule the simulator thread.
     fn cfg() -> GrblConfig {
-        GrblConfig {
-            answer_timeout: Duration::from_secs(10),
-            banner_timeout: Duration::from_secs(5),
-            reply_timeout: Duration::from_secs(5),
-            motion_timeout: Duration::from_secs(20),
-            poll_interval: Duration::from_millis(10),
-            ..GrblConfig::default()
-        }
+        arm_config()
     }
 
     fn open(
-        sim: &SimHandle,
+        sim: &GrblPeer,
         c: GrblConfig,
-    ) -> Result<GrblArm<crate::grbl::SerialTransport, StdClock>, GrblError> {
+    ) -> Result<GrblArm<SerialTransport, StdClock>, GrblError> {
         let port = open_serial(sim.path(), DEFAULT_BAUD).expect("open pty slave via serialport");
         GrblArm::open(port, StdClock::new(), c)
     }
 
     #[test]
     fn bring_up_waits_out_the_boot_window_then_resets() {
-        let sim = spawn_sim_on_pty(SimConfig::default()).unwrap();
+        let sim = GrblPeer::spawn(PeerConfig::default()).unwrap();
         let t0 = Instant::now();
         let arm = open(&sim, cfg()).unwrap();
         let took = t0.elapsed();
@@ -606,9 +616,9 @@ mod tests {
 
     #[test]
     fn moves_are_synced_to_idle_and_report_position() {
-        let sim = spawn_sim_on_pty(SimConfig {
+        let sim = GrblPeer::spawn(PeerConfig {
             banner_at_boot: true,
-            ..SimConfig::default()
+            ..PeerConfig::default()
         })
         .unwrap();
         let mut arm = open(&sim, cfg()).unwrap();
@@ -628,9 +638,9 @@ mod tests {
 
     #[test]
     fn homing_cycle_and_unlock_when_22_is_set() {
-        let sim = spawn_sim_on_pty(SimConfig {
+        let sim = GrblPeer::spawn(PeerConfig {
             homing_enabled: true,
-            ..SimConfig::default()
+            ..PeerConfig::default()
         })
         .unwrap();
         let mut arm = open(
@@ -650,9 +660,9 @@ mod tests {
 
     #[test]
     fn locked_controller_gives_error_9() {
-        let sim = spawn_sim_on_pty(SimConfig {
+        let sim = GrblPeer::spawn(PeerConfig {
             homing_enabled: true,
-            ..SimConfig::default()
+            ..PeerConfig::default()
         })
         .unwrap();
         let mut arm = open(&sim, cfg()).unwrap();
@@ -666,10 +676,10 @@ mod tests {
 
     #[test]
     fn soft_and_hard_limit_alarms_then_recovery_by_home() {
-        let sim = spawn_sim_on_pty(SimConfig {
+        let sim = GrblPeer::spawn(PeerConfig {
             soft_limits: Some((-100.0, 100.0)),
             hard_limit_at: Some(50.0),
-            ..SimConfig::default()
+            ..PeerConfig::default()
         })
         .unwrap();
         let mut arm = open(&sim, cfg()).unwrap();
@@ -700,9 +710,9 @@ mod tests {
 
     #[test]
     fn silent_controller_times_out() {
-        let sim = spawn_sim_on_pty(SimConfig {
+        let sim = GrblPeer::spawn(PeerConfig {
             silent: true,
-            ..SimConfig::default()
+            ..PeerConfig::default()
         })
         .unwrap();
         let c = GrblConfig {
@@ -719,17 +729,28 @@ mod tests {
 
     #[test]
     fn stop_during_motion_sends_hold_then_reset() {
-        let sim = spawn_sim_on_pty(SimConfig {
+        let sim = GrblPeer::spawn(PeerConfig {
             rate_per_s: 20.0,
-            ..SimConfig::default()
+            ..PeerConfig::default()
         })
         .unwrap();
-        let mut arm = open(&sim, cfg()).unwrap();
+        // A move that takes 5 s, given 100 ms to finish: move_to gives up waiting (timeout)
+        // with the machine still in motion, and stop() meets it there. Only the public API.
+        let mut arm = open(
+            &sim,
+            GrblConfig {
+                motion_timeout: Duration::from_millis(100),
+                ..cfg()
+            },
+        )
+        .unwrap();
         arm.home().unwrap();
-        // A 5 s move queued without waiting for it (move_to would block until Idle), so
-        // stop() meets the machine in motion.
-        arm.queue_move(100.0).unwrap();
-        std::thread::sleep(Duration::from_millis(100));
+        let e = arm
+            .move_to(100.0)
+            .unwrap_err()
+            .downcast::<GrblError>()
+            .unwrap();
+        assert!(matches!(*e, GrblError::Timeout { .. }), "{e}");
         arm.stop().unwrap();
         let p = sim.position();
         // The whole move takes 5 s; stopping after ~0.1 s leaves it far from 100.

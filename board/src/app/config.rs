@@ -18,8 +18,9 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use crate::gcode::Axis;
-use crate::recording::{GeometryHints, Intrinsics};
+use crate::device::{GpioLines, LineRef, StepperConfig};
+use crate::protocol::gcode::Axis;
+use crate::storage::{GeometryHints, Intrinsics};
 
 /// The whole configuration file.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -174,25 +175,6 @@ impl ArmConfig {
     }
 }
 
-/// A GPIO line: an offset on the chip, or the line's name (`"GPIO17"`).
-#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
-#[serde(untagged)]
-pub enum LineRef {
-    /// Line offset.
-    Offset(u32),
-    /// Line name as the kernel reports it.
-    Name(String),
-}
-
-impl fmt::Display for LineRef {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            LineRef::Offset(o) => write!(f, "line {o}"),
-            LineRef::Name(n) => write!(f, "line \"{n}\""),
-        }
-    }
-}
-
 /// `[arm.gpio]`.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -239,11 +221,21 @@ pub struct GpioArmConfig {
 }
 
 impl GpioArmConfig {
+    /// The lines the driver requests.
+    pub fn lines(&self) -> GpioLines {
+        GpioLines {
+            chip: self.chip.clone(),
+            step: self.step.clone(),
+            dir: self.dir.clone(),
+            enable: self.enable.clone(),
+            home: self.home.clone(),
+        }
+    }
+
     /// The stepper driver's parameters (switch toward negative positions; the pulled-off
     /// point is position 0).
-    pub fn stepper_config(&self) -> crate::stepper::StepperConfig {
-        let mut c =
-            crate::stepper::StepperConfig::new(self.steps_per_unit, self.max_speed, self.accel);
+    pub fn stepper_config(&self) -> StepperConfig {
+        let mut c = StepperConfig::new(self.steps_per_unit, self.max_speed, self.accel);
         if let Some(h) = self.home_speed {
             c.home_speed = h;
             c.home_slow_speed = h / 5.0;

@@ -1,10 +1,38 @@
-//! The two devices a session drives: a camera and a light arm.
+//! The devices a session drives: a camera and a light arm, the traits they implement, and
+//! the drivers for the rig's hardware.
 //!
-//! The rig plugs in V4L2 and GRBL/GPIO; replay plugs in a recording on disk. The session
-//! never asks which. Who owns what: the camera owns its frame buffers and *lends* each
-//! accepted frame to the closure given to [`Camera::capture`] (like smoltcp's `Device`
-//! tokens); the consumer folds it into the HDR accumulators and the recording before it
-//! returns, and keeps no reference.
+//! ```text
+//! device/            Camera, Arm, Frame (this file): what the session sees
+//!   camera/pixfmt    V4L2 pixel formats → grey/RGB samples, the stale-exposure gate (pure)
+//!   camera/v4l       V4lCamera: V4L2 mmap streaming, manual exposure (feature `v4l`)
+//!   arm/grbl         GrblArm: GRBL 1.1 over any embedded-io transport; open_serial (`serial`)
+//!   arm/stepper      StepperArm: step/dir/enable + home switch over embedded-hal pins
+//!   arm/linux_gpio   the stepper's pins on Linux GPIO character devices (feature `gpio`)
+//! ```
+//!
+//! Drivers import only this room, [`crate::protocol`] and [`crate::clock`]: never the
+//! session, the storage or the app (a driver takes its own parameters, not the config).
+//! Replay devices (a recording as a camera and an arm) are in [`crate::storage`]; the session
+//! never asks which it has.
+//!
+//! Who owns what: the camera owns its frame buffers and *lends* each accepted frame to the
+//! closure given to [`Camera::capture`] (like smoltcp's `Device` tokens); the consumer folds
+//! it into the HDR accumulators and the recording before it returns, and keeps no reference.
+
+mod arm;
+mod camera;
+
+#[cfg(feature = "gpio")]
+pub use arm::{open_gpio_arm, request_line, GpioError, GpioStepperArm, OptionalPin, CONSUMER};
+#[cfg(feature = "serial")]
+pub use arm::{open_serial, SerialOpenError, SerialTransport, DEFAULT_BAUD};
+pub use arm::{
+    trapezoid_intervals_ns, GpioLines, GrblArm, GrblConfig, GrblError, LineRef, NoPin,
+    ProtocolError, StepperArm, StepperConfig, StepperError, Trace, MAX_RX_LINE,
+};
+pub use camera::pixfmt;
+#[cfg(feature = "v4l")]
+pub use camera::{V4lCamera, V4lConfig, V4lError};
 
 use spherefit::{FrameView, HdrImage};
 

@@ -446,8 +446,8 @@ impl<C: Clock> Console<C> {
 pub fn open_tty(
     path: &str,
     baud: u32,
-) -> Result<(serialport::TTYPort, serialport::TTYPort), crate::grbl::SerialOpenError> {
-    let err = |source| crate::grbl::SerialOpenError {
+) -> Result<(serialport::TTYPort, serialport::TTYPort), crate::device::SerialOpenError> {
+    let err = |source| crate::device::SerialOpenError {
         path: path.to_string(),
         source,
     };
@@ -471,57 +471,8 @@ fn echo_all(s: &str) -> String {
 mod tests {
     use super::*;
     use crate::clock::ManualClock;
+    use spherefit_testkit::transcript::{Keys, Transcript};
     use std::sync::mpsc;
-
-    /// The read end of an in-memory pipe: blocks until the test sends bytes; EOF when the
-    /// sender is dropped.
-    struct PipeIn(mpsc::Receiver<Vec<u8>>, Vec<u8>);
-    impl Read for PipeIn {
-        fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-            if self.1.is_empty() {
-                match self.0.recv() {
-                    Ok(v) => self.1 = v,
-                    Err(_) => return Ok(0),
-                }
-            }
-            let n = buf.len().min(self.1.len());
-            buf[..n].copy_from_slice(&self.1[..n]);
-            self.1.drain(..n);
-            Ok(n)
-        }
-    }
-
-    /// The write end shared with the test, which reads the transcript.
-    #[derive(Clone, Default)]
-    struct Transcript(Arc<Mutex<Vec<u8>>>);
-    impl Write for Transcript {
-        fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
-            lock(&self.0).extend_from_slice(b);
-            Ok(b.len())
-        }
-        fn flush(&mut self) -> std::io::Result<()> {
-            Ok(())
-        }
-    }
-    impl Transcript {
-        fn lines(&self) -> Vec<String> {
-            String::from_utf8(lock(&self.0).clone())
-                .unwrap()
-                .lines()
-                .map(str::to_string)
-                .collect()
-        }
-        /// Waits (bounded) until a line containing `needle` appeared.
-        fn wait_for(&self, needle: &str) -> String {
-            for _ in 0..400 {
-                if let Some(l) = self.lines().into_iter().find(|l| l.contains(needle)) {
-                    return l;
-                }
-                std::thread::sleep(Duration::from_millis(5));
-            }
-            panic!("no line with {needle:?} in {:#?}", self.lines());
-        }
-    }
 
     fn console(
         cfg: ConsoleConfig,
@@ -532,12 +483,12 @@ mod tests {
         ManualClock,
         Arc<AtomicBool>,
     ) {
-        let (tx, rx) = mpsc::channel();
+        let (keys, tx) = Keys::new();
         let out = Transcript::default();
         let clock = ManualClock::new();
         let stop = Arc::new(AtomicBool::new(false));
         let c = Console::new(
-            PipeIn(rx, Vec::new()),
+            keys,
             out.clone(),
             stop.clone(),
             clock.clone(),

@@ -21,7 +21,7 @@ use spherefit::geometry::{
 use spherefit::lights::{self, Light, LightError};
 use spherefit::HdrImage;
 
-use crate::recording::{CardHint, CircleHint, Header};
+use crate::storage::{CardHint, CircleHint, Header};
 
 /// How many calibration balls the rig has.
 pub const BALLS: usize = 3;

@@ -2,7 +2,7 @@
 //! exposure, mmap streaming, and rejection of frames taken before a new exposure took
 //! effect.
 //!
-//! * Formats: those of [`crate::pixfmt`], converted to `u16` grey/RGB samples in a buffer the
+//! * Formats: those of [`crate::device::pixfmt`], converted to `u16` grey/RGB samples in a buffer the
 //!   camera owns and lends to [`Camera::capture`]'s closure as a [`FrameView`].
 //! * Exposure: `V4L2_CID_EXPOSURE_AUTO` = `V4L2_EXPOSURE_MANUAL`, then
 //!   `V4L2_CID_EXPOSURE_ABSOLUTE` in 100 µs units; the value read back is what
@@ -16,7 +16,7 @@
 //!   than the new one. After `max_stale` drops in a row `capture` fails.
 //!
 //! Not tested here: there is no camera on the build machine. The conversions and the gate
-//! are pure and unit-tested in [`crate::pixfmt`]; this file is the thin ioctl layer.
+//! are pure and unit-tested in [`crate::device::pixfmt`]; this file is the thin ioctl layer.
 
 use core::fmt;
 use std::path::{Path, PathBuf};
@@ -30,8 +30,10 @@ use v4l::io::traits::CaptureStream;
 use v4l::video::Capture;
 use v4l::{Device, FourCC};
 
-use crate::devices::{Camera, CameraInfo, DeviceError, Frame, FrameData};
-use crate::pixfmt::{convert, mean_level, ConvertError, ExposureGate, PixelFormat, Verdict};
+use crate::device::pixfmt::{
+    convert, mean_level, ConvertError, ExposureGate, PixelFormat, Verdict,
+};
+use crate::device::{Camera, CameraInfo, DeviceError, Frame, FrameData};
 
 /// `V4L2_CID_EXPOSURE_AUTO` (`V4L2_CID_CAMERA_CLASS_BASE + 1`).
 pub const CID_EXPOSURE_AUTO: u32 = 0x009a_0901;

@@ -1,6 +1,6 @@
 //! The light arm driven by a GRBL 1.1 controller over any byte transport.
 //!
-//! [`GrblArm`] implements [`Arm`] on top of the pure protocol in [`crate::gcode`]: it owns a
+//! [`GrblArm`] implements [`Arm`] on top of the pure protocol in [`crate::protocol::gcode`]: it owns a
 //! transport (`embedded_io::{Read, Write, ReadReady}`: a serial port on the rig, a pty or a
 //! scripted buffer in tests) and an injected [`Clock`] for every timeout, so tests against
 //! scripted peers never sleep.
@@ -29,8 +29,8 @@ use std::time::Duration;
 use embedded_io::{Read, ReadReady, Write};
 
 use crate::clock::Clock;
-use crate::devices::{Arm, DeviceError};
-use crate::gcode::{
+use crate::device::{Arm, DeviceError};
+use crate::protocol::gcode::{
     alarm_meaning, error_meaning, parse_line, Axis, CharCounter, Coords, FlowError, Line,
     MachineState, ParseError, Realtime, Response, StatusReport,
 };
@@ -481,22 +481,6 @@ where
         Ok(())
     }
 
-    /// Sends an absolute move and returns once GRBL has *queued* it (`ok`), without waiting
-    /// for motion. For tests of stopping a machine in motion.
-    #[cfg(all(test, feature = "serial"))]
-    pub(crate) fn queue_move(&mut self, position: f64) -> Result<(), GrblError> {
-        let (axis, feed) = (self.cfg.axis, self.cfg.feed);
-        let t = self.cfg.reply_timeout;
-        self.command(
-            Line::MoveAbs {
-                axis,
-                position,
-                feed,
-            },
-            t,
-        )
-    }
-
     fn move_impl(&mut self, position: f64) -> Result<f64, GrblError> {
         if let Some(n) = self.needs_reset {
             return Err(GrblError::Alarm(n));
@@ -642,9 +626,6 @@ impl<T: Write, W: std::io::Write> Write for Trace<T, W> {
     }
 }
 
-/// GRBL's line ending, for peers and simulators.
-pub const EOL: &str = "\r\n";
-
 #[cfg(feature = "serial")]
 pub use serial::{open_serial, SerialOpenError, SerialTransport, DEFAULT_BAUD};
 
@@ -738,7 +719,7 @@ mod serial {
 mod tests {
     //! Against a scripted peer: each line the arm writes may trigger canned replies; time is a
     //! [`ManualClock`], so timeouts are exercised without sleeping. The pty tests against the
-    //! simulator are in [`crate::grbl_sim`].
+    //! GRBL peer are with the peer, in the test kit (`spherefit_testkit::grbl_peer`).
     use super::*;
     use crate::clock::ManualClock;
     use std::collections::VecDeque;

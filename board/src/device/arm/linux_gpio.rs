@@ -4,7 +4,7 @@
 //! Lines are found by offset or by the name the kernel reports (`gpioinfo`), requested with
 //! consumer label `spherefit`; outputs start low. Nothing here is tested on hardware in CI:
 //! the stepper logic above these pins is tested with embedded-hal-mock in
-//! [`crate::stepper`].
+//! [`crate::device::StepperArm`].
 
 use core::fmt;
 use std::path::{Path, PathBuf};
@@ -13,8 +13,8 @@ use embedded_hal::digital::{ErrorType, OutputPin};
 use linux_embedded_hal::gpio_cdev::{Chip, LineRequestFlags};
 use linux_embedded_hal::{CdevPin, CdevPinError, Delay};
 
-use crate::config::{GpioArmConfig, LineRef};
-use crate::stepper::StepperArm;
+use super::lines::{GpioLines, LineRef};
+use super::stepper::{StepperArm, StepperConfig};
 
 /// Consumer label the lines are requested with (shown by `gpioinfo`).
 pub const CONSUMER: &str = "spherefit";
@@ -102,28 +102,22 @@ pub fn request_line(
     CdevPin::new(handle).map_err(|e| err(e.to_string()))
 }
 
-/// Opens the chip and requests the step, dir, enable and home lines of `cfg`.
-pub fn open_gpio_arm(cfg: &GpioArmConfig) -> Result<GpioStepperArm, GpioError> {
-    let mut chip = Chip::new(&cfg.chip).map_err(|e| GpioError {
-        chip: cfg.chip.clone(),
+/// Opens the chip, requests the step, dir, enable and home `lines`, and drives them with
+/// the stepper's parameters `cfg`.
+pub fn open_gpio_arm(lines: &GpioLines, cfg: StepperConfig) -> Result<GpioStepperArm, GpioError> {
+    let mut chip = Chip::new(&lines.chip).map_err(|e| GpioError {
+        chip: lines.chip.clone(),
         line: "chip".into(),
         reason: e.to_string(),
     })?;
-    let step = request_line(&mut chip, &cfg.chip, &cfg.step, true)?;
-    let dir = request_line(&mut chip, &cfg.chip, &cfg.dir, true)?;
-    let enable = match &cfg.enable {
-        Some(l) => OptionalPin(Some(request_line(&mut chip, &cfg.chip, l, true)?)),
+    let step = request_line(&mut chip, &lines.chip, &lines.step, true)?;
+    let dir = request_line(&mut chip, &lines.chip, &lines.dir, true)?;
+    let enable = match &lines.enable {
+        Some(l) => OptionalPin(Some(request_line(&mut chip, &lines.chip, l, true)?)),
         None => OptionalPin(None),
     };
-    let home = request_line(&mut chip, &cfg.chip, &cfg.home, false)?;
-    Ok(StepperArm::new(
-        step,
-        dir,
-        enable,
-        home,
-        Delay,
-        cfg.stepper_config(),
-    ))
+    let home = request_line(&mut chip, &lines.chip, &lines.home, false)?;
+    Ok(StepperArm::new(step, dir, enable, home, Delay, cfg))
 }
 
 #[cfg(test)]
@@ -132,24 +126,14 @@ mod tests {
 
     #[test]
     fn missing_chip_names_the_path() {
-        let cfg = GpioArmConfig {
+        let lines = GpioLines {
             chip: "/dev/gpiochip-nonexistent".into(),
             step: LineRef::Offset(17),
             dir: LineRef::Offset(27),
             enable: None,
             home: LineRef::Name("GPIO23".into()),
-            steps_per_unit: 10.0,
-            max_speed: 10.0,
-            accel: 10.0,
-            home_speed: None,
-            home_travel: 10.0,
-            pulloff: 1.0,
-            home_position: 0.0,
-            home_active_low: true,
-            enable_active_low: true,
-            invert_dir: false,
         };
-        let Err(e) = open_gpio_arm(&cfg) else {
+        let Err(e) = open_gpio_arm(&lines, StepperConfig::new(10.0, 10.0, 10.0)) else {
             panic!("opened a nonexistent chip");
         };
         assert!(

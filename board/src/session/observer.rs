@@ -1,7 +1,7 @@
 //! What a capture session reports and how it is steered: the events it emits, the states it
 //! passes through, and the control points where a console or a signal can pause or abort it.
 //!
-//! The session (see [`crate::pipeline`]) calls [`Observer::event`] for everything that
+//! The session (see [`crate::session::Pipeline`]) calls [`Observer::event`] for everything that
 //! happens and [`Observer::checkpoint`] between steps (before each move and each
 //! exposure). A checkpoint may block (while paused) and returns whether to go on. The
 //! session owns no clock: ETAs and timestamps are the observer's business.

@@ -17,7 +17,7 @@
 //!   `"holdout_relative_rmse"` when given.
 //!
 //! Pixels are addressed by index `row * width + col` (row 0 at the top).
-use crate::imageio::{self, ImageIoError, LdrImage};
+use crate::storage::imageio::{self, ImageIoError, LdrImage};
 use serde_json::json;
 use spherefit::fit::{Fitter, LightSource, Model, ResidualSums, SurfacePoint};
 use spherefit::ward::Ward;

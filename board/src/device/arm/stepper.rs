@@ -23,7 +23,7 @@ use core::fmt;
 use embedded_hal::delay::DelayNs;
 use embedded_hal::digital::{ErrorKind, ErrorType, InputPin, OutputPin};
 
-use crate::devices::{Arm, DeviceError};
+use crate::device::{Arm, DeviceError};
 
 /// Stepper geometry and timing.
 #[derive(Debug, Clone, Copy, PartialEq)]

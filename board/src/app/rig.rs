@@ -33,17 +33,17 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
+use crate::app::{ArmSource, CameraSource, Config, Overrides};
+use crate::app::{Console, ConsoleConfig};
+use crate::app::{Notifier, Watchdog};
 use crate::clock::StdClock;
-use crate::config::{ArmSource, CameraSource, Config, Overrides};
-use crate::console::{Console, ConsoleConfig};
 #[cfg(feature = "v4l")]
-use crate::devices::Camera;
-use crate::devices::{Arm, DeviceError};
-use crate::notify::{Notifier, Watchdog};
-use crate::pipeline::{NoJournal, Outcome, Pipeline, Plan, ResponsePlan};
-use crate::recording::{Header, RecordingWriter};
-use crate::replay;
+use crate::device::Camera;
+use crate::device::{Arm, DeviceError};
 use crate::session::{Control, Event, Observer, Quiet, State};
+use crate::session::{NoJournal, Outcome, Pipeline, Plan, ResponsePlan};
+use crate::storage::replay;
+use crate::storage::{Header, RecordingWriter};
 
 /// The recording's directory under the output directory.
 pub const RECORDING_DIR: &str = "recording";
@@ -391,10 +391,10 @@ enum CameraChoice {
     Replay {
         camera: replay::ReplayCamera,
         arm: replay::ReplayArm,
-        manifest: Arc<crate::recording::Manifest>,
+        manifest: Arc<crate::storage::Manifest>,
     },
     #[cfg(feature = "v4l")]
-    Live(Box<crate::v4l_camera::V4lCamera>),
+    Live(Box<crate::device::V4lCamera>),
 }
 
 fn open_camera(cfg: &Config) -> Result<CameraChoice, RigError> {
@@ -416,7 +416,7 @@ fn open_camera(cfg: &Config) -> Result<CameraChoice, RigError> {
         }
         #[cfg(feature = "v4l")]
         CameraSource::Device(path) => {
-            use crate::v4l_camera::{V4lCamera, V4lConfig};
+            use crate::device::{V4lCamera, V4lConfig};
             let mut v = V4lConfig::new(path);
             if let Some(f) = &cfg.camera.pixel_format {
                 let b = f.as_bytes();
@@ -442,7 +442,7 @@ fn open_arm(cfg: &Config) -> Result<Box<dyn Arm>, RigError> {
     match cfg.arm.source() {
         #[cfg(feature = "serial")]
         ArmSource::Grbl(tty) => {
-            use crate::grbl::{open_serial, GrblArm, GrblConfig};
+            use crate::device::{open_serial, GrblArm, GrblConfig};
             let port =
                 open_serial(tty, cfg.arm.baud).map_err(|e| RigError::new(format!("arm: {e}")))?;
             let g = GrblConfig {
@@ -461,7 +461,7 @@ fn open_arm(cfg: &Config) -> Result<Box<dyn Arm>, RigError> {
         ))),
         #[cfg(feature = "gpio")]
         ArmSource::Gpio(g) => {
-            let arm = crate::linux_gpio::open_gpio_arm(g)
+            let arm = crate::device::open_gpio_arm(&g.lines(), g.stepper_config())
                 .map_err(|e| RigError::new(format!("arm: GPIO: {e}")))?;
             Ok(Box::new(arm))
         }
@@ -490,7 +490,7 @@ fn open_console(
     match &cfg.console {
         #[cfg(feature = "serial")]
         Some(section) => {
-            let (r, w) = crate::console::open_tty(&section.tty, section.baud)
+            let (r, w) = crate::app::open_tty(&section.tty, section.baud)
                 .map_err(|e| RigError::new(format!("console: {e}")))?;
             let c = ConsoleConfig {
                 autostart: section.autostart,

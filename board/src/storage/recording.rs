@@ -21,8 +21,8 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::devices::{CameraInfo, Frame, FrameData};
-use crate::imageio::{self, LdrImage};
+use crate::device::{CameraInfo, Frame, FrameData};
+use crate::storage::imageio::{self, LdrImage};
 
 /// Format name in every manifest.
 pub const FORMAT: &str = "spherefit-recording";

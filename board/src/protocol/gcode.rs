@@ -1,7 +1,7 @@
 //! GRBL 1.1 protocol as pure code: a line encoder, a response parser and the
 //! character-counting flow control, with no I/O and no clock.
 //!
-//! The link ([`crate::grbl`]) owns the transport and the timing; everything here is a pure
+//! The link ([`crate::device::GrblArm`]) owns the transport and the timing; everything here is a pure
 //! function of its inputs, so it is tested byte for byte (one construct and one parse test
 //! per message, like smoltcp's `wire` modules).
 //!
@@ -18,6 +18,9 @@
 
 use core::fmt;
 use std::collections::VecDeque;
+
+/// GRBL's line ending on what it sends (it accepts `\n` or `\r\n` from the host).
+pub const EOL: &str = "\r\n";
 
 /// GRBL 1.1's serial receive buffer (`RX_BUFFER_SIZE` in `serial.h`), bytes.
 pub const RX_BUFFER_SIZE: usize = 128;

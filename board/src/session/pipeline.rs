@@ -18,20 +18,18 @@
 //! response is solved from it, then merged and dropped. Every later frame folds straight
 //! into the accumulators and is not kept.
 
-use std::fmt;
 use std::path::{Path, PathBuf};
 
 use spherefit::fit::{Estimate, FitConfig, Fitter, LightSource};
-use spherefit::hdr::{HdrAccumulator, HdrError};
+use spherefit::hdr::HdrAccumulator;
 use spherefit::lights::Light;
 use spherefit::response::{Response, ResponseSampler};
 use spherefit::HdrImage;
 
-use crate::devices::{Arm, Camera, DeviceError, Frame, FrameData};
-use crate::imageio::{self, ImageIoError};
-use crate::recording::{light_dir, Header, RecordingError, RecordingWriter};
-use crate::scene::{detect_layout, Layout};
-use crate::session::{Control, Event, Observer, State};
+use crate::device::{Arm, Camera, DeviceError, Frame, FrameData};
+use crate::session::{detect_layout, Control, Event, Layout, Observer, SessionError, State};
+use crate::storage::imageio;
+use crate::storage::{light_dir, Header, RecordingWriter};
 
 /// How the camera response is obtained.
 #[derive(Debug, Clone, PartialEq)]
@@ -136,58 +134,6 @@ impl Journal for NoJournal {
     }
     fn discard_position(&mut self) -> Result<(), SessionError> {
         Ok(())
-    }
-}
-
-/// Why a session stopped early.
-#[derive(Debug)]
-#[non_exhaustive]
-pub enum SessionError {
-    /// A camera or arm failed; `during` says at which step.
-    Device {
-        /// Step, e.g. "position 3: move to 40".
-        during: String,
-        /// The device's error.
-        source: DeviceError,
-    },
-    /// The recording could not be written or read.
-    Recording(RecordingError),
-    /// An output file could not be written.
-    Output(ImageIoError),
-    /// HDR merge or response recovery failed at position `k`.
-    Hdr {
-        /// Position index.
-        k: usize,
-        /// What failed.
-        source: HdrError,
-    },
-    /// A stage could not use what it got (names the position and the reason).
-    Stage(String),
-}
-
-impl fmt::Display for SessionError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            SessionError::Device { during, source } => write!(f, "{during}: {source}"),
-            SessionError::Recording(e) => write!(f, "recording: {e}"),
-            SessionError::Output(e) => write!(f, "output: {e}"),
-            SessionError::Hdr { k, source } => write!(f, "position {k}: HDR: {source}"),
-            SessionError::Stage(s) => f.write_str(s),
-        }
-    }
-}
-
-impl std::error::Error for SessionError {}
-
-impl From<RecordingError> for SessionError {
-    fn from(e: RecordingError) -> Self {
-        SessionError::Recording(e)
-    }
-}
-
-impl From<ImageIoError> for SessionError {
-    fn from(e: ImageIoError) -> Self {
-        SessionError::Output(e)
     }
 }
 
@@ -490,7 +436,7 @@ impl Pipeline {
     }
 
     /// Lights and fit after position `k` was merged: re-establishes the layout from the
-    /// running maximum; if it moved by more than [`crate::scene::LAYOUT_TOLERANCE_PX`] (after
+    /// running maximum; if it moved by more than [`crate::session::LAYOUT_TOLERANCE_PX`] (after
     /// the last position: at all), recalibrates every light and rebuilds the fit from the
     /// merged images, otherwise adds light `k` to the fit incrementally.
     fn update_fit(&mut self, k: usize, observer: &mut dyn Observer) -> Result<(), SessionError> {
@@ -523,7 +469,7 @@ impl Pipeline {
         let tol = if k + 1 == n {
             0.0
         } else {
-            crate::scene::LAYOUT_TOLERANCE_PX
+            crate::session::LAYOUT_TOLERANCE_PX
         };
         let rebuild = !matches!(&self.layout, Some(old) if old.within(&layout, tol));
         if rebuild {
@@ -612,7 +558,7 @@ impl Pipeline {
 
     /// Writes the final outputs: `lights.json`, `masks/light-NN.png` and the fit's files
     /// (`material.json`, `weights.exr`, `weights.png`, `reference-spheres/`, `restored/`,
-    /// `residuals.json`; see [`crate::outputs`]).
+    /// `residuals.json`; see [`crate::storage::write_outputs`]).
     pub fn write_outputs(&self, observer: &mut dyn Observer) -> Result<(), SessionError> {
         let lights: Vec<serde_json::Value> = self
             .lights
@@ -628,7 +574,7 @@ impl Pipeline {
                 })
             })
             .collect();
-        crate::outputs::write_json(
+        crate::storage::write_json(
             &self.out.join("lights.json"),
             &serde_json::json!({ "lights": lights }),
         )?;
@@ -658,7 +604,7 @@ impl Pipeline {
                 MASK_SHADOW_COS,
                 0.0,
             );
-            let img = crate::imageio::LdrImage {
+            let img = crate::storage::imageio::LdrImage {
                 width: hdr.width,
                 height: hdr.height,
                 channels: 1,
@@ -668,10 +614,10 @@ impl Pipeline {
             imageio::write_png(&masks.join(format!("{}.png", light_dir(k))), &img)?;
         }
         let px: Vec<usize> = pixels.iter().map(|&p| p as usize).collect();
-        crate::outputs::write_outputs(
+        crate::storage::write_outputs(
             &self.out,
             fitter,
-            &crate::outputs::OutputLayout {
+            &crate::storage::OutputLayout {
                 width: self.header.camera.width as usize,
                 height: self.header.camera.height as usize,
                 pixels: &px,
@@ -727,178 +673,5 @@ fn dev(during: &str, source: DeviceError) -> SessionError {
     SessionError::Device {
         during: during.to_string(),
         source,
-    }
-}
-
-#[cfg(test)]
-pub(crate) mod tests {
-    use super::*;
-    use crate::devices::CameraInfo;
-    use crate::recording::{read_manifest, GeometryHints};
-    use crate::replay;
-    use crate::session::Quiet;
-    use spherefit::FrameView;
-
-    /// Relative tolerance of a linear merge of unclipped 16-bit codes: quantisation of the
-    /// brightest exposure that is still under the shoulder.
-    const TOL_LINEAR_MERGE: f32 = 2e-3;
-
-    pub(crate) fn header(w: u32, h: u32) -> Header {
-        Header {
-            camera: CameraInfo {
-                pixel_format: "synthetic".into(),
-                width: w,
-                height: h,
-                channels: 1,
-                bit_depth: 16,
-            },
-            intrinsics: None,
-            geometry: GeometryHints::default(),
-            exposures_s: vec![0.001, 0.004, 0.016],
-            arm_units: "deg".into(),
-        }
-    }
-
-    /// A linear 16-bit recording of a 16×4 ramp scene under `lights` positions (at 0, 10,
-    /// 20, … degrees), three exposures; returns the radiance per light. Shared with the
-    /// rig-level tests.
-    pub(crate) fn record(dir: &Path, lights: usize) -> Vec<Vec<f32>> {
-        let (w, h) = (16u32, 4u32);
-        let hd = header(w, h);
-        let mut wr = RecordingWriter::create(dir, hd.clone()).unwrap();
-        let mut truth = Vec::new();
-        for k in 0..lights {
-            let radiance: Vec<f32> = (0..w * h)
-                .map(|i| 1000.0 * (1.0 + i as f32) * (1.0 + k as f32))
-                .collect();
-            wr.begin_position(10.0 * k as f64).unwrap();
-            for (j, &t) in hd.exposures_s.iter().enumerate() {
-                let data: Vec<u16> = radiance
-                    .iter()
-                    .map(|&r| (r * t as f32).round().min(65535.0) as u16)
-                    .collect();
-                let frame = Frame {
-                    data: FrameData::Ldr(FrameView::new_checked(&data, w, h, 1, 16).unwrap()),
-                    sequence: j as u64,
-                    timestamp_us: 0,
-                    exposure_s: t,
-                };
-                wr.write_frame(&frame, t).unwrap();
-            }
-            wr.commit_position(10.0 * k as f64).unwrap();
-            truth.push(radiance);
-        }
-        truth
-    }
-
-    fn plan_for(dir: &Path) -> (Header, Plan) {
-        let m = read_manifest(dir).unwrap();
-        let (positions, exposures_s) = replay::plan_of(&m);
-        (
-            m.header.clone(),
-            Plan {
-                positions,
-                exposures_s,
-                response: ResponsePlan::Linear,
-                fit: FitConfig::default(),
-            },
-        )
-    }
-
-    #[test]
-    fn replay_merges_each_position_and_rerecording_is_lossless() {
-        let rec = tempfile::tempdir().unwrap();
-        let truth = record(rec.path(), 3);
-        let out = tempfile::tempdir().unwrap();
-        let (header, plan) = plan_for(rec.path());
-        let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
-        let mut p = Pipeline::new(header.clone(), plan.clone(), out.path()).unwrap();
-        let outcome = p
-            .run(&mut cam, &mut arm, &mut NoJournal, &mut Quiet)
-            .unwrap();
-        assert_eq!(outcome, Outcome::Completed);
-        assert_eq!(p.processed(), 3);
-        // Linear response in full-scale units: radiance = code / max / t.
-        for (k, img) in p.hdrs().iter().enumerate() {
-            for (i, px) in img.rgb.iter().enumerate() {
-                let want = truth[k][i] / 65535.0;
-                let rel = (px[0] - want).abs() / want;
-                assert!(
-                    img.valid[i] && rel < TOL_LINEAR_MERGE,
-                    "k={k} i={i} rel={rel}"
-                );
-            }
-            let on_disk =
-                imageio::read_hdr_exr(&out.path().join(format!("hdr/light-{k:02}.exr"))).unwrap();
-            assert_eq!(&on_disk, img);
-        }
-        // The rig's path: the same pipeline, a recording journal. Its recording replays to
-        // the same bits.
-        let rec2 = tempfile::tempdir().unwrap();
-        let out2 = tempfile::tempdir().unwrap();
-        let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
-        let mut writer = RecordingWriter::create(rec2.path(), header.clone()).unwrap();
-        let mut p2 = Pipeline::new(header, plan, out2.path()).unwrap();
-        p2.run(&mut cam, &mut arm, &mut writer, &mut Quiet).unwrap();
-        assert_eq!(p2.hdrs(), p.hdrs());
-        assert_eq!(read_manifest(rec2.path()).unwrap().positions.len(), 3);
-    }
-
-    struct AbortAfter(usize);
-    impl Observer for AbortAfter {
-        fn event(&mut self, _: &Event<'_>) {}
-        fn checkpoint(&mut self) -> Control {
-            if self.0 == 0 {
-                Control::Abort
-            } else {
-                self.0 -= 1;
-                Control::Continue
-            }
-        }
-    }
-
-    #[test]
-    fn abort_discards_the_position_in_flight_and_resume_completes() {
-        let rec = tempfile::tempdir().unwrap();
-        record(rec.path(), 3);
-        let (header, plan) = plan_for(rec.path());
-        let rig = tempfile::tempdir().unwrap();
-        let out = tempfile::tempdir().unwrap();
-        let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
-        let mut writer = RecordingWriter::create(rig.path(), header.clone()).unwrap();
-        let mut p = Pipeline::new(header.clone(), plan.clone(), out.path()).unwrap();
-        // Checkpoints: one before each move and each exposure (4 per position): abort in
-        // the middle of the second position's bracket.
-        let outcome = p
-            .run(&mut cam, &mut arm, &mut writer, &mut AbortAfter(6))
-            .unwrap();
-        assert_eq!(outcome, Outcome::Aborted { next: 1 });
-        assert_eq!(read_manifest(rig.path()).unwrap().positions.len(), 1);
-        assert!(!rig.path().join("frames/light-01").exists());
-        drop(writer);
-
-        // --resume: a fresh pipeline replays the committed prefix from the rig's own
-        // recording, then continues on the live devices into the reopened recording.
-        let out2 = tempfile::tempdir().unwrap();
-        let mut writer = RecordingWriter::resume(rig.path()).unwrap();
-        let committed = writer.manifest().positions.len();
-        let (mut pcam, mut parm, _) = replay::open(rig.path()).unwrap();
-        let mut p2 = Pipeline::new(header.clone(), plan.clone(), out2.path()).unwrap();
-        p2.run_to(committed, &mut pcam, &mut parm, &mut NoJournal, &mut Quiet)
-            .unwrap();
-        // The live arm is still where the abort left it; the live camera continues.
-        let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
-        arm.move_to(plan.positions[0]).unwrap();
-        let outcome = p2.run(&mut cam, &mut arm, &mut writer, &mut Quiet).unwrap();
-        assert_eq!(outcome, Outcome::Completed);
-        assert_eq!(read_manifest(rig.path()).unwrap().positions.len(), 3);
-
-        // Same result as an uninterrupted run.
-        let out3 = tempfile::tempdir().unwrap();
-        let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
-        let mut p3 = Pipeline::new(header, plan, out3.path()).unwrap();
-        p3.run(&mut cam, &mut arm, &mut NoJournal, &mut Quiet)
-            .unwrap();
-        assert_eq!(p2.hdrs(), p3.hdrs());
     }
 }

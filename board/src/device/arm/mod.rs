@@ -1,0 +1,18 @@
+//! Light arms: GRBL over a byte transport, and a step/dir stepper over embedded-hal pins
+//! (with its Linux GPIO pins behind feature `gpio`).
+
+mod grbl;
+mod lines;
+#[cfg(feature = "gpio")]
+mod linux_gpio;
+mod stepper;
+
+#[cfg(feature = "serial")]
+pub use grbl::{open_serial, SerialOpenError, SerialTransport, DEFAULT_BAUD};
+pub use grbl::{GrblArm, GrblConfig, GrblError, ProtocolError, Trace, MAX_RX_LINE};
+pub use lines::{GpioLines, LineRef};
+#[cfg(feature = "gpio")]
+pub use linux_gpio::{
+    open_gpio_arm, request_line, GpioError, GpioStepperArm, OptionalPin, CONSUMER,
+};
+pub use stepper::{trapezoid_intervals_ns, NoPin, StepperArm, StepperConfig, StepperError};

@@ -1,0 +1,30 @@
+//! The capture session: the one pipeline the rig and replay share, what it reports, and the
+//! scene analysis between the HDR merge and the fit.
+//!
+//! ```text
+//! session/  pipeline   Pipeline: home, then per position move → bracket → journal → HDR
+//!                      → lights → fit; outputs at the end
+//!           observer   State, Event, Observer, Control: what the session says, how it is
+//!                      steered (console, progress bar, signals)
+//!           scene      Layout: target, balls and gray card from the running maximum
+//!           error      SessionError: why a session stopped
+//! ```
+//!
+//! Imports [`crate::device`] (the traits only, never a driver) and [`crate::storage`] (the
+//! journal and the output files); never [`crate::app`].
+
+mod error;
+mod observer;
+mod pipeline;
+mod scene;
+
+pub use error::SessionError;
+pub use observer::{Control, Event, Observer, Quiet, State};
+pub use pipeline::{
+    light_source, write_response_csv, Journal, NoJournal, Outcome, Pipeline, Plan, ResponsePlan,
+    DEFAULT_LAMBDA, DEFAULT_SAMPLES, MASK_SHADOW_COS,
+};
+pub use scene::{
+    camera_of, detect_layout, CardRegion, Layout, SceneError, BALLS, LAYOUT_TOLERANCE_PX,
+    LIMB_MARGIN_PX,
+};

@@ -1,0 +1,25 @@
+//! What is kept on disk: the recording (append-only, atomic commits), a recording played
+//! back as devices, the image files, and the fit's outputs.
+//!
+//! ```text
+//! storage/  recording  RecordingWriter, Manifest, read_manifest (docs/recording.md)
+//!           replay     ReplayCamera, ReplayArm: a recording as a Camera and an Arm
+//!           imageio    PNG (8/16-bit) and EXR files, atomic writes
+//!           outputs    material.json, weights, reference spheres, restored, residuals
+//! ```
+//!
+//! Imports [`crate::device`] (the traits the replay devices implement, the frame types the
+//! recording stores); never the session or the app.
+
+pub mod imageio;
+mod outputs;
+mod recording;
+pub mod replay;
+
+pub use outputs::{write_json, write_outputs, OutputLayout, REFERENCE_LIGHT, REFERENCE_SIZE};
+pub use recording::{
+    light_dir, read_frame, read_manifest, CardHint, CircleHint, FrameRecord, GeometryHints, Header,
+    Intrinsics, Manifest, PositionRecord, RecordingError, RecordingWriter, FORMAT, MANIFEST,
+    VERSION,
+};
+pub use replay::{ReplayArm, ReplayCamera};
