@@ -27,7 +27,7 @@ use std::time::Instant;
 use spherefit::fit::FitConfig;
 use spherefit_board::app::{self, Console, ConsoleConfig, ConsoleIo, Hooks, Report, RigArgs};
 use spherefit_board::clock::StdClock;
-use spherefit_board::device::{open_serial, Arm, DeviceError, GrblArm, StepperArm, DEFAULT_BAUD};
+use spherefit_board::device::{open_serial, Arm, GrblArm, StepperArm, DEFAULT_BAUD};
 use spherefit_board::session::{
     Control, Event, NoJournal, Observer, Outcome, Pipeline, Plan, Quiet, ResponsePlan,
 };
@@ -647,6 +647,7 @@ fn session_pipeline_replay_merges_each_position_and_rerecording_is_lossless() {
     let (header, plan) = ramp_plan(rec.path());
     let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
     let mut p = Pipeline::new(header.clone(), plan.clone(), out.path()).unwrap();
+    p.home(&mut arm, &mut Quiet).unwrap();
     let outcome = p
         .run(&mut cam, &mut arm, &mut NoJournal, &mut Quiet)
         .unwrap();
@@ -673,6 +674,7 @@ fn session_pipeline_replay_merges_each_position_and_rerecording_is_lossless() {
     let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
     let mut writer = RecordingWriter::create(rec2.path(), header.clone()).unwrap();
     let mut p2 = Pipeline::new(header, plan, out2.path()).unwrap();
+    p2.home(&mut arm, &mut Quiet).unwrap();
     p2.run(&mut cam, &mut arm, &mut writer, &mut Quiet).unwrap();
     assert_eq!(p2.hdrs(), p.hdrs());
     assert_eq!(read_manifest(rec2.path()).unwrap().positions.len(), 3);
@@ -702,6 +704,7 @@ fn session_pipeline_abort_discards_the_position_in_flight_and_resume_completes()
     let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
     let mut writer = RecordingWriter::create(rig.path(), header.clone()).unwrap();
     let mut p = Pipeline::new(header.clone(), plan.clone(), out.path()).unwrap();
+    p.home(&mut arm, &mut Quiet).unwrap();
     // Checkpoints: one before each move and each exposure (4 per position): abort in
     // the middle of the second position's bracket.
     let outcome = p
@@ -719,11 +722,15 @@ fn session_pipeline_abort_discards_the_position_in_flight_and_resume_completes()
     let committed = writer.manifest().positions.len();
     let (mut pcam, mut parm, _) = replay::open(rig.path()).unwrap();
     let mut p2 = Pipeline::new(header.clone(), plan.clone(), out2.path()).unwrap();
+    p2.home(&mut parm, &mut Quiet).unwrap();
     p2.run_to(committed, &mut pcam, &mut parm, &mut NoJournal, &mut Quiet)
         .unwrap();
-    // The live arm is still where the abort left it; the live camera continues.
+    // The live devices: a fresh camera, told by the pipeline to begin at position 1; the
+    // arm (replay: it reports the recorded positions in order) still where the abort left
+    // it, after its first move.
     let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
     arm.move_to(plan.positions[0]).unwrap();
+    p2.home(&mut arm, &mut Quiet).unwrap();
     let outcome = p2.run(&mut cam, &mut arm, &mut writer, &mut Quiet).unwrap();
     assert_eq!(outcome, Outcome::Completed);
     assert_eq!(read_manifest(rig.path()).unwrap().positions.len(), 3);
@@ -732,6 +739,7 @@ fn session_pipeline_abort_discards_the_position_in_flight_and_resume_completes()
     let out3 = tempfile::tempdir().unwrap();
     let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
     let mut p3 = Pipeline::new(header, plan, out3.path()).unwrap();
+    p3.home(&mut arm, &mut Quiet).unwrap();
     p3.run(&mut cam, &mut arm, &mut NoJournal, &mut Quiet)
         .unwrap();
     assert_eq!(p2.hdrs(), p3.hdrs());
@@ -757,40 +765,17 @@ impl<O: Observer> Observer for SignalAfter<O> {
     }
 }
 
-/// Moves the live arm and mirrors the move to the replay arm; reports the live position.
-struct Tee<'a> {
-    live: &'a mut dyn Arm,
-    replay: replay::ReplayArm,
-}
-
-impl Arm for Tee<'_> {
-    fn home(&mut self) -> Result<(), DeviceError> {
-        self.live.home()?;
-        self.replay.home()
-    }
-    fn move_to(&mut self, position: f64) -> Result<f64, DeviceError> {
-        let reported = self.live.move_to(position)?;
-        self.replay.move_to(position)?;
-        Ok(reported)
-    }
-    fn stop(&mut self) -> Result<(), DeviceError> {
-        self.live.stop()
-    }
-}
-
 #[test]
 fn session_pipeline_stop_flag_after_a_commit_stops_the_grbl_arm_before_the_next_move() {
     let rec = tempfile::tempdir().unwrap();
     ramp(rec.path(), 3);
     let (header, plan) = ramp_plan(rec.path());
-    let (mut cam, replay_arm, _) = replay::open(rec.path()).unwrap();
+    // A replay camera with a live arm, as `spherefit-rig --camera replay:DIR` runs: the
+    // camera is told each position, the arm is the GRBL driver on the pty peer.
+    let (mut cam, _, _) = replay::open(rec.path()).unwrap();
     let sim = GrblPeer::spawn(PeerConfig::default()).unwrap();
     let port = open_serial(sim.path(), DEFAULT_BAUD).unwrap();
-    let mut grbl = GrblArm::open(port, StdClock::new(), grbl_peer::arm_config()).unwrap();
-    let mut arm = Tee {
-        live: &mut grbl,
-        replay: replay_arm,
-    };
+    let mut arm = GrblArm::open(port, StdClock::new(), grbl_peer::arm_config()).unwrap();
     let (keys, _typing) = Keys::new();
     let out = Transcript::default();
     let stop = Arc::new(AtomicBool::new(false));
@@ -814,6 +799,7 @@ fn session_pipeline_stop_flag_after_a_commit_stops_the_grbl_arm_before_the_next_
     let outdir = tempfile::tempdir().unwrap();
     let mut writer = RecordingWriter::create(rec2.path(), header.clone()).unwrap();
     let mut p = Pipeline::new(header, plan.clone(), outdir.path()).unwrap();
+    p.home(&mut arm, &mut observer).unwrap();
     let outcome = p
         .run(&mut cam, &mut arm, &mut writer, &mut observer)
         .unwrap();
@@ -826,6 +812,7 @@ fn session_pipeline_stop_flag_after_a_commit_stops_the_grbl_arm_before_the_next_
     assert_eq!(read_manifest(rec2.path()).unwrap().positions.len(), 2);
     assert!(t.contains("event=abort") && t.contains("by=signal"), "{t}");
     assert!(t.contains("event=state state=aborted"), "{t}");
+    assert_eq!(&states(&t)[..2], ["homing", "moving"], "{t}");
     // stop(): feed hold, then soft reset, after the bring-up reset; no third move.
     let rt = &log.realtime;
     let bang = rt.iter().rposition(|&b| b == b'!').expect("no feed hold");

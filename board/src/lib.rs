@@ -2,7 +2,7 @@
 //!
 //! One pipeline, two sets of devices: the [`session`]'s [`session::Pipeline`] drives a camera
 //! and a light arm through the [`device`] traits; the rig plugs in V4L2 and GRBL/GPIO, replay
-//! plugs in a recording on disk ([`storage::ReplayCamera`], [`storage::ReplayArm`]). Nothing
+//! plugs in a recording on disk ([`storage::replay`]). Nothing
 //! here asks which one it has.
 //!
 //! Rooms, and who may import whom (an arrow is "imports"):

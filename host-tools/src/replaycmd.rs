@@ -135,6 +135,7 @@ pub fn run(args: &ReplayArgs) -> anyhow::Result<()> {
     let mut pipeline = Pipeline::new(manifest.header.clone(), plan, &args.out)
         .with_context(|| format!("output directory {}", args.out.display()))?;
     let mut reporter = Reporter::new(frames);
+    pipeline.home(&mut arm, &mut reporter)?;
     match pipeline.run(&mut camera, &mut arm, &mut NoJournal, &mut reporter)? {
         Outcome::Completed => {}
         Outcome::Aborted { next } => anyhow::bail!("replay stopped at position {next}"),

@@ -11,18 +11,20 @@
 //! * Every failure is a [`RigError`] whose message names the device, file or field; nothing
 //!   here panics on bad input.
 //! * A new run refuses an existing `OUT/recording`; `--resume` reopens it, replays its
-//!   committed positions through the pipeline (no journal, no device), then continues on the
-//!   live devices from the first uncommitted position. Resumed and uninterrupted runs feed the
+//!   committed positions through the pipeline (the recording's replay devices, no journal),
+//!   then continues on the live devices from the first uncommitted position. Resumed and uninterrupted runs feed the
 //!   pipeline the same frames in the same order.
 //! * SIGTERM (the binary registers [`register_sigterm`]) and the console's `abort` take effect
 //!   at the session's next checkpoint: the arm is stopped, the position in flight discarded,
 //!   every committed position stays in the recording, and [`run`] returns
 //!   `Outcome::Aborted`.
+//! * Homing is the pipeline's first step ([`Pipeline::home`]), before `start` is awaited.
 //! * systemd: `READY=1` once the arm is homed, `WATCHDOG=1` from the session's own progress
 //!   ([`Watchdog`]), `STOPPING=1` at the end; all no-ops without `NOTIFY_SOCKET`.
 //! * With a replay camera the plan (positions, bracket) and the header are the recording's
-//!   (a replay camera can only serve what it holds); the live arm still makes every move, and
-//!   the replay arm follows it so the camera serves the matching position.
+//!   (a replay camera can only serve what it holds); the live arm still makes every move.
+//!   After the devices are opened nothing here asks which camera it has: the pipeline tells
+//!   the camera each position it begins.
 //!
 //! Units: arm positions in the config's `arm.units`, exposures in seconds, settle time in ms.
 
@@ -33,17 +35,16 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use crate::app::{ArmSource, CameraSource, Config, Overrides};
-use crate::app::{Console, ConsoleConfig};
-use crate::app::{Notifier, Watchdog};
+use super::config::{ArmSource, CameraSource, Config, Overrides};
+use super::console::{Console, ConsoleConfig};
+use super::notify::{Notifier, Watchdog};
 use crate::clock::StdClock;
-#[cfg(feature = "v4l")]
-use crate::device::Camera;
-use crate::device::{Arm, DeviceError};
-use crate::session::{Control, Event, Observer, Quiet, State};
-use crate::session::{NoJournal, Outcome, Pipeline, Plan, ResponsePlan};
-use crate::storage::replay;
-use crate::storage::{Header, RecordingWriter};
+use crate::device::{Arm, Camera, Settle};
+use crate::session::{
+    Control, Event, NoJournal, Observer, Outcome, Pipeline, Plan, Quiet, ResponsePlan, State,
+};
+use crate::storage::replay::{self, ReplayCamera};
+use crate::storage::{read_manifest, Header, RecordingWriter};
 
 /// The recording's directory under the output directory.
 pub const RECORDING_DIR: &str = "recording";
@@ -200,30 +201,12 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
     let rec_dir = out.join(RECORDING_DIR);
 
     // Camera, and the header and plan that go with it.
-    let mut source = open_camera(&cfg)?;
-    let (header, positions, exposures_s) = match &source {
-        CameraChoice::Replay { manifest, .. } => {
-            let (p, e) = replay::plan_of(manifest);
-            if p != cfg.session.positions || e != cfg.session.exposures_s {
-                eprintln!(
-                    "spherefit-rig: note: the replay camera serves the recording's positions {p:?} and bracket {e:?} s (the config's [session] lists others)"
-                );
-            }
-            (manifest.header.clone(), p, e)
-        }
-        #[cfg(feature = "v4l")]
-        CameraChoice::Live(cam) => (
-            Header {
-                camera: cam.info(),
-                intrinsics: cfg.intrinsics,
-                geometry: cfg.geometry.clone(),
-                exposures_s: cfg.session.exposures_s.clone(),
-                arm_units: cfg.arm.units.name().into(),
-            },
-            cfg.session.positions.clone(),
-            cfg.session.exposures_s.clone(),
-        ),
-    };
+    let OpenedCamera {
+        mut camera,
+        header,
+        positions,
+        exposures_s,
+    } = open_camera(&cfg)?;
     if positions.is_empty() {
         return Err(RigError::new("the session has no light positions"));
     }
@@ -243,12 +226,14 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
         )));
     }
 
-    // The arm.
+    // The arm, settling after each move.
     let mut owned_arm: Option<Box<dyn Arm>> = None;
     let live_arm: &mut dyn Arm = match hooks.arm {
         Some(a) => a,
         None => owned_arm.insert(open_arm(&cfg)?).as_mut(),
     };
+    let settle = Duration::from_millis(cfg.session.settle_ms);
+    let mut arm = Settle::new(live_arm, settle, StdClock::new());
 
     // The console.
     let mut console = open_console(&cfg, hooks.console, stop.clone())?;
@@ -275,14 +260,17 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
         Pipeline::new(header, plan, &out).map_err(|e| RigError::new(e.to_string()))?;
 
     if committed > 0 {
-        // The committed prefix, from the recording itself.
+        // The committed prefix: the same pipeline steps, on the recording's own devices.
         console.event(&Event::Warning(
             "resuming: replaying the committed positions from the recording",
         ));
         let (mut pcam, mut parm, _) =
             replay::from_manifest(&rec_dir, Arc::new(writer.manifest().clone()));
         pipeline
-            .run_to(committed, &mut pcam, &mut parm, &mut NoJournal, &mut Quiet)
+            .home(&mut parm, &mut Quiet)
+            .and_then(|()| {
+                pipeline.run_to(committed, &mut pcam, &mut parm, &mut NoJournal, &mut Quiet)
+            })
             .map_err(|e| {
                 RigError::new(format!("--resume: replaying {}: {e}", rec_dir.display()))
             })?;
@@ -290,58 +278,31 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
 
     // Home, tell systemd we are up, wait for `start` (unless autostart).
     let notifier = Notifier::from_env();
-    console.event(&Event::State(State::Homing));
-    if let Err(e) = live_arm.home() {
+    if let Err(e) = pipeline.home(&mut arm, &mut console) {
         console.event(&Event::State(State::Failed));
-        return Err(RigError::new(format!("homing the arm: {e}")));
+        return Err(RigError::new(e.to_string()));
     }
     // Without a notify socket these are no-ops; a lost message only delays systemd.
     let _ = notifier.ready();
     console.event(&Event::State(State::Idle));
     let go = wait_for_start(&mut console, &notifier);
 
-    let settle = Duration::from_millis(cfg.session.settle_ms);
-    let mut observer = SkipHoming {
-        inner: Watchdog::new(console, Notifier::from_env(), StdClock::new()),
-        skip: true,
-    };
+    let mut observer = Watchdog::new(console, Notifier::from_env(), StdClock::new());
     let result = if go == Control::Abort {
-        let stopped = live_arm.stop();
+        let stopped = arm.stop();
         observer.event(&Event::State(State::Aborted));
         stopped
             .map(|()| Outcome::Aborted { next: committed })
             .map_err(|e| RigError::new(format!("stopping the arm on abort: {e}")))
     } else {
-        let mut arm = Follow {
-            live: live_arm,
-            follower: None,
-            settle,
-            homed: true,
-        };
-        match &mut source {
-            CameraChoice::Replay {
-                camera, arm: rarm, ..
-            } => {
-                // The replay camera serves the position its arm is at: skip the committed
-                // ones, then follow the live arm.
-                for &p in &positions[..committed] {
-                    rarm.move_to(p)
-                        .map_err(|e| RigError::new(format!("replay camera: {e}")))?;
-                }
-                arm.follower = Some(rarm);
-                pipeline.run(camera, &mut arm, &mut writer, &mut observer)
-            }
-            #[cfg(feature = "v4l")]
-            CameraChoice::Live(cam) => {
-                pipeline.run(cam.as_mut(), &mut arm, &mut writer, &mut observer)
-            }
-        }
-        .map_err(|e| {
-            observer.event(&Event::State(State::Failed));
-            // The position in flight is not committed; the recording stays resumable.
-            let _ = writer.discard_position();
-            RigError::new(e.to_string())
-        })
+        pipeline
+            .run(camera.as_mut(), &mut arm, &mut writer, &mut observer)
+            .map_err(|e| {
+                observer.event(&Event::State(State::Failed));
+                // The position in flight is not committed; the recording stays resumable.
+                let _ = writer.discard_position();
+                RigError::new(e.to_string())
+            })
     };
     let _ = notifier.stopping();
     let outcome = result?;
@@ -387,31 +348,41 @@ fn check_resumable(
     Ok(())
 }
 
-enum CameraChoice {
-    Replay {
-        camera: replay::ReplayCamera,
-        arm: replay::ReplayArm,
-        manifest: Arc<crate::storage::Manifest>,
-    },
-    #[cfg(feature = "v4l")]
-    Live(Box<crate::device::V4lCamera>),
+/// The camera the config names, with the header and plan that go with it.
+struct OpenedCamera {
+    camera: Box<dyn Camera>,
+    header: Header,
+    positions: Vec<f64>,
+    exposures_s: Vec<f64>,
 }
 
-fn open_camera(cfg: &Config) -> Result<CameraChoice, RigError> {
+/// Opens the configured camera. This is the one place the rig tells a recording from a
+/// device, as [`open_arm`] tells GRBL from GPIO: a V4L2 camera gets the config's header and
+/// plan; a replay camera can only serve what its recording holds, so it brings the
+/// recording's. From here on the pipeline sees a [`Camera`].
+fn open_camera(cfg: &Config) -> Result<OpenedCamera, RigError> {
     match cfg.camera.source() {
         CameraSource::Replay(dir) => {
-            let (camera, arm, manifest) =
-                replay::open(dir).map_err(|e| RigError::new(format!("replay camera: {e}")))?;
+            let manifest =
+                read_manifest(dir).map_err(|e| RigError::new(format!("replay camera: {e}")))?;
             if manifest.positions.is_empty() {
                 return Err(RigError::new(format!(
                     "replay camera: {}: the recording has no committed positions",
                     dir.display()
                 )));
             }
-            Ok(CameraChoice::Replay {
-                camera,
-                arm,
-                manifest,
+            let (positions, exposures_s) = replay::plan_of(&manifest);
+            if positions != cfg.session.positions || exposures_s != cfg.session.exposures_s {
+                eprintln!(
+                    "spherefit-rig: note: the replay camera serves the recording's positions {positions:?} and bracket {exposures_s:?} s (the config's [session] lists others)"
+                );
+            }
+            let header = manifest.header.clone();
+            Ok(OpenedCamera {
+                camera: Box::new(ReplayCamera::new(dir, Arc::new(manifest))),
+                header,
+                positions,
+                exposures_s,
             })
         }
         #[cfg(feature = "v4l")]
@@ -428,7 +399,18 @@ fn open_camera(cfg: &Config) -> Result<CameraChoice, RigError> {
             v.lag_frames = cfg.camera.lag_frames;
             let cam = V4lCamera::open(v)
                 .map_err(|e| RigError::new(format!("camera {}: {e}", path.display())))?;
-            Ok(CameraChoice::Live(Box::new(cam)))
+            Ok(OpenedCamera {
+                header: Header {
+                    camera: cam.info(),
+                    intrinsics: cfg.intrinsics,
+                    geometry: cfg.geometry.clone(),
+                    exposures_s: cfg.session.exposures_s.clone(),
+                    arm_units: cfg.arm.units.name().into(),
+                },
+                camera: Box::new(cam),
+                positions: cfg.session.positions.clone(),
+                exposures_s: cfg.session.exposures_s.clone(),
+            })
         }
         #[cfg(not(feature = "v4l"))]
         CameraSource::Device(path) => Err(RigError::new(format!(
@@ -520,39 +502,6 @@ fn open_console(
     }
 }
 
-/// The live arm, settling after each move, with the replay arm (when the camera is a
-/// replay) following every move so the replay camera serves that position's frames.
-struct Follow<'a> {
-    live: &'a mut dyn Arm,
-    follower: Option<&'a mut replay::ReplayArm>,
-    settle: Duration,
-    /// The rig homed the arm just before the session; the session's own `home()` is then
-    /// a no-op (once).
-    homed: bool,
-}
-
-impl Arm for Follow<'_> {
-    fn home(&mut self) -> Result<(), DeviceError> {
-        if std::mem::take(&mut self.homed) {
-            return Ok(());
-        }
-        self.live.home()
-    }
-    fn move_to(&mut self, position: f64) -> Result<f64, DeviceError> {
-        let reported = self.live.move_to(position)?;
-        if let Some(f) = &mut self.follower {
-            f.move_to(position)?;
-        }
-        if !self.settle.is_zero() {
-            std::thread::sleep(self.settle);
-        }
-        Ok(reported)
-    }
-    fn stop(&mut self) -> Result<(), DeviceError> {
-        self.live.stop()
-    }
-}
-
 /// Waits for the console's `start` (at once with autostart); keeps the systemd watchdog fed
 /// meanwhile, since an idle rig waiting for its operator is not hung.
 fn wait_for_start(console: &mut Console<StdClock>, notifier: &Notifier) -> Control {
@@ -574,23 +523,4 @@ fn wait_for_start(console: &mut Console<StdClock>, notifier: &Notifier) -> Contr
         done.store(true, Ordering::SeqCst);
         c
     })
-}
-
-/// Drops the session's first `State(Homing)`: the rig already homed and reported it.
-struct SkipHoming<O> {
-    inner: O,
-    skip: bool,
-}
-
-impl<O: Observer> Observer for SkipHoming<O> {
-    fn event(&mut self, event: &Event<'_>) {
-        if self.skip && matches!(event, Event::State(State::Homing)) {
-            self.skip = false;
-            return;
-        }
-        self.inner.event(event);
-    }
-    fn checkpoint(&mut self) -> Control {
-        self.inner.checkpoint()
-    }
 }

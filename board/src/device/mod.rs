@@ -8,6 +8,7 @@
 //!   arm/grbl         GrblArm: GRBL 1.1 over any embedded-io transport; open_serial (`serial`)
 //!   arm/stepper      StepperArm: step/dir/enable + home switch over embedded-hal pins
 //!   arm/linux_gpio   the stepper's pins on Linux GPIO character devices (feature `gpio`)
+//!   arm/settle       Settle: any arm, waiting a fixed time after each move (vibration)
 //! ```
 //!
 //! Drivers import only this room, [`crate::protocol`] and [`crate::clock`]: never the
@@ -28,7 +29,7 @@ pub use arm::{open_gpio_arm, request_line, GpioError, GpioStepperArm, OptionalPi
 pub use arm::{open_serial, SerialOpenError, SerialTransport, DEFAULT_BAUD};
 pub use arm::{
     trapezoid_intervals_ns, GpioLines, GrblArm, GrblConfig, GrblError, LineRef, NoPin,
-    ProtocolError, StepperArm, StepperConfig, StepperError, Trace, MAX_RX_LINE,
+    ProtocolError, Settle, StepperArm, StepperConfig, StepperError, Trace, MAX_RX_LINE,
 };
 pub use camera::pixfmt;
 #[cfg(feature = "v4l")]
@@ -79,9 +80,21 @@ pub struct Frame<'a> {
 }
 
 /// A camera that can bracket exposures.
+///
+/// The session calls [`Camera::begin_position`] once per light position, after the arm has
+/// arrived and before the position's bracket, then [`Camera::set_exposure`] and
+/// [`Camera::capture`] once per exposure.
 pub trait Camera {
     /// Size and format of what [`Camera::capture`] delivers.
     fn info(&self) -> CameraInfo;
+    /// Light position `k` (0-based, in plan order), commanded at `commanded`, begins: the
+    /// arm has finished its move.
+    ///
+    /// Contract: every frame delivered after this call was exposed after the call, so no
+    /// frame taken while the light was moving (or still at the previous position) reaches
+    /// the bracket. A camera whose frames are files (replay) serves position `k`'s frames
+    /// from here on, and fails if it holds no such position.
+    fn begin_position(&mut self, k: usize, commanded: f64) -> Result<(), DeviceError>;
     /// Requests a manual exposure time; returns the time the driver actually set.
     fn set_exposure(&mut self, seconds: f64) -> Result<f64, DeviceError>;
     /// Waits for the next frame taken with the current exposure (frames started before the
@@ -89,7 +102,8 @@ pub trait Camera {
     fn capture(&mut self, consume: &mut dyn FnMut(&Frame<'_>)) -> Result<(), DeviceError>;
 }
 
-/// The motorised arm that carries the light.
+/// The motorised arm that carries the light. The session homes it once
+/// ([`crate::session::Pipeline::home`]) before the first move.
 pub trait Arm {
     /// Brings the arm to a known state and its reference position.
     fn home(&mut self) -> Result<(), DeviceError>;
@@ -98,4 +112,28 @@ pub trait Arm {
     fn move_to(&mut self, position: f64) -> Result<f64, DeviceError>;
     /// Stops motion now (feed hold / disable); used on abort.
     fn stop(&mut self) -> Result<(), DeviceError>;
+}
+
+impl<A: Arm + ?Sized> Arm for &mut A {
+    fn home(&mut self) -> Result<(), DeviceError> {
+        (**self).home()
+    }
+    fn move_to(&mut self, position: f64) -> Result<f64, DeviceError> {
+        (**self).move_to(position)
+    }
+    fn stop(&mut self) -> Result<(), DeviceError> {
+        (**self).stop()
+    }
+}
+
+impl<A: Arm + ?Sized> Arm for Box<A> {
+    fn home(&mut self) -> Result<(), DeviceError> {
+        (**self).home()
+    }
+    fn move_to(&mut self, position: f64) -> Result<f64, DeviceError> {
+        (**self).move_to(position)
+    }
+    fn stop(&mut self) -> Result<(), DeviceError> {
+        (**self).stop()
+    }
 }

@@ -2,7 +2,9 @@
 //! recording, stage by stage, per light position.
 //!
 //! ```text
-//! for each position k:  arm.move_to → for each exposure: camera.set_exposure, capture
+//! once:                 arm.home (State::Homing)
+//! for each position k:  arm.move_to → camera.begin_position(k)
+//!                       → for each exposure: camera.set_exposure, capture
 //!                        └─ each frame: journal.write_frame + HDR accumulators (streaming)
 //!                       journal.commit_position (the position is safe from here on)
 //!                       HDR_k → OUT/hdr/light-NN.exr → lights stage → fit.update → Event::Fit
@@ -239,7 +241,20 @@ impl Pipeline {
         &self.hdrs
     }
 
-    /// Runs positions `self.processed()..plan.positions.len()` on the given devices.
+    /// The session's first step: brings `arm` to its reference (`State(Homing)`). Every arm
+    /// handed to [`Pipeline::run`] / [`Pipeline::run_to`] goes through this once first (a
+    /// replay arm's homing does nothing); the rig homes before it waits for `start`.
+    pub fn home(
+        &mut self,
+        arm: &mut dyn Arm,
+        observer: &mut dyn Observer,
+    ) -> Result<(), SessionError> {
+        observer.event(&Event::State(State::Homing));
+        arm.home().map_err(|e| dev("homing the arm", e))
+    }
+
+    /// Runs positions `self.processed()..plan.positions.len()` on the given devices (the
+    /// arm homed by [`Pipeline::home`]).
     pub fn run(
         &mut self,
         camera: &mut dyn Camera,
@@ -251,9 +266,12 @@ impl Pipeline {
         self.run_to(n, camera, arm, journal, observer)
     }
 
-    /// Runs positions `self.processed()..end`. Resuming an interrupted recording is two
-    /// calls: the committed prefix from the recording's replay devices (with
-    /// [`NoJournal`]), then the rest from the live devices (with the reopened writer).
+    /// Runs positions `self.processed()..end`. Per position `k`: `arm.move_to`, then
+    /// `camera.begin_position(k, commanded)`, then the bracket. Resuming an interrupted
+    /// recording is the same steps twice: the committed prefix from the recording's replay
+    /// devices (with [`NoJournal`]), then the rest from the live devices (with the reopened
+    /// writer); the camera is told which position it is at, so the live one needs no
+    /// replaying of the prefix.
     pub fn run_to(
         &mut self,
         end: usize,
@@ -267,8 +285,6 @@ impl Pipeline {
         if self.processed() >= end {
             return Ok(Outcome::Completed);
         }
-        observer.event(&Event::State(State::Homing));
-        arm.home().map_err(|e| dev("homing the arm", e))?;
         while self.processed() < end {
             let k = self.processed();
             if let Some(outcome) = self.checkpoint(k, arm, journal, observer)? {
@@ -280,6 +296,9 @@ impl Pipeline {
             let reported = arm
                 .move_to(commanded)
                 .map_err(|e| dev(&format!("position {k}: move to {commanded}"), e))?;
+            camera
+                .begin_position(k, commanded)
+                .map_err(|e| dev(&format!("position {k}: camera at {commanded}"), e))?;
             journal.begin_position(commanded)?;
             observer.event(&Event::State(State::Capturing));
             let count = self.plan.exposures_s.len();

@@ -3,7 +3,8 @@
 //!
 //! ```text
 //! storage/  recording  RecordingWriter, Manifest, read_manifest (docs/recording.md)
-//!           replay     ReplayCamera, ReplayArm: a recording as a Camera and an Arm
+//!           replay     ReplayCamera, ReplayArm: a recording as a Camera and an Arm, each
+//!                      standing alone
 //!           imageio    PNG (8/16-bit) and EXR files, atomic writes
 //!           outputs    material.json, weights, reference spheres, restored, residuals
 //! ```
@@ -22,4 +23,3 @@ pub use recording::{
     Intrinsics, Manifest, PositionRecord, RecordingError, RecordingWriter, FORMAT, MANIFEST,
     VERSION,
 };
-pub use replay::{ReplayArm, ReplayCamera};

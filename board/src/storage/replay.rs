@@ -1,49 +1,47 @@
 //! Replay devices: a recording on disk played back as a camera and an arm.
 //!
-//! [`open`] gives a [`ReplayCamera`] and a [`ReplayArm`] that share a cursor into the
-//! recording, as a real camera and a real arm share a physical scene: moving the arm to
-//! the next recorded position makes the camera see that position's frames. The session
-//! drives them exactly as it drives V4L2 and GRBL; nothing downstream knows the difference.
+//! [`ReplayCamera`] serves the frames of the position the session begins
+//! ([`Camera::begin_position`]); [`ReplayArm`] reports, move by move, the position the
+//! controller reported when the recording was made. Each stands alone, as a real camera and
+//! a real arm do: the camera needs no arm to know the position, so a replay camera works
+//! with a live arm (`spherefit-rig --camera replay:DIR`), a replay arm with any camera, and
+//! the session drives them exactly as it drives V4L2 and GRBL.
 //!
 //! Replay is strict: the session must ask for the positions and exposures the recording
 //! holds, in order (the plan from [`plan_of`] does). Anything else is an error that names
 //! the position and exposure, never a silent substitution.
 
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 
 use super::recording::{self, Manifest, RecordingError};
 use crate::device::{Arm, Camera, CameraInfo, DeviceError, Frame, FrameData};
 use crate::storage::imageio;
-
-#[derive(Debug)]
-struct Cursor {
-    /// Index of the position the arm is at, once it has moved.
-    position: Option<usize>,
-    /// Frame chosen by the last `set_exposure`.
-    frame: Option<usize>,
-    /// Frames already delivered at this position.
-    used: Vec<bool>,
-    sequence: u64,
-}
 
 /// Plays back a recording's frames.
 #[derive(Debug)]
 pub struct ReplayCamera {
     dir: PathBuf,
     manifest: Arc<Manifest>,
-    cursor: Arc<Mutex<Cursor>>,
+    /// The position begun last.
+    position: Option<usize>,
+    /// Frame chosen by the last `set_exposure`.
+    frame: Option<usize>,
+    /// Frames already delivered at this position.
+    used: Vec<bool>,
+    /// Sequence numbers of HDR frames (recordings with merged HDR carry none).
+    sequence: u64,
 }
 
 /// Plays back a recording's arm positions.
 #[derive(Debug)]
 pub struct ReplayArm {
     manifest: Arc<Manifest>,
-    cursor: Arc<Mutex<Cursor>>,
     next: usize,
 }
 
-/// Opens `dir` for replay: the manifest is read and validated once.
+/// Opens `dir` for replay: the manifest is read and validated once, and both devices serve
+/// it.
 pub fn open(dir: &Path) -> Result<(ReplayCamera, ReplayArm, Arc<Manifest>), RecordingError> {
     let manifest = Arc::new(recording::read_manifest(dir)?);
     Ok(from_manifest(dir, manifest))
@@ -55,23 +53,9 @@ pub fn from_manifest(
     dir: &Path,
     manifest: Arc<Manifest>,
 ) -> (ReplayCamera, ReplayArm, Arc<Manifest>) {
-    let cursor = Arc::new(Mutex::new(Cursor {
-        position: None,
-        frame: None,
-        used: Vec::new(),
-        sequence: 0,
-    }));
     (
-        ReplayCamera {
-            dir: dir.to_path_buf(),
-            manifest: manifest.clone(),
-            cursor: cursor.clone(),
-        },
-        ReplayArm {
-            manifest: manifest.clone(),
-            cursor,
-            next: 0,
-        },
+        ReplayCamera::new(dir, manifest.clone()),
+        ReplayArm::new(manifest.clone()),
         manifest,
     )
 }
@@ -84,9 +68,30 @@ pub fn plan_of(manifest: &Manifest) -> (Vec<f64>, Vec<f64>) {
     )
 }
 
-fn lock(c: &Mutex<Cursor>) -> std::sync::MutexGuard<'_, Cursor> {
-    // A poisoned cursor only means another thread panicked mid-update; the data is plain.
-    c.lock().unwrap_or_else(|p| p.into_inner())
+impl ReplayCamera {
+    /// The frames of `manifest`, whose files are under `dir`.
+    pub fn new(dir: &Path, manifest: Arc<Manifest>) -> Self {
+        ReplayCamera {
+            dir: dir.to_path_buf(),
+            manifest,
+            position: None,
+            frame: None,
+            used: Vec::new(),
+            sequence: 0,
+        }
+    }
+
+    /// The recording served.
+    pub fn manifest(&self) -> &Manifest {
+        &self.manifest
+    }
+}
+
+impl ReplayArm {
+    /// The arm positions of `manifest`, from the first.
+    pub fn new(manifest: Arc<Manifest>) -> Self {
+        ReplayArm { manifest, next: 0 }
+    }
 }
 
 impl Arm for ReplayArm {
@@ -110,10 +115,6 @@ impl Arm for ReplayArm {
             .into());
         }
         self.next += 1;
-        let mut c = lock(&self.cursor);
-        c.position = Some(k);
-        c.frame = None;
-        c.used = vec![false; rec.frames.len().max(1)];
         Ok(rec.reported)
     }
 
@@ -127,49 +128,70 @@ impl Camera for ReplayCamera {
         self.manifest.header.camera.clone()
     }
 
+    /// Serves position `k` from here on; fails unless the recording holds a position `k`
+    /// commanded at `commanded`. Every frame is a file recorded at that position, so the
+    /// contract (no frame from before the call) holds trivially.
+    fn begin_position(&mut self, k: usize, commanded: f64) -> Result<(), DeviceError> {
+        let rec = self.manifest.positions.get(k).ok_or_else(|| {
+            format!(
+                "replay: the recording has {} positions; the session began position {k}",
+                self.manifest.positions.len()
+            )
+        })?;
+        if rec.commanded != commanded {
+            return Err(format!(
+                "replay: position {k} was recorded at {} but the session asked for {commanded}",
+                rec.commanded
+            )
+            .into());
+        }
+        self.position = Some(k);
+        self.frame = None;
+        self.used = vec![false; rec.frames.len().max(1)];
+        Ok(())
+    }
+
     fn set_exposure(&mut self, seconds: f64) -> Result<f64, DeviceError> {
-        let mut c = lock(&self.cursor);
-        let k = c
+        let k = self
             .position
-            .ok_or("replay: set_exposure before the arm moved to a recorded position")?;
+            .ok_or("replay: set_exposure before begin_position")?;
         let rec = &self.manifest.positions[k];
         if rec.hdr.is_some() {
             // A merged HDR per light: every exposure request gets that one image.
-            c.frame = Some(0);
+            self.frame = Some(0);
             return Ok(seconds);
         }
+        let used = &self.used;
         let j = rec
             .frames
             .iter()
             .enumerate()
-            .position(|(j, f)| f.exposure_requested_s == seconds && !c.used[j])
+            .position(|(j, f)| f.exposure_requested_s == seconds && !used[j])
             .ok_or_else(|| {
                 format!(
                     "replay: position {k} has no (unused) frame recorded at exposure {seconds} s"
                 )
             })?;
-        c.frame = Some(j);
+        self.frame = Some(j);
         Ok(rec.frames[j].exposure_reported_s)
     }
 
     fn capture(&mut self, consume: &mut dyn FnMut(&Frame<'_>)) -> Result<(), DeviceError> {
-        let (k, j, seq) = {
-            let mut c = lock(&self.cursor);
-            let k = c.position.ok_or("replay: capture before the arm moved")?;
-            let j = c
-                .frame
-                .take()
-                .ok_or("replay: capture before set_exposure")?;
-            c.used[j] = true;
-            c.sequence += 1;
-            (k, j, c.sequence)
-        };
+        let k = self
+            .position
+            .ok_or("replay: capture before begin_position")?;
+        let j = self
+            .frame
+            .take()
+            .ok_or("replay: capture before set_exposure")?;
+        self.used[j] = true;
+        self.sequence += 1;
         let rec = &self.manifest.positions[k];
         if let Some(h) = &rec.hdr {
             let img = imageio::read_hdr_exr(&self.dir.join(h))?;
             consume(&Frame {
                 data: FrameData::Hdr(&img),
-                sequence: seq,
+                sequence: self.sequence,
                 timestamp_us: 0,
                 exposure_s: 1.0,
             });
@@ -227,8 +249,16 @@ mod tests {
         }
         let (mut cam, mut arm, m) = open(dir.path()).unwrap();
         assert_eq!(plan_of(&m), (vec![5.0, 15.0], vec![0.01, 0.02]));
-        assert!(cam.set_exposure(0.01).is_err(), "before any move");
+        assert!(cam.set_exposure(0.01).is_err(), "before any position");
         assert_eq!(arm.move_to(5.0).unwrap(), 5.5);
+        assert!(
+            cam.set_exposure(0.01).is_err(),
+            "a move alone begins nothing"
+        );
+        let e = cam.begin_position(0, 6.0).unwrap_err().to_string();
+        assert!(e.contains("position 0 was recorded at 5"), "{e}");
+        assert!(cam.begin_position(2, 25.0).is_err(), "no position 2");
+        cam.begin_position(0, 5.0).unwrap();
         assert_eq!(cam.set_exposure(0.02).unwrap(), 0.02 * 1.01);
         let mut got = Vec::new();
         cam.capture(&mut |f| {
@@ -239,9 +269,27 @@ mod tests {
         .unwrap();
         assert_eq!(got, vec![11, 12]);
         assert!(cam.set_exposure(0.03).is_err());
+        let e = cam.set_exposure(0.02).unwrap_err().to_string();
+        assert!(
+            e.contains("no (unused) frame"),
+            "each frame once per position: {e}"
+        );
         let e = arm.move_to(16.0).unwrap_err().to_string();
         assert!(e.contains("position 1 was recorded at 15"), "{e}");
         assert_eq!(arm.move_to(15.0).unwrap(), 15.5);
         assert!(arm.move_to(25.0).is_err());
+
+        // The camera stands alone: it jumps to any recorded position with no arm at all
+        // (a resumed session's live camera starts at the first uncommitted position).
+        let mut cam = ReplayCamera::new(dir.path(), m);
+        cam.begin_position(1, 15.0).unwrap();
+        cam.set_exposure(0.01).unwrap();
+        cam.capture(&mut |f| {
+            if let FrameData::Ldr(v) = f.data {
+                got = v.samples().to_vec();
+            }
+        })
+        .unwrap();
+        assert_eq!(got, vec![100, 100]);
     }
 }

@@ -5,6 +5,7 @@ mod grbl;
 mod lines;
 #[cfg(feature = "gpio")]
 mod linux_gpio;
+mod settle;
 mod stepper;
 
 #[cfg(feature = "serial")]
@@ -15,4 +16,5 @@ pub use lines::{GpioLines, LineRef};
 pub use linux_gpio::{
     open_gpio_arm, request_line, GpioError, GpioStepperArm, OptionalPin, CONSUMER,
 };
+pub use settle::Settle;
 pub use stepper::{trapezoid_intervals_ns, NoPin, StepperArm, StepperConfig, StepperError};

@@ -15,6 +15,13 @@
 //!   fixed `lag_frames`, and frames whose brightness matches the previous exposure better
 //!   than the new one. After `max_stale` drops in a row `capture` fails.
 //!
+//! * Positions: [`Camera::begin_position`] stops streaming (`VIDIOC_STREAMOFF`, which
+//!   removes every buffer from the driver's incoming and outgoing queues, filled or not);
+//!   the next capture queues the buffers again and restarts it (`VIDIOC_STREAMON`). A frame
+//!   is only exposed while the stream is on, so every frame delivered after the call was
+//!   exposed after it: none taken while the arm was moving survives in a queued buffer.
+//!   This costs one stream restart per light position (the mmap buffers are kept).
+//!
 //! Not tested here: there is no camera on the build machine. The conversions and the gate
 //! are pure and unit-tested in [`crate::device::pixfmt`]; this file is the thin ioctl layer.
 
@@ -26,7 +33,7 @@ use spherefit::FrameView;
 use v4l::buffer::Type;
 use v4l::control::{Control, Value};
 use v4l::io::mmap::Stream;
-use v4l::io::traits::CaptureStream;
+use v4l::io::traits::{CaptureStream, Stream as _};
 use v4l::video::Capture;
 use v4l::{Device, FourCC};
 
@@ -36,15 +43,15 @@ use crate::device::pixfmt::{
 use crate::device::{Camera, CameraInfo, DeviceError, Frame, FrameData};
 
 /// `V4L2_CID_EXPOSURE_AUTO` (`V4L2_CID_CAMERA_CLASS_BASE + 1`).
-pub const CID_EXPOSURE_AUTO: u32 = 0x009a_0901;
+const CID_EXPOSURE_AUTO: u32 = 0x009a_0901;
 /// `V4L2_CID_EXPOSURE_ABSOLUTE` (`V4L2_CID_CAMERA_CLASS_BASE + 2`), 100 µs units.
-pub const CID_EXPOSURE_ABSOLUTE: u32 = 0x009a_0902;
+const CID_EXPOSURE_ABSOLUTE: u32 = 0x009a_0902;
 /// `V4L2_EXPOSURE_MANUAL`.
-pub const EXPOSURE_MANUAL: i64 = 1;
+const EXPOSURE_MANUAL: i64 = 1;
 /// Seconds per unit of `V4L2_CID_EXPOSURE_ABSOLUTE`.
-pub const EXPOSURE_UNIT_S: f64 = 100e-6;
+const EXPOSURE_UNIT_S: f64 = 100e-6;
 /// Every how many samples the brightness check reads.
-pub const MEAN_STEP: usize = 7;
+const MEAN_STEP: usize = 7;
 
 /// How to open the camera.
 #[derive(Debug, Clone, PartialEq)]
@@ -267,6 +274,17 @@ impl V4lCamera {
         Ok(actual)
     }
 
+    fn begin_position_impl(&mut self) -> Result<(), V4lError> {
+        if let Some(stream) = self.stream.as_mut() {
+            // STREAMOFF drops every queued and filled buffer; the next `next()` requeues
+            // them all and turns the stream back on (the v4l crate tracks that).
+            stream
+                .stop()
+                .map_err(io(&self.cfg.path, "stop streaming at a new position"))?;
+        }
+        Ok(())
+    }
+
     fn capture_impl(&mut self, consume: &mut dyn FnMut(&Frame<'_>)) -> Result<(), V4lError> {
         let (format, w, h, stride) = (
             self.format,
@@ -327,6 +345,9 @@ impl Camera for V4lCamera {
             channels: self.format.channels(),
             bit_depth: self.format.bit_depth(),
         }
+    }
+    fn begin_position(&mut self, _k: usize, _commanded: f64) -> Result<(), DeviceError> {
+        Ok(self.begin_position_impl()?)
     }
     fn set_exposure(&mut self, seconds: f64) -> Result<f64, DeviceError> {
         Ok(self.set_exposure_impl(seconds)?)
