@@ -25,13 +25,17 @@ use std::sync::{mpsc, Arc, Mutex};
 use std::time::Instant;
 
 use spherefit::fit::FitConfig;
-use spherefit_board::app::{self, Console, ConsoleConfig, ConsoleIo, Hooks, Report, RigArgs};
+use spherefit_board::app::{
+    self, ConfigError, Console, ConsoleConfig, ConsoleIo, Hooks, OneLine, Report, RigArgs, RigError,
+};
 use spherefit_board::clock::StdClock;
 use spherefit_board::device::{open_serial, Arm, GrblArm, StepperArm, DEFAULT_BAUD};
 use spherefit_board::session::{
     Control, Event, NoJournal, Observer, Outcome, Pipeline, Plan, Quiet, ResponsePlan,
 };
-use spherefit_board::storage::{imageio, read_manifest, replay, Header, RecordingWriter};
+use spherefit_board::storage::{
+    imageio, read_manifest, replay, ErrorKind, Header, RecordingError, RecordingWriter,
+};
 use spherefit_host::synth::{render, write, Preset, Scene};
 use spherefit_testkit::grbl_peer::{self, GrblPeer, PeerConfig};
 use spherefit_testkit::recording::ramp;
@@ -540,11 +544,29 @@ fn session_errors_name_the_device_or_file() {
         tmp.path(),
         false,
     );
-    let e = app::run(&a).unwrap_err().to_string();
-    assert!(e.contains("replay camera") && e.contains("nope"), "{e}");
+    // Each failure is a variant the caller can act on; printed with its causes on one line
+    // (as spherefit-rig prints it), it names the device, file or field.
+    let e = app::run(&a).unwrap_err();
+    let line = OneLine(&e).to_string();
+    let RigError::Device { device, source } = &e else {
+        panic!("not a device error: {e:?}");
+    };
+    assert_eq!(device, "replay camera");
+    let rec = source
+        .downcast_ref::<RecordingError>()
+        .expect("a recording error");
+    assert_eq!(rec.kind(), ErrorKind::Io, "{line}");
+    assert!(
+        line.contains("replay camera") && line.contains("nope"),
+        "{line}"
+    );
     a.config = tmp.path().join("absent.toml");
-    let e = app::run(&a).unwrap_err().to_string();
-    assert!(e.contains("absent.toml"), "{e}");
+    let e = app::run(&a).unwrap_err();
+    assert!(
+        matches!(e, RigError::Config(ConfigError::Io { .. })),
+        "{e:?}"
+    );
+    assert!(e.to_string().contains("absent.toml"), "{e}");
     // --resume with nothing to resume names the recording directory.
     let src = tmp.path().join("src");
     source_recording(&src);
@@ -555,8 +577,13 @@ fn session_errors_name_the_device_or_file() {
         tmp.path(),
         true,
     );
-    let e = app::run(&a).unwrap_err().to_string();
-    assert!(e.starts_with("--resume:") && e.contains("recording"), "{e}");
+    let e = app::run(&a).unwrap_err();
+    assert!(matches!(e, RigError::NothingToResume { .. }), "{e:?}");
+    let line = OneLine(&e).to_string();
+    assert!(
+        line.starts_with("--resume:") && line.contains("recording"),
+        "{line}"
+    );
     // A bad arm port names the port.
     let a = args(
         "rig-pi.toml",
@@ -565,8 +592,31 @@ fn session_errors_name_the_device_or_file() {
         &tmp.path().join("o"),
         false,
     );
-    let e = app::run(&a).unwrap_err().to_string();
-    assert!(e.contains("/dev/nonexistent-tty"), "{e}");
+    let e = app::run(&a).unwrap_err();
+    assert!(
+        matches!(&e, RigError::Device { device, .. } if device == "arm"),
+        "{e:?}"
+    );
+    let line = OneLine(&e).to_string();
+    assert!(line.contains("/dev/nonexistent-tty"), "{line}");
+    // Over an existing recording, a new run is refused (and names it).
+    let out = tmp.path().join("twice");
+    std::fs::create_dir_all(out.join("recording")).unwrap();
+    std::fs::copy(
+        src.join("manifest.json"),
+        out.join("recording/manifest.json"),
+    )
+    .unwrap();
+    let a = args(
+        "rig-pi.toml",
+        &src,
+        Some("/dev/nonexistent-tty"),
+        &out,
+        false,
+    );
+    let e = app::run(&a).unwrap_err();
+    assert!(matches!(e, RigError::RecordingExists { .. }), "{e:?}");
+    assert!(e.to_string().contains("--resume"), "{e}");
 }
 
 #[test]

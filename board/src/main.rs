@@ -8,7 +8,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 use clap::Parser;
-use spherefit_board::app::{self, Hooks, RigArgs, RigError};
+use spherefit_board::app::{self, Hooks, OneLine, RigArgs, RigError};
 use spherefit_board::session::Outcome;
 
 fn run() -> Result<(), RigError> {
@@ -41,7 +41,7 @@ fn main() -> ExitCode {
     match run() {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("spherefit-rig: {e}");
+            eprintln!("spherefit-rig: {}", OneLine(&e));
             ExitCode::FAILURE
         }
     }

@@ -337,7 +337,7 @@ fn for_each_decoded(
 /// Writes `code,g_r,g_g,g_b` for every code (the pipeline's writer, so `spherefit hdr`
 /// and `spherefit replay` write the same file).
 pub fn write_response_csv(path: &Path, r: &Response) -> Result<()> {
-    Ok(spherefit_board::session::write_response_csv(path, r)?)
+    Ok(spherefit_board::storage::write_response_csv(path, r)?)
 }
 
 /// Reads a CSV written by [`write_response_csv`]: per code, (g_r, g_g, g_b).

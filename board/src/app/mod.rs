@@ -6,12 +6,14 @@
 //!       config   the TOML config and the command-line overrides
 //!       console  serial console: key=value status lines, fixed command set
 //!       notify   sd_notify READY/WATCHDOG/STATUS, the Watchdog observer
+//!       error    RigError (one variant per decision), OneLine (an error and its causes)
 //! ```
 //!
 //! The top room: imports every other one; nothing imports it but the binary.
 
 mod config;
 mod console;
+mod error;
 mod notify;
 mod rig;
 
@@ -22,8 +24,8 @@ pub use config::{
 #[cfg(feature = "serial")]
 pub use console::open_tty;
 pub use console::{Console, ConsoleConfig, COMMANDS, MAX_COMMAND_LINE, MAX_ECHO, STOP_POLL};
+pub use error::{Cause, Mismatch, OneLine, RigError};
 pub use notify::{Notifier, Watchdog};
 pub use rig::{
-    load_config, register_sigterm, run, run_with, ConsoleIo, Hooks, Report, RigArgs, RigError,
-    RECORDING_DIR,
+    load_config, register_sigterm, run, run_with, ConsoleIo, Hooks, Report, RigArgs, RECORDING_DIR,
 };

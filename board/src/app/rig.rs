@@ -8,8 +8,9 @@
 //! `OUT/recording` and the results into `OUT`.
 //!
 //! Guarantees:
-//! * Every failure is a [`RigError`] whose message names the device, file or field; nothing
-//!   here panics on bad input.
+//! * Every failure is a [`RigError`], one variant per decision, that names the device, file
+//!   or field (printed with its causes on one line by [`super::OneLine`]); nothing here
+//!   panics on bad input.
 //! * A new run refuses an existing `OUT/recording`; `--resume` reopens it, replays its
 //!   committed positions through the pipeline (the recording's replay devices, no journal),
 //!   then continues on the live devices from the first uncommitted position. Resumed and uninterrupted runs feed the
@@ -37,11 +38,13 @@ use std::time::Duration;
 
 use super::config::{ArmSource, CameraSource, Config, Overrides};
 use super::console::{Console, ConsoleConfig};
+use super::error::{Mismatch, RigError};
 use super::notify::{Notifier, Watchdog};
 use crate::clock::StdClock;
 use crate::device::{Arm, Camera, Settle};
 use crate::session::{
-    Control, Event, NoJournal, Observer, Outcome, Pipeline, Plan, Quiet, ResponsePlan, State,
+    Control, Event, NoJournal, Observer, Outcome, Pipeline, Plan, Quiet, ResponsePlan,
+    SessionError, State,
 };
 use crate::storage::replay::{self, ReplayCamera};
 use crate::storage::{read_manifest, Header, RecordingWriter};
@@ -94,24 +97,6 @@ impl RigArgs {
         }
     }
 }
-
-/// Why the rig stopped with an error. The message names the device, file or field.
-#[derive(Debug)]
-pub struct RigError(String);
-
-impl RigError {
-    fn new(s: impl Into<String>) -> Self {
-        RigError(s.into())
-    }
-}
-
-impl fmt::Display for RigError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-
-impl std::error::Error for RigError {}
 
 /// Console streams supplied by the caller instead of the configured tty (tests).
 pub struct ConsoleIo {
@@ -173,8 +158,9 @@ pub struct Report {
 /// next checkpoint).
 pub fn register_sigterm(stop: &Arc<AtomicBool>) -> Result<(), RigError> {
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
-        signal_hook::flag::register(sig, stop.clone()).map_err(|e| {
-            RigError::new(format!("cannot install the handler for signal {sig}: {e}"))
+        signal_hook::flag::register(sig, stop.clone()).map_err(|source| RigError::Signal {
+            signal: sig,
+            source,
         })?;
     }
     Ok(())
@@ -187,9 +173,8 @@ pub fn run(args: &RigArgs) -> Result<Report, RigError> {
 
 /// Loads and overrides the config as `spherefit-rig` does.
 pub fn load_config(args: &RigArgs) -> Result<Config, RigError> {
-    let mut cfg = Config::load(&args.config).map_err(|e| RigError::new(e.to_string()))?;
-    cfg.apply_overrides(&args.overrides())
-        .map_err(|e| RigError::new(e.to_string()))?;
+    let mut cfg = Config::load(&args.config)?;
+    cfg.apply_overrides(&args.overrides())?;
     Ok(cfg)
 }
 
@@ -207,23 +192,13 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
         positions,
         exposures_s,
     } = open_camera(&cfg)?;
-    if positions.is_empty() {
-        return Err(RigError::new("the session has no light positions"));
-    }
-
     // Fail early on the recording directory, before any device is touched.
     let manifest_path = rec_dir.join("manifest.json");
     if args.resume && !manifest_path.is_file() {
-        return Err(RigError::new(format!(
-            "--resume: {}: no recording to resume",
-            rec_dir.display()
-        )));
+        return Err(RigError::NothingToResume { dir: rec_dir });
     }
     if !args.resume && manifest_path.exists() {
-        return Err(RigError::new(format!(
-            "{}: a recording already exists here; use --resume to continue it or choose another --out",
-            rec_dir.display()
-        )));
+        return Err(RigError::RecordingExists { dir: rec_dir });
     }
 
     // The arm, settling after each move.
@@ -240,13 +215,17 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
 
     // The recording: new, or the interrupted one reopened.
     let mut writer = if args.resume {
-        let w = RecordingWriter::resume(&rec_dir)
-            .map_err(|e| RigError::new(format!("--resume: {e}")))?;
+        let w = RecordingWriter::resume(&rec_dir).map_err(|source| RigError::Recording {
+            resume: true,
+            source,
+        })?;
         check_resumable(&w, &header, &positions)?;
         w
     } else {
-        RecordingWriter::create(&rec_dir, header.clone())
-            .map_err(|e| RigError::new(e.to_string()))?
+        RecordingWriter::create(&rec_dir, header.clone()).map_err(|source| RigError::Recording {
+            resume: false,
+            source,
+        })?
     };
     let committed = writer.manifest().positions.len();
 
@@ -256,8 +235,7 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
         response: ResponsePlan::default_for(header.camera.bit_depth),
         fit: spherefit::fit::FitConfig::default(),
     };
-    let mut pipeline =
-        Pipeline::new(header, plan, &out).map_err(|e| RigError::new(e.to_string()))?;
+    let mut pipeline = Pipeline::new(header, plan, &out)?;
 
     if committed > 0 {
         // The committed prefix: the same pipeline steps, on the recording's own devices.
@@ -271,8 +249,9 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
             .and_then(|()| {
                 pipeline.run_to(committed, &mut pcam, &mut parm, &mut NoJournal, &mut Quiet)
             })
-            .map_err(|e| {
-                RigError::new(format!("--resume: replaying {}: {e}", rec_dir.display()))
+            .map_err(|source| RigError::Replay {
+                dir: rec_dir.clone(),
+                source,
             })?;
     }
 
@@ -280,7 +259,7 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
     let notifier = Notifier::from_env();
     if let Err(e) = pipeline.home(&mut arm, &mut console) {
         console.event(&Event::State(State::Failed));
-        return Err(RigError::new(e.to_string()));
+        return Err(e.into());
     }
     // Without a notify socket these are no-ops; a lost message only delays systemd.
     let _ = notifier.ready();
@@ -293,7 +272,12 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
         observer.event(&Event::State(State::Aborted));
         stopped
             .map(|()| Outcome::Aborted { next: committed })
-            .map_err(|e| RigError::new(format!("stopping the arm on abort: {e}")))
+            .map_err(|source| {
+                RigError::Session(SessionError::Device {
+                    during: "stopping the arm on abort".into(),
+                    source,
+                })
+            })
     } else {
         pipeline
             .run(camera.as_mut(), &mut arm, &mut writer, &mut observer)
@@ -301,7 +285,7 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
                 observer.event(&Event::State(State::Failed));
                 // The position in flight is not committed; the recording stays resumable.
                 let _ = writer.discard_position();
-                RigError::new(e.to_string())
+                RigError::Session(e)
             })
     };
     let _ = notifier.stopping();
@@ -324,25 +308,26 @@ fn check_resumable(
     positions: &[f64],
 ) -> Result<(), RigError> {
     let m = w.manifest();
-    let dir = w.dir().display();
+    let mismatch = |why| RigError::NotResumable {
+        dir: w.dir().to_path_buf(),
+        why,
+    };
     if m.header.camera != header.camera || m.header.exposures_s != header.exposures_s {
-        return Err(RigError::new(format!(
-            "--resume: {dir}: recorded with another camera or bracket than this config's"
-        )));
+        return Err(mismatch(Mismatch::CameraOrBracket));
     }
     if m.positions.len() > positions.len() {
-        return Err(RigError::new(format!(
-            "--resume: {dir}: holds {} positions, the plan only {}",
-            m.positions.len(),
-            positions.len()
-        )));
+        return Err(mismatch(Mismatch::TooManyPositions {
+            recorded: m.positions.len(),
+            planned: positions.len(),
+        }));
     }
     for (k, (rec, &want)) in m.positions.iter().zip(positions).enumerate() {
         if rec.commanded != want {
-            return Err(RigError::new(format!(
-                "--resume: {dir}: position {k} was recorded at {} but the plan has {want}",
-                rec.commanded
-            )));
+            return Err(mismatch(Mismatch::Position {
+                k,
+                recorded: rec.commanded,
+                planned: want,
+            }));
         }
     }
     Ok(())
@@ -363,13 +348,11 @@ struct OpenedCamera {
 fn open_camera(cfg: &Config) -> Result<OpenedCamera, RigError> {
     match cfg.camera.source() {
         CameraSource::Replay(dir) => {
-            let manifest =
-                read_manifest(dir).map_err(|e| RigError::new(format!("replay camera: {e}")))?;
+            let manifest = read_manifest(dir).map_err(|e| device("replay camera".into(), e))?;
             if manifest.positions.is_empty() {
-                return Err(RigError::new(format!(
-                    "replay camera: {}: the recording has no committed positions",
-                    dir.display()
-                )));
+                return Err(RigError::EmptyRecording {
+                    dir: dir.to_path_buf(),
+                });
             }
             let (positions, exposures_s) = replay::plan_of(&manifest);
             if positions != cfg.session.positions || exposures_s != cfg.session.exposures_s {
@@ -397,8 +380,8 @@ fn open_camera(cfg: &Config) -> Result<OpenedCamera, RigError> {
             v.height = cfg.camera.height;
             v.buffers = cfg.camera.buffers;
             v.lag_frames = cfg.camera.lag_frames;
-            let cam = V4lCamera::open(v)
-                .map_err(|e| RigError::new(format!("camera {}: {e}", path.display())))?;
+            let cam =
+                V4lCamera::open(v).map_err(|e| device(format!("camera {}", path.display()), e))?;
             Ok(OpenedCamera {
                 header: Header {
                     camera: cam.info(),
@@ -413,10 +396,10 @@ fn open_camera(cfg: &Config) -> Result<OpenedCamera, RigError> {
             })
         }
         #[cfg(not(feature = "v4l"))]
-        CameraSource::Device(path) => Err(RigError::new(format!(
-            "camera {}: this build has no V4L2 support (feature `v4l`); use --camera replay:DIR",
-            path.display()
-        ))),
+        CameraSource::Device(path) => Err(RigError::Unsupported {
+            device: format!("camera {} (or use --camera replay:DIR)", path.display()),
+            feature: "v4l",
+        }),
     }
 }
 
@@ -425,8 +408,7 @@ fn open_arm(cfg: &Config) -> Result<Box<dyn Arm>, RigError> {
         #[cfg(feature = "serial")]
         ArmSource::Grbl(tty) => {
             use crate::device::{open_serial, GrblArm, GrblConfig};
-            let port =
-                open_serial(tty, cfg.arm.baud).map_err(|e| RigError::new(format!("arm: {e}")))?;
+            let port = open_serial(tty, cfg.arm.baud).map_err(|e| device("arm".into(), e))?;
             let g = GrblConfig {
                 axis: cfg.arm.axis,
                 feed: cfg.arm.feed,
@@ -434,24 +416,25 @@ fn open_arm(cfg: &Config) -> Result<Box<dyn Arm>, RigError> {
                 ..GrblConfig::default()
             };
             let arm = GrblArm::open(port, StdClock::new(), g)
-                .map_err(|e| RigError::new(format!("arm: GRBL on {tty}: {e}")))?;
+                .map_err(|e| device(format!("arm: GRBL on {tty}"), e))?;
             Ok(Box::new(arm))
         }
         #[cfg(not(feature = "serial"))]
-        ArmSource::Grbl(tty) => Err(RigError::new(format!(
-            "arm grbl:{tty}: this build has no serial support (feature `serial`)"
-        ))),
+        ArmSource::Grbl(tty) => Err(RigError::Unsupported {
+            device: format!("arm grbl:{tty}"),
+            feature: "serial",
+        }),
         #[cfg(feature = "gpio")]
         ArmSource::Gpio(g) => {
             let arm = crate::device::open_gpio_arm(&g.lines(), g.stepper_config())
-                .map_err(|e| RigError::new(format!("arm: GPIO: {e}")))?;
+                .map_err(|e| device("arm: GPIO".into(), e))?;
             Ok(Box::new(arm))
         }
         #[cfg(not(feature = "gpio"))]
-        ArmSource::Gpio(g) => Err(RigError::new(format!(
-            "arm: GPIO on {}: this build has no GPIO support (feature `gpio`)",
-            g.chip.display()
-        ))),
+        ArmSource::Gpio(g) => Err(RigError::Unsupported {
+            device: format!("arm: GPIO on {}", g.chip.display()),
+            feature: "gpio",
+        }),
     }
 }
 
@@ -460,7 +443,7 @@ fn open_console(
     io: Option<ConsoleIo>,
     stop: Arc<AtomicBool>,
 ) -> Result<Console<StdClock>, RigError> {
-    let err = |what: &str, e: std::io::Error| RigError::new(format!("console {what}: {e}"));
+    let err = |what: &str, e: std::io::Error| device(format!("console {what}"), e);
     if let Some(io) = io {
         let c = ConsoleConfig {
             autostart: io.autostart,
@@ -473,7 +456,7 @@ fn open_console(
         #[cfg(feature = "serial")]
         Some(section) => {
             let (r, w) = crate::app::open_tty(&section.tty, section.baud)
-                .map_err(|e| RigError::new(format!("console: {e}")))?;
+                .map_err(|e| device("console".into(), e))?;
             let c = ConsoleConfig {
                 autostart: section.autostart,
                 crlf: true,
@@ -481,10 +464,10 @@ fn open_console(
             Console::new(r, w, stop, StdClock::new(), c).map_err(|e| err(&section.tty, e))
         }
         #[cfg(not(feature = "serial"))]
-        Some(section) => Err(RigError::new(format!(
-            "console {}: this build has no serial support (feature `serial`)",
-            section.tty
-        ))),
+        Some(section) => Err(RigError::Unsupported {
+            device: format!("console {}", section.tty),
+            feature: "serial",
+        }),
         None => {
             let c = ConsoleConfig {
                 autostart: true,
@@ -499,6 +482,14 @@ fn open_console(
             )
             .map_err(|e| err("stdin/stdout", e))
         }
+    }
+}
+
+/// A device failed to open: `device` names it, `e` is why.
+fn device(device: String, e: impl std::error::Error + Send + Sync + 'static) -> RigError {
+    RigError::Device {
+        device,
+        source: Box::new(e),
     }
 }
 

@@ -1,16 +1,25 @@
-//! Why a session stopped early.
+//! Why a session stopped early: one variant per decision the caller can make, each naming
+//! the step or position, with the cause as its [`source`](std::error::Error::source) (the
+//! device's, the recording's, the core's typed `HdrError`/`LightError`/`FitError`).
 
 use std::fmt;
+use std::path::PathBuf;
+
+use spherefit::fit::FitError;
+use spherefit::hdr::HdrError;
+use spherefit::lights::LightError;
 
 use crate::device::DeviceError;
 use crate::storage::imageio::ImageIoError;
 use crate::storage::RecordingError;
-use spherefit::hdr::HdrError;
 
 /// Why a session stopped early.
 #[derive(Debug)]
 #[non_exhaustive]
 pub enum SessionError {
+    /// The plan cannot run: it lists no light positions, or no exposures (the field says
+    /// which).
+    EmptyPlan(&'static str),
     /// A camera or arm failed; `during` says at which step.
     Device {
         /// Step, e.g. "position 3: move to 40".
@@ -22,6 +31,13 @@ pub enum SessionError {
     Recording(RecordingError),
     /// An output file could not be written.
     Output(ImageIoError),
+    /// An output directory could not be created.
+    CreateDir {
+        /// The directory.
+        path: PathBuf,
+        /// The OS's error.
+        source: std::io::Error,
+    },
     /// HDR merge or response recovery failed at position `k`.
     Hdr {
         /// Position index.
@@ -29,23 +45,64 @@ pub enum SessionError {
         /// What failed.
         source: HdrError,
     },
-    /// A stage could not use what it got (names the position and the reason).
-    Stage(String),
+    /// Position `k`'s bracket delivered no frame to merge.
+    NoFrames {
+        /// Position index.
+        k: usize,
+    },
+    /// Light `k` could not be calibrated from its HDR image (highlights, gray card).
+    Light {
+        /// Position index.
+        k: usize,
+        /// What the light stage found.
+        source: LightError,
+    },
+    /// The fit could not be set up or updated with light `k`.
+    Fit {
+        /// Position index.
+        k: usize,
+        /// What the fit refused.
+        source: FitError,
+    },
+    /// An internal invariant broke: a bug, not bad input.
+    Internal(&'static str),
 }
 
 impl fmt::Display for SessionError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            SessionError::Device { during, source } => write!(f, "{during}: {source}"),
-            SessionError::Recording(e) => write!(f, "recording: {e}"),
-            SessionError::Output(e) => write!(f, "output: {e}"),
-            SessionError::Hdr { k, source } => write!(f, "position {k}: HDR: {source}"),
-            SessionError::Stage(s) => f.write_str(s),
+            SessionError::EmptyPlan(what) => write!(f, "the plan has no {what}"),
+            SessionError::Device { during, .. } => f.write_str(during),
+            SessionError::Recording(_) => f.write_str("recording"),
+            SessionError::Output(_) => f.write_str("output"),
+            SessionError::CreateDir { path, .. } => {
+                write!(f, "{}: cannot create", path.display())
+            }
+            SessionError::Hdr { k, .. } => write!(f, "position {k}: HDR"),
+            SessionError::NoFrames { k } => write!(f, "position {k}: no frames were accepted"),
+            SessionError::Light { k, .. } => write!(f, "position {k}: light calibration"),
+            SessionError::Fit { k, .. } => write!(f, "position {k}: fit"),
+            SessionError::Internal(what) => write!(f, "internal error: {what}"),
         }
     }
 }
 
-impl std::error::Error for SessionError {}
+impl std::error::Error for SessionError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            SessionError::Device { source, .. } => Some(source.as_ref()),
+            SessionError::Recording(e) => Some(e),
+            SessionError::Output(e) => Some(e),
+            SessionError::CreateDir { source, .. } => Some(source),
+            SessionError::Hdr { source, .. } => Some(source),
+            SessionError::Light { source, .. } => Some(source),
+            SessionError::Fit { source, .. } => Some(source),
+            SessionError::EmptyPlan(_)
+            | SessionError::NoFrames { .. }
+            | SessionError::Internal(_) => None,
+        }
+    }
+}
 
 impl From<RecordingError> for SessionError {
     fn from(e: RecordingError) -> Self {

@@ -31,7 +31,7 @@ use spherefit::HdrImage;
 use crate::device::{Arm, Camera, DeviceError, Frame, FrameData};
 use crate::session::{detect_layout, Control, Event, Layout, Observer, SessionError, State};
 use crate::storage::imageio;
-use crate::storage::{light_dir, Header, RecordingWriter};
+use crate::storage::{light_dir, write_response_csv, Header, RecordingWriter};
 
 /// How the camera response is obtained.
 #[derive(Debug, Clone, PartialEq)]
@@ -190,16 +190,15 @@ impl Pipeline {
     /// A pipeline for frames described by `header`, writing results under `out`.
     pub fn new(header: Header, plan: Plan, out: &Path) -> Result<Self, SessionError> {
         if plan.positions.is_empty() {
-            return Err(SessionError::Stage(
-                "the plan has no light positions".into(),
-            ));
+            return Err(SessionError::EmptyPlan("light positions"));
         }
         if plan.exposures_s.is_empty() {
-            return Err(SessionError::Stage("the plan has no exposures".into()));
+            return Err(SessionError::EmptyPlan("exposures"));
         }
         let hdr_dir = out.join("hdr");
-        std::fs::create_dir_all(&hdr_dir).map_err(|e| {
-            SessionError::Stage(format!("{}: cannot create: {e}", hdr_dir.display()))
+        std::fs::create_dir_all(&hdr_dir).map_err(|source| SessionError::CreateDir {
+            path: hdr_dir.clone(),
+            source,
         })?;
         let (w, h) = (header.camera.width, header.camera.height);
         let (response, sampler) = match &plan.response {
@@ -393,7 +392,7 @@ impl Pipeline {
                     let sampler = self
                         .sampler
                         .as_mut()
-                        .ok_or_else(|| SessionError::Stage("no response and no sampler".into()))?;
+                        .ok_or(SessionError::Internal("no response and no sampler"))?;
                     sampler.add(&view, exposure_s).map_err(hdr_err)?;
                     self.held.push(HeldFrame {
                         width: view.width(),
@@ -426,7 +425,7 @@ impl Pipeline {
             let sampler = self
                 .sampler
                 .take()
-                .ok_or_else(|| SessionError::Stage("no response and no sampler".into()))?;
+                .ok_or(SessionError::Internal("no response and no sampler"))?;
             let response = sampler.solve(lambda).map_err(hdr_err)?;
             write_response_csv(&self.out.join("response.csv"), &response)?;
             for f in std::mem::take(&mut self.held) {
@@ -445,9 +444,7 @@ impl Pipeline {
             self.response = Some(response);
         }
         if self.acc.frames() == 0 {
-            return Err(SessionError::Stage(format!(
-                "position {k}: no frames were accepted"
-            )));
+            return Err(SessionError::NoFrames { k });
         }
         let hdr = self.acc.finish();
         self.acc.reset();
@@ -495,7 +492,7 @@ impl Pipeline {
             let (w, h) = (self.header.camera.width, self.header.camera.height);
             let (pixels, points) = layout.surface_points(w, h);
             let fitter = Fitter::new(self.plan.fit, points)
-                .map_err(|e| SessionError::Stage(format!("position {k}: fit setup: {e}")))?;
+                .map_err(|source| SessionError::Fit { k, source })?;
             self.lights.clear();
             self.fitter = Some((fitter, pixels));
             self.layout = Some(layout);
@@ -505,7 +502,7 @@ impl Pipeline {
             }
             if let Some((f, _)) = &mut self.fitter {
                 f.refit()
-                    .map_err(|e| SessionError::Stage(format!("position {k}: fit: {e}")))?;
+                    .map_err(|source| SessionError::Fit { k, source })?;
             }
         } else {
             self.layout = Some(layout);
@@ -536,7 +533,7 @@ impl Pipeline {
         let hdr = &self.hdrs[j];
         let light = layout
             .light(hdr)
-            .map_err(|e| SessionError::Stage(format!("position {j}: light calibration: {e}")))?;
+            .map_err(|source| SessionError::Light { k: j, source })?;
         if light.intensity.is_none() && j == 0 {
             observer.event(&Event::Warning(
                 "no gray card in the geometry hints: light intensities unknown, rho values are relative",
@@ -550,7 +547,7 @@ impl Pipeline {
         } else {
             fitter.push_light(source, &obs, &valid)
         };
-        added.map_err(|e| SessionError::Stage(format!("position {j}: fit: {e}")))?;
+        added.map_err(|source| SessionError::Fit { k: j, source })?;
         self.lights.push(light);
         Ok(())
     }
@@ -608,8 +605,10 @@ impl Pipeline {
             return Ok(());
         };
         let masks = self.out.join("masks");
-        std::fs::create_dir_all(&masks)
-            .map_err(|e| SessionError::Stage(format!("{}: cannot create: {e}", masks.display())))?;
+        std::fs::create_dir_all(&masks).map_err(|source| SessionError::CreateDir {
+            path: masks.clone(),
+            source,
+        })?;
         for (k, (hdr, light)) in self.hdrs.iter().zip(&self.lights).enumerate() {
             let at = match light.position {
                 Some(p) => spherefit::geometry::LightAt::Point(p),
@@ -655,21 +654,6 @@ impl Pipeline {
     pub fn out_dir(&self) -> &Path {
         &self.out
     }
-}
-
-/// Writes `code,g_r,g_g,g_b` (g = ln exposure, g(mid) = 0) for every code.
-pub fn write_response_csv(path: &Path, response: &Response) -> Result<(), SessionError> {
-    use std::fmt::Write as _;
-    let t = [response.table(0), response.table(1), response.table(2)];
-    let mut text = String::from("code,g_r,g_g,g_b\n");
-    for (z, ((r, g), b)) in t[0].iter().zip(&t[1]).zip(&t[2]).enumerate() {
-        let _ = writeln!(text, "{z},{r},{g},{b}");
-    }
-    imageio::write_atomically(path, |w| {
-        use std::io::Write;
-        w.write_all(text.as_bytes()).map_err(|e| e.to_string())
-    })?;
-    Ok(())
 }
 
 /// The fit's light model for a calibrated light: a point light where the balls

@@ -4,12 +4,15 @@
 //! fsync and rename, so a crash never leaves a half-written image under the final name and
 //! never replaces a good one with a torn one.
 
+use std::borrow::Cow;
 use std::fmt;
 use std::fs::File;
 use std::io::{BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use spherefit::HdrImage;
+
+use super::error::{ErrorKind, Source};
 
 /// An LDR image as read from or written to PNG: interleaved samples, 1 or 3 channels
 /// (alpha is dropped, palettes expanded), 8 or 16 bits per sample.
@@ -40,50 +43,150 @@ impl LdrImage {
     }
 }
 
-/// An image file could not be read or written.
+/// An image file could not be read or written. It names the file; the cause (the OS's, the
+/// decoder's error) is its [`source`](std::error::Error::source).
 #[derive(Debug)]
 pub struct ImageIoError {
+    kind: ErrorKind,
+    path: PathBuf,
+    what: Cow<'static, str>,
+    source: Option<Source>,
+}
+
+impl ImageIoError {
+    /// What the caller can do about it.
+    pub fn kind(&self) -> ErrorKind {
+        self.kind
+    }
     /// The file.
-    pub path: PathBuf,
-    /// What went wrong.
-    pub message: String,
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+    /// What failed, without the cause (`cannot open`, `EXR has no R, G and B channels`).
+    pub fn what(&self) -> &str {
+        &self.what
+    }
+    /// An OS error while doing `what` to `path`.
+    pub(crate) fn io(path: &Path, what: &'static str, e: std::io::Error) -> Self {
+        Self::new(ErrorKind::Io, path, what, Some(Box::new(e)))
+    }
+    /// `path` holds something that is not a valid image (or, writing, `what` cannot be
+    /// encoded), caused by `source` if given.
+    pub(crate) fn invalid(
+        path: &Path,
+        what: impl Into<Cow<'static, str>>,
+        source: Option<Source>,
+    ) -> Self {
+        Self::new(ErrorKind::Invalid, path, what, source)
+    }
+    /// A valid image of a kind this code does not handle.
+    pub(crate) fn unsupported(path: &Path, what: impl Into<Cow<'static, str>>) -> Self {
+        Self::new(ErrorKind::Unsupported, path, what, None)
+    }
+    fn new(
+        kind: ErrorKind,
+        path: &Path,
+        what: impl Into<Cow<'static, str>>,
+        source: Option<Source>,
+    ) -> Self {
+        ImageIoError {
+            kind,
+            path: path.to_path_buf(),
+            what: what.into(),
+            source,
+        }
+    }
 }
 
 impl fmt::Display for ImageIoError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}: {}", self.path.display(), self.message)
+        write!(f, "{}: {}", self.path.display(), self.what)
     }
 }
 
-impl std::error::Error for ImageIoError {}
+impl std::error::Error for ImageIoError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        self.source
+            .as_deref()
+            .map(|e| e as &(dyn std::error::Error + 'static))
+    }
+}
 
-fn err(path: &Path, message: impl fmt::Display) -> ImageIoError {
-    ImageIoError {
-        path: path.to_path_buf(),
-        message: message.to_string(),
+/// A PNG decoder error: the OS's when it is one, else the file is not a valid PNG.
+fn png_read_err(path: &Path, what: &'static str, e: png::DecodingError) -> ImageIoError {
+    match e {
+        png::DecodingError::IoError(e) => ImageIoError::io(path, what, e),
+        e => ImageIoError::invalid(path, what, Some(Box::new(e))),
+    }
+}
+
+/// Why a writer given to [`write_atomically`] failed: an OS error, or an encoder's.
+#[derive(Debug)]
+pub enum WriteError {
+    /// The write itself failed.
+    Io(std::io::Error),
+    /// The encoder refused the data.
+    Encode(Source),
+}
+
+impl From<std::io::Error> for WriteError {
+    fn from(e: std::io::Error) -> Self {
+        WriteError::Io(e)
+    }
+}
+
+impl From<png::EncodingError> for WriteError {
+    fn from(e: png::EncodingError) -> Self {
+        match e {
+            png::EncodingError::IoError(e) => WriteError::Io(e),
+            e => WriteError::Encode(Box::new(e)),
+        }
+    }
+}
+
+impl From<exr::error::Error> for WriteError {
+    fn from(e: exr::error::Error) -> Self {
+        match e {
+            exr::error::Error::Io(e) => WriteError::Io(e),
+            e => WriteError::Encode(Box::new(e)),
+        }
     }
 }
 
 /// Reads an 8- or 16-bit PNG (grey, grey+alpha, RGB, RGBA or palette).
 pub fn read_png(path: &Path) -> Result<LdrImage, ImageIoError> {
-    let file = File::open(path).map_err(|e| err(path, e))?;
+    let file = File::open(path).map_err(|e| ImageIoError::io(path, "cannot open", e))?;
     let mut decoder = png::Decoder::new(BufReader::new(file));
     decoder.set_transformations(png::Transformations::EXPAND);
-    let mut reader = decoder.read_info().map_err(|e| err(path, e))?;
+    let mut reader = decoder
+        .read_info()
+        .map_err(|e| png_read_err(path, "PNG header", e))?;
     let mut buf = vec![0u8; reader.output_buffer_size()];
-    let info = reader.next_frame(&mut buf).map_err(|e| err(path, e))?;
+    let info = reader
+        .next_frame(&mut buf)
+        .map_err(|e| png_read_err(path, "PNG image data", e))?;
     let (width, height) = (info.width, info.height);
     let (src_ch, channels) = match info.color_type {
         png::ColorType::Grayscale => (1usize, 1u8),
         png::ColorType::GrayscaleAlpha => (2, 1),
         png::ColorType::Rgb => (3, 3),
         png::ColorType::Rgba => (4, 3),
-        png::ColorType::Indexed => return Err(err(path, "palette PNG was not expanded")),
+        png::ColorType::Indexed => {
+            return Err(ImageIoError::unsupported(
+                path,
+                "palette PNG was not expanded",
+            ))
+        }
     };
     let bit_depth = match info.bit_depth {
         png::BitDepth::Sixteen => 16u8,
         png::BitDepth::Eight => 8,
-        other => return Err(err(path, format!("unsupported PNG bit depth {other:?}"))),
+        other => {
+            return Err(ImageIoError::unsupported(
+                path,
+                format!("PNG bit depth {other:?}: only 8 or 16"),
+            ))
+        }
     };
     let n = width as usize * height as usize;
     let bytes = if bit_depth == 16 { 2 } else { 1 };
@@ -112,20 +215,26 @@ pub fn read_png(path: &Path) -> Result<LdrImage, ImageIoError> {
     })
 }
 
-/// Writes `tmp` with `write`, fsyncs it and renames it over `path`.
+/// Writes `path`'s temporary sibling with `write`, fsyncs it and renames it over `path`.
 pub fn write_atomically(
     path: &Path,
-    write: impl FnOnce(&mut BufWriter<&File>) -> Result<(), String>,
+    write: impl FnOnce(&mut BufWriter<&File>) -> Result<(), WriteError>,
 ) -> Result<(), ImageIoError> {
     let tmp = tmp_path(path);
-    let file = File::create(&tmp).map_err(|e| err(&tmp, e))?;
+    let file = File::create(&tmp).map_err(|e| ImageIoError::io(&tmp, "cannot create", e))?;
     {
         let mut w = BufWriter::new(&file);
-        write(&mut w).map_err(|e| err(path, e))?;
-        w.flush().map_err(|e| err(path, e))?;
+        write(&mut w).map_err(|e| match e {
+            WriteError::Io(e) => ImageIoError::io(path, "cannot write", e),
+            WriteError::Encode(e) => ImageIoError::invalid(path, "cannot encode", Some(e)),
+        })?;
+        w.flush()
+            .map_err(|e| ImageIoError::io(path, "cannot write", e))?;
     }
-    file.sync_all().map_err(|e| err(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| err(path, e))?;
+    file.sync_all()
+        .map_err(|e| ImageIoError::io(&tmp, "cannot sync", e))?;
+    std::fs::rename(&tmp, path)
+        .map_err(|e| ImageIoError::io(path, "cannot rename into place", e))?;
     Ok(())
 }
 
@@ -139,15 +248,21 @@ fn tmp_path(path: &Path) -> PathBuf {
 pub fn write_png(path: &Path, img: &LdrImage) -> Result<(), ImageIoError> {
     let n = img.width as usize * img.height as usize * img.channels as usize;
     if img.data.len() != n {
-        return Err(err(
+        return Err(ImageIoError::invalid(
             path,
             format!("image holds {} samples, size needs {n}", img.data.len()),
+            None,
         ));
     }
     let color = match img.channels {
         1 => png::ColorType::Grayscale,
         3 => png::ColorType::Rgb,
-        c => return Err(err(path, format!("{c} channels: only 1 or 3"))),
+        c => {
+            return Err(ImageIoError::unsupported(
+                path,
+                format!("{c} channels: only 1 or 3"),
+            ))
+        }
     };
     let (depth, bytes): (png::BitDepth, Vec<u8>) = match img.bit_depth {
         8 => (
@@ -158,7 +273,12 @@ pub fn write_png(path: &Path, img: &LdrImage) -> Result<(), ImageIoError> {
             png::BitDepth::Sixteen,
             img.data.iter().flat_map(|v| v.to_be_bytes()).collect(),
         ),
-        b => return Err(err(path, format!("bit depth {b}: only 8 or 16"))),
+        b => {
+            return Err(ImageIoError::unsupported(
+                path,
+                format!("bit depth {b}: only 8 or 16"),
+            ))
+        }
     };
     write_atomically(path, |w| {
         let mut enc = png::Encoder::new(w, img.width, img.height);
@@ -166,9 +286,9 @@ pub fn write_png(path: &Path, img: &LdrImage) -> Result<(), ImageIoError> {
         enc.set_depth(depth);
         // Fast compression: frames are written during capture.
         enc.set_compression(png::Compression::Fast);
-        let mut wr = enc.write_header().map_err(|e| e.to_string())?;
-        wr.write_image_data(&bytes).map_err(|e| e.to_string())?;
-        wr.finish().map_err(|e| e.to_string())
+        let mut wr = enc.write_header()?;
+        wr.write_image_data(&bytes)?;
+        Ok(wr.finish()?)
     })
 }
 
@@ -183,13 +303,18 @@ pub fn write_exr_channels(
     use exr::prelude::*;
     let n = width as usize * height as usize;
     if n == 0 {
-        return Err(err(path, "image has zero width or height"));
+        return Err(ImageIoError::invalid(
+            path,
+            "image has zero width or height",
+            None,
+        ));
     }
     for (name, data) in channels {
         if data.len() != n {
-            return Err(err(
+            return Err(ImageIoError::invalid(
                 path,
                 format!("channel {name} holds {} values, size needs {n}", data.len()),
+                None,
             ));
         }
     }
@@ -204,13 +329,7 @@ pub fn write_exr_channels(
         AnyChannels::sort(list),
     );
     let image = Image::from_layer(layer);
-    write_atomically(path, |w| {
-        image
-            .write()
-            .non_parallel()
-            .to_buffered(w)
-            .map_err(|e| e.to_string())
-    })
+    write_atomically(path, |w| Ok(image.write().non_parallel().to_buffered(w)?))
 }
 
 /// Width, height and named f32 planes of an EXR layer.
@@ -227,7 +346,13 @@ pub fn read_exr_channels(path: &Path) -> Result<ExrChannels, ImageIoError> {
         .all_attributes()
         .non_parallel()
         .from_file(path)
-        .map_err(|e| err(path, e))?;
+        .map_err(|e| match e {
+            exr::error::Error::Io(e) => ImageIoError::io(path, "cannot read", e),
+            exr::error::Error::NotSupported(_) => {
+                ImageIoError::new(ErrorKind::Unsupported, path, "EXR", Some(Box::new(e)))
+            }
+            e => ImageIoError::invalid(path, "EXR", Some(Box::new(e))),
+        })?;
     let size = image.layer_data.size;
     let channels = image
         .layer_data
@@ -277,7 +402,13 @@ pub fn read_hdr_exr(path: &Path) -> Result<HdrImage, ImageIoError> {
     let find = |name: &str| channels.iter().find(|(n, _)| n == name).map(|(_, v)| v);
     let (r, g, b) = match (find("R"), find("G"), find("B")) {
         (Some(r), Some(g), Some(b)) => (r, g, b),
-        _ => return Err(err(path, "EXR has no R, G and B channels")),
+        _ => {
+            return Err(ImageIoError::invalid(
+                path,
+                "EXR has no R, G and B channels",
+                None,
+            ))
+        }
     };
     let valid_ch = find("valid");
     let n = w as usize * h as usize;
@@ -292,7 +423,8 @@ pub fn read_hdr_exr(path: &Path) -> Result<HdrImage, ImageIoError> {
         rgb.push(if ok { px } else { [0.0; 3] });
         valid.push(ok);
     }
-    HdrImage::from_parts(w, h, rgb, valid).map_err(|e| err(path, e))
+    HdrImage::from_parts(w, h, rgb, valid)
+        .map_err(|e| ImageIoError::invalid(path, "HDR image", Some(Box::new(e))))
 }
 
 #[cfg(test)]
@@ -337,8 +469,38 @@ mod tests {
     }
 
     #[test]
-    fn errors_name_the_file() {
+    fn errors_name_the_file_and_keep_their_kind_and_cause() {
         let e = read_png(Path::new("/nonexistent/frame.png")).unwrap_err();
-        assert!(e.to_string().contains("/nonexistent/frame.png"), "{e}");
+        assert_eq!(e.kind(), ErrorKind::Io);
+        assert_eq!(e.path(), Path::new("/nonexistent/frame.png"));
+        assert_eq!(e.to_string(), "/nonexistent/frame.png: cannot open");
+        let cause = std::error::Error::source(&e).expect("the OS error");
+        let io = cause.downcast_ref::<std::io::Error>().unwrap();
+        assert_eq!(io.kind(), std::io::ErrorKind::NotFound);
+
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("not.png");
+        std::fs::write(&p, b"not a png at all").unwrap();
+        assert_eq!(read_png(&p).unwrap_err().kind(), ErrorKind::Invalid);
+        let two = LdrImage {
+            width: 1,
+            height: 1,
+            channels: 2,
+            bit_depth: 8,
+            data: vec![0, 0],
+        };
+        assert_eq!(
+            write_png(&p, &two).unwrap_err().kind(),
+            ErrorKind::Unsupported
+        );
+        let short = LdrImage {
+            channels: 1,
+            data: vec![],
+            ..two
+        };
+        assert_eq!(
+            write_png(&p, &short).unwrap_err().kind(),
+            ErrorKind::Invalid
+        );
     }
 }

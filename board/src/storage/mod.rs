@@ -12,12 +12,16 @@
 //! Imports [`crate::device`] (the traits the replay devices implement, the frame types the
 //! recording stores); never the session or the app.
 
+mod error;
 pub mod imageio;
 mod outputs;
 mod recording;
 pub mod replay;
 
-pub use outputs::{write_json, write_outputs, OutputLayout, REFERENCE_LIGHT, REFERENCE_SIZE};
+pub use error::ErrorKind;
+pub use outputs::{
+    write_json, write_outputs, write_response_csv, OutputLayout, REFERENCE_LIGHT, REFERENCE_SIZE,
+};
 pub use recording::{
     light_dir, read_frame, read_manifest, CardHint, CircleHint, FrameRecord, GeometryHints, Header,
     Intrinsics, Manifest, PositionRecord, RecordingError, RecordingWriter, FORMAT, MANIFEST,

@@ -20,16 +20,19 @@
 use crate::storage::imageio::{self, ImageIoError, LdrImage};
 use serde_json::json;
 use spherefit::fit::{Fitter, LightSource, Model, ResidualSums, SurfacePoint};
+use spherefit::response::Response;
 use spherefit::ward::Ward;
 use std::path::Path;
 
 type Result<T> = std::result::Result<T, ImageIoError>;
 
-fn err(path: &Path, message: impl std::fmt::Display) -> ImageIoError {
-    ImageIoError {
-        path: path.to_path_buf(),
-        message: message.to_string(),
-    }
+/// The fit and the layout given to [`write_outputs`] do not fit together.
+fn mismatch(dir: &Path, what: String) -> ImageIoError {
+    ImageIoError::invalid(dir, what, None)
+}
+
+fn create_dir(dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| ImageIoError::io(dir, "cannot create", e))
 }
 
 /// Unit direction of the light used for the reference spheres.
@@ -52,11 +55,11 @@ pub struct OutputLayout<'a> {
 
 /// Writes every output file of the fit into `dir` (created if missing).
 pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> Result<()> {
-    let est = fitter
-        .estimate()
-        .ok_or_else(|| err(dir, "the fit has no estimate yet: no light was added"))?;
+    let est = fitter.estimate().ok_or_else(|| {
+        ImageIoError::invalid(dir, "the fit has no estimate yet: no light was added", None)
+    })?;
     if layout.pixels.len() != fitter.points().len() {
-        return Err(err(
+        return Err(mismatch(
             dir,
             format!(
                 "{} pixel indices for {} points",
@@ -67,7 +70,7 @@ pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> 
     }
     let npx = layout.width * layout.height;
     if let Some(&bad) = layout.pixels.iter().find(|&&p| p >= npx) {
-        return Err(err(
+        return Err(mismatch(
             dir,
             format!(
                 "pixel index {bad} outside a {}x{} image",
@@ -75,7 +78,7 @@ pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> 
             ),
         ));
     }
-    std::fs::create_dir_all(dir).map_err(|e| err(dir, format!("cannot create: {e}")))?;
+    create_dir(dir)?;
     let model = match fitter.config().model {
         Model::Lambert => "lambert",
         _ => "ward-isotropic",
@@ -112,13 +115,13 @@ pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> 
     )?;
 
     let refdir = dir.join("reference-spheres");
-    std::fs::create_dir_all(&refdir).map_err(|e| err(&refdir, e))?;
+    create_dir(&refdir)?;
     for (m, mat) in est.materials.iter().enumerate() {
         write_reference_sphere(&refdir.join(format!("material-{}.png", m + 1)), mat)?;
     }
 
     let restored = dir.join("restored");
-    std::fs::create_dir_all(&restored).map_err(|e| err(&restored, e))?;
+    create_dir(&restored)?;
     let mut per_light = Vec::new();
     let mut total = ResidualSums::default();
     for (l, light) in fitter.lights().iter().enumerate() {
@@ -156,12 +159,30 @@ pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> 
 
 /// Writes pretty JSON plus a newline (fsynced, atomic rename).
 pub fn write_json(path: &Path, v: &serde_json::Value) -> Result<()> {
-    let mut s = serde_json::to_string_pretty(v).map_err(|e| err(path, e))?;
+    let mut s = serde_json::to_string_pretty(v)
+        .map_err(|e| ImageIoError::invalid(path, "cannot serialise", Some(Box::new(e))))?;
     s.push('\n');
+    write_text(path, &s)
+}
+
+/// Writes `text` (fsynced, atomic rename).
+fn write_text(path: &Path, text: &str) -> Result<()> {
     imageio::write_atomically(path, |w| {
         use std::io::Write;
-        w.write_all(s.as_bytes()).map_err(|e| e.to_string())
+        Ok(w.write_all(text.as_bytes())?)
     })
+}
+
+/// Writes `code,g_r,g_g,g_b` (g = ln exposure, g(mid) = 0) for every code (fsynced, atomic
+/// rename): the camera response as `OUT/response.csv`.
+pub fn write_response_csv(path: &Path, response: &Response) -> Result<()> {
+    use std::fmt::Write as _;
+    let t = [response.table(0), response.table(1), response.table(2)];
+    let mut text = String::from("code,g_r,g_g,g_b\n");
+    for (z, ((r, g), b)) in t[0].iter().zip(&t[1]).zip(&t[2]).enumerate() {
+        let _ = writeln!(text, "{z},{r},{g},{b}");
+    }
+    write_text(path, &text)
 }
 
 fn write_png_rgb8(path: &Path, width: usize, height: usize, data: &[u8]) -> Result<()> {
@@ -441,6 +462,7 @@ mod tests {
             pixels: &pix[1..],
             holdout_relative_rmse: None,
         };
-        assert!(write_outputs(dir.path(), &f, &layout).is_err());
+        let e = write_outputs(dir.path(), &f, &layout).unwrap_err();
+        assert_eq!(e.kind(), crate::storage::ErrorKind::Invalid, "{e}");
     }
 }

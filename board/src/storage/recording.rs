@@ -15,14 +15,16 @@
 //! [`RecordingWriter::resume`]. [`RecordingWriter::create`] refuses a directory that
 //! already holds a manifest: recorded data is never overwritten.
 
+use std::borrow::Cow;
 use std::fmt;
 use std::fs::{self, File};
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use super::error::{ErrorKind, Source};
+use super::imageio::{self, ImageIoError, LdrImage};
 use crate::device::{CameraInfo, Frame, FrameData};
-use crate::storage::imageio::{self, LdrImage};
 
 /// Format name in every manifest.
 pub const FORMAT: &str = "spherefit-recording";
@@ -170,36 +172,148 @@ pub struct Manifest {
     pub positions: Vec<PositionRecord>,
 }
 
-/// A recording could not be read or written.
+/// A recording could not be read or written. It names the file or directory, and the
+/// manifest field or JSON line/column where there is one; the cause (the OS's error, the JSON
+/// parser's, an image file's) is its [`source`](std::error::Error::source).
 #[derive(Debug)]
-pub struct RecordingError {
+pub struct RecordingError(Box<Repr>);
+
+#[derive(Debug)]
+enum Repr {
+    /// A frame or HDR image file: that error names the file and says everything.
+    Image(ImageIoError),
+    Own {
+        kind: ErrorKind,
+        path: PathBuf,
+        field: Option<String>,
+        at: Option<(usize, usize)>,
+        what: Cow<'static, str>,
+        source: Option<Source>,
+    },
+}
+
+impl RecordingError {
+    /// What the caller can do about it.
+    pub fn kind(&self) -> ErrorKind {
+        match &*self.0 {
+            Repr::Image(e) => e.kind(),
+            Repr::Own { kind, .. } => *kind,
+        }
+    }
     /// The file or directory concerned.
-    pub path: PathBuf,
-    /// What went wrong (names the field where there is one).
-    pub message: String,
+    pub fn path(&self) -> &Path {
+        match &*self.0 {
+            Repr::Image(e) => e.path(),
+            Repr::Own { path, .. } => path,
+        }
+    }
+    /// The manifest field at fault (`positions[3].frames[1].file`), when one is.
+    pub fn field(&self) -> Option<&str> {
+        match &*self.0 {
+            Repr::Own { field, .. } => field.as_deref(),
+            Repr::Image(_) => None,
+        }
+    }
+    /// 1-based line and column in the manifest, for JSON that does not parse.
+    pub fn line_column(&self) -> Option<(usize, usize)> {
+        match &*self.0 {
+            Repr::Own { at, .. } => *at,
+            Repr::Image(_) => None,
+        }
+    }
+    /// The image file error, when an image file is what failed.
+    pub fn image(&self) -> Option<&ImageIoError> {
+        match &*self.0 {
+            Repr::Image(e) => Some(e),
+            Repr::Own { .. } => None,
+        }
+    }
+    fn new(kind: ErrorKind, path: &Path, what: impl Into<Cow<'static, str>>) -> Self {
+        RecordingError(Box::new(Repr::Own {
+            kind,
+            path: path.to_path_buf(),
+            field: None,
+            at: None,
+            what: what.into(),
+            source: None,
+        }))
+    }
+    fn io(path: &Path, what: &'static str, e: std::io::Error) -> Self {
+        Self::new(ErrorKind::Io, path, what).caused_by(Box::new(e))
+    }
+    fn caused_by(mut self, e: Source) -> Self {
+        if let Repr::Own { source, .. } = &mut *self.0 {
+            *source = Some(e);
+        }
+        self
+    }
 }
 
 impl fmt::Display for RecordingError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}: {}", self.path.display(), self.message)
-    }
-}
-
-impl std::error::Error for RecordingError {}
-
-fn rerr(path: &Path, message: impl fmt::Display) -> RecordingError {
-    RecordingError {
-        path: path.to_path_buf(),
-        message: message.to_string(),
-    }
-}
-
-impl From<imageio::ImageIoError> for RecordingError {
-    fn from(e: imageio::ImageIoError) -> Self {
-        RecordingError {
-            path: e.path,
-            message: e.message,
+        match &*self.0 {
+            Repr::Image(e) => e.fmt(f),
+            Repr::Own {
+                path,
+                field,
+                at,
+                what,
+                ..
+            } => {
+                write!(f, "{}", path.display())?;
+                if let Some((line, column)) = at {
+                    write!(f, ":{line}:{column}")?;
+                }
+                if let Some(field) = field {
+                    write!(f, ": field `{field}`")?;
+                }
+                write!(f, ": {what}")
+            }
         }
+    }
+}
+
+impl std::error::Error for RecordingError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match &*self.0 {
+            Repr::Image(e) => e.source(),
+            Repr::Own { source, .. } => source
+                .as_deref()
+                .map(|e| e as &(dyn std::error::Error + 'static)),
+        }
+    }
+}
+
+impl From<ImageIoError> for RecordingError {
+    fn from(e: ImageIoError) -> Self {
+        RecordingError(Box::new(Repr::Image(e)))
+    }
+}
+
+/// What is wrong with a manifest: the field and why.
+struct Problem {
+    kind: ErrorKind,
+    field: String,
+    what: String,
+}
+
+impl Problem {
+    fn invalid(field: impl Into<String>, what: impl Into<String>) -> Self {
+        Problem {
+            kind: ErrorKind::Invalid,
+            field: field.into(),
+            what: what.into(),
+        }
+    }
+    fn at(self, path: &Path) -> RecordingError {
+        RecordingError(Box::new(Repr::Own {
+            kind: self.kind,
+            path: path.to_path_buf(),
+            field: Some(self.field),
+            at: None,
+            what: self.what.into(),
+            source: None,
+        }))
     }
 }
 
@@ -207,64 +321,95 @@ impl From<imageio::ImageIoError> for RecordingError {
 /// fields. Errors name the file, and the line/column or the field.
 pub fn read_manifest(dir: &Path) -> Result<Manifest, RecordingError> {
     let path = dir.join(MANIFEST);
-    let text = fs::read_to_string(&path).map_err(|e| rerr(&path, e))?;
-    let m: Manifest = serde_json::from_str(&text).map_err(|e| rerr(&path, e))?;
-    validate(&m).map_err(|msg| rerr(&path, msg))?;
+    let text =
+        fs::read_to_string(&path).map_err(|e| RecordingError::io(&path, "cannot read", e))?;
+    let m: Manifest = serde_json::from_str(&text).map_err(|e| {
+        let kind = if e.is_io() {
+            ErrorKind::Io
+        } else {
+            ErrorKind::Invalid
+        };
+        let at = (e.line() > 0).then(|| (e.line(), e.column()));
+        RecordingError(Box::new(Repr::Own {
+            kind,
+            path: path.clone(),
+            field: None,
+            at,
+            what: "not a valid manifest".into(),
+            source: Some(Box::new(e)),
+        }))
+    })?;
+    validate(&m).map_err(|p| p.at(&path))?;
     Ok(m)
 }
 
-fn validate(m: &Manifest) -> Result<(), String> {
+fn validate(m: &Manifest) -> Result<(), Problem> {
     if m.format != FORMAT {
-        return Err(format!(
-            "field `format`: {:?}, expected {FORMAT:?}",
-            m.format
+        return Err(Problem::invalid(
+            "format",
+            format!("{:?}, expected {FORMAT:?}", m.format),
         ));
     }
     if m.version != VERSION {
-        return Err(format!(
-            "field `version`: {} not supported (this build reads version {VERSION})",
-            m.version
-        ));
+        return Err(Problem {
+            kind: ErrorKind::Unsupported,
+            field: "version".into(),
+            what: format!(
+                "{} not supported (this build reads version {VERSION})",
+                m.version
+            ),
+        });
     }
     let c = &m.header.camera;
     if c.width == 0 || c.height == 0 {
-        return Err("field `camera.width`/`camera.height`: must be > 0".into());
+        return Err(Problem::invalid(
+            if c.width == 0 {
+                "camera.width"
+            } else {
+                "camera.height"
+            },
+            "must be > 0",
+        ));
     }
     if c.channels != 1 && c.channels != 3 {
-        return Err(format!(
-            "field `camera.channels`: {} (only 1 or 3)",
-            c.channels
+        return Err(Problem::invalid(
+            "camera.channels",
+            format!("{} (only 1 or 3)", c.channels),
         ));
     }
     if c.bit_depth == 0 || c.bit_depth > 16 {
-        return Err(format!(
-            "field `camera.bit_depth`: {} (only 1..=16)",
-            c.bit_depth
+        return Err(Problem::invalid(
+            "camera.bit_depth",
+            format!("{} (only 1..=16)", c.bit_depth),
         ));
     }
     for (i, t) in m.header.exposures_s.iter().enumerate() {
         if !(t.is_finite() && *t > 0.0) {
-            return Err(format!(
-                "field `exposures_s[{i}]`: {t} is not a positive time"
+            return Err(Problem::invalid(
+                format!("exposures_s[{i}]"),
+                format!("{t} is not a positive time"),
             ));
         }
     }
     for (k, p) in m.positions.iter().enumerate() {
         if p.frames.is_empty() && p.hdr.is_none() {
-            return Err(format!("field `positions[{k}]`: neither frames nor hdr"));
+            return Err(Problem::invalid(
+                format!("positions[{k}]"),
+                "neither frames nor hdr",
+            ));
         }
         for (j, f) in p.frames.iter().enumerate() {
             if !(f.exposure_reported_s.is_finite() && f.exposure_reported_s > 0.0) {
-                return Err(format!(
-                    "field `positions[{k}].frames[{j}].exposure_reported_s`: {} is not a positive time",
-                    f.exposure_reported_s
+                return Err(Problem::invalid(
+                    format!("positions[{k}].frames[{j}].exposure_reported_s"),
+                    format!("{} is not a positive time", f.exposure_reported_s),
                 ));
             }
             check_relative(&f.file)
-                .map_err(|e| format!("field `positions[{k}].frames[{j}].file`: {e}"))?;
+                .map_err(|e| Problem::invalid(format!("positions[{k}].frames[{j}].file"), e))?;
         }
         if let Some(h) = &p.hdr {
-            check_relative(h).map_err(|e| format!("field `positions[{k}].hdr`: {e}"))?;
+            check_relative(h).map_err(|e| Problem::invalid(format!("positions[{k}].hdr"), e))?;
         }
     }
     Ok(())
@@ -294,7 +439,8 @@ pub fn read_frame(
     let mut img = imageio::read_png(&path)?;
     let c = &header.camera;
     if img.width != c.width || img.height != c.height || img.channels != c.channels {
-        return Err(rerr(
+        return Err(RecordingError::new(
+            ErrorKind::Invalid,
             &path,
             format!(
                 "frame is {}x{}x{}, manifest camera is {}x{}x{}",
@@ -321,10 +467,11 @@ impl RecordingWriter {
     /// Starts a new recording in `dir` (created if missing). Refuses a directory that
     /// already holds a manifest.
     pub fn create(dir: &Path, header: Header) -> Result<Self, RecordingError> {
-        fs::create_dir_all(dir).map_err(|e| rerr(dir, e))?;
+        fs::create_dir_all(dir).map_err(|e| RecordingError::io(dir, "cannot create", e))?;
         let path = dir.join(MANIFEST);
         if path.exists() {
-            return Err(rerr(
+            return Err(RecordingError::new(
+                ErrorKind::Exists,
                 &path,
                 "a recording already exists here; use --resume to continue it or choose another directory",
             ));
@@ -335,7 +482,7 @@ impl RecordingWriter {
             header,
             positions: Vec::new(),
         };
-        validate(&manifest).map_err(|m| rerr(&path, m))?;
+        validate(&manifest).map_err(|p| p.at(&path))?;
         let w = RecordingWriter {
             dir: dir.to_path_buf(),
             manifest,
@@ -352,7 +499,9 @@ impl RecordingWriter {
         let k = manifest.positions.len();
         let stray = dir.join("frames").join(light_dir(k));
         if stray.exists() {
-            fs::remove_dir_all(&stray).map_err(|e| rerr(&stray, e))?;
+            fs::remove_dir_all(&stray).map_err(|e| {
+                RecordingError::io(&stray, "cannot remove the uncommitted frames", e)
+            })?;
         }
         Ok(RecordingWriter {
             dir: dir.to_path_buf(),
@@ -377,7 +526,7 @@ impl RecordingWriter {
         self.discard_position()?;
         let k = self.manifest.positions.len();
         let d = self.dir.join("frames").join(light_dir(k));
-        fs::create_dir_all(&d).map_err(|e| rerr(&d, e))?;
+        fs::create_dir_all(&d).map_err(|e| RecordingError::io(&d, "cannot create", e))?;
         self.pending = Some(PositionRecord {
             commanded,
             reported: f64::NAN,
@@ -394,10 +543,13 @@ impl RecordingWriter {
         requested_s: f64,
     ) -> Result<(), RecordingError> {
         let k = self.manifest.positions.len();
-        let pending = self
-            .pending
-            .as_mut()
-            .ok_or_else(|| rerr(&self.dir, "write_frame before begin_position"))?;
+        let pending = self.pending.as_mut().ok_or_else(|| {
+            RecordingError::new(
+                ErrorKind::Invalid,
+                &self.dir,
+                "write_frame before begin_position",
+            )
+        })?;
         let rel = format!("frames/{}/exp-{:02}", light_dir(k), pending.frames.len());
         let path = self.dir.join(&rel);
         match frame.data {
@@ -422,7 +574,8 @@ impl RecordingWriter {
             FrameData::Hdr(img) => {
                 let file = format!("hdr/{}.exr", light_dir(k));
                 let p = self.dir.join(&file);
-                fs::create_dir_all(p.parent().unwrap_or(&self.dir)).map_err(|e| rerr(&p, e))?;
+                fs::create_dir_all(p.parent().unwrap_or(&self.dir))
+                    .map_err(|e| RecordingError::io(&p, "cannot create its directory", e))?;
                 imageio::write_hdr_exr(&p, img)?;
                 pending.hdr = Some(file);
             }
@@ -433,10 +586,13 @@ impl RecordingWriter {
     /// Commits the position in flight: the manifest listing it is fsynced and renamed into
     /// place. After this returns the position survives a crash.
     pub fn commit_position(&mut self, reported: f64) -> Result<usize, RecordingError> {
-        let mut p = self
-            .pending
-            .take()
-            .ok_or_else(|| rerr(&self.dir, "commit_position before begin_position"))?;
+        let mut p = self.pending.take().ok_or_else(|| {
+            RecordingError::new(
+                ErrorKind::Invalid,
+                &self.dir,
+                "commit_position before begin_position",
+            )
+        })?;
         p.reported = reported;
         self.manifest.positions.push(p);
         if let Err(e) = self.write_manifest() {
@@ -453,7 +609,8 @@ impl RecordingWriter {
             let k = self.manifest.positions.len();
             let d = self.dir.join("frames").join(light_dir(k));
             if d.exists() {
-                fs::remove_dir_all(&d).map_err(|e| rerr(&d, e))?;
+                fs::remove_dir_all(&d)
+                    .map_err(|e| RecordingError::io(&d, "cannot remove the discarded frames", e))?;
             }
         }
         Ok(())
@@ -461,16 +618,19 @@ impl RecordingWriter {
 
     fn write_manifest(&self) -> Result<(), RecordingError> {
         let path = self.dir.join(MANIFEST);
-        let text = serde_json::to_string_pretty(&self.manifest).map_err(|e| rerr(&path, e))?;
+        let text = serde_json::to_string_pretty(&self.manifest).map_err(|e| {
+            RecordingError::new(ErrorKind::Invalid, &path, "cannot serialise the manifest")
+                .caused_by(Box::new(e))
+        })?;
         imageio::write_atomically(&path, |w| {
             use std::io::Write;
-            w.write_all(text.as_bytes()).map_err(|e| e.to_string())?;
-            w.write_all(b"\n").map_err(|e| e.to_string())
+            w.write_all(text.as_bytes())?;
+            Ok(w.write_all(b"\n")?)
         })?;
         // The rename is durable only once the directory entry is.
         File::open(&self.dir)
             .and_then(|d| d.sync_all())
-            .map_err(|e| rerr(&self.dir, e))
+            .map_err(|e| RecordingError::io(&self.dir, "cannot sync the directory", e))
     }
 }
 
@@ -543,7 +703,8 @@ mod tests {
         assert_eq!(read_manifest(dir.path()).unwrap().positions.len(), 1);
         // Creating over it is refused; resuming cleans the stray frames.
         let e = RecordingWriter::create(dir.path(), header()).unwrap_err();
-        assert!(e.to_string().contains("already exists"), "{e}");
+        assert_eq!(e.kind(), ErrorKind::Exists, "{e}");
+        assert_eq!(e.path(), dir.path().join(MANIFEST));
         let mut w = RecordingWriter::resume(dir.path()).unwrap();
         assert!(!dir.path().join("frames/light-01").exists());
         w.begin_position(20.0).unwrap();
@@ -558,18 +719,42 @@ mod tests {
         RecordingWriter::create(dir.path(), header()).unwrap();
         let path = dir.path().join(MANIFEST);
         let good = fs::read_to_string(&path).unwrap();
-        for (from, to, expect) in [
-            ("\"version\": 1", "\"version\": 9", "version"),
-            ("\"channels\": 3", "\"channels\": 2", "camera.channels"),
-            ("0.04", "-0.04", "exposures_s[1]"),
-            ("\"width\": 4", "\"widht\": 4", "widht"),
+        for (from, to, kind, field) in [
+            (
+                "\"version\": 1",
+                "\"version\": 9",
+                ErrorKind::Unsupported,
+                "version",
+            ),
+            (
+                "\"channels\": 3",
+                "\"channels\": 2",
+                ErrorKind::Invalid,
+                "camera.channels",
+            ),
+            ("0.04", "-0.04", ErrorKind::Invalid, "exposures_s[1]"),
         ] {
             fs::write(&path, good.replace(from, to)).unwrap();
-            let e = read_manifest(dir.path()).unwrap_err().to_string();
-            assert!(e.contains(expect), "{e}");
+            let e = read_manifest(dir.path()).unwrap_err();
+            assert_eq!((e.kind(), e.field()), (kind, Some(field)), "{e}");
+            assert_eq!(e.path(), path);
+            assert!(e.to_string().contains(&format!("field `{field}`")), "{e}");
         }
+        // Unknown fields are refused by the parser: its message, the cause, names it.
+        fs::write(&path, good.replace("\"width\": 4", "\"widht\": 4")).unwrap();
+        let e = read_manifest(dir.path()).unwrap_err();
+        assert_eq!(e.kind(), ErrorKind::Invalid);
+        let cause = std::error::Error::source(&e).unwrap().to_string();
+        assert!(cause.contains("widht"), "{cause}");
         fs::write(&path, "{ not json").unwrap();
-        let e = read_manifest(dir.path()).unwrap_err().to_string();
-        assert!(e.contains("line 1"), "{e}");
+        let e = read_manifest(dir.path()).unwrap_err();
+        assert_eq!(e.kind(), ErrorKind::Invalid);
+        assert_eq!(e.line_column().map(|(l, _)| l), Some(1), "{e}");
+        assert!(
+            e.to_string().starts_with(&format!("{}:1:", path.display())),
+            "{e}"
+        );
+        fs::remove_file(&path).unwrap();
+        assert_eq!(read_manifest(dir.path()).unwrap_err().kind(), ErrorKind::Io);
     }
 }

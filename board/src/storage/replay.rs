@@ -18,6 +18,61 @@ use super::recording::{self, Manifest, RecordingError};
 use crate::device::{Arm, Camera, CameraInfo, DeviceError, Frame, FrameData};
 use crate::storage::imageio;
 
+/// Why a replay device refused a request: the session asked for something the recording
+/// does not hold, or asked out of order.
+#[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
+pub enum ReplayError {
+    /// The session asked for position `k`; the recording holds `recorded` positions.
+    NoPosition {
+        /// Position index asked for (for the arm: the move after the last).
+        k: usize,
+        /// Positions in the recording.
+        recorded: usize,
+    },
+    /// Position `k` was recorded at another arm position than the session asks for.
+    WrongPosition {
+        /// Position index.
+        k: usize,
+        /// Commanded position in the recording.
+        recorded: f64,
+        /// What the session asked for.
+        asked: f64,
+    },
+    /// Position `k` holds no (unused) frame recorded at this exposure.
+    NoFrame {
+        /// Position index.
+        k: usize,
+        /// Requested exposure, seconds.
+        exposure_s: f64,
+    },
+    /// A call before the one it needs (`set_exposure` or `capture` before
+    /// `begin_position`, `capture` before `set_exposure`).
+    OutOfOrder(&'static str),
+}
+
+impl std::fmt::Display for ReplayError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ReplayError::NoPosition { k, recorded } => write!(
+                f,
+                "replay: the recording has {recorded} positions; the session asked for position {k}"
+            ),
+            ReplayError::WrongPosition { k, recorded, asked } => write!(
+                f,
+                "replay: position {k} was recorded at {recorded} but the session asked for {asked}"
+            ),
+            ReplayError::NoFrame { k, exposure_s } => write!(
+                f,
+                "replay: position {k} has no (unused) frame recorded at exposure {exposure_s} s"
+            ),
+            ReplayError::OutOfOrder(what) => write!(f, "replay: {what}"),
+        }
+    }
+}
+
+impl std::error::Error for ReplayError {}
+
 /// Plays back a recording's frames.
 #[derive(Debug)]
 pub struct ReplayCamera {
@@ -101,17 +156,20 @@ impl Arm for ReplayArm {
 
     fn move_to(&mut self, position: f64) -> Result<f64, DeviceError> {
         let k = self.next;
-        let rec = self.manifest.positions.get(k).ok_or_else(|| {
-            format!(
-                "replay: the recording has {} positions; asked for a move to {position} after the last",
-                self.manifest.positions.len()
-            )
-        })?;
+        let rec = self
+            .manifest
+            .positions
+            .get(k)
+            .ok_or(ReplayError::NoPosition {
+                k,
+                recorded: self.manifest.positions.len(),
+            })?;
         if rec.commanded != position {
-            return Err(format!(
-                "replay: position {k} was recorded at {} but the session asked for {position}",
-                rec.commanded
-            )
+            return Err(ReplayError::WrongPosition {
+                k,
+                recorded: rec.commanded,
+                asked: position,
+            }
             .into());
         }
         self.next += 1;
@@ -132,17 +190,20 @@ impl Camera for ReplayCamera {
     /// commanded at `commanded`. Every frame is a file recorded at that position, so the
     /// contract (no frame from before the call) holds trivially.
     fn begin_position(&mut self, k: usize, commanded: f64) -> Result<(), DeviceError> {
-        let rec = self.manifest.positions.get(k).ok_or_else(|| {
-            format!(
-                "replay: the recording has {} positions; the session began position {k}",
-                self.manifest.positions.len()
-            )
-        })?;
+        let rec = self
+            .manifest
+            .positions
+            .get(k)
+            .ok_or(ReplayError::NoPosition {
+                k,
+                recorded: self.manifest.positions.len(),
+            })?;
         if rec.commanded != commanded {
-            return Err(format!(
-                "replay: position {k} was recorded at {} but the session asked for {commanded}",
-                rec.commanded
-            )
+            return Err(ReplayError::WrongPosition {
+                k,
+                recorded: rec.commanded,
+                asked: commanded,
+            }
             .into());
         }
         self.position = Some(k);
@@ -152,9 +213,9 @@ impl Camera for ReplayCamera {
     }
 
     fn set_exposure(&mut self, seconds: f64) -> Result<f64, DeviceError> {
-        let k = self
-            .position
-            .ok_or("replay: set_exposure before begin_position")?;
+        let k = self.position.ok_or(ReplayError::OutOfOrder(
+            "set_exposure before begin_position",
+        ))?;
         let rec = &self.manifest.positions[k];
         if rec.hdr.is_some() {
             // A merged HDR per light: every exposure request gets that one image.
@@ -167,10 +228,9 @@ impl Camera for ReplayCamera {
             .iter()
             .enumerate()
             .position(|(j, f)| f.exposure_requested_s == seconds && !used[j])
-            .ok_or_else(|| {
-                format!(
-                    "replay: position {k} has no (unused) frame recorded at exposure {seconds} s"
-                )
+            .ok_or(ReplayError::NoFrame {
+                k,
+                exposure_s: seconds,
             })?;
         self.frame = Some(j);
         Ok(rec.frames[j].exposure_reported_s)
@@ -179,11 +239,11 @@ impl Camera for ReplayCamera {
     fn capture(&mut self, consume: &mut dyn FnMut(&Frame<'_>)) -> Result<(), DeviceError> {
         let k = self
             .position
-            .ok_or("replay: capture before begin_position")?;
+            .ok_or(ReplayError::OutOfOrder("capture before begin_position"))?;
         let j = self
             .frame
             .take()
-            .ok_or("replay: capture before set_exposure")?;
+            .ok_or(ReplayError::OutOfOrder("capture before set_exposure"))?;
         self.used[j] = true;
         self.sequence += 1;
         let rec = &self.manifest.positions[k];
@@ -249,15 +309,28 @@ mod tests {
         }
         let (mut cam, mut arm, m) = open(dir.path()).unwrap();
         assert_eq!(plan_of(&m), (vec![5.0, 15.0], vec![0.01, 0.02]));
-        assert!(cam.set_exposure(0.01).is_err(), "before any position");
+        let refused = |e: DeviceError| *e.downcast::<ReplayError>().unwrap();
+        assert_eq!(
+            refused(cam.set_exposure(0.01).unwrap_err()),
+            ReplayError::OutOfOrder("set_exposure before begin_position")
+        );
         assert_eq!(arm.move_to(5.0).unwrap(), 5.5);
         assert!(
             cam.set_exposure(0.01).is_err(),
             "a move alone begins nothing"
         );
-        let e = cam.begin_position(0, 6.0).unwrap_err().to_string();
-        assert!(e.contains("position 0 was recorded at 5"), "{e}");
-        assert!(cam.begin_position(2, 25.0).is_err(), "no position 2");
+        assert_eq!(
+            refused(cam.begin_position(0, 6.0).unwrap_err()),
+            ReplayError::WrongPosition {
+                k: 0,
+                recorded: 5.0,
+                asked: 6.0
+            }
+        );
+        assert_eq!(
+            refused(cam.begin_position(2, 25.0).unwrap_err()),
+            ReplayError::NoPosition { k: 2, recorded: 2 }
+        );
         cam.begin_position(0, 5.0).unwrap();
         assert_eq!(cam.set_exposure(0.02).unwrap(), 0.02 * 1.01);
         let mut got = Vec::new();
@@ -268,16 +341,39 @@ mod tests {
         })
         .unwrap();
         assert_eq!(got, vec![11, 12]);
-        assert!(cam.set_exposure(0.03).is_err());
-        let e = cam.set_exposure(0.02).unwrap_err().to_string();
-        assert!(
-            e.contains("no (unused) frame"),
-            "each frame once per position: {e}"
+        assert_eq!(
+            refused(cam.set_exposure(0.03).unwrap_err()),
+            ReplayError::NoFrame {
+                k: 0,
+                exposure_s: 0.03
+            }
         );
-        let e = arm.move_to(16.0).unwrap_err().to_string();
-        assert!(e.contains("position 1 was recorded at 15"), "{e}");
+        // Each recorded frame is served once per position.
+        assert_eq!(
+            refused(cam.set_exposure(0.02).unwrap_err()),
+            ReplayError::NoFrame {
+                k: 0,
+                exposure_s: 0.02
+            }
+        );
+        let e = arm.move_to(16.0).unwrap_err();
+        assert!(
+            e.to_string().contains("position 1 was recorded at 15"),
+            "{e}"
+        );
+        assert_eq!(
+            refused(e),
+            ReplayError::WrongPosition {
+                k: 1,
+                recorded: 15.0,
+                asked: 16.0
+            }
+        );
         assert_eq!(arm.move_to(15.0).unwrap(), 15.5);
-        assert!(arm.move_to(25.0).is_err());
+        assert_eq!(
+            refused(arm.move_to(25.0).unwrap_err()),
+            ReplayError::NoPosition { k: 2, recorded: 2 }
+        );
 
         // The camera stands alone: it jumps to any recorded position with no arm at all
         // (a resumed session's live camera starts at the first uncommitted position).

@@ -689,7 +689,7 @@ mod serial {
 
     impl fmt::Display for SerialOpenError {
         fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-            write!(f, "cannot open serial port {}: {}", self.path, self.source)
+            write!(f, "cannot open serial port {}", self.path)
         }
     }
 

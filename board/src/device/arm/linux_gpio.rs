@@ -10,7 +10,7 @@ use core::fmt;
 use std::path::{Path, PathBuf};
 
 use embedded_hal::digital::{ErrorType, OutputPin};
-use linux_embedded_hal::gpio_cdev::{Chip, LineRequestFlags};
+use linux_embedded_hal::gpio_cdev::{self, Chip, LineRequestFlags};
 use linux_embedded_hal::{CdevPin, CdevPinError, Delay};
 
 use super::lines::{GpioLines, LineRef};
@@ -48,24 +48,62 @@ impl OutputPin for OptionalPin {
 /// The stepper arm on Linux GPIO.
 pub type GpioStepperArm = StepperArm<CdevPin, CdevPin, OptionalPin, CdevPin, Delay>;
 
-/// A line could not be found or requested.
+/// The chip could not be opened, or a line not found or requested.
 #[derive(Debug)]
-pub struct GpioError {
-    /// The chip.
-    pub chip: PathBuf,
-    /// Which line (`line 17`, `line "GPIO23"`, or `chip` when opening the chip failed).
-    pub line: String,
-    /// What failed.
-    pub reason: String,
+#[non_exhaustive]
+pub enum GpioError {
+    /// The character device could not be opened.
+    Chip {
+        /// The chip.
+        chip: PathBuf,
+        /// The kernel's answer.
+        source: gpio_cdev::Error,
+    },
+    /// No line of that name on the chip (see `gpioinfo`).
+    NoSuchLine {
+        /// The chip.
+        chip: PathBuf,
+        /// The line asked for.
+        line: LineRef,
+    },
+    /// The line exists but could not be requested (busy, out of range, permissions).
+    Request {
+        /// The chip.
+        chip: PathBuf,
+        /// The line.
+        line: LineRef,
+        /// Why.
+        source: Box<dyn std::error::Error + Send + Sync + 'static>,
+    },
 }
 
 impl fmt::Display for GpioError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{} {}: {}", self.chip.display(), self.line, self.reason)
+        match self {
+            GpioError::Chip { chip, .. } => write!(f, "{}: cannot open the chip", chip.display()),
+            GpioError::NoSuchLine { chip, line } => {
+                write!(
+                    f,
+                    "{} {line}: no line with this name on the chip",
+                    chip.display()
+                )
+            }
+            GpioError::Request { chip, line, .. } => {
+                write!(f, "{} {line}: cannot request it", chip.display())
+            }
+        }
     }
 }
 
-impl std::error::Error for GpioError {}
+impl std::error::Error for GpioError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            GpioError::Chip { source, .. } => Some(source),
+            GpioError::Request { source, .. } => Some(source.as_ref()),
+            GpioError::NoSuchLine { .. } => None,
+        }
+    }
+}
 
 /// Requests `line` on `chip` as an output (initially low) or an input.
 pub fn request_line(
@@ -74,13 +112,13 @@ pub fn request_line(
     line: &LineRef,
     output: bool,
 ) -> Result<CdevPin, GpioError> {
-    let err = |reason: String| GpioError {
+    let err = |source: Box<dyn std::error::Error + Send + Sync + 'static>| GpioError::Request {
         chip: path.to_path_buf(),
-        line: line.to_string(),
-        reason,
+        line: line.clone(),
+        source,
     };
     let l = match line {
-        LineRef::Offset(o) => chip.get_line(*o).map_err(|e| err(e.to_string()))?,
+        LineRef::Offset(o) => chip.get_line(*o).map_err(|e| err(Box::new(e)))?,
         LineRef::Name(n) => chip
             .lines()
             .find(|l| {
@@ -89,7 +127,10 @@ pub fn request_line(
                     .and_then(|i| i.name().map(|s| s == n))
                     .unwrap_or(false)
             })
-            .ok_or_else(|| err("no line with this name on the chip".into()))?,
+            .ok_or_else(|| GpioError::NoSuchLine {
+                chip: path.to_path_buf(),
+                line: line.clone(),
+            })?,
     };
     let flags = if output {
         LineRequestFlags::OUTPUT
@@ -98,17 +139,16 @@ pub fn request_line(
     };
     let handle = l
         .request(flags, 0, CONSUMER)
-        .map_err(|e| err(e.to_string()))?;
-    CdevPin::new(handle).map_err(|e| err(e.to_string()))
+        .map_err(|e| err(Box::new(e)))?;
+    CdevPin::new(handle).map_err(|e| err(Box::new(e)))
 }
 
 /// Opens the chip, requests the step, dir, enable and home `lines`, and drives them with
 /// the stepper's parameters `cfg`.
 pub fn open_gpio_arm(lines: &GpioLines, cfg: StepperConfig) -> Result<GpioStepperArm, GpioError> {
-    let mut chip = Chip::new(&lines.chip).map_err(|e| GpioError {
+    let mut chip = Chip::new(&lines.chip).map_err(|source| GpioError::Chip {
         chip: lines.chip.clone(),
-        line: "chip".into(),
-        reason: e.to_string(),
+        source,
     })?;
     let step = request_line(&mut chip, &lines.chip, &lines.step, true)?;
     let dir = request_line(&mut chip, &lines.chip, &lines.dir, true)?;
@@ -136,10 +176,14 @@ mod tests {
         let Err(e) = open_gpio_arm(&lines, StepperConfig::new(10.0, 10.0, 10.0)) else {
             panic!("opened a nonexistent chip");
         };
+        assert!(matches!(e, GpioError::Chip { .. }), "{e:?}");
+        assert_eq!(
+            e.to_string(),
+            "/dev/gpiochip-nonexistent: cannot open the chip"
+        );
         assert!(
-            e.to_string()
-                .starts_with("/dev/gpiochip-nonexistent chip: "),
-            "{e}"
+            std::error::Error::source(&e).is_some(),
+            "the kernel's answer"
         );
     }
 }
