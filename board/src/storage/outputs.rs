@@ -1,23 +1,30 @@
-//! Writes a finished fit into an output directory (issue 4, item 5):
+//! Writes a finished fit into an output directory. Every index in a file name or a JSON
+//! value is 0-based and the same as in the JSON files: material `m` is
+//! `material.json`'s `materials[m]`, weight channel `m{m}` and `reference-spheres/
+//! material-{m}.png`; light `k` is position `k` of the recording, `hdr/light-{kk}.exr`,
+//! `restored/light-{kk}.png` and `residuals.json`'s `"light": k` (`docs/recording.md`,
+//! "Outputs").
 //!
 //! - `material.json`: `{"model": "ward-isotropic" | "lambert", "materials": [{"rho_d":
 //!   [r,g,b], "rho_s": [r,g,b], "beta": b}, ...], "objective": Q, "iterations": n}`;
 //! - `weights.exr`: f32 channels `m0`, `m1`, ... (the weights under the fit's scale
 //!   convention) and `valid` (1 where the pixel is a fitted point with a usable sample);
-//! - `weights.png`: the paper's Fig. 2c, 8-bit sRGB-free linear encoding R = γ1, G = γ2,
-//!   B = 1 − γ1 − γ2 (each clamped to [0, 1]); pixels outside the points are black;
-//! - `reference-spheres/material-N.png` (N from 1): each material alone (γ = 1) on an
+//! - `weights.png`: the paper's Fig. 2c, 8-bit sRGB-free linear encoding R = γ of material
+//!   0, G = γ of material 1, B = 1 − R − G (each clamped to [0, 1]); pixels outside the
+//!   points are black;
+//! - `reference-spheres/material-M.png` (M from 0): each material alone (γ = 1) on an
 //!   orthographic sphere lit by a fixed directional light from upper left-front
 //!   ([`REFERENCE_LIGHT`]), tone-mapped `(π L)^(1/2.2)` so a white Lambertian facing the
 //!   light is 1;
-//! - `restored/light-NN.png` (NN from 01): source | restored side by side, both with the same
+//! - `restored/light-NN.png` (NN from 00): source | restored side by side, both with the same
 //!   exposure (the source's 99.5th percentile over the points maps to 1), gamma 1/2.2;
-//! - `residuals.json`: per light and overall RMSE (absolute, in radiance units) and relative
+//! - `residuals.json`: per light (`"light"` from 0) and overall RMSE (absolute, in radiance units) and relative
 //!   RMSE `sqrt(Σ(pred − obs)² / Σ obs²)` over valid, lit samples, plus
 //!   `"holdout_relative_rmse"` when given.
 //!
 //! Pixels are addressed by index `row * width + col` (row 0 at the top).
-use crate::storage::imageio::{self, ImageIoError, LdrImage};
+use super::imageio::{self, ImageIoError, LdrImage};
+use super::recording::light_dir;
 use serde_json::json;
 use spherefit::fit::{Fitter, LightSource, Model, ResidualSums, SurfacePoint};
 use spherefit::response::Response;
@@ -117,7 +124,7 @@ pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> 
     let refdir = dir.join("reference-spheres");
     create_dir(&refdir)?;
     for (m, mat) in est.materials.iter().enumerate() {
-        write_reference_sphere(&refdir.join(format!("material-{}.png", m + 1)), mat)?;
+        write_reference_sphere(&refdir.join(format!("material-{m}.png")), mat)?;
     }
 
     let restored = dir.join("restored");
@@ -127,7 +134,7 @@ pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> 
     for (l, light) in fitter.lights().iter().enumerate() {
         let (obs, valid) = fitter.observations(l);
         write_restored(
-            &restored.join(format!("light-{:02}.png", l + 1)),
+            &restored.join(format!("{}.png", light_dir(l))),
             layout,
             fitter,
             light,
@@ -137,7 +144,7 @@ pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> 
         let s = fitter.residual_sums(light, obs, valid);
         total.add(&s);
         per_light.push(json!({
-            "light": l + 1,
+            "light": l,
             "rmse": s.rmse(),
             "relative_rmse": s.relative_rmse(),
             "samples": s.samples,
@@ -416,6 +423,9 @@ mod tests {
         )
         .unwrap();
         assert_eq!(r["per_light"].as_array().unwrap().len(), 4);
+        for (k, l) in r["per_light"].as_array().unwrap().iter().enumerate() {
+            assert_eq!(l["light"].as_u64(), Some(k as u64), "0-based, as hdr/light-NN");
+        }
         assert_eq!(r["holdout_relative_rmse"].as_f64().unwrap(), 0.125);
         assert!(r["overall"]["relative_rmse"].as_f64().unwrap() < 0.05);
 
@@ -441,10 +451,12 @@ mod tests {
             (w as u32, h as u32)
         );
         assert_eq!(
-            read_png(&dir.path().join("restored/light-04.png")),
+            read_png(&dir.path().join("restored/light-03.png")),
             (2 * w as u32, h as u32)
         );
-        for n in 1..=2 {
+        assert!(!dir.path().join("restored/light-04.png").exists());
+        assert!(!dir.path().join("reference-spheres/material-2.png").exists());
+        for n in 0..2 {
             let p = dir
                 .path()
                 .join(format!("reference-spheres/material-{n}.png"));
