@@ -424,7 +424,11 @@ mod tests {
         .unwrap();
         assert_eq!(r["per_light"].as_array().unwrap().len(), 4);
         for (k, l) in r["per_light"].as_array().unwrap().iter().enumerate() {
-            assert_eq!(l["light"].as_u64(), Some(k as u64), "0-based, as hdr/light-NN");
+            assert_eq!(
+                l["light"].as_u64(),
+                Some(k as u64),
+                "0-based, as hdr/light-NN"
+            );
         }
         assert_eq!(r["holdout_relative_rmse"].as_f64().unwrap(), 0.125);
         assert!(r["overall"]["relative_rmse"].as_f64().unwrap() < 0.05);
