@@ -76,7 +76,7 @@ fn args(config: &str, src: &Path, arm: Option<&str>, out: &Path, resume: bool) -
     }
 }
 
-fn grbl_sim() -> GrblPeer {
+fn homing_peer() -> GrblPeer {
     // rig-pi.toml has home = true: the controller must have $22=1.
     GrblPeer::spawn(PeerConfig {
         homing_enabled: true,
@@ -136,7 +136,7 @@ fn session_grbl_pty_full_and_replay_gives_the_same_material() {
     let tmp = tempfile::tempdir().unwrap();
     let src = tmp.path().join("src");
     let positions = source_recording(&src);
-    let sim = grbl_sim();
+    let sim = homing_peer();
     let out = tmp.path().join("rig");
     let (io, _keys, transcript) = console(true);
     let t0 = Instant::now();
@@ -361,7 +361,7 @@ fn session_console_transcript_every_state_pause_abort_and_resume() {
 
     // Run 1: wait for `start`, pause after the second commit, resume, abort after the
     // fourth commit.
-    let sim = grbl_sim();
+    let sim = homing_peer();
     let (io, keys, transcript) = console(false);
     let a1 = args("rig-pi.toml", &src, Some(sim.path()), &out, false);
     let report = std::thread::scope(|s| {
@@ -444,7 +444,7 @@ fn session_console_transcript_every_state_pause_abort_and_resume() {
     }
 
     // Run 2: --resume on a fresh controller completes the session.
-    let sim = grbl_sim();
+    let sim = homing_peer();
     let (io, _keys, transcript) = console(true);
     let report = app::run_with(
         &args("rig-pi.toml", &src, Some(sim.path()), &out, true),
@@ -625,7 +625,7 @@ fn session_sigterm_stops_the_arm_and_keeps_the_committed_positions() {
     let src = tmp.path().join("src");
     source_recording(&src);
     let out = tmp.path().join("rig");
-    let sim = grbl_sim();
+    let sim = homing_peer();
     let (io, _keys, transcript) = console(true);
     let a = args("rig-pi.toml", &src, Some(sim.path()), &out, false);
     // The binary's handler, installed in this test process: SIGTERM only raises the flag.
