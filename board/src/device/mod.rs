@@ -125,15 +125,3 @@ impl<A: Arm + ?Sized> Arm for &mut A {
         (**self).stop()
     }
 }
-
-impl<A: Arm + ?Sized> Arm for Box<A> {
-    fn home(&mut self) -> Result<(), DeviceError> {
-        (**self).home()
-    }
-    fn move_to(&mut self, position: f64) -> Result<f64, DeviceError> {
-        (**self).move_to(position)
-    }
-    fn stop(&mut self) -> Result<(), DeviceError> {
-        (**self).stop()
-    }
-}

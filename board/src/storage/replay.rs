@@ -14,7 +14,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use super::recording::{self, Manifest, RecordingError};
+use super::recording::{self, Manifest, PositionRecord, RecordingError};
 use crate::device::{Arm, Camera, CameraInfo, DeviceError, Frame, FrameData};
 use crate::storage::imageio;
 
@@ -149,29 +149,29 @@ impl ReplayArm {
     }
 }
 
+/// Position `k` of the recording, if it was commanded at `asked` (strict replay).
+fn recorded(manifest: &Manifest, k: usize, asked: f64) -> Result<&PositionRecord, ReplayError> {
+    let rec = manifest.positions.get(k).ok_or(ReplayError::NoPosition {
+        k,
+        recorded: manifest.positions.len(),
+    })?;
+    if rec.commanded != asked {
+        return Err(ReplayError::WrongPosition {
+            k,
+            recorded: rec.commanded,
+            asked,
+        });
+    }
+    Ok(rec)
+}
+
 impl Arm for ReplayArm {
     fn home(&mut self) -> Result<(), DeviceError> {
         Ok(())
     }
 
     fn move_to(&mut self, position: f64) -> Result<f64, DeviceError> {
-        let k = self.next;
-        let rec = self
-            .manifest
-            .positions
-            .get(k)
-            .ok_or(ReplayError::NoPosition {
-                k,
-                recorded: self.manifest.positions.len(),
-            })?;
-        if rec.commanded != position {
-            return Err(ReplayError::WrongPosition {
-                k,
-                recorded: rec.commanded,
-                asked: position,
-            }
-            .into());
-        }
+        let rec = recorded(&self.manifest, self.next, position)?;
         self.next += 1;
         Ok(rec.reported)
     }
@@ -190,22 +190,7 @@ impl Camera for ReplayCamera {
     /// commanded at `commanded`. Every frame is a file recorded at that position, so the
     /// contract (no frame from before the call) holds trivially.
     fn begin_position(&mut self, k: usize, commanded: f64) -> Result<(), DeviceError> {
-        let rec = self
-            .manifest
-            .positions
-            .get(k)
-            .ok_or(ReplayError::NoPosition {
-                k,
-                recorded: self.manifest.positions.len(),
-            })?;
-        if rec.commanded != commanded {
-            return Err(ReplayError::WrongPosition {
-                k,
-                recorded: rec.commanded,
-                asked: commanded,
-            }
-            .into());
-        }
+        let rec = recorded(&self.manifest, k, commanded)?;
         self.position = Some(k);
         self.frame = None;
         self.used = vec![false; rec.frames.len().max(1)];
