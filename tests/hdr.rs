@@ -7,7 +7,7 @@ use spherefit::hdr::HdrAccumulator;
 use spherefit::response::{Response, ResponseSampler};
 use spherefit::rng::XorShift64;
 use spherefit::FrameView;
-use spherefit_board::imageio;
+use spherefit_board::storage::imageio;
 use std::path::Path;
 
 /// OpenCV 5.1's Debevec calibrate + merge with defaults on the same 16 files correlates with

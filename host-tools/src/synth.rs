@@ -29,9 +29,9 @@ use std::path::Path;
 
 use anyhow::Context;
 use serde_json::json;
-use spherefit_board::devices::{CameraInfo, Frame, FrameData};
-use spherefit_board::imageio::{self, LdrImage};
-use spherefit_board::recording::{CardHint, GeometryHints, Header, Intrinsics, RecordingWriter};
+use spherefit_board::device::{CameraInfo, Frame, FrameData};
+use spherefit_board::storage::imageio::{self, LdrImage};
+use spherefit_board::storage::{CardHint, GeometryHints, Header, Intrinsics, RecordingWriter};
 
 /// Writes the recording (manifest + frames) into `dir` and the truth into `dir/truth/`.
 /// Refuses a directory that already holds a recording.

@@ -8,21 +8,24 @@
 //! `OUT/recording` and the results into `OUT`.
 //!
 //! Guarantees:
-//! * Every failure is a [`RigError`] whose message names the device, file or field; nothing
-//!   here panics on bad input.
+//! * Every failure is a [`RigError`], one variant per decision, that names the device, file
+//!   or field (printed with its causes on one line by [`super::OneLine`]); nothing here
+//!   panics on bad input.
 //! * A new run refuses an existing `OUT/recording`; `--resume` reopens it, replays its
-//!   committed positions through the pipeline (no journal, no device), then continues on the
-//!   live devices from the first uncommitted position. Resumed and uninterrupted runs feed the
+//!   committed positions through the pipeline (the recording's replay devices, no journal),
+//!   then continues on the live devices from the first uncommitted position. Resumed and uninterrupted runs feed the
 //!   pipeline the same frames in the same order.
 //! * SIGTERM (the binary registers [`register_sigterm`]) and the console's `abort` take effect
 //!   at the session's next checkpoint: the arm is stopped, the position in flight discarded,
 //!   every committed position stays in the recording, and [`run`] returns
 //!   `Outcome::Aborted`.
+//! * Homing is the pipeline's first step ([`Pipeline::home`]), before `start` is awaited.
 //! * systemd: `READY=1` once the arm is homed, `WATCHDOG=1` from the session's own progress
 //!   ([`Watchdog`]), `STOPPING=1` at the end; all no-ops without `NOTIFY_SOCKET`.
 //! * With a replay camera the plan (positions, bracket) and the header are the recording's
-//!   (a replay camera can only serve what it holds); the live arm still makes every move, and
-//!   the replay arm follows it so the camera serves the matching position.
+//!   (a replay camera can only serve what it holds); the live arm still makes every move.
+//!   After the devices are opened nothing here asks which camera it has: the pipeline tells
+//!   the camera each position it begins.
 //!
 //! Units: arm positions in the config's `arm.units`, exposures in seconds, settle time in ms.
 
@@ -33,17 +36,18 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
+use super::config::{ArmSource, CameraSource, Config, Overrides};
+use super::console::{Console, ConsoleConfig};
+use super::error::{Mismatch, RigError};
+use super::notify::{Notifier, Watchdog};
 use crate::clock::StdClock;
-use crate::config::{ArmSource, CameraSource, Config, Overrides};
-use crate::console::{Console, ConsoleConfig};
-#[cfg(feature = "v4l")]
-use crate::devices::Camera;
-use crate::devices::{Arm, DeviceError};
-use crate::notify::{Notifier, Watchdog};
-use crate::pipeline::{NoJournal, Outcome, Pipeline, Plan, ResponsePlan};
-use crate::recording::{Header, RecordingWriter};
-use crate::replay;
-use crate::session::{Control, Event, Observer, Quiet, State};
+use crate::device::{Arm, Camera, Settle};
+use crate::session::{
+    Control, Event, NoJournal, Observer, Outcome, Pipeline, Plan, Quiet, ResponsePlan,
+    SessionError, State,
+};
+use crate::storage::replay::{self, ReplayCamera};
+use crate::storage::{read_manifest, Header, RecordingWriter};
 
 /// The recording's directory under the output directory.
 pub const RECORDING_DIR: &str = "recording";
@@ -93,24 +97,6 @@ impl RigArgs {
         }
     }
 }
-
-/// Why the rig stopped with an error. The message names the device, file or field.
-#[derive(Debug)]
-pub struct RigError(String);
-
-impl RigError {
-    fn new(s: impl Into<String>) -> Self {
-        RigError(s.into())
-    }
-}
-
-impl fmt::Display for RigError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-
-impl std::error::Error for RigError {}
 
 /// Console streams supplied by the caller instead of the configured tty (tests).
 pub struct ConsoleIo {
@@ -172,8 +158,9 @@ pub struct Report {
 /// next checkpoint).
 pub fn register_sigterm(stop: &Arc<AtomicBool>) -> Result<(), RigError> {
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
-        signal_hook::flag::register(sig, stop.clone()).map_err(|e| {
-            RigError::new(format!("cannot install the handler for signal {sig}: {e}"))
+        signal_hook::flag::register(sig, stop.clone()).map_err(|source| RigError::Signal {
+            signal: sig,
+            source,
         })?;
     }
     Ok(())
@@ -186,9 +173,8 @@ pub fn run(args: &RigArgs) -> Result<Report, RigError> {
 
 /// Loads and overrides the config as `spherefit-rig` does.
 pub fn load_config(args: &RigArgs) -> Result<Config, RigError> {
-    let mut cfg = Config::load(&args.config).map_err(|e| RigError::new(e.to_string()))?;
-    cfg.apply_overrides(&args.overrides())
-        .map_err(|e| RigError::new(e.to_string()))?;
+    let mut cfg = Config::load(&args.config)?;
+    cfg.apply_overrides(&args.overrides())?;
     Ok(cfg)
 }
 
@@ -200,68 +186,46 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
     let rec_dir = out.join(RECORDING_DIR);
 
     // Camera, and the header and plan that go with it.
-    let mut source = open_camera(&cfg)?;
-    let (header, positions, exposures_s) = match &source {
-        CameraChoice::Replay { manifest, .. } => {
-            let (p, e) = replay::plan_of(manifest);
-            if p != cfg.session.positions || e != cfg.session.exposures_s {
-                eprintln!(
-                    "spherefit-rig: note: the replay camera serves the recording's positions {p:?} and bracket {e:?} s (the config's [session] lists others)"
-                );
-            }
-            (manifest.header.clone(), p, e)
-        }
-        #[cfg(feature = "v4l")]
-        CameraChoice::Live(cam) => (
-            Header {
-                camera: cam.info(),
-                intrinsics: cfg.intrinsics,
-                geometry: cfg.geometry.clone(),
-                exposures_s: cfg.session.exposures_s.clone(),
-                arm_units: cfg.arm.units.name().into(),
-            },
-            cfg.session.positions.clone(),
-            cfg.session.exposures_s.clone(),
-        ),
-    };
-    if positions.is_empty() {
-        return Err(RigError::new("the session has no light positions"));
-    }
-
+    let OpenedCamera {
+        mut camera,
+        header,
+        positions,
+        exposures_s,
+    } = open_camera(&cfg)?;
     // Fail early on the recording directory, before any device is touched.
     let manifest_path = rec_dir.join("manifest.json");
     if args.resume && !manifest_path.is_file() {
-        return Err(RigError::new(format!(
-            "--resume: {}: no recording to resume",
-            rec_dir.display()
-        )));
+        return Err(RigError::NothingToResume { dir: rec_dir });
     }
     if !args.resume && manifest_path.exists() {
-        return Err(RigError::new(format!(
-            "{}: a recording already exists here; use --resume to continue it or choose another --out",
-            rec_dir.display()
-        )));
+        return Err(RigError::RecordingExists { dir: rec_dir });
     }
 
-    // The arm.
+    // The arm, settling after each move.
     let mut owned_arm: Option<Box<dyn Arm>> = None;
     let live_arm: &mut dyn Arm = match hooks.arm {
         Some(a) => a,
         None => owned_arm.insert(open_arm(&cfg)?).as_mut(),
     };
+    let settle = Duration::from_millis(cfg.session.settle_ms);
+    let mut arm = Settle::new(live_arm, settle, StdClock::new());
 
     // The console.
     let mut console = open_console(&cfg, hooks.console, stop.clone())?;
 
     // The recording: new, or the interrupted one reopened.
     let mut writer = if args.resume {
-        let w = RecordingWriter::resume(&rec_dir)
-            .map_err(|e| RigError::new(format!("--resume: {e}")))?;
+        let w = RecordingWriter::resume(&rec_dir).map_err(|source| RigError::Recording {
+            resume: true,
+            source,
+        })?;
         check_resumable(&w, &header, &positions)?;
         w
     } else {
-        RecordingWriter::create(&rec_dir, header.clone())
-            .map_err(|e| RigError::new(e.to_string()))?
+        RecordingWriter::create(&rec_dir, header.clone()).map_err(|source| RigError::Recording {
+            resume: false,
+            source,
+        })?
     };
     let committed = writer.manifest().positions.len();
 
@@ -271,77 +235,58 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
         response: ResponsePlan::default_for(header.camera.bit_depth),
         fit: spherefit::fit::FitConfig::default(),
     };
-    let mut pipeline =
-        Pipeline::new(header, plan, &out).map_err(|e| RigError::new(e.to_string()))?;
+    let mut pipeline = Pipeline::new(header, plan, &out)?;
 
     if committed > 0 {
-        // The committed prefix, from the recording itself.
+        // The committed prefix: the same pipeline steps, on the recording's own devices.
         console.event(&Event::Warning(
             "resuming: replaying the committed positions from the recording",
         ));
         let (mut pcam, mut parm, _) =
             replay::from_manifest(&rec_dir, Arc::new(writer.manifest().clone()));
         pipeline
-            .run_to(committed, &mut pcam, &mut parm, &mut NoJournal, &mut Quiet)
-            .map_err(|e| {
-                RigError::new(format!("--resume: replaying {}: {e}", rec_dir.display()))
+            .home(&mut parm, &mut Quiet)
+            .and_then(|()| {
+                pipeline.run_to(committed, &mut pcam, &mut parm, &mut NoJournal, &mut Quiet)
+            })
+            .map_err(|source| RigError::Replay {
+                dir: rec_dir.clone(),
+                source,
             })?;
     }
 
     // Home, tell systemd we are up, wait for `start` (unless autostart).
     let notifier = Notifier::from_env();
-    console.event(&Event::State(State::Homing));
-    if let Err(e) = live_arm.home() {
+    if let Err(e) = pipeline.home(&mut arm, &mut console) {
         console.event(&Event::State(State::Failed));
-        return Err(RigError::new(format!("homing the arm: {e}")));
+        return Err(e.into());
     }
     // Without a notify socket these are no-ops; a lost message only delays systemd.
     let _ = notifier.ready();
     console.event(&Event::State(State::Idle));
     let go = wait_for_start(&mut console, &notifier);
 
-    let settle = Duration::from_millis(cfg.session.settle_ms);
-    let mut observer = SkipHoming {
-        inner: Watchdog::new(console, Notifier::from_env(), StdClock::new()),
-        skip: true,
-    };
+    let mut observer = Watchdog::new(console, Notifier::from_env(), StdClock::new());
     let result = if go == Control::Abort {
-        let stopped = live_arm.stop();
+        let stopped = arm.stop();
         observer.event(&Event::State(State::Aborted));
         stopped
             .map(|()| Outcome::Aborted { next: committed })
-            .map_err(|e| RigError::new(format!("stopping the arm on abort: {e}")))
+            .map_err(|source| {
+                RigError::Session(SessionError::Device {
+                    during: "stopping the arm on abort".into(),
+                    source,
+                })
+            })
     } else {
-        let mut arm = Follow {
-            live: live_arm,
-            follower: None,
-            settle,
-            homed: true,
-        };
-        match &mut source {
-            CameraChoice::Replay {
-                camera, arm: rarm, ..
-            } => {
-                // The replay camera serves the position its arm is at: skip the committed
-                // ones, then follow the live arm.
-                for &p in &positions[..committed] {
-                    rarm.move_to(p)
-                        .map_err(|e| RigError::new(format!("replay camera: {e}")))?;
-                }
-                arm.follower = Some(rarm);
-                pipeline.run(camera, &mut arm, &mut writer, &mut observer)
-            }
-            #[cfg(feature = "v4l")]
-            CameraChoice::Live(cam) => {
-                pipeline.run(cam.as_mut(), &mut arm, &mut writer, &mut observer)
-            }
-        }
-        .map_err(|e| {
-            observer.event(&Event::State(State::Failed));
-            // The position in flight is not committed; the recording stays resumable.
-            let _ = writer.discard_position();
-            RigError::new(e.to_string())
-        })
+        pipeline
+            .run(camera.as_mut(), &mut arm, &mut writer, &mut observer)
+            .map_err(|e| {
+                observer.event(&Event::State(State::Failed));
+                // The position in flight is not committed; the recording stays resumable.
+                let _ = writer.discard_position();
+                RigError::Session(e)
+            })
     };
     let _ = notifier.stopping();
     let outcome = result?;
@@ -363,60 +308,69 @@ fn check_resumable(
     positions: &[f64],
 ) -> Result<(), RigError> {
     let m = w.manifest();
-    let dir = w.dir().display();
+    let mismatch = |why| RigError::NotResumable {
+        dir: w.dir().to_path_buf(),
+        why,
+    };
     if m.header.camera != header.camera || m.header.exposures_s != header.exposures_s {
-        return Err(RigError::new(format!(
-            "--resume: {dir}: recorded with another camera or bracket than this config's"
-        )));
+        return Err(mismatch(Mismatch::CameraOrBracket));
     }
     if m.positions.len() > positions.len() {
-        return Err(RigError::new(format!(
-            "--resume: {dir}: holds {} positions, the plan only {}",
-            m.positions.len(),
-            positions.len()
-        )));
+        return Err(mismatch(Mismatch::TooManyPositions {
+            recorded: m.positions.len(),
+            planned: positions.len(),
+        }));
     }
     for (k, (rec, &want)) in m.positions.iter().zip(positions).enumerate() {
         if rec.commanded != want {
-            return Err(RigError::new(format!(
-                "--resume: {dir}: position {k} was recorded at {} but the plan has {want}",
-                rec.commanded
-            )));
+            return Err(mismatch(Mismatch::Position {
+                k,
+                recorded: rec.commanded,
+                planned: want,
+            }));
         }
     }
     Ok(())
 }
 
-enum CameraChoice {
-    Replay {
-        camera: replay::ReplayCamera,
-        arm: replay::ReplayArm,
-        manifest: Arc<crate::recording::Manifest>,
-    },
-    #[cfg(feature = "v4l")]
-    Live(Box<crate::v4l_camera::V4lCamera>),
+/// The camera the config names, with the header and plan that go with it.
+struct OpenedCamera {
+    camera: Box<dyn Camera>,
+    header: Header,
+    positions: Vec<f64>,
+    exposures_s: Vec<f64>,
 }
 
-fn open_camera(cfg: &Config) -> Result<CameraChoice, RigError> {
+/// Opens the configured camera. This is the one place the rig tells a recording from a
+/// device, as [`open_arm`] tells GRBL from GPIO: a V4L2 camera gets the config's header and
+/// plan; a replay camera can only serve what its recording holds, so it brings the
+/// recording's. From here on the pipeline sees a [`Camera`].
+fn open_camera(cfg: &Config) -> Result<OpenedCamera, RigError> {
     match cfg.camera.source() {
         CameraSource::Replay(dir) => {
-            let (camera, arm, manifest) =
-                replay::open(dir).map_err(|e| RigError::new(format!("replay camera: {e}")))?;
+            let manifest = read_manifest(dir).map_err(|e| device("replay camera".into(), e))?;
             if manifest.positions.is_empty() {
-                return Err(RigError::new(format!(
-                    "replay camera: {}: the recording has no committed positions",
-                    dir.display()
-                )));
+                return Err(RigError::EmptyRecording {
+                    dir: dir.to_path_buf(),
+                });
             }
-            Ok(CameraChoice::Replay {
-                camera,
-                arm,
-                manifest,
+            let (positions, exposures_s) = replay::plan_of(&manifest);
+            if positions != cfg.session.positions || exposures_s != cfg.session.exposures_s {
+                eprintln!(
+                    "spherefit-rig: note: the replay camera serves the recording's positions {positions:?} and bracket {exposures_s:?} s (the config's [session] lists others)"
+                );
+            }
+            let header = manifest.header.clone();
+            Ok(OpenedCamera {
+                camera: Box::new(ReplayCamera::new(dir, Arc::new(manifest))),
+                header,
+                positions,
+                exposures_s,
             })
         }
         #[cfg(feature = "v4l")]
         CameraSource::Device(path) => {
-            use crate::v4l_camera::{V4lCamera, V4lConfig};
+            use crate::device::{V4lCamera, V4lConfig};
             let mut v = V4lConfig::new(path);
             if let Some(f) = &cfg.camera.pixel_format {
                 let b = f.as_bytes();
@@ -426,15 +380,26 @@ fn open_camera(cfg: &Config) -> Result<CameraChoice, RigError> {
             v.height = cfg.camera.height;
             v.buffers = cfg.camera.buffers;
             v.lag_frames = cfg.camera.lag_frames;
-            let cam = V4lCamera::open(v)
-                .map_err(|e| RigError::new(format!("camera {}: {e}", path.display())))?;
-            Ok(CameraChoice::Live(Box::new(cam)))
+            let cam =
+                V4lCamera::open(v).map_err(|e| device(format!("camera {}", path.display()), e))?;
+            Ok(OpenedCamera {
+                header: Header {
+                    camera: cam.info(),
+                    intrinsics: cfg.intrinsics,
+                    geometry: cfg.geometry.clone(),
+                    exposures_s: cfg.session.exposures_s.clone(),
+                    arm_units: cfg.arm.units.name().into(),
+                },
+                camera: Box::new(cam),
+                positions: cfg.session.positions.clone(),
+                exposures_s: cfg.session.exposures_s.clone(),
+            })
         }
         #[cfg(not(feature = "v4l"))]
-        CameraSource::Device(path) => Err(RigError::new(format!(
-            "camera {}: this build has no V4L2 support (feature `v4l`); use --camera replay:DIR",
-            path.display()
-        ))),
+        CameraSource::Device(path) => Err(RigError::Unsupported {
+            device: format!("camera {} (or use --camera replay:DIR)", path.display()),
+            feature: "v4l",
+        }),
     }
 }
 
@@ -442,9 +407,8 @@ fn open_arm(cfg: &Config) -> Result<Box<dyn Arm>, RigError> {
     match cfg.arm.source() {
         #[cfg(feature = "serial")]
         ArmSource::Grbl(tty) => {
-            use crate::grbl::{open_serial, GrblArm, GrblConfig};
-            let port =
-                open_serial(tty, cfg.arm.baud).map_err(|e| RigError::new(format!("arm: {e}")))?;
+            use crate::device::{open_serial, GrblArm, GrblConfig};
+            let port = open_serial(tty, cfg.arm.baud).map_err(|e| device("arm".into(), e))?;
             let g = GrblConfig {
                 axis: cfg.arm.axis,
                 feed: cfg.arm.feed,
@@ -452,24 +416,25 @@ fn open_arm(cfg: &Config) -> Result<Box<dyn Arm>, RigError> {
                 ..GrblConfig::default()
             };
             let arm = GrblArm::open(port, StdClock::new(), g)
-                .map_err(|e| RigError::new(format!("arm: GRBL on {tty}: {e}")))?;
+                .map_err(|e| device(format!("arm: GRBL on {tty}"), e))?;
             Ok(Box::new(arm))
         }
         #[cfg(not(feature = "serial"))]
-        ArmSource::Grbl(tty) => Err(RigError::new(format!(
-            "arm grbl:{tty}: this build has no serial support (feature `serial`)"
-        ))),
+        ArmSource::Grbl(tty) => Err(RigError::Unsupported {
+            device: format!("arm grbl:{tty}"),
+            feature: "serial",
+        }),
         #[cfg(feature = "gpio")]
         ArmSource::Gpio(g) => {
-            let arm = crate::linux_gpio::open_gpio_arm(g)
-                .map_err(|e| RigError::new(format!("arm: GPIO: {e}")))?;
+            let arm = crate::device::open_gpio_arm(&g.lines(), g.stepper_config())
+                .map_err(|e| device("arm: GPIO".into(), e))?;
             Ok(Box::new(arm))
         }
         #[cfg(not(feature = "gpio"))]
-        ArmSource::Gpio(g) => Err(RigError::new(format!(
-            "arm: GPIO on {}: this build has no GPIO support (feature `gpio`)",
-            g.chip.display()
-        ))),
+        ArmSource::Gpio(g) => Err(RigError::Unsupported {
+            device: format!("arm: GPIO on {}", g.chip.display()),
+            feature: "gpio",
+        }),
     }
 }
 
@@ -478,7 +443,7 @@ fn open_console(
     io: Option<ConsoleIo>,
     stop: Arc<AtomicBool>,
 ) -> Result<Console<StdClock>, RigError> {
-    let err = |what: &str, e: std::io::Error| RigError::new(format!("console {what}: {e}"));
+    let err = |what: &str, e: std::io::Error| device(format!("console {what}"), e);
     if let Some(io) = io {
         let c = ConsoleConfig {
             autostart: io.autostart,
@@ -490,8 +455,8 @@ fn open_console(
     match &cfg.console {
         #[cfg(feature = "serial")]
         Some(section) => {
-            let (r, w) = crate::console::open_tty(&section.tty, section.baud)
-                .map_err(|e| RigError::new(format!("console: {e}")))?;
+            let (r, w) = crate::app::open_tty(&section.tty, section.baud)
+                .map_err(|e| device("console".into(), e))?;
             let c = ConsoleConfig {
                 autostart: section.autostart,
                 crlf: true,
@@ -499,10 +464,10 @@ fn open_console(
             Console::new(r, w, stop, StdClock::new(), c).map_err(|e| err(&section.tty, e))
         }
         #[cfg(not(feature = "serial"))]
-        Some(section) => Err(RigError::new(format!(
-            "console {}: this build has no serial support (feature `serial`)",
-            section.tty
-        ))),
+        Some(section) => Err(RigError::Unsupported {
+            device: format!("console {}", section.tty),
+            feature: "serial",
+        }),
         None => {
             let c = ConsoleConfig {
                 autostart: true,
@@ -520,36 +485,11 @@ fn open_console(
     }
 }
 
-/// The live arm, settling after each move, with the replay arm (when the camera is a
-/// replay) following every move so the replay camera serves that position's frames.
-struct Follow<'a> {
-    live: &'a mut dyn Arm,
-    follower: Option<&'a mut replay::ReplayArm>,
-    settle: Duration,
-    /// The rig homed the arm just before the session; the session's own `home()` is then
-    /// a no-op (once).
-    homed: bool,
-}
-
-impl Arm for Follow<'_> {
-    fn home(&mut self) -> Result<(), DeviceError> {
-        if std::mem::take(&mut self.homed) {
-            return Ok(());
-        }
-        self.live.home()
-    }
-    fn move_to(&mut self, position: f64) -> Result<f64, DeviceError> {
-        let reported = self.live.move_to(position)?;
-        if let Some(f) = &mut self.follower {
-            f.move_to(position)?;
-        }
-        if !self.settle.is_zero() {
-            std::thread::sleep(self.settle);
-        }
-        Ok(reported)
-    }
-    fn stop(&mut self) -> Result<(), DeviceError> {
-        self.live.stop()
+/// A device failed to open: `device` names it, `e` is why.
+fn device(device: String, e: impl std::error::Error + Send + Sync + 'static) -> RigError {
+    RigError::Device {
+        device,
+        source: Box::new(e),
     }
 }
 
@@ -574,23 +514,4 @@ fn wait_for_start(console: &mut Console<StdClock>, notifier: &Notifier) -> Contr
         done.store(true, Ordering::SeqCst);
         c
     })
-}
-
-/// Drops the session's first `State(Homing)`: the rig already homed and reported it.
-struct SkipHoming<O> {
-    inner: O,
-    skip: bool,
-}
-
-impl<O: Observer> Observer for SkipHoming<O> {
-    fn event(&mut self, event: &Event<'_>) {
-        if self.skip && matches!(event, Event::State(State::Homing)) {
-            self.skip = false;
-            return;
-        }
-        self.inner.event(event);
-    }
-    fn checkpoint(&mut self) -> Control {
-        self.inner.checkpoint()
-    }
 }
