@@ -12,7 +12,7 @@ use spherefit::geometry::{
 };
 use spherefit::lights::{card_radiance, highlight_peak_on, light_from_balls, light_intensity};
 use spherefit::HdrImage;
-use spherefit_board::imageio::{self, LdrImage};
+use spherefit_board::storage::imageio::{self, LdrImage};
 use spherefit_host::photometric;
 use spherefit_testkit::synthetic::{
     dot, lambert_sphere_codes, len, sub, true_circle, unit, RigScene, AMBIENT, CARD_ALBEDO,
@@ -375,7 +375,7 @@ fn photometric_load_names_file_and_line() {
 fn synth_recording_light_positions() {
     use spherefit::geometry::{sphere_from_outline, DIM_LIMB_FRACTION};
     use spherefit::lights::highlight_on_sphere;
-    use spherefit_board::imageio::read_hdr_exr;
+    use spherefit_board::storage::imageio::read_hdr_exr;
     // The accuracy scene (tests/accuracy.rs): at the preset's 640×480 the balls are 48 px.
     let scene = "preset = \"marble\"\n[camera]\nwidth = 1280\nheight = 960\n";
     let (_dir, rec) = util::synth(scene, &[]);

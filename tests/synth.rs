@@ -2,8 +2,8 @@
 //! scene-file errors. Small images and few lights keep these quick.
 
 use spherefit::ward::{Geometry, Ward};
-use spherefit_board::devices::{Arm, Camera, FrameData};
-use spherefit_board::imageio;
+use spherefit_board::device::{Arm, Camera, FrameData};
+use spherefit_board::storage::imageio;
 use spherefit_host::synth::{label, render, Preset, Rendered, Scene};
 use spherefit_testkit::synthetic::unit;
 
@@ -323,7 +323,7 @@ fn cli_writes_a_recording_replay_accepts() {
     let scene = Scene::from_toml_file(&a.join("truth/scene.toml")).unwrap();
     assert_eq!(scene.seed, 11);
     let r = render(&scene, scene.seed);
-    let (mut cam, mut arm, manifest) = spherefit_board::replay::open(&a).unwrap();
+    let (mut cam, mut arm, manifest) = spherefit_board::storage::replay::open(&a).unwrap();
     assert_eq!(manifest.positions.len(), 3);
     assert_eq!(manifest.header.exposures_s.len(), 3);
     arm.home().unwrap();
@@ -331,6 +331,7 @@ fn cli_writes_a_recording_replay_accepts() {
     for (k, pos) in manifest.positions.iter().enumerate() {
         assert_eq!(pos.commanded, r.truth.lights[k].commanded_deg);
         arm.move_to(pos.commanded).unwrap();
+        cam.begin_position(k, pos.commanded).unwrap();
         for (j, rec) in pos.frames.iter().enumerate() {
             let bytes_a = std::fs::read(a.join(&rec.file)).unwrap();
             let bytes_b = std::fs::read(b.join(&rec.file)).unwrap();

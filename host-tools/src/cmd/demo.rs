@@ -69,7 +69,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         recording: recording.clone(),
         out: result.clone(),
         response: "auto".into(),
-        lambda: spherefit_board::pipeline::DEFAULT_LAMBDA,
+        lambda: spherefit_board::session::DEFAULT_LAMBDA,
         calib: None,
     })?;
     let cmp = crate::report::compare(&recording.join("truth"), &result)?;

@@ -17,7 +17,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use spherefit::hdr::{BracketMerger, Pushed};
 use spherefit::response::Response;
 use spherefit::HdrImage;
-use spherefit_board::imageio::{self, LdrImage};
+use spherefit_board::storage::imageio::{self, LdrImage};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -308,7 +308,7 @@ fn for_each_decoded(
 /// Writes `code,g_r,g_g,g_b` for every code (the pipeline's writer, so `spherefit hdr`
 /// and `spherefit replay` write the same file).
 pub fn write_response_csv(path: &Path, r: &Response) -> Result<()> {
-    Ok(spherefit_board::pipeline::write_response_csv(path, r)?)
+    Ok(spherefit_board::storage::write_response_csv(path, r)?)
 }
 
 /// Plot size in pixels.

@@ -9,10 +9,10 @@ use std::io::IsTerminal;
 use std::path::PathBuf;
 
 use anyhow::Context;
-use spherefit_board::pipeline::{NoJournal, Outcome, Pipeline, Plan, ResponsePlan};
-use spherefit_board::recording::Intrinsics;
-use spherefit_board::replay;
 use spherefit_board::session::{Event, Observer};
+use spherefit_board::session::{NoJournal, Outcome, Pipeline, Plan, ResponsePlan};
+use spherefit_board::storage::replay;
+use spherefit_board::storage::Intrinsics;
 
 /// Arguments of `spherefit replay`.
 #[derive(clap::Args, Debug)]
@@ -28,7 +28,7 @@ pub struct Args {
     pub response: String,
     /// Smoothness λ for response recovery, as for 50 samples (it is scaled by
     /// √(samples / 50)).
-    #[arg(long, value_name = "L", default_value_t = spherefit_board::pipeline::DEFAULT_LAMBDA)]
+    #[arg(long, value_name = "L", default_value_t = spherefit_board::session::DEFAULT_LAMBDA)]
     pub lambda: f64,
     /// OpenCV calibration file (YAML or JSON with `camera_matrix` and
     /// `distortion_coefficients`, as `calibrateCamera` writes them): its pinhole intrinsics
@@ -115,7 +115,7 @@ pub fn response_plan(name: &str, lambda: f64, bit_depth: u8) -> anyhow::Result<R
         "linear" => ResponsePlan::Linear,
         "recover" => ResponsePlan::Recover {
             lambda,
-            samples: spherefit_board::pipeline::DEFAULT_SAMPLES,
+            samples: spherefit_board::session::DEFAULT_SAMPLES,
         },
         other => anyhow::bail!("--response {other:?}: expected auto, linear or recover"),
     })
@@ -165,6 +165,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let mut pipeline = Pipeline::new(header, plan, &args.out)
         .with_context(|| format!("output directory {}", args.out.display()))?;
     let mut reporter = Reporter::new(frames);
+    pipeline.home(&mut arm, &mut reporter)?;
     match pipeline.run(&mut camera, &mut arm, &mut NoJournal, &mut reporter)? {
         Outcome::Completed => {}
         Outcome::Aborted { next } => anyhow::bail!("replay stopped at position {next}"),

@@ -6,4 +6,7 @@
 //! never link it (checked with `nm -C` on the release binaries).
 #![forbid(unsafe_code)]
 
+pub mod grbl_peer;
+pub mod recording;
 pub mod synthetic;
+pub mod transcript;

@@ -1,35 +1,45 @@
-//! Writes a finished fit into an output directory (issue 4, item 5):
+//! Writes a finished fit into an output directory. Every index in a file name or a JSON
+//! value is 0-based and the same as in the JSON files: material `m` is
+//! `material.json`'s `materials[m]`, weight channel `m{m}` and `reference-spheres/
+//! material-{m}.png`; light `k` is position `k` of the recording, `hdr/light-{kk}.exr`,
+//! `restored/light-{kk}.png` and `residuals.json`'s `"light": k` (`docs/recording.md`,
+//! "Outputs").
 //!
 //! - `material.json`: `{"model": "ward-isotropic" | "lambert", "materials": [{"rho_d":
 //!   [r,g,b], "rho_s": [r,g,b], "beta": b}, ...], "objective": Q, "iterations": n}`;
 //! - `weights.exr`: f32 channels `m0`, `m1`, ... (the weights under the fit's scale
 //!   convention) and `valid` (1 where the pixel is a fitted point with a usable sample);
-//! - `weights.png`: the paper's Fig. 2c, 8-bit sRGB-free linear encoding R = γ1, G = γ2,
-//!   B = 1 − γ1 − γ2 (each clamped to [0, 1]); pixels outside the points are black;
-//! - `reference-spheres/material-N.png` (N from 1): each material alone (γ = 1) on an
+//! - `weights.png`: the paper's Fig. 2c, 8-bit sRGB-free linear encoding R = γ of material
+//!   0, G = γ of material 1, B = 1 − R − G (each clamped to [0, 1]); pixels outside the
+//!   points are black;
+//! - `reference-spheres/material-M.png` (M from 0): each material alone (γ = 1) on an
 //!   orthographic sphere lit by a fixed directional light from upper left-front
 //!   ([`REFERENCE_LIGHT`]), tone-mapped `(π L)^(1/2.2)` so a white Lambertian facing the
 //!   light is 1;
-//! - `restored/light-NN.png` (NN from 01): source | restored side by side, both with the same
+//! - `restored/light-NN.png` (NN from 00): source | restored side by side, both with the same
 //!   exposure (the source's 99.5th percentile over the points maps to 1), gamma 1/2.2;
-//! - `residuals.json`: per light and overall RMSE (absolute, in radiance units) and relative
+//! - `residuals.json`: per light (`"light"` from 0) and overall RMSE (absolute, in radiance units) and relative
 //!   RMSE `sqrt(Σ(pred − obs)² / Σ obs²)` over valid, lit samples, plus
 //!   `"holdout_relative_rmse"` when given.
 //!
 //! Pixels are addressed by index `row * width + col` (row 0 at the top).
-use crate::imageio::{self, ImageIoError, LdrImage};
+use super::imageio::{self, ImageIoError, LdrImage};
+use super::recording::light_dir;
 use serde_json::json;
 use spherefit::fit::{Fitter, LightSource, Model, ResidualSums, SurfacePoint};
+use spherefit::response::Response;
 use spherefit::ward::Ward;
 use std::path::Path;
 
 type Result<T> = std::result::Result<T, ImageIoError>;
 
-fn err(path: &Path, message: impl std::fmt::Display) -> ImageIoError {
-    ImageIoError {
-        path: path.to_path_buf(),
-        message: message.to_string(),
-    }
+/// The fit and the layout given to [`write_outputs`] do not fit together.
+fn mismatch(dir: &Path, what: String) -> ImageIoError {
+    ImageIoError::invalid(dir, what, None)
+}
+
+fn create_dir(dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| ImageIoError::io(dir, "cannot create", e))
 }
 
 /// Unit direction of the light used for the reference spheres.
@@ -52,11 +62,11 @@ pub struct OutputLayout<'a> {
 
 /// Writes every output file of the fit into `dir` (created if missing).
 pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> Result<()> {
-    let est = fitter
-        .estimate()
-        .ok_or_else(|| err(dir, "the fit has no estimate yet: no light was added"))?;
+    let est = fitter.estimate().ok_or_else(|| {
+        ImageIoError::invalid(dir, "the fit has no estimate yet: no light was added", None)
+    })?;
     if layout.pixels.len() != fitter.points().len() {
-        return Err(err(
+        return Err(mismatch(
             dir,
             format!(
                 "{} pixel indices for {} points",
@@ -67,7 +77,7 @@ pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> 
     }
     let npx = layout.width * layout.height;
     if let Some(&bad) = layout.pixels.iter().find(|&&p| p >= npx) {
-        return Err(err(
+        return Err(mismatch(
             dir,
             format!(
                 "pixel index {bad} outside a {}x{} image",
@@ -75,7 +85,7 @@ pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> 
             ),
         ));
     }
-    std::fs::create_dir_all(dir).map_err(|e| err(dir, format!("cannot create: {e}")))?;
+    create_dir(dir)?;
     let model = match fitter.config().model {
         Model::Lambert => "lambert",
         _ => "ward-isotropic",
@@ -112,19 +122,19 @@ pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> 
     )?;
 
     let refdir = dir.join("reference-spheres");
-    std::fs::create_dir_all(&refdir).map_err(|e| err(&refdir, e))?;
+    create_dir(&refdir)?;
     for (m, mat) in est.materials.iter().enumerate() {
-        write_reference_sphere(&refdir.join(format!("material-{}.png", m + 1)), mat)?;
+        write_reference_sphere(&refdir.join(format!("material-{m}.png")), mat)?;
     }
 
     let restored = dir.join("restored");
-    std::fs::create_dir_all(&restored).map_err(|e| err(&restored, e))?;
+    create_dir(&restored)?;
     let mut per_light = Vec::new();
     let mut total = ResidualSums::default();
     for (l, light) in fitter.lights().iter().enumerate() {
         let (obs, valid) = fitter.observations(l);
         write_restored(
-            &restored.join(format!("light-{:02}.png", l + 1)),
+            &restored.join(format!("{}.png", light_dir(l))),
             layout,
             fitter,
             light,
@@ -134,7 +144,7 @@ pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> 
         let s = fitter.residual_sums(light, obs, valid);
         total.add(&s);
         per_light.push(json!({
-            "light": l + 1,
+            "light": l,
             "rmse": s.rmse(),
             "relative_rmse": s.relative_rmse(),
             "samples": s.samples,
@@ -156,12 +166,30 @@ pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> 
 
 /// Writes pretty JSON plus a newline (fsynced, atomic rename).
 pub fn write_json(path: &Path, v: &serde_json::Value) -> Result<()> {
-    let mut s = serde_json::to_string_pretty(v).map_err(|e| err(path, e))?;
+    let mut s = serde_json::to_string_pretty(v)
+        .map_err(|e| ImageIoError::invalid(path, "cannot serialise", Some(Box::new(e))))?;
     s.push('\n');
+    write_text(path, &s)
+}
+
+/// Writes `text` (fsynced, atomic rename).
+fn write_text(path: &Path, text: &str) -> Result<()> {
     imageio::write_atomically(path, |w| {
         use std::io::Write;
-        w.write_all(s.as_bytes()).map_err(|e| e.to_string())
+        Ok(w.write_all(text.as_bytes())?)
     })
+}
+
+/// Writes `code,g_r,g_g,g_b` (g = ln exposure, g(mid) = 0) for every code (fsynced, atomic
+/// rename): the camera response as `OUT/response.csv`.
+pub fn write_response_csv(path: &Path, response: &Response) -> Result<()> {
+    use std::fmt::Write as _;
+    let t = [response.table(0), response.table(1), response.table(2)];
+    let mut text = String::from("code,g_r,g_g,g_b\n");
+    for (z, ((r, g), b)) in t[0].iter().zip(&t[1]).zip(&t[2]).enumerate() {
+        let _ = writeln!(text, "{z},{r},{g},{b}");
+    }
+    write_text(path, &text)
 }
 
 fn write_png_rgb8(path: &Path, width: usize, height: usize, data: &[u8]) -> Result<()> {
@@ -395,6 +423,13 @@ mod tests {
         )
         .unwrap();
         assert_eq!(r["per_light"].as_array().unwrap().len(), 4);
+        for (k, l) in r["per_light"].as_array().unwrap().iter().enumerate() {
+            assert_eq!(
+                l["light"].as_u64(),
+                Some(k as u64),
+                "0-based, as hdr/light-NN"
+            );
+        }
         assert_eq!(r["holdout_relative_rmse"].as_f64().unwrap(), 0.125);
         assert!(r["overall"]["relative_rmse"].as_f64().unwrap() < 0.05);
 
@@ -420,10 +455,12 @@ mod tests {
             (w as u32, h as u32)
         );
         assert_eq!(
-            read_png(&dir.path().join("restored/light-04.png")),
+            read_png(&dir.path().join("restored/light-03.png")),
             (2 * w as u32, h as u32)
         );
-        for n in 1..=2 {
+        assert!(!dir.path().join("restored/light-04.png").exists());
+        assert!(!dir.path().join("reference-spheres/material-2.png").exists());
+        for n in 0..2 {
             let p = dir
                 .path()
                 .join(format!("reference-spheres/material-{n}.png"));
@@ -441,6 +478,7 @@ mod tests {
             pixels: &pix[1..],
             holdout_relative_rmse: None,
         };
-        assert!(write_outputs(dir.path(), &f, &layout).is_err());
+        let e = write_outputs(dir.path(), &f, &layout).unwrap_err();
+        assert_eq!(e.kind(), crate::storage::ErrorKind::Invalid, "{e}");
     }
 }

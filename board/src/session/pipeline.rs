@@ -2,7 +2,9 @@
 //! recording, stage by stage, per light position.
 //!
 //! ```text
-//! for each position k:  arm.move_to → for each exposure: camera.set_exposure, capture
+//! once:                 arm.home (State::Homing)
+//! for each position k:  arm.move_to → camera.begin_position(k)
+//!                       → for each exposure: camera.set_exposure, capture
 //!                        └─ each frame: journal.write_frame + HDR accumulators (streaming)
 //!                       journal.commit_position (the position is safe from here on)
 //!                       HDR_k → OUT/hdr/light-NN.exr → lights stage → fit.update → Event::Fit
@@ -18,20 +20,18 @@
 //! response is solved from it, then merged and dropped. Every later frame folds straight
 //! into the accumulators and is not kept.
 
-use std::fmt;
 use std::path::{Path, PathBuf};
 
 use spherefit::fit::{Estimate, FitConfig, Fitter};
-use spherefit::hdr::{BracketMerger, HdrError};
+use spherefit::hdr::BracketMerger;
 use spherefit::lights::Light;
 use spherefit::response::Response;
 use spherefit::HdrImage;
 
-use crate::devices::{Arm, Camera, DeviceError, Frame, FrameData};
-use crate::imageio::{self, ImageIoError};
-use crate::recording::{light_dir, Header, RecordingError, RecordingWriter};
-use crate::scene::{detect_layout, Layout};
-use crate::session::{Control, Event, Observer, State};
+use crate::device::{Arm, Camera, DeviceError, Frame, FrameData};
+use crate::session::{detect_layout, Control, Event, Layout, Observer, SessionError, State};
+use crate::storage::imageio;
+use crate::storage::{light_dir, write_response_csv, Header, RecordingWriter};
 
 /// How the camera response is obtained.
 #[derive(Debug, Clone, PartialEq)]
@@ -139,58 +139,6 @@ impl Journal for NoJournal {
     }
 }
 
-/// Why a session stopped early.
-#[derive(Debug)]
-#[non_exhaustive]
-pub enum SessionError {
-    /// A camera or arm failed; `during` says at which step.
-    Device {
-        /// Step, e.g. "position 3: move to 40".
-        during: String,
-        /// The device's error.
-        source: DeviceError,
-    },
-    /// The recording could not be written or read.
-    Recording(RecordingError),
-    /// An output file could not be written.
-    Output(ImageIoError),
-    /// HDR merge or response recovery failed at position `k`.
-    Hdr {
-        /// Position index.
-        k: usize,
-        /// What failed.
-        source: HdrError,
-    },
-    /// A stage could not use what it got (names the position and the reason).
-    Stage(String),
-}
-
-impl fmt::Display for SessionError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            SessionError::Device { during, source } => write!(f, "{during}: {source}"),
-            SessionError::Recording(e) => write!(f, "recording: {e}"),
-            SessionError::Output(e) => write!(f, "output: {e}"),
-            SessionError::Hdr { k, source } => write!(f, "position {k}: HDR: {source}"),
-            SessionError::Stage(s) => f.write_str(s),
-        }
-    }
-}
-
-impl std::error::Error for SessionError {}
-
-impl From<RecordingError> for SessionError {
-    fn from(e: RecordingError) -> Self {
-        SessionError::Recording(e)
-    }
-}
-
-impl From<ImageIoError> for SessionError {
-    fn from(e: ImageIoError) -> Self {
-        SessionError::Output(e)
-    }
-}
-
 /// How a run ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Outcome {
@@ -229,16 +177,15 @@ impl Pipeline {
     /// A pipeline for frames described by `header`, writing results under `out`.
     pub fn new(header: Header, plan: Plan, out: &Path) -> Result<Self, SessionError> {
         if plan.positions.is_empty() {
-            return Err(SessionError::Stage(
-                "the plan has no light positions".into(),
-            ));
+            return Err(SessionError::EmptyPlan("light positions"));
         }
         if plan.exposures_s.is_empty() {
-            return Err(SessionError::Stage("the plan has no exposures".into()));
+            return Err(SessionError::EmptyPlan("exposures"));
         }
         let hdr_dir = out.join("hdr");
-        std::fs::create_dir_all(&hdr_dir).map_err(|e| {
-            SessionError::Stage(format!("{}: cannot create: {e}", hdr_dir.display()))
+        std::fs::create_dir_all(&hdr_dir).map_err(|source| SessionError::CreateDir {
+            path: hdr_dir.clone(),
+            source,
         })?;
         let (w, h) = (header.camera.width, header.camera.height);
         let merger = match &plan.response {
@@ -279,7 +226,20 @@ impl Pipeline {
         &self.hdrs
     }
 
-    /// Runs positions `self.processed()..plan.positions.len()` on the given devices.
+    /// The session's first step: brings `arm` to its reference (`State(Homing)`). Every arm
+    /// handed to [`Pipeline::run`] / [`Pipeline::run_to`] goes through this once first (a
+    /// replay arm's homing does nothing); the rig homes before it waits for `start`.
+    pub fn home(
+        &mut self,
+        arm: &mut dyn Arm,
+        observer: &mut dyn Observer,
+    ) -> Result<(), SessionError> {
+        observer.event(&Event::State(State::Homing));
+        arm.home().map_err(|e| dev("homing the arm", e))
+    }
+
+    /// Runs positions `self.processed()..plan.positions.len()` on the given devices (the
+    /// arm homed by [`Pipeline::home`]).
     pub fn run(
         &mut self,
         camera: &mut dyn Camera,
@@ -291,9 +251,12 @@ impl Pipeline {
         self.run_to(n, camera, arm, journal, observer)
     }
 
-    /// Runs positions `self.processed()..end`. Resuming an interrupted recording is two
-    /// calls: the committed prefix from the recording's replay devices (with
-    /// [`NoJournal`]), then the rest from the live devices (with the reopened writer).
+    /// Runs positions `self.processed()..end`. Per position `k`: `arm.move_to`, then
+    /// `camera.begin_position(k, commanded)`, then the bracket. Resuming an interrupted
+    /// recording is the same steps twice: the committed prefix from the recording's replay
+    /// devices (with [`NoJournal`]), then the rest from the live devices (with the reopened
+    /// writer); the camera is told which position it is at, so the live one needs no
+    /// replaying of the prefix.
     pub fn run_to(
         &mut self,
         end: usize,
@@ -307,8 +270,6 @@ impl Pipeline {
         if self.processed() >= end {
             return Ok(Outcome::Completed);
         }
-        observer.event(&Event::State(State::Homing));
-        arm.home().map_err(|e| dev("homing the arm", e))?;
         while self.processed() < end {
             let k = self.processed();
             if let Some(outcome) = self.checkpoint(k, arm, journal, observer)? {
@@ -320,6 +281,9 @@ impl Pipeline {
             let reported = arm
                 .move_to(commanded)
                 .map_err(|e| dev(&format!("position {k}: move to {commanded}"), e))?;
+            camera
+                .begin_position(k, commanded)
+                .map_err(|e| dev(&format!("position {k}: camera at {commanded}"), e))?;
             journal.begin_position(commanded)?;
             observer.event(&Event::State(State::Capturing));
             let count = self.plan.exposures_s.len();
@@ -427,15 +391,13 @@ impl Pipeline {
             }
         }
         if self.merger.frames() == 0 {
-            return Err(SessionError::Stage(format!(
-                "position {k}: no frames were accepted"
-            )));
+            return Err(SessionError::NoFrames { k });
         }
         self.merger.finish().map_err(hdr_err)
     }
 
     /// Lights and fit after position `k` was merged: re-establishes the layout from the
-    /// running maximum; if it moved by more than [`crate::scene::LAYOUT_TOLERANCE_PX`] (after
+    /// running maximum; if it moved by more than [`crate::session::LAYOUT_TOLERANCE_PX`] (after
     /// the last position: at all), recalibrates every light and rebuilds the fit from the
     /// merged images, otherwise adds light `k` to the fit incrementally.
     fn update_fit(&mut self, k: usize, observer: &mut dyn Observer) -> Result<(), SessionError> {
@@ -468,14 +430,14 @@ impl Pipeline {
         let tol = if k + 1 == n {
             0.0
         } else {
-            crate::scene::LAYOUT_TOLERANCE_PX
+            crate::session::LAYOUT_TOLERANCE_PX
         };
         let rebuild = !matches!(&self.layout, Some(old) if old.within(&layout, tol));
         if rebuild {
             let (w, h) = (self.header.camera.width, self.header.camera.height);
             let (pixels, points) = layout.surface_points(w, h);
             let fitter = Fitter::new(self.plan.fit, points)
-                .map_err(|e| SessionError::Stage(format!("position {k}: fit setup: {e}")))?;
+                .map_err(|source| SessionError::Fit { k, source })?;
             self.lights.clear();
             self.fitter = Some((fitter, pixels));
             self.layout = Some(layout);
@@ -485,7 +447,7 @@ impl Pipeline {
             }
             if let Some((f, _)) = &mut self.fitter {
                 f.refit()
-                    .map_err(|e| SessionError::Stage(format!("position {k}: fit: {e}")))?;
+                    .map_err(|source| SessionError::Fit { k, source })?;
             }
         } else {
             self.layout = Some(layout);
@@ -516,7 +478,7 @@ impl Pipeline {
         let hdr = &self.hdrs[j];
         let light = layout
             .light(hdr)
-            .map_err(|e| SessionError::Stage(format!("position {j}: light calibration: {e}")))?;
+            .map_err(|source| SessionError::Light { k: j, source })?;
         if light.intensity.is_none() && j == 0 {
             observer.event(&Event::Warning(
                 "no gray card in the geometry hints: light intensities unknown, rho values are relative",
@@ -530,7 +492,7 @@ impl Pipeline {
         } else {
             fitter.push_light(source, &obs, &valid)
         };
-        added.map_err(|e| SessionError::Stage(format!("position {j}: fit: {e}")))?;
+        added.map_err(|source| SessionError::Fit { k: j, source })?;
         self.lights.push(light);
         Ok(())
     }
@@ -557,7 +519,7 @@ impl Pipeline {
 
     /// Writes the final outputs: `lights.json`, `masks/light-NN.png` and the fit's files
     /// (`material.json`, `weights.exr`, `weights.png`, `reference-spheres/`, `restored/`,
-    /// `residuals.json`; see [`crate::outputs`]).
+    /// `residuals.json`; see [`crate::storage::write_outputs`]).
     pub fn write_outputs(&self, observer: &mut dyn Observer) -> Result<(), SessionError> {
         let lights: Vec<serde_json::Value> = self
             .lights
@@ -573,7 +535,7 @@ impl Pipeline {
                 })
             })
             .collect();
-        crate::outputs::write_json(
+        crate::storage::write_json(
             &self.out.join("lights.json"),
             &serde_json::json!({ "lights": lights }),
         )?;
@@ -588,8 +550,10 @@ impl Pipeline {
             return Ok(());
         };
         let masks = self.out.join("masks");
-        std::fs::create_dir_all(&masks)
-            .map_err(|e| SessionError::Stage(format!("{}: cannot create: {e}", masks.display())))?;
+        std::fs::create_dir_all(&masks).map_err(|source| SessionError::CreateDir {
+            path: masks.clone(),
+            source,
+        })?;
         for (k, (hdr, light)) in self.hdrs.iter().zip(&self.lights).enumerate() {
             let m = spherefit::geometry::masks(
                 hdr,
@@ -599,7 +563,7 @@ impl Pipeline {
                 MASK_SHADOW_COS,
                 0.0,
             );
-            let img = crate::imageio::LdrImage {
+            let img = crate::storage::imageio::LdrImage {
                 width: hdr.width,
                 height: hdr.height,
                 channels: 1,
@@ -609,10 +573,10 @@ impl Pipeline {
             imageio::write_png(&masks.join(format!("{}.png", light_dir(k))), &img)?;
         }
         let px: Vec<usize> = pixels.iter().map(|&p| p as usize).collect();
-        crate::outputs::write_outputs(
+        crate::storage::write_outputs(
             &self.out,
             fitter,
-            &crate::outputs::OutputLayout {
+            &crate::storage::OutputLayout {
                 width: self.header.camera.width as usize,
                 height: self.header.camera.height as usize,
                 pixels: &px,
@@ -633,197 +597,9 @@ impl Pipeline {
     }
 }
 
-/// Writes `code,g_r,g_g,g_b` (g = ln exposure, g(mid) = 0) for every code.
-pub fn write_response_csv(path: &Path, response: &Response) -> Result<(), SessionError> {
-    use std::fmt::Write as _;
-    let t = [response.table(0), response.table(1), response.table(2)];
-    let mut text = String::from("code,g_r,g_g,g_b\n");
-    for (z, ((r, g), b)) in t[0].iter().zip(&t[1]).zip(&t[2]).enumerate() {
-        let _ = writeln!(text, "{z},{r},{g},{b}");
-    }
-    imageio::write_atomically(path, |w| {
-        use std::io::Write;
-        w.write_all(text.as_bytes()).map_err(|e| e.to_string())
-    })?;
-    Ok(())
-}
-
 fn dev(during: &str, source: DeviceError) -> SessionError {
     SessionError::Device {
         during: during.to_string(),
         source,
-    }
-}
-
-#[cfg(test)]
-pub(crate) mod tests {
-    use super::*;
-    use crate::devices::CameraInfo;
-    use crate::recording::{read_manifest, GeometryHints};
-    use crate::replay;
-    use crate::session::Quiet;
-    use spherefit::FrameView;
-
-    /// Relative tolerance of a linear merge of unclipped 16-bit codes: quantisation of the
-    /// brightest exposure that is still under the shoulder.
-    const TOL_LINEAR_MERGE: f32 = 2e-3;
-
-    pub(crate) fn header(w: u32, h: u32) -> Header {
-        Header {
-            camera: CameraInfo {
-                pixel_format: "synthetic".into(),
-                width: w,
-                height: h,
-                channels: 1,
-                bit_depth: 16,
-            },
-            intrinsics: None,
-            geometry: GeometryHints::default(),
-            exposures_s: vec![0.001, 0.004, 0.016],
-            arm_units: "deg".into(),
-        }
-    }
-
-    /// A linear 16-bit recording of a 16×4 ramp scene under `lights` positions (at 0, 10,
-    /// 20, … degrees), three exposures; returns the radiance per light. Shared with the
-    /// rig-level tests.
-    pub(crate) fn record(dir: &Path, lights: usize) -> Vec<Vec<f32>> {
-        let (w, h) = (16u32, 4u32);
-        let hd = header(w, h);
-        let mut wr = RecordingWriter::create(dir, hd.clone()).unwrap();
-        let mut truth = Vec::new();
-        for k in 0..lights {
-            let radiance: Vec<f32> = (0..w * h)
-                .map(|i| 1000.0 * (1.0 + i as f32) * (1.0 + k as f32))
-                .collect();
-            wr.begin_position(10.0 * k as f64).unwrap();
-            for (j, &t) in hd.exposures_s.iter().enumerate() {
-                let data: Vec<u16> = radiance
-                    .iter()
-                    .map(|&r| (r * t as f32).round().min(65535.0) as u16)
-                    .collect();
-                let frame = Frame {
-                    data: FrameData::Ldr(FrameView::new_checked(&data, w, h, 1, 16).unwrap()),
-                    sequence: j as u64,
-                    timestamp_us: 0,
-                    exposure_s: t,
-                };
-                wr.write_frame(&frame, t).unwrap();
-            }
-            wr.commit_position(10.0 * k as f64).unwrap();
-            truth.push(radiance);
-        }
-        truth
-    }
-
-    fn plan_for(dir: &Path) -> (Header, Plan) {
-        let m = read_manifest(dir).unwrap();
-        let (positions, exposures_s) = replay::plan_of(&m);
-        (
-            m.header.clone(),
-            Plan {
-                positions,
-                exposures_s,
-                response: ResponsePlan::Linear,
-                fit: FitConfig::default(),
-            },
-        )
-    }
-
-    #[test]
-    fn replay_merges_each_position_and_rerecording_is_lossless() {
-        let rec = tempfile::tempdir().unwrap();
-        let truth = record(rec.path(), 3);
-        let out = tempfile::tempdir().unwrap();
-        let (header, plan) = plan_for(rec.path());
-        let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
-        let mut p = Pipeline::new(header.clone(), plan.clone(), out.path()).unwrap();
-        let outcome = p
-            .run(&mut cam, &mut arm, &mut NoJournal, &mut Quiet)
-            .unwrap();
-        assert_eq!(outcome, Outcome::Completed);
-        assert_eq!(p.processed(), 3);
-        // Linear response in full-scale units: radiance = code / max / t.
-        for (k, img) in p.hdrs().iter().enumerate() {
-            for (i, px) in img.rgb.iter().enumerate() {
-                let want = truth[k][i] / 65535.0;
-                let rel = (px[0] - want).abs() / want;
-                assert!(
-                    img.valid[i] && rel < TOL_LINEAR_MERGE,
-                    "k={k} i={i} rel={rel}"
-                );
-            }
-            let on_disk =
-                imageio::read_hdr_exr(&out.path().join(format!("hdr/light-{k:02}.exr"))).unwrap();
-            assert_eq!(&on_disk, img);
-        }
-        // The rig's path: the same pipeline, a recording journal. Its recording replays to
-        // the same bits.
-        let rec2 = tempfile::tempdir().unwrap();
-        let out2 = tempfile::tempdir().unwrap();
-        let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
-        let mut writer = RecordingWriter::create(rec2.path(), header.clone()).unwrap();
-        let mut p2 = Pipeline::new(header, plan, out2.path()).unwrap();
-        p2.run(&mut cam, &mut arm, &mut writer, &mut Quiet).unwrap();
-        assert_eq!(p2.hdrs(), p.hdrs());
-        assert_eq!(read_manifest(rec2.path()).unwrap().positions.len(), 3);
-    }
-
-    struct AbortAfter(usize);
-    impl Observer for AbortAfter {
-        fn event(&mut self, _: &Event<'_>) {}
-        fn checkpoint(&mut self) -> Control {
-            if self.0 == 0 {
-                Control::Abort
-            } else {
-                self.0 -= 1;
-                Control::Continue
-            }
-        }
-    }
-
-    #[test]
-    fn abort_discards_the_position_in_flight_and_resume_completes() {
-        let rec = tempfile::tempdir().unwrap();
-        record(rec.path(), 3);
-        let (header, plan) = plan_for(rec.path());
-        let rig = tempfile::tempdir().unwrap();
-        let out = tempfile::tempdir().unwrap();
-        let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
-        let mut writer = RecordingWriter::create(rig.path(), header.clone()).unwrap();
-        let mut p = Pipeline::new(header.clone(), plan.clone(), out.path()).unwrap();
-        // Checkpoints: one before each move and each exposure (4 per position): abort in
-        // the middle of the second position's bracket.
-        let outcome = p
-            .run(&mut cam, &mut arm, &mut writer, &mut AbortAfter(6))
-            .unwrap();
-        assert_eq!(outcome, Outcome::Aborted { next: 1 });
-        assert_eq!(read_manifest(rig.path()).unwrap().positions.len(), 1);
-        assert!(!rig.path().join("frames/light-01").exists());
-        drop(writer);
-
-        // --resume: a fresh pipeline replays the committed prefix from the rig's own
-        // recording, then continues on the live devices into the reopened recording.
-        let out2 = tempfile::tempdir().unwrap();
-        let mut writer = RecordingWriter::resume(rig.path()).unwrap();
-        let committed = writer.manifest().positions.len();
-        let (mut pcam, mut parm, _) = replay::open(rig.path()).unwrap();
-        let mut p2 = Pipeline::new(header.clone(), plan.clone(), out2.path()).unwrap();
-        p2.run_to(committed, &mut pcam, &mut parm, &mut NoJournal, &mut Quiet)
-            .unwrap();
-        // The live arm is still where the abort left it; the live camera continues.
-        let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
-        arm.move_to(plan.positions[0]).unwrap();
-        let outcome = p2.run(&mut cam, &mut arm, &mut writer, &mut Quiet).unwrap();
-        assert_eq!(outcome, Outcome::Completed);
-        assert_eq!(read_manifest(rig.path()).unwrap().positions.len(), 3);
-
-        // Same result as an uninterrupted run.
-        let out3 = tempfile::tempdir().unwrap();
-        let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
-        let mut p3 = Pipeline::new(header, plan, out3.path()).unwrap();
-        p3.run(&mut cam, &mut arm, &mut NoJournal, &mut Quiet)
-            .unwrap();
-        assert_eq!(p2.hdrs(), p3.hdrs());
     }
 }
