@@ -218,9 +218,9 @@ pub fn write_images(out: &Path, images: &[Rendered]) -> anyhow::Result<Vec<PathB
         };
         write_exr(&exr, img)?;
         let png = exr.with_extension("png");
-        spherefit_board::imageio::write_png(
+        spherefit_board::storage::imageio::write_png(
             &png,
-            &spherefit_board::imageio::LdrImage {
+            &spherefit_board::storage::imageio::LdrImage {
                 width: img.width,
                 height: img.height,
                 channels: 3,
@@ -238,7 +238,7 @@ pub fn write_images(out: &Path, images: &[Rendered]) -> anyhow::Result<Vec<PathB
 pub fn write_exr(path: &Path, img: &Rendered) -> anyhow::Result<()> {
     let plane = |c: usize| img.rgb.iter().map(|p| p[c]).collect::<Vec<f32>>();
     let (r, g, b) = (plane(0), plane(1), plane(2));
-    spherefit_board::imageio::write_exr_channels(
+    spherefit_board::storage::imageio::write_exr_channels(
         path,
         img.width,
         img.height,
@@ -256,7 +256,7 @@ pub fn write_exr(path: &Path, img: &Rendered) -> anyhow::Result<()> {
 /// Reads an image written by [`write_exr`] (or any EXR with R, G, B; A and `unobserved`
 /// default to 1 and 0).
 pub fn read_exr(path: &Path) -> anyhow::Result<Rendered> {
-    let (width, height, channels) = spherefit_board::imageio::read_exr_channels(path)
+    let (width, height, channels) = spherefit_board::storage::imageio::read_exr_channels(path)
         .with_context(|| path.display().to_string())?;
     let n = width as usize * height as usize;
     let get = |name: &str| {

@@ -545,12 +545,8 @@ impl Texture {
             AnyChannels::sort(list),
         );
         let image = Image::from_layer(layer);
-        spherefit_board::imageio::write_atomically(path, |w| {
-            image
-                .write()
-                .non_parallel()
-                .to_buffered(w)
-                .map_err(|e| e.to_string())
+        spherefit_board::storage::imageio::write_atomically(path, |w| {
+            Ok(image.write().non_parallel().to_buffered(w)?)
         })
         .map_err(|e| TextureError::Io {
             path: path.to_path_buf(),
@@ -643,14 +639,14 @@ impl Texture {
                 data.push((x * 255.0).round() as u16);
             }
         }
-        let img = spherefit_board::imageio::LdrImage {
+        let img = spherefit_board::storage::imageio::LdrImage {
             width: self.size,
             height: self.size,
             channels: 3,
             bit_depth: 8,
             data,
         };
-        spherefit_board::imageio::write_png(path, &img).map_err(|e| TextureError::Io {
+        spherefit_board::storage::imageio::write_png(path, &img).map_err(|e| TextureError::Io {
             path: path.to_path_buf(),
             source: e.to_string().into(),
         })
@@ -774,7 +770,7 @@ fn read_channels(path: &Path) -> Result<Planes, TextureError> {
     if !meta.is_file() {
         return Err(invalid(path, "not a regular file"));
     }
-    spherefit_board::imageio::read_exr_channels(path).map_err(|e| TextureError::Io {
+    spherefit_board::storage::imageio::read_exr_channels(path).map_err(|e| TextureError::Io {
         path: path.to_path_buf(),
         source: e.to_string().into(),
     })
@@ -1101,7 +1097,7 @@ mod tests {
         }
         // A weights.exr is not a square texture: the reader says so, naming the file.
         let p = dir.path().join("weights.exr");
-        spherefit_board::imageio::write_exr_channels(
+        spherefit_board::storage::imageio::write_exr_channels(
             &p,
             4,
             2,
@@ -1111,7 +1107,7 @@ mod tests {
         let e = Texture::read_exr(&p).unwrap_err().to_string();
         assert!(e.contains("weights.exr") && e.contains("square"), "{e}");
         let p = dir.path().join("nov.exr");
-        spherefit_board::imageio::write_exr_channels(&p, 2, 2, &[("m0", &[0.0; 4])]).unwrap();
+        spherefit_board::storage::imageio::write_exr_channels(&p, 2, 2, &[("m0", &[0.0; 4])]).unwrap();
         let e = Texture::read_exr(&p).unwrap_err().to_string();
         assert!(e.contains("valid"), "{e}");
     }
