@@ -5,6 +5,7 @@ mod fit;
 mod hdr;
 mod lights;
 mod nist;
+mod render;
 mod replay;
 mod session;
 mod synth;

@@ -303,3 +303,59 @@ pub fn match_detection(
     let (ce, re) = circle_error(&d.circle, cx, cy, r);
     (d, ce, re)
 }
+
+/// A synthetic preset recorded and replayed once per test run, shared by every test that
+/// asks for the same (preset, lights, seed): `spherefit synth` of the preset at 1280×960
+/// (`--lights N --seed S`) into `recording`, `spherefit replay` into `result`. Kept under
+/// cargo's `CARGO_TARGET_TMPDIR` (wiped and remade on first use in a run).
+#[derive(Debug)]
+pub struct Replayed {
+    /// The scene file both were made from.
+    pub scene: PathBuf,
+    /// The recording (with `truth/`).
+    pub recording: PathBuf,
+    /// The replay's output directory.
+    pub result: PathBuf,
+}
+
+/// The scene of the accuracy and render tests: a preset with the camera at 1280×960.
+pub fn preset_scene(preset: &str) -> String {
+    format!("preset = \"{preset}\"\n[camera]\nwidth = 1280\nheight = 960\n")
+}
+
+/// The shared [`Replayed`] fixture of `preset` with `lights` positions and noise seed `seed`.
+pub fn replayed(preset: &str, lights: usize, seed: u64) -> &'static Replayed {
+    use std::collections::HashMap;
+    use std::sync::{Mutex, OnceLock};
+    static CACHE: OnceLock<Mutex<HashMap<String, &'static Replayed>>> = OnceLock::new();
+    let key = format!("{preset}-{lights}-seed{seed}");
+    // Held while a fixture is made, so two tests never make the same one twice.
+    let mut cache = CACHE
+        .get_or_init(|| Mutex::new(HashMap::new()))
+        .lock()
+        .unwrap_or_else(|p| p.into_inner());
+    if let Some(r) = cache.get(&key) {
+        return r;
+    }
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("replayed-{key}"));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("create {}: {e}", dir.display()));
+    let scene = dir.join("scene.toml");
+    std::fs::write(&scene, preset_scene(preset)).unwrap();
+    let recording = dir.join("rec");
+    spherefit(["synth", "--scene"])
+        .arg(&scene)
+        .arg("--out")
+        .arg(&recording)
+        .args(["--lights", &lights.to_string(), "--seed", &seed.to_string()])
+        .ok();
+    let result = dir.join("out");
+    replay(&recording, &result, &[]);
+    let r: &'static Replayed = Box::leak(Box::new(Replayed {
+        scene,
+        recording,
+        result,
+    }));
+    cache.insert(key, r);
+    r
+}

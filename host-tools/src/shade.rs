@@ -207,6 +207,10 @@ pub fn tone_map(img: &Rendered, exposure: f64) -> Vec<u16> {
 /// Writes one image as `out` (+ `.png`), or several as `out-NN.exr` (+ `.png`), NN from 00,
 /// with one exposure for the set; returns the EXR paths.
 pub fn write_images(out: &Path, images: &[Rendered]) -> anyhow::Result<Vec<PathBuf>> {
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create", dir.display()))?;
+    }
     let exp = exposure(images);
     let mut paths = Vec::new();
     for (i, img) in images.iter().enumerate() {
@@ -227,8 +231,7 @@ pub fn write_images(out: &Path, images: &[Rendered]) -> anyhow::Result<Vec<PathB
                 bit_depth: 8,
                 data: tone_map(img, exp),
             },
-        )
-        .with_context(|| png.display().to_string())?;
+        )?;
         paths.push(exr);
     }
     Ok(paths)
@@ -249,8 +252,8 @@ pub fn write_exr(path: &Path, img: &Rendered) -> anyhow::Result<()> {
             ("A", &img.coverage),
             ("unobserved", &img.unobserved),
         ],
-    )
-    .with_context(|| path.display().to_string())
+    )?;
+    Ok(())
 }
 
 /// Reads an image written by [`write_exr`] (or any EXR with R, G, B; A and `unobserved`

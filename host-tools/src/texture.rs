@@ -1107,7 +1107,8 @@ mod tests {
         let e = Texture::read_exr(&p).unwrap_err().to_string();
         assert!(e.contains("weights.exr") && e.contains("square"), "{e}");
         let p = dir.path().join("nov.exr");
-        spherefit_board::storage::imageio::write_exr_channels(&p, 2, 2, &[("m0", &[0.0; 4])]).unwrap();
+        spherefit_board::storage::imageio::write_exr_channels(&p, 2, 2, &[("m0", &[0.0; 4])])
+            .unwrap();
         let e = Texture::read_exr(&p).unwrap_err().to_string();
         assert!(e.contains("valid"), "{e}");
     }

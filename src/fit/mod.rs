@@ -567,7 +567,13 @@ impl Fitter {
         };
         let mut objective = self.objective(&materials, &weights);
         let sq_obs = self.sq_obs();
-        let relative = |q: f64| if sq_obs > 0.0 { (q / sq_obs).sqrt() } else { 0.0 };
+        let relative = |q: f64| {
+            if sq_obs > 0.0 {
+                (q / sq_obs).sqrt()
+            } else {
+                0.0
+            }
+        };
         let mut convergence = vec![relative(objective)];
         let mut iterations = 0;
         while iterations < self.config.max_alternations {

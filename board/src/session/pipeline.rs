@@ -581,6 +581,10 @@ impl Pipeline {
                 height: self.header.camera.height as usize,
                 pixels: &px,
                 holdout_relative_rmse: None,
+                camera: layout.camera,
+                target: layout.target,
+                balls: &layout.balls,
+                card: layout.card.map(|c| (c.center, c.normal)),
             },
         )?;
         Ok(())

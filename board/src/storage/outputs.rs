@@ -13,11 +13,20 @@
 //!   0, G = γ of material 1, B = 1 − R − G (each clamped to [0, 1]); pixels outside the
 //!   points are black;
 //! - `reference-spheres/material-M.png` (M from 0): each material alone (γ = 1) on an
-//!   orthographic sphere lit by a fixed directional light from upper left-front
-//!   ([`REFERENCE_LIGHT`]), tone-mapped `(π L)^(1/2.2)` so a white Lambertian facing the
-//!   light is 1;
-//! - `restored/light-NN.png` (NN from 00): source | restored side by side, both with the same
-//!   exposure (the source's 99.5th percentile over the points maps to 1), gamma 1/2.2;
+//!   orthographic sphere, whole, with a margin ([`REFERENCE_MARGIN`]), lit by a fixed
+//!   directional light from upper left-front ([`REFERENCE_LIGHT`]) through
+//!   [`spherefit::fit::relight`] (the renderer's shading), tone-mapped `(π L)^(1/2.2)` so a
+//!   white Lambertian facing the light is 1;
+//! - `restored/light-NN.exr` (NN from 00): the restored sphere under light NN, f32 R, G, B
+//!   and `valid` (the fitted points with a usable sample): [`spherefit::fit::relight`] of the
+//!   weights as `weights.exr` stores them (f32), the same values `spherefit render` gives the
+//!   result under its own lights; `restored/light-NN.png`: source | restored side by side,
+//!   both with the same exposure (the source's 99.5th percentile over the points maps to 1),
+//!   gamma 1/2.2;
+//! - `scene.json`: the capture camera (`model` `pinhole` with fx, fy, cx, cy, dist, or
+//!   `orthographic`; width, height), the target sphere (`center`, `radius`, camera frame, in
+//!   `units`: mm, or pixels for an orthographic camera), and the balls and the gray card
+//!   when the capture had them: what `spherefit texture`, `render` and `report` need;
 //! - `residuals.json`: per light (`"light"` from 0) and overall RMSE (absolute, in radiance units) and relative
 //!   RMSE `sqrt(Σ(pred − obs)² / Σ obs²)` over valid, lit samples, plus
 //!   `"holdout_relative_rmse"` when given.
@@ -26,7 +35,8 @@
 use super::imageio::{self, ImageIoError, LdrImage};
 use super::recording::light_dir;
 use serde_json::json;
-use spherefit::fit::{Fitter, LightSource, Model, ResidualSums, SurfacePoint};
+use spherefit::fit::{relight, Fitter, LightSource, Model, ResidualSums, SurfacePoint};
+use spherefit::geometry::{Camera, Sphere};
 use spherefit::response::Response;
 use spherefit::ward::Ward;
 use std::path::Path;
@@ -46,6 +56,8 @@ fn create_dir(dir: &Path) -> Result<()> {
 pub const REFERENCE_LIGHT: [f64; 3] = [-0.381_0, 0.381_0, 0.842_4];
 /// Side of the reference-sphere images, in pixels.
 pub const REFERENCE_SIZE: usize = 256;
+/// The reference sphere's radius as a fraction of half the image side: the rest is margin.
+pub const REFERENCE_MARGIN: f64 = 0.9;
 
 /// What [`write_outputs`] needs besides the fitter.
 #[derive(Debug, Clone, Copy)]
@@ -58,6 +70,14 @@ pub struct OutputLayout<'a> {
     pub pixels: &'a [usize],
     /// Held-out relative RMSE to record, if any.
     pub holdout_relative_rmse: Option<f64>,
+    /// The capture camera (`scene.json`).
+    pub camera: Camera,
+    /// The target sphere, camera frame (`scene.json`).
+    pub target: Sphere,
+    /// The calibration balls, if the capture had them (`scene.json`).
+    pub balls: &'a [Sphere],
+    /// The gray card's centre and unit normal, if the capture had one (`scene.json`).
+    pub card: Option<([f64; 3], [f64; 3])>,
 }
 
 /// Writes every output file of the fit into `dir` (created if missing).
@@ -104,6 +124,8 @@ pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> 
     });
     write_json(&dir.join("material.json"), &material)?;
 
+    write_json(&dir.join("scene.json"), &scene_json(layout))?;
+
     let k = est.materials.len();
     let valid_pts = fitter.valid_points();
     write_weights_exr(
@@ -131,13 +153,29 @@ pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> 
     create_dir(&restored)?;
     let mut per_light = Vec::new();
     let mut total = ResidualSums::default();
+    // The weights as weights.exr stores them, so a render of the result reproduces these.
+    let stored: Vec<f64> = est.weights.iter().map(|&w| w as f32 as f64).collect();
     for (l, light) in fitter.lights().iter().enumerate() {
         let (obs, valid) = fitter.observations(l);
-        write_restored(
-            &restored.join(format!("{}.png", light_dir(l))),
+        let pred: Vec<[f32; 3]> = fitter
+            .points()
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                relight(&est.materials, &stored[i * k..(i + 1) * k], p, light).map(|x| x as f32)
+            })
+            .collect();
+        let name = light_dir(l);
+        write_restored_exr(
+            &restored.join(format!("{name}.exr")),
             layout,
-            fitter,
-            light,
+            &pred,
+            &valid_pts,
+        )?;
+        write_restored(
+            &restored.join(format!("{name}.png")),
+            layout,
+            &pred,
             obs,
             valid,
         )?;
@@ -267,8 +305,8 @@ fn write_reference_sphere(path: &Path, mat: &Ward) -> Result<()> {
     let mut data = vec![0u8; n * n * 3];
     for row in 0..n {
         for col in 0..n {
-            let x = (col as f64 + 0.5) / n as f64 * 2.0 - 1.0;
-            let y = 1.0 - (row as f64 + 0.5) / n as f64 * 2.0;
+            let x = ((col as f64 + 0.5) / n as f64 * 2.0 - 1.0) / REFERENCE_MARGIN;
+            let y = (1.0 - (row as f64 + 0.5) / n as f64 * 2.0) / REFERENCE_MARGIN;
             let r2 = x * x + y * y;
             if r2 >= 1.0 {
                 continue;
@@ -278,23 +316,75 @@ fn write_reference_sphere(path: &Path, mat: &Ward) -> Result<()> {
                 view: [0.0, 0.0, 1.0],
                 position: [0.0; 3],
             };
-            if let Some((g, irr)) = light.at(&p) {
-                let l = mat.radiance(&g, irr);
-                for c in 0..3 {
-                    data[(row * n + col) * 3 + c] =
-                        to_u8((std::f64::consts::PI * l[c]).max(0.0).powf(1.0 / 2.2));
-                }
+            let l = relight(core::slice::from_ref(mat), &[1.0], &p, &light);
+            for c in 0..3 {
+                data[(row * n + col) * 3 + c] =
+                    to_u8((std::f64::consts::PI * l[c]).max(0.0).powf(1.0 / 2.2));
             }
         }
     }
     write_png_rgb8(path, n, n, &data)
 }
 
+/// `scene.json` (module docs).
+fn scene_json(layout: &OutputLayout<'_>) -> serde_json::Value {
+    let sphere = |s: &Sphere| json!({"center": s.center, "radius": s.radius});
+    let (camera, units) = match layout.camera {
+        Camera::Orthographic => (
+            json!({"model": "orthographic", "width": layout.width, "height": layout.height}),
+            "px",
+        ),
+        Camera::Pinhole(k) => (
+            json!({
+                "model": "pinhole",
+                "width": layout.width,
+                "height": layout.height,
+                "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy,
+                "dist": k.dist,
+            }),
+            "mm",
+        ),
+    };
+    json!({
+        "camera": camera,
+        "units": units,
+        "target": sphere(&layout.target),
+        "balls": layout.balls.iter().map(sphere).collect::<Vec<_>>(),
+        "card": layout.card.map(|(c, n)| json!({"center": c, "normal": n})),
+    })
+}
+
+fn write_restored_exr(
+    path: &Path,
+    layout: &OutputLayout<'_>,
+    pred: &[[f32; 3]],
+    valid: &[bool],
+) -> Result<()> {
+    let npx = layout.width * layout.height;
+    let mut planes = vec![vec![0.0f32; npx]; 4];
+    for (i, &p) in layout.pixels.iter().enumerate() {
+        for c in 0..3 {
+            planes[c][p] = pred[i][c];
+        }
+        planes[3][p] = if valid[i] { 1.0 } else { 0.0 };
+    }
+    imageio::write_exr_channels(
+        path,
+        layout.width as u32,
+        layout.height as u32,
+        &[
+            ("R", &planes[0]),
+            ("G", &planes[1]),
+            ("B", &planes[2]),
+            ("valid", &planes[3]),
+        ],
+    )
+}
+
 fn write_restored(
     path: &Path,
     layout: &OutputLayout<'_>,
-    fitter: &Fitter,
-    light: &LightSource,
+    pred: &[[f32; 3]],
     obs: &[[f32; 3]],
     valid: &[bool],
 ) -> Result<()> {
@@ -317,12 +407,11 @@ fn write_restored(
     let mut data = vec![0u8; 2 * w * h * 3];
     for (i, &p) in layout.pixels.iter().enumerate() {
         let (row, col) = (p / w, p % w);
-        let pred = fitter.predict(i, light);
         for c in 0..3 {
             if valid[i] {
                 data[(row * 2 * w + col) * 3 + c] = tone(obs[i][c] as f64);
             }
-            data[(row * 2 * w + w + col) * 3 + c] = tone(pred[c]);
+            data[(row * 2 * w + w + col) * 3 + c] = tone(pred[i][c] as f64);
         }
     }
     write_png_rgb8(path, 2 * w, h, &data)
@@ -402,6 +491,13 @@ mod tests {
             height: h,
             pixels: &pix,
             holdout_relative_rmse: Some(0.125),
+            camera: Camera::Orthographic,
+            target: Sphere {
+                center: [6.0, -5.0, 0.0],
+                radius: 4.5,
+            },
+            balls: &[],
+            card: None,
         };
         write_outputs(dir.path(), &f, &layout).unwrap();
         let est = f.estimate().unwrap();
@@ -459,6 +555,42 @@ mod tests {
             (2 * w as u32, h as u32)
         );
         assert!(!dir.path().join("restored/light-04.png").exists());
+        // restored/*.exr: the renderer's shading of the stored (f32) weights; where the fit
+        // samples (n·l > LIT_COS_MIN) that is the fit's own prediction to f32 rounding.
+        let (rw, rh, planes) =
+            imageio::read_exr_channels(&dir.path().join("restored/light-03.exr")).unwrap();
+        assert_eq!((rw as usize, rh as usize), (w, h));
+        let plane = |n: &str| &planes.iter().find(|(c, _)| c == n).unwrap().1;
+        let light = f.lights()[3];
+        let mut compared = 0;
+        for (i, &p) in pix.iter().enumerate() {
+            let pt = &f.points()[i];
+            if light.at(pt).is_none() {
+                continue;
+            }
+            let want = f.predict(i, &light);
+            for (c, name) in ["R", "G", "B"].iter().enumerate() {
+                let got = plane(name)[p] as f64;
+                assert!(
+                    (got - want[c]).abs() <= 1e-6 * want[c].abs().max(1e-3),
+                    "{got} vs {}",
+                    want[c]
+                );
+            }
+            assert_eq!(plane("valid")[p], 1.0);
+            compared += 1;
+        }
+        assert!(
+            compared > pix.len() / 3,
+            "{compared} of {} points compared",
+            pix.len()
+        );
+        let scene: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.path().join("scene.json")).unwrap())
+                .unwrap();
+        assert_eq!(scene["camera"]["model"], "orthographic");
+        assert_eq!(scene["target"]["radius"].as_f64().unwrap(), 4.5);
+        assert_eq!(scene["units"], "px");
         assert!(!dir.path().join("reference-spheres/material-2.png").exists());
         for n in 0..2 {
             let p = dir
@@ -477,6 +609,13 @@ mod tests {
             height: h,
             pixels: &pix[1..],
             holdout_relative_rmse: None,
+            camera: Camera::Orthographic,
+            target: Sphere {
+                center: [6.0, -5.0, 0.0],
+                radius: 4.5,
+            },
+            balls: &[],
+            card: None,
         };
         let e = write_outputs(dir.path(), &f, &layout).unwrap_err();
         assert_eq!(e.kind(), crate::storage::ErrorKind::Invalid, "{e}");

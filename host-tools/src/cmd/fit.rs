@@ -140,7 +140,31 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             height: geo.height as usize,
             pixels: &pixels,
             holdout_relative_rmse: holdout,
+            camera: spherefit::geometry::Camera::Orthographic,
+            target: spherefit::geometry::sphere_from_circle(
+                &spherefit::geometry::Camera::Orthographic,
+                &geo.circle,
+                1.0,
+            ),
+            balls: &[],
+            card: None,
         },
+    )?;
+    // The fitted lights, as a result's lights.json: distant, in the set's normalised units.
+    let lights: Vec<serde_json::Value> = (0..set.files.len())
+        .filter(|j| !(args.holdout == Holdout::Odd && j % 2 == 1))
+        .map(|j| {
+            serde_json::json!({
+                "direction": set.directions[j],
+                "position": null,
+                "intensity": [1.0, 1.0, 1.0],
+                "file": set.files[j].file_name().map(|f| f.to_string_lossy().into_owned()),
+            })
+        })
+        .collect();
+    spherefit_board::storage::write_json(
+        &args.out.join("lights.json"),
+        &serde_json::json!({ "lights": lights }),
     )?;
     println!("outputs in {}", args.out.display());
     Ok(())

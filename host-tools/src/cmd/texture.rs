@@ -33,6 +33,10 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let (tex, cov) = Texture::unwrap(&result.weights, &result.geometry, args.size)
         .with_context(|| format!("{}: unwrapping the weight map", args.result.display()))?;
     let tex = if args.tile { tex.tiled() } else { tex };
+    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create", dir.display()))?;
+    }
     tex.write_exr(&args.out)?;
     tex.write_preview_png(&png)?;
     println!(

@@ -367,6 +367,47 @@ impl Mesh {
         ]
     }
 
+    /// The mesh as Wavefront OBJ text (positions, UVs with the origin at the bottom left,
+    /// unit normals, one `f a/a/a b/b/b c/c/c` per triangle), which [`Mesh::load_obj`] reads
+    /// back to the same mesh up to the decimal printing of f64 (shortest round trip, exact).
+    pub fn to_obj(&self) -> String {
+        use std::fmt::Write as _;
+        let mut s = String::with_capacity(self.positions.len() * 96);
+        s.push_str("# spherefit mesh: scene frame, UV origin bottom-left\n");
+        for p in &self.positions {
+            let _ = writeln!(s, "v {} {} {}", p[0], p[1], p[2]);
+        }
+        for t in &self.uvs {
+            let _ = writeln!(s, "vt {} {}", t[0], t[1]);
+        }
+        for (i, n) in self.normals.iter().enumerate() {
+            // A zero normal means "the triangle's own": give a reader a unit one.
+            let n = if *n == [0.0; 3] {
+                self.any_face_normal(i as u32)
+            } else {
+                *n
+            };
+            let _ = writeln!(s, "vn {} {} {}", n[0], n[1], n[2]);
+        }
+        for t in &self.triangles {
+            let [a, b, c] = t.map(|i| i + 1);
+            let _ = writeln!(s, "f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}");
+        }
+        s
+    }
+
+    /// The unit normal of some triangle using vertex `v` (for OBJ output).
+    fn any_face_normal(&self, v: u32) -> V3 {
+        self.triangles
+            .iter()
+            .find(|t| t.contains(&v))
+            .and_then(|t| {
+                let [a, b, c] = t.map(|i| self.positions[i as usize]);
+                v3::normalized(v3::cross(v3::sub(b, a), v3::sub(c, a)))
+            })
+            .unwrap_or([0.0, 0.0, 1.0])
+    }
+
     /// The axis-aligned bounding box of the vertices: (min, max).
     pub fn bounds(&self) -> ([f64; 3], [f64; 3]) {
         let mut lo = [f64::INFINITY; 3];
@@ -789,6 +830,32 @@ fn orient(positions: &[V3], normals: &[V3], triangles: &mut [[u32; 3]]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn obj_text_reads_back_to_the_same_mesh() {
+        let dir = tempfile::tempdir().unwrap();
+        for m in [teapot(3), torus(12, 6, 0.4), uv_sphere(5, 9)] {
+            let p = dir.path().join("m.obj");
+            std::fs::write(&p, m.to_obj()).unwrap();
+            let back = Mesh::load_obj(&p).unwrap();
+            // tobj renumbers vertices in the order faces use them: compare triangle corners.
+            assert_eq!(back.triangles().len(), m.triangles().len());
+            for (tb, tm) in back.triangles().iter().zip(m.triangles()) {
+                for (&a, &b) in tb.iter().zip(tm) {
+                    let (a, b) = (a as usize, b as usize);
+                    assert!(
+                        back.positions()[a] == m.positions()[b],
+                        "position of vertex {b}"
+                    );
+                    assert!(back.uvs()[a] == m.uvs()[b], "uv of vertex {b}");
+                    if m.normals()[b] != [0.0; 3] {
+                        let d = v3::norm(v3::sub(back.normals()[a], m.normals()[b]));
+                        assert!(d < 1e-12, "normal of vertex {b}: {d}");
+                    }
+                }
+            }
+        }
+    }
 
     /// Normals are unit to this (they are normalised in f64).
     const UNIT_TOLERANCE: f64 = 1e-12;
