@@ -221,20 +221,74 @@ pub fn write_images(out: &Path, images: &[Rendered]) -> anyhow::Result<Vec<PathB
             out.with_file_name(format!("{stem}-{i:02}.exr"))
         };
         write_exr(&exr, img)?;
-        let png = exr.with_extension("png");
-        spherefit_board::storage::imageio::write_png(
-            &png,
-            &spherefit_board::storage::imageio::LdrImage {
-                width: img.width,
-                height: img.height,
-                channels: 3,
-                bit_depth: 8,
-                data: tone_map(img, exp),
-            },
-        )?;
+        write_png(&exr.with_extension("png"), img, exp)?;
         paths.push(exr);
     }
     Ok(paths)
+}
+
+/// Writes `img` tone-mapped at `exposure` ([`tone_map`]) as an 8-bit RGB PNG.
+pub fn write_png(path: &Path, img: &Rendered, exposure: f64) -> anyhow::Result<()> {
+    spherefit_board::storage::imageio::write_png(
+        path,
+        &spherefit_board::storage::imageio::LdrImage {
+            width: img.width,
+            height: img.height,
+            channels: 3,
+            bit_depth: 8,
+            data: tone_map(img, exposure),
+        },
+    )?;
+    Ok(())
+}
+
+/// Writes images of one size side by side, `columns` per row, tone-mapped at `exposure`,
+/// each at half size (2×2 box average of the tone-mapped pixels).
+pub fn write_montage(
+    path: &Path,
+    images: &[Rendered],
+    columns: usize,
+    exposure: f64,
+) -> anyhow::Result<()> {
+    let Some(first) = images.first() else {
+        anyhow::bail!("{}: no images for the montage", path.display());
+    };
+    let (w, h) = (first.width as usize / 2, first.height as usize / 2);
+    if images
+        .iter()
+        .any(|i| (i.width, i.height) != (first.width, first.height))
+    {
+        anyhow::bail!("{}: the montage's images differ in size", path.display());
+    }
+    let rows = images.len().div_ceil(columns);
+    let (mw, mh) = (w * columns, h * rows);
+    let mut data = vec![0u16; mw * mh * 3];
+    for (n, img) in images.iter().enumerate() {
+        let t = tone_map(img, exposure);
+        let (ox, oy) = ((n % columns) * w, (n / columns) * h);
+        let fw = img.width as usize;
+        for y in 0..h {
+            for x in 0..w {
+                for c in 0..3 {
+                    let at =
+                        |dx: usize, dy: usize| t[((2 * y + dy) * fw + 2 * x + dx) * 3 + c] as u32;
+                    let v = (at(0, 0) + at(1, 0) + at(0, 1) + at(1, 1) + 2) / 4;
+                    data[((oy + y) * mw + ox + x) * 3 + c] = v as u16;
+                }
+            }
+        }
+    }
+    spherefit_board::storage::imageio::write_png(
+        path,
+        &spherefit_board::storage::imageio::LdrImage {
+            width: mw as u32,
+            height: mh as u32,
+            channels: 3,
+            bit_depth: 8,
+            data,
+        },
+    )?;
+    Ok(())
 }
 
 /// Writes R, G, B, A (coverage) and `unobserved` as f32 EXR channels.

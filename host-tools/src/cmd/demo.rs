@@ -5,7 +5,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
 
-use crate::cmd::{replay, synth};
+use crate::cmd::{render, replay, synth};
+use crate::shade;
 
 /// Arguments of `spherefit demo`.
 #[derive(clap::Args, Debug)]
@@ -74,6 +75,50 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     })?;
     let cmp = crate::report::compare(&recording.join("truth"), &result)?;
     println!("\nrecovered vs truth ({}):\n{cmp}", args.scene);
+    let fig3 = fig3(&result)?;
+    println!(
+        "Fig. 3, the recovered texture on a teapot and a torus under two lights that were not captured: {}",
+        fig3.display()
+    );
     println!("outputs in {}", result.display());
     Ok(())
+}
+
+/// The two novel lights of the demo's Fig. 3, in the scene frame (mm from the captured
+/// sphere's centre): upper left in front, and low on the right.
+pub const FIG3_LIGHTS: [&str; 2] = ["-350,300,500", "450,120,250"];
+
+/// The demo's Fig. 3 viewpoint (scene frame, mm): the capture camera's distance, 19° above.
+pub const FIG3_EYE: &str = "0,490,1418";
+
+/// Renders the paper's Fig. 3 for a result into `RESULT/fig3/`: the teapot and the torus,
+/// each under each of [`FIG3_LIGHTS`], seen from [`FIG3_EYE`] with the capture camera's field of view, the texture tiled, as `{mesh}-{a,b}.exr/.png`,
+/// and all four in `fig3.png` (rows: teapot, torus; columns: light a, b; one exposure).
+/// Returns the path of `fig3.png`.
+pub fn fig3(result: &Path) -> anyhow::Result<PathBuf> {
+    let dir = result.join("fig3");
+    std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    let mut images = Vec::new();
+    let mut names = Vec::new();
+    for mesh in ["teapot", "torus"] {
+        for (light, tag) in FIG3_LIGHTS.iter().zip(["a", "b"]) {
+            let mut a = render::Args::new(result, &dir.join(format!("{mesh}-{tag}.exr")));
+            a.mesh = Some(mesh.into());
+            a.light = vec![light.to_string()];
+            // The texture tiled (the built-ins' UVs wrap), seen from a little above.
+            a.tile = true;
+            a.eye = Some(FIG3_EYE.into());
+            let mut img = render::render_images(&a)?;
+            images.push(img.remove(0));
+            names.push(a.out);
+        }
+    }
+    let exposure = shade::exposure(&images);
+    for (img, exr) in images.iter().zip(&names) {
+        shade::write_exr(exr, img)?;
+        shade::write_png(&exr.with_extension("png"), img, exposure)?;
+    }
+    let path = dir.join("fig3.png");
+    shade::write_montage(&path, &images, 2, exposure)?;
+    Ok(path)
 }

@@ -67,8 +67,9 @@ pub struct Args {
     /// camera's).
     #[arg(long, value_name = "DEG", requires = "eye")]
     pub fov: Option<f64>,
-    /// Image size (default: the capture's). With the capture camera the intrinsics are
-    /// scaled to it.
+    /// Image size (default: the capture's). With the capture camera the focal lengths scale
+    /// with the width and the frame is cropped or extended vertically about the principal
+    /// point.
     #[arg(long, value_name = "WxH", requires = "mesh")]
     pub size: Option<String>,
     /// The mesh's bounding radius in the scene (mm).
@@ -85,22 +86,7 @@ pub struct Args {
 /// Runs `spherefit render`.
 pub fn run(args: &Args) -> anyhow::Result<()> {
     check_out(&args.out)?;
-    let result = CaptureResult::open(&args.result)?;
-    if args.mesh.is_none() {
-        for (given, what) in [(args.texture.is_some(), "--texture"), (args.tile, "--tile")] {
-            if given {
-                bail!("{what} needs --mesh: without a mesh the captured sphere is rendered with its own weight map");
-            }
-        }
-    }
-    let sets = light_sets(args, &result)?;
-    let images = match &args.mesh {
-        None => sets
-            .iter()
-            .map(|lights| shade::captured_sphere(&result, lights))
-            .collect::<Vec<_>>(),
-        Some(m) => render_mesh(args, &result, m, &sets)?,
-    };
+    let images = render_images(args)?;
     let paths = shade::write_images(&args.out, &images)?;
     for (p, img) in paths.iter().zip(&images) {
         println!(
@@ -113,6 +99,49 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// The images `spherefit render` with `args` makes (`args.out` unused), one per light set.
+pub fn render_images(args: &Args) -> anyhow::Result<Vec<Rendered>> {
+    let result = CaptureResult::open(&args.result)?;
+    if args.mesh.is_none() {
+        for (given, what) in [(args.texture.is_some(), "--texture"), (args.tile, "--tile")] {
+            if given {
+                bail!("{what} needs --mesh: without a mesh the captured sphere is rendered with its own weight map");
+            }
+        }
+    }
+    let sets = light_sets(args, &result)?;
+    match &args.mesh {
+        None => Ok(sets
+            .iter()
+            .map(|lights| shade::captured_sphere(&result, lights))
+            .collect()),
+        Some(m) => render_mesh(args, &result, m, &sets),
+    }
+}
+
+impl Args {
+    /// The defaults of `spherefit render RESULT --out OUT`.
+    pub fn new(result: &Path, out: &Path) -> Args {
+        Args {
+            result: result.to_path_buf(),
+            out: out.to_path_buf(),
+            mesh: None,
+            texture: None,
+            tile: false,
+            lights: None,
+            light: Vec::new(),
+            eye: None,
+            look_at: "0,0,0".into(),
+            up: "0,1,0".into(),
+            fov: None,
+            size: None,
+            radius: SCENE_RADIUS_MM,
+            triangles: 60_000,
+            supersample: 2,
+        }
+    }
 }
 
 fn check_out(out: &Path) -> anyhow::Result<()> {
@@ -255,11 +284,13 @@ fn view_of(args: &Args, result: &CaptureResult) -> anyhow::Result<View> {
             let camera = match g.camera {
                 Camera::Orthographic => Camera::Orthographic,
                 Camera::Pinhole(mut k) => {
-                    let (sx, sy) = (w as f64 / g.width as f64, h as f64 / g.height as f64);
-                    k.fx *= sx;
-                    k.cx *= sx;
-                    k.fy *= sy;
-                    k.cy *= sy;
+                    // Square pixels stay square: scaled by the width ratio, the principal
+                    // point kept where it was relative to the image's centre.
+                    let s = w as f64 / g.width as f64;
+                    k.fx *= s;
+                    k.fy *= s;
+                    k.cx *= s;
+                    k.cy = k.cy * s + (h as f64 - g.height as f64 * s) / 2.0;
                     Camera::Pinhole(k)
                 }
             };
