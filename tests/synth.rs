@@ -1,9 +1,11 @@
 //! `spherefit synth`: determinism, truth consistency, clipping, the recording it writes, and
 //! scene-file errors. Small images and few lights keep these quick.
 
+use spherefit::rng::XorShift64;
 use spherefit::ward::{Geometry, Ward};
 use spherefit_board::device::{Arm, Camera, FrameData};
 use spherefit_board::storage::imageio;
+use spherefit_host::synth::ward::WardBrdf;
 use spherefit_host::synth::{label, render, Preset, Rendered, Scene};
 use spherefit_testkit::synthetic::unit;
 
@@ -12,9 +14,12 @@ use crate::util::issue3::{
 };
 use crate::util::{self, json_vec3, match_detection, read_json, rel_err, spherefit, Dir};
 
-/// The truth radiance is stored as f32; an independent f64 re-render agrees to f32 rounding
-/// plus the few ulps the two orders of operations differ by.
-const TOL_RERENDER_REL: f64 = 1e-5;
+/// The truth radiance and weights are stored as f32 (each rounded to 2⁻²⁴ relative), so an
+/// f64 re-render from the files agrees to 2⁻²³ plus f64 rounding (measured 9.0e-8).
+const TOL_RERENDER_REL: f64 = 1.2e-7;
+/// The renderer's own Ward against the core's, and both against NumPy: the same formula
+/// evaluated along different routes agrees to a few hundred ulps at worst.
+const TOL_WARD_REL: f64 = 1e-12;
 /// The weight convention: the 99.5th percentile is exactly 1 by construction (f32 storage).
 const TOL_PERCENTILE: f64 = 1e-6;
 /// The image outline's area against the count of target-labelled pixel centres: the count
@@ -56,6 +61,149 @@ fn same_seed_same_bytes_other_seed_other_noise() {
     }
     // Read noise alone (σ = 0.5 code) changes a good share of the samples.
     assert!(differ > 1000, "only {differ} samples changed with the seed");
+}
+
+/// A random unit vector (uniform on the sphere).
+fn random_unit(rng: &mut XorShift64) -> [f64; 3] {
+    loop {
+        let v = [0, 1, 2].map(|_| 2.0 * rng.next_f64() - 1.0);
+        let r2 = v.iter().map(|x| x * x).sum::<f64>();
+        if r2 > 1e-6 && r2 <= 1.0 {
+            return v.map(|x| x / r2.sqrt());
+        }
+    }
+}
+
+/// The synth renderer's Ward (`spherefit_host::synth::ward`, written from the formula) and
+/// the core's (`spherefit::ward`, what the fit uses) at 10⁴ random (n, l, v, α, ρ): the
+/// same BRDF to [`TOL_WARD_REL`], and the same specular lobe wherever it is not negligible
+/// (exp(−tan²δ/α²) ≥ e⁻⁵⁰); the same lit/seen decision everywhere.
+#[test]
+fn ward_of_the_renderer_matches_the_core() {
+    use spherefit::ward::{Geometry, Ward};
+    let mut rng = XorShift64::new(0x5eed_0f_3a7d);
+    let (mut compared, mut lobes, mut unlit) = (0usize, 0usize, 0usize);
+    let (mut worst_f, mut worst_lobe) = (0.0f64, 0.0f64);
+    while compared < 10_000 {
+        let n = random_unit(&mut rng);
+        let l = random_unit(&mut rng);
+        let v = random_unit(&mut rng);
+        let alpha = 0.02 + 0.48 * rng.next_f64();
+        let rho_d = [0, 1, 2].map(|_| rng.next_f64());
+        let rho_s = [0, 1, 2].map(|_| rng.next_f64());
+        let ours = WardBrdf {
+            rho_d,
+            rho_s,
+            alpha,
+        };
+        let core = Ward {
+            rho_d,
+            rho_s,
+            beta: alpha,
+        };
+        let (Some(g), Some((f, cos_i))) = (Geometry::new(n, l, v), ours.eval(n, l, v)) else {
+            assert_eq!(
+                Geometry::new(n, l, v).is_some(),
+                ours.eval(n, l, v).is_some(),
+                "lit/seen decisions differ at n {n:?} l {l:?} v {v:?}"
+            );
+            unlit += 1;
+            continue;
+        };
+        assert_eq!(cos_i, g.cos_i);
+        let want = core.brdf(&g);
+        for c in 0..3 {
+            let e = rel_err(f[c], want[c]);
+            worst_f = worst_f.max(e);
+            assert!(
+                e <= TOL_WARD_REL,
+                "n {n:?} l {l:?} v {v:?} alpha {alpha}: BRDF {} vs core {} ({e:e})",
+                f[c],
+                want[c]
+            );
+        }
+        // The lobe alone (ρd = 0, ρs = 1), where the diffuse term cannot hide it.
+        let lobe_only = WardBrdf {
+            rho_d: [0.0; 3],
+            rho_s: [1.0; 3],
+            alpha,
+        };
+        let (lobe, _) = lobe_only.eval(n, l, v).unwrap();
+        let core_lobe = core.specular_lobe(&g);
+        if g.tan2_delta / (alpha * alpha) <= 50.0 {
+            let e = rel_err(lobe[0], core_lobe);
+            worst_lobe = worst_lobe.max(e);
+            assert!(
+                e <= TOL_WARD_REL,
+                "n {n:?} l {l:?} v {v:?} alpha {alpha}: lobe {} vs core {core_lobe} ({e:e})",
+                lobe[0]
+            );
+            lobes += 1;
+        }
+        compared += 1;
+    }
+    eprintln!(
+        "Ward, renderer vs core: {compared} lit configurations ({unlit} unlit or unseen agreed), \
+         worst BRDF relative error {worst_f:.2e}; lobe compared at {lobes}, worst {worst_lobe:.2e}"
+    );
+    assert!(lobes >= 2_000, "only {lobes} lobes compared");
+}
+
+/// Both Wards against values NumPy computed from angles (`tests/data/reference/ward.py`,
+/// its output `ward.csv` committed beside it): peak, oblique mirror, off-peak, sharp and
+/// rough lobes, grazing light and view, tilted normals.
+#[test]
+fn ward_matches_numpy_reference_values() {
+    use spherefit::ward::{Geometry, Ward};
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../tests/data/reference/ward.csv"
+    );
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
+    let mut rows = 0;
+    for (i, line) in text.lines().enumerate().skip(1) {
+        let v: Vec<f64> = line
+            .split(',')
+            .map(|x| {
+                x.parse()
+                    .unwrap_or_else(|_| panic!("{path}:{}: `{x}` is not a number", i + 1))
+            })
+            .collect();
+        assert_eq!(v.len(), 19, "{path}:{}", i + 1);
+        let (n, l, vv) = ([v[0], v[1], v[2]], [v[3], v[4], v[5]], [v[6], v[7], v[8]]);
+        let alpha = v[9];
+        let (rho_d, rho_s, want) = (
+            [v[10], v[11], v[12]],
+            [v[13], v[14], v[15]],
+            [v[16], v[17], v[18]],
+        );
+        let (ours, _) = WardBrdf {
+            rho_d,
+            rho_s,
+            alpha,
+        }
+        .eval(n, l, vv)
+        .unwrap_or_else(|| panic!("{path}:{}: not lit", i + 1));
+        let core = Ward {
+            rho_d,
+            rho_s,
+            beta: alpha,
+        }
+        .brdf(&Geometry::new(n, l, vv).unwrap());
+        for c in 0..3 {
+            for (who, got) in [("renderer", ours[c]), ("core", core[c])] {
+                let e = rel_err(got, want[c]);
+                assert!(
+                    e <= TOL_WARD_REL,
+                    "{path}:{} ch {c}: {who} {got} vs NumPy {} ({e:e})",
+                    i + 1,
+                    want[c]
+                );
+            }
+        }
+        rows += 1;
+    }
+    assert_eq!(rows, 8, "{path}");
 }
 
 /// Independent re-render of target pixels from the files in truth/ only.

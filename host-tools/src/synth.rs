@@ -7,6 +7,8 @@
 //! point light at N arm positions with 1/r² falloff; a bracket of 8-bit exposures through a
 //! non-linear response with shot noise, read noise, quantisation and clipping.
 //!
+//! Shading uses [`ward`], the renderer's own Ward BRDF, never the core's.
+//!
 //! [`render`] builds everything in memory (tests and other stages use it directly);
 //! [`write()`] puts it on disk: the recording through the board's
 //! [`RecordingWriter`], and the truth in
@@ -15,6 +17,7 @@
 mod render;
 mod scene;
 mod texture;
+pub mod ward;
 
 pub use render::{
     expose, frame_seed, label, light_truth, render, CardTruth, LightTruth, Outline, Pinhole,

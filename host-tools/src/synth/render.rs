@@ -7,17 +7,21 @@
 //! frame draws from its own generator, so rendering a subset gives the same frames); the
 //! truth weights follow the 99.5th-percentile convention (see [`Truth::weight_scale`]).
 //!
+//! Shading is the renderer's own Ward ([`super::ward`]), never the core's: the truth the
+//! later stages are scored against does not share their BRDF code.
+//!
 //! Units: mm, camera frame, radiance in the light's units (intensity / mm²  × BRDF × cos),
 //! exposure `X = radiance × seconds`. Pixel (i, j) has its centre at (i + 0.5, j + 0.5);
 //! its ray is `((u − cx)/fx, −(v − cy)/fy, −1)` (image rows grow downward, y grows up).
 
 use spherefit::rng::XorShift64;
-use spherefit::ward::{Geometry, Ward};
+use spherefit::ward::Ward;
 use spherefit::HdrImage;
 use spherefit_board::storage::imageio::LdrImage;
 
 use super::scene::{cross, dot, ResponseSpec, Scene};
 use super::texture::{normalize, weights};
+use super::ward::WardBrdf;
 
 /// Per-pixel label in [`Truth::labels`] (and `truth/labels.png`).
 pub mod label {
@@ -445,11 +449,22 @@ pub fn render(scene: &Scene, seed: u64) -> Rendered {
         .collect();
 
     let lights = light_truth(scene);
-    let ball_mats: Vec<Ward> = scene.balls.iter().map(|b| Ward::from(b.material)).collect();
-    let card_mat = Ward {
+    // The renderer's own BRDF evaluation (`super::ward`), from the same parameters.
+    let shader = |w: &Ward| WardBrdf {
+        rho_d: w.rho_d,
+        rho_s: w.rho_s,
+        alpha: w.beta,
+    };
+    let target_brdf: [WardBrdf; 2] = raw_materials.map(|w| shader(&w));
+    let ball_brdf: Vec<WardBrdf> = scene
+        .balls
+        .iter()
+        .map(|b| shader(&Ward::from(b.material)))
+        .collect();
+    let card_brdf = WardBrdf {
         rho_d: [card.albedo; 3],
         rho_s: [0.0; 3],
-        beta: 1.0,
+        alpha: 1.0,
     };
     // Stray light: (ρd + ρs)/π · ambient, whatever the light.
     let a = scene.light.ambient;
@@ -457,15 +472,15 @@ pub fn render(scene: &Scene, seed: u64) -> Rendered {
         if a == [0.0; 3] {
             return [0.0; 3];
         }
-        let refl = |w: &Ward, c: usize| (w.rho_d[c] + w.rho_s[c]) * core::f64::consts::FRAC_1_PI;
+        let refl =
+            |w: &WardBrdf, c: usize| (w.rho_d[c] + w.rho_s[c]) * core::f64::consts::FRAC_1_PI;
         core::array::from_fn(|c| {
             let k = match s.label {
                 label::TARGET => {
-                    s.gamma[0] * refl(&raw_materials[0], c)
-                        + s.gamma[1] * refl(&raw_materials[1], c)
+                    s.gamma[0] * refl(&target_brdf[0], c) + s.gamma[1] * refl(&target_brdf[1], c)
                 }
-                label::CARD => refl(&card_mat, c),
-                k => refl(&ball_mats[(k - label::BALL0) as usize], c),
+                label::CARD => refl(&card_brdf, c),
+                k => refl(&ball_brdf[(k - label::BALL0) as usize], c),
             };
             k * a[c]
         })
@@ -478,9 +493,10 @@ pub fn render(scene: &Scene, seed: u64) -> Rendered {
         let l = scale(to_l, 1.0 / dist);
         let v = normalize(scale(s.x, -1.0));
         let amb = ambient(s);
-        let Some(g) = Geometry::new(s.n, l, v) else {
+        // Not lit or not seen: the ambient term only.
+        if !(dot(s.n, l) > 0.0 && dot(s.n, v) > 0.0) {
             return (amb, false);
-        };
+        }
         let blocked = shapes.iter().any(|(lab, sh)| {
             *lab != s.label && sh.hit(s.x, l, 1e-6).is_some_and(|(t, _)| t < dist)
         });
@@ -490,12 +506,12 @@ pub fn render(scene: &Scene, seed: u64) -> Rendered {
         let e = light.intensity.map(|i| i / r2);
         let px = match s.label {
             label::TARGET => {
-                let a = raw_materials[0].radiance(&g, e);
-                let b = raw_materials[1].radiance(&g, e);
+                let a = target_brdf[0].radiance(s.n, l, v, e);
+                let b = target_brdf[1].radiance(s.n, l, v, e);
                 core::array::from_fn(|c| s.gamma[0] * a[c] + s.gamma[1] * b[c])
             }
-            label::CARD => card_mat.radiance(&g, e),
-            k => ball_mats[(k - label::BALL0) as usize].radiance(&g, e),
+            label::CARD => card_brdf.radiance(s.n, l, v, e),
+            k => ball_brdf[(k - label::BALL0) as usize].radiance(s.n, l, v, e),
         };
         (core::array::from_fn(|c| px[c] + amb[c]), false)
     };
