@@ -4,8 +4,8 @@
 //!
 //! * 7 positions × 5 exposures from a small `synth --scene stripes` recording, with the GRBL
 //!   simulator on a pseudo-terminal, and with a step/dir stepper over test pins;
-//! * `spherefit replay` of the recording the rig wrote gives the rig's `material.json`,
-//!   byte for byte;
+//! * `spherefit replay` of the recording the rig wrote gives the rig's `material.json` and
+//!   `weights.exr`, byte for byte;
 //! * a console transcript that passes through every state, `pause`/`resume` from the
 //!   console, and `abort` mid-session followed by `--resume` to completion.
 //!
@@ -85,8 +85,26 @@ fn homing_peer() -> GrblPeer {
     .unwrap()
 }
 
-/// `spherefit replay REC --out OUT`; returns OUT/material.json's bytes.
-fn replay_material(rec: &Path, out: &Path) -> Vec<u8> {
+/// The fit's outputs that must come out bit-identical from the same frames.
+const FIT_OUTPUTS: [&str; 2] = ["material.json", "weights.exr"];
+
+/// Panics unless `a` and `b` hold the same [`FIT_OUTPUTS`], byte for byte.
+#[track_caller]
+fn assert_same_fit(a: &Path, b: &Path, what: &str) {
+    for name in FIT_OUTPUTS {
+        let (x, y) = (a.join(name), b.join(name));
+        let read = |p: &Path| std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        assert!(
+            read(&x) == read(&y),
+            "{what}: {} and {} differ",
+            x.display(),
+            y.display()
+        );
+    }
+}
+
+/// `spherefit replay REC --out OUT`; returns OUT.
+fn replay_outputs(rec: &Path, out: &Path) -> PathBuf {
     let o = Command::new(util::spherefit_bin())
         .arg("replay")
         .arg(rec)
@@ -99,7 +117,7 @@ fn replay_material(rec: &Path, out: &Path) -> Vec<u8> {
         "spherefit replay failed: {}",
         String::from_utf8_lossy(&o.stderr)
     );
-    std::fs::read(out.join("material.json")).unwrap()
+    out.to_path_buf()
 }
 
 fn console(autostart: bool) -> (ConsoleIo, mpsc::Sender<Vec<u8>>, Transcript) {
@@ -177,15 +195,15 @@ fn session_grbl_pty_full_and_replay_gives_the_same_material() {
     assert!(m.positions.iter().all(|p| p.frames.len() == 5));
     assert_outputs(&out);
     let t1 = Instant::now();
-    let replayed = replay_material(&out.join("recording"), &tmp.path().join("replay"));
+    let replayed = replay_outputs(&out.join("recording"), &tmp.path().join("replay"));
     println!(
         "grbl session: rig {rig_s:.1} s, spherefit replay {:.1} s",
         t1.elapsed().as_secs_f64()
     );
-    assert_eq!(
-        replayed,
-        std::fs::read(out.join("material.json")).unwrap(),
-        "spherefit replay of the rig's recording gives another material.json"
+    assert_same_fit(
+        &replayed,
+        &out,
+        "spherefit replay of the rig's recording against the rig",
     );
 }
 
@@ -342,14 +360,14 @@ fn session_gpio_stepper_full_and_replay_gives_the_same_material() {
     assert_eq!(a.enabled_level, Some(!sc.enable_active_low));
     assert_outputs(&out);
     let t1 = Instant::now();
-    let replayed = replay_material(&out.join("recording"), &tmp.path().join("replay"));
+    let replayed = replay_outputs(&out.join("recording"), &tmp.path().join("replay"));
     println!(
         "gpio session: rig {rig_s:.1} s ({} step pulses, {:.1} s of simulated motion), spherefit replay {:.1} s",
         a.pulses,
         *waited.lock().unwrap() as f64 * 1e-9,
         t1.elapsed().as_secs_f64()
     );
-    assert_eq!(replayed, std::fs::read(out.join("material.json")).unwrap());
+    assert_same_fit(&replayed, &out, "gpio session: replay against the rig");
 }
 
 #[test]
@@ -483,12 +501,8 @@ fn session_console_transcript_every_state_pause_abort_and_resume() {
     // Deterministic pipeline: the resumed session's material equals an uninterrupted run's
     // (`spherefit replay` of the source recording, which the GRBL test shows equals the
     // rig's own).
-    let whole = replay_material(&src, &tmp.path().join("whole"));
-    assert_eq!(
-        std::fs::read(out.join("material.json")).unwrap(),
-        whole,
-        "resumed material.json differs from an uninterrupted run"
-    );
+    let whole = replay_outputs(&src, &tmp.path().join("whole"));
+    assert_same_fit(&out, &whole, "resumed session against an uninterrupted run");
 }
 
 #[test]
@@ -619,6 +633,93 @@ fn session_errors_name_the_device_or_file() {
     assert!(e.to_string().contains("--resume"), "{e}");
 }
 
+/// `--resume` continues a recording only on the camera, bracket and positions it was made
+/// with: an interrupted 2-position recording of a 3-position plan is refused, with the
+/// reason, by a plan with another image size, another bracket, another position 1, or
+/// fewer positions than it holds; the refused recording is left as it was.
+#[test]
+fn session_resume_refuses_another_camera_bracket_or_positions() {
+    use spherefit_board::app::Mismatch;
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = |w: u32, exposures: usize, deg: Vec<f64>| {
+        let mut s = Scene::preset(Preset::Stripes).with_size(w, w * 3 / 4);
+        s.exposures.count = exposures;
+        s.light.commanded_deg = Some(deg);
+        s
+    };
+    let mut plan = Scene::preset(Preset::Stripes);
+    plan.set_light_count(3);
+    let deg = plan.commanded_deg();
+    let record = |s: &Scene, dir: &Path| write(s, &render(s, 1), dir).unwrap();
+    // The interrupted session: the plan's first two positions committed.
+    let out = tmp.path().join("rig");
+    record(&scene(96, 3, deg[..2].to_vec()), &out.join("recording"));
+    let manifest = std::fs::read(out.join("recording/manifest.json")).unwrap();
+    let moved = vec![deg[0], deg[1] + 5.0, deg[2]];
+    let cases: [(&str, Scene, Mismatch); 4] = [
+        (
+            "camera",
+            scene(128, 3, deg.clone()),
+            Mismatch::CameraOrBracket,
+        ),
+        (
+            "bracket",
+            scene(96, 2, deg.clone()),
+            Mismatch::CameraOrBracket,
+        ),
+        (
+            "positions",
+            scene(96, 3, moved.clone()),
+            Mismatch::Position {
+                k: 1,
+                recorded: deg[1],
+                planned: moved[1],
+            },
+        ),
+        (
+            "fewer",
+            scene(96, 3, deg[..1].to_vec()),
+            Mismatch::TooManyPositions {
+                recorded: 2,
+                planned: 1,
+            },
+        ),
+    ];
+    for (what, plan, want) in cases {
+        let src = tmp.path().join(what);
+        record(&plan, &src);
+        let (_, mut arm, _) = replay::open(&src).unwrap();
+        let (io, _keys, _transcript) = console(true);
+        let e = app::run_with(
+            &args("rig-pi.toml", &src, None, &out, true),
+            Hooks {
+                arm: Some(&mut arm),
+                console: Some(io),
+                stop: None,
+            },
+        )
+        .unwrap_err();
+        let line = OneLine(&e).to_string();
+        match &e {
+            RigError::NotResumable { dir, why } => {
+                assert_eq!(why, &want, "{what}: {line}");
+                assert_eq!(dir, &out.join("recording"), "{what}");
+            }
+            other => panic!("{what}: not a NotResumable: {other:?}"),
+        }
+        assert!(
+            line.starts_with("--resume:") && line.contains("rig/recording"),
+            "{what}: {line}"
+        );
+        assert_eq!(
+            std::fs::read(out.join("recording/manifest.json")).unwrap(),
+            manifest,
+            "{what}: the refused recording changed"
+        );
+        assert!(!out.join("material.json").exists(), "{what}");
+    }
+}
+
 #[test]
 fn session_sigterm_stops_the_arm_and_keeps_the_committed_positions() {
     let tmp = tempfile::tempdir().unwrap();
@@ -717,17 +818,57 @@ fn session_pipeline_replay_merges_each_position_and_rerecording_is_lossless() {
             imageio::read_hdr_exr(&out.path().join(format!("hdr/light-{k:02}.exr"))).unwrap();
         assert_eq!(&on_disk, img);
     }
-    // The rig's path: the same pipeline, a recording journal. Its recording replays to
-    // the same bits.
+    // The rig's path: the same pipeline, a recording journal, into rec2.
     let rec2 = tempfile::tempdir().unwrap();
     let out2 = tempfile::tempdir().unwrap();
     let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
     let mut writer = RecordingWriter::create(rec2.path(), header.clone()).unwrap();
-    let mut p2 = Pipeline::new(header, plan, out2.path()).unwrap();
+    let mut p2 = Pipeline::new(header.clone(), plan.clone(), out2.path()).unwrap();
     p2.home(&mut arm, &mut Quiet).unwrap();
     p2.run(&mut cam, &mut arm, &mut writer, &mut Quiet).unwrap();
+    drop(writer);
     assert_eq!(p2.hdrs(), p.hdrs());
-    assert_eq!(read_manifest(rec2.path()).unwrap().positions.len(), 3);
+    // Lossless: rec2 holds the same positions and frames, byte for byte ...
+    let (m1, m2) = (
+        read_manifest(rec.path()).unwrap(),
+        read_manifest(rec2.path()).unwrap(),
+    );
+    assert_eq!(m2.header, m1.header);
+    assert_eq!(m2.positions.len(), 3);
+    let mut frames = 0;
+    for (a, b) in m1.positions.iter().zip(&m2.positions) {
+        assert_eq!((a.commanded, a.frames.len()), (b.commanded, b.frames.len()));
+        for (fa, fb) in a.frames.iter().zip(&b.frames) {
+            assert_eq!(fa.exposure_requested_s, fb.exposure_requested_s);
+            let (x, y) = (rec.path().join(&fa.file), rec2.path().join(&fb.file));
+            assert!(
+                std::fs::read(&x).unwrap() == std::fs::read(&y).unwrap(),
+                "{} and {} differ",
+                x.display(),
+                y.display()
+            );
+            frames += 1;
+        }
+    }
+    assert_eq!(frames, 9);
+    // ... and replaying rec2 (not rec) gives the same HDR images, in memory and on disk.
+    let out3 = tempfile::tempdir().unwrap();
+    let (mut cam, mut arm, _) = replay::open(rec2.path()).unwrap();
+    let mut p3 = Pipeline::new(header, plan, out3.path()).unwrap();
+    p3.home(&mut arm, &mut Quiet).unwrap();
+    let outcome = p3
+        .run(&mut cam, &mut arm, &mut NoJournal, &mut Quiet)
+        .unwrap();
+    assert_eq!(outcome, Outcome::Completed);
+    assert_eq!(p3.hdrs(), p.hdrs());
+    for k in 0..3 {
+        let name = format!("hdr/light-{k:02}.exr");
+        assert!(
+            std::fs::read(out.path().join(&name)).unwrap()
+                == std::fs::read(out3.path().join(&name)).unwrap(),
+            "{name}: replay of the re-recording differs"
+        );
+    }
 }
 
 /// Aborts at the checkpoint after `0` more continues.
