@@ -8,14 +8,20 @@
 //! [`LRE_CAP`]), taken as the minimum over the parameters; a problem is *reached* when that
 //! minimum is at least [`LRE_MIN`]. Problems that are not reached from a start are listed in
 //! [`EXPECTED_FAILURES`] with the reason; the test fails if any other problem is not reached
-//! (a regression), and it prints the whole table.
+//! (a regression), or if a reached start's residual sum of squares differs from the
+//! certified one in its first [`RSS_DIGITS`] significant digits (but for
+//! [`RSS_EXCEPTIONS`]), and it prints the whole table.
 use spherefit::lm::{minimize, LmOptions, Residuals};
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
-/// Minimum LRE (digits) over the parameters for a problem to count as reached: 4 digits is
-/// the usual "solved" threshold in NIST StRD studies (McCullough 1999 reports LREs ≥ 4 as
-/// acceptable for these problems).
-const LRE_MIN: f64 = 4.0;
+/// Minimum LRE (digits) over the parameters for a problem to count as reached. NIST StRD
+/// studies call 4 digits solved (McCullough 1999); every start that converges reaches 6.47
+/// or more here (the least: Nelson from start 2), so regressions are caught at 6.
+const LRE_MIN: f64 = 6.0;
+/// Where a start is reached, the residual sum of squares must match the certified one to
+/// this many significant digits (LRE), except for [`RSS_EXCEPTIONS`]; every such start
+/// reaches 10 or more.
+const RSS_DIGITS: f64 = 6.0;
 /// LREs are capped here (certified values have 11 significant digits).
 const LRE_CAP: f64 = 11.0;
 
@@ -26,6 +32,15 @@ const EXPECTED_FAILURES: &[(&str, usize, &str)] = &[(
     "start b = (1, 1): exp(-b2 x) with x in 1..10 is already flat, LM walks b2 up the \
      plateau (b2 -> large, b1 -> mean y, RSS 9771.5 vs 1168.0); a known hard start that MINPACK-\
      based solvers are reported to fail too (not re-measured here)",
+)];
+
+/// Problems whose certified RSS a double-precision fit cannot reproduce to
+/// [`RSS_DIGITS`], with why.
+const RSS_EXCEPTIONS: &[(&str, &str)] = &[(
+    "Lanczos1",
+    "certified RSS 1.4307867721e-25: the data are exact to 13 digits, so the residuals are \
+     ~1e-13, at the rounding of y (up to 2.5) itself; the sum of their squares is rounding \
+     noise (reached: 1.43e-25 to 2.7 digits, from both starts, with the parameters to 10.6)",
 )];
 
 const MAXP: usize = 9;
@@ -387,6 +402,21 @@ fn nist_strd_all_27_from_both_starts() {
                 .any(|&(n, st, _)| n == name && st == s + 1);
             if l < LRE_MIN && !expected_fail {
                 regressions.push(format!("{name} start {}: LRE {l:.2}", s + 1));
+            }
+            if l >= LRE_MIN {
+                let rss_lre = lre(r.cost, p.rss);
+                let excepted = RSS_EXCEPTIONS.iter().any(|&(n, _)| n == name);
+                if rss_lre < RSS_DIGITS && !excepted {
+                    regressions.push(format!(
+                        "{name} start {}: RSS {:.10e} vs certified {:.10e} (LRE {rss_lre:.2})",
+                        s + 1,
+                        r.cost,
+                        p.rss
+                    ));
+                }
+                if rss_lre >= RSS_DIGITS && excepted {
+                    unexpected_passes.push(format!("{name} start {} (RSS)", s + 1));
+                }
             }
             if l >= LRE_MIN && expected_fail {
                 unexpected_passes.push(format!("{name} start {}", s + 1));
