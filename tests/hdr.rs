@@ -10,25 +10,32 @@ use spherefit::FrameView;
 use spherefit_board::storage::imageio;
 use std::path::Path;
 
-/// OpenCV 5.1's Debevec calibrate + merge with defaults on the same 16 files correlates with
-/// memorial.hdr at 0.988 in log luminance (benches/opencv_compare.py memorial measures it):
-/// we must do at least as well.
-const MIN_CORR_MEMORIAL: f64 = 0.988;
+/// Log-luminance correlation with Debevec's memorial.hdr: measured 0.9997 (1 − r = 3e-4),
+/// so the bound allows twice that. OpenCV's Debevec calibrate + merge with defaults on the
+/// same 16 files reaches 0.989 (`../shared/data/README.md`; 0.9879 with opencv-python 5.1.0,
+/// `benches/opencv_compare.sh memorial`), far below.
+const MIN_CORR_MEMORIAL: f64 = 0.9994;
+/// OpenCV's published figure, which [`MIN_CORR_MEMORIAL`] must stay above.
+const OPENCV_CORR_MEMORIAL: f64 = 0.989;
+/// Median absolute deviation of log luminance from memorial.hdr (after its median
+/// offset): measured 0.014 (OpenCV: 0.11–0.15).
+const TOL_MAD_LOG_MEMORIAL: f64 = 0.028;
 /// Recovered response vs truth (exposure domain, after fixing the arbitrary scale), over
-/// mid-range codes: the issue's 2%.
-const TOL_RESPONSE_REL: f64 = 0.02;
+/// mid-range codes: the issue asked for 2%; measured 0.65%, bound twice that.
+const TOL_RESPONSE_REL: f64 = 0.013;
 /// Mid-range codes for that check: 10%..90% of the 8-bit range.
 const MID_CODES: std::ops::RangeInclusive<u16> = 26..=230;
 /// Median relative radiance error vs the noiseless truth where some exposure is unclipped:
-/// the issue's 1%.
+/// the issue's 1% (measured 0.63%).
 const TOL_RADIANCE_MEDIAN_REL: f64 = 0.01;
 /// "Some exposure is unclipped": a noiseless code clear of the clip and of the noise floor
 /// (3%..98% of the range) in some exposure. Such pixels must all be valid.
 const USABLE_CODES: std::ops::RangeInclusive<f64> = 8.0..=250.0;
 /// 16-bit linear merge of exact 1x, 1/4x, 4x copies: quantisation of the 1/4x copy bounds
-/// the error (0.5 code in Z/4 ≥ 250 codes is 0.2%); the median is far smaller.
-const TOL_LINEAR_MEDIAN_REL: f64 = 1e-3;
-const TOL_LINEAR_MAX_REL: f64 = 5e-3;
+/// the error by 0.2% (0.5 code in Z/4 ≥ 250 codes); measured median 8.4e-8 and max 9.3e-5,
+/// the bounds twice those.
+const TOL_LINEAR_MEDIAN_REL: f64 = 2e-7;
+const TOL_LINEAR_MAX_REL: f64 = 2e-4;
 
 fn log_lum(p: [f32; 3]) -> f64 {
     let y = 0.2126 * p[0] as f64 + 0.7152 * p[1] as f64 + 0.0722 * p[2] as f64;
@@ -99,13 +106,15 @@ fn memorial_matches_debevec_merge_better_than_opencv() {
     let md = median(d.clone());
     let mad = median(d.iter().map(|v| (v - md).abs()).collect());
     eprintln!(
-        "memorial: log-luminance correlation {corr:.4} (OpenCV 0.988), median |dlog| {mad:.3}, {} pixels",
+        "memorial: log-luminance correlation {corr:.4} (OpenCV {OPENCV_CORR_MEMORIAL}), median |dlog| {mad:.3}, {} pixels",
         a.len()
     );
+    const { assert!(MIN_CORR_MEMORIAL > OPENCV_CORR_MEMORIAL) };
     assert!(
         corr >= MIN_CORR_MEMORIAL,
         "correlation {corr} < {MIN_CORR_MEMORIAL}"
     );
+    assert!(mad <= TOL_MAD_LOG_MEMORIAL, "median |dlog| {mad}");
     assert!(a.len() > ours.pixels() * 9 / 10, "too few valid pixels");
 
     let curve = read_response_csv(&out.with_extension("response.csv"));
