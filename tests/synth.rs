@@ -9,9 +9,7 @@ use spherefit_host::synth::ward::WardBrdf;
 use spherefit_host::synth::{label, render, Preset, Rendered, Scene};
 use spherefit_testkit::synthetic::unit;
 
-use crate::util::issue3::{
-    TOL_CENTRE_PX, TOL_INTENSITY_FRACTION, TOL_LIGHT_POSITION_FRACTION, TOL_RADIUS_PX,
-};
+use crate::util::issue3;
 use crate::util::{self, json_vec3, match_detection, read_json, rel_err, spherefit, Dir};
 
 /// The truth radiance and weights are stored as f32 (each rounded to 2⁻²⁴ relative), so an
@@ -628,6 +626,21 @@ fn replayed_hdr_matches_the_noiseless_truth() {
 const AMBIENT: f64 = 0.002;
 /// Image size of the check.
 const SIZE: (u32, u32) = (1280, 960);
+/// The geometry stage on noiseless radiance, each bound twice the figure measured (and
+/// within the lights issue's, `util::issue3`): sphere centres 0.034 px, radii 0.042 px,
+/// highlight peaks 0.003 px from the mirror points, light positions 0.13% of the distance,
+/// intensities 0.40%.
+const TOL_NOISELESS_CENTRE_PX: f64 = 0.07;
+const TOL_NOISELESS_RADIUS_PX: f64 = 0.085;
+const TOL_NOISELESS_PEAK_PX: f64 = 0.006;
+const TOL_NOISELESS_POSITION_FRACTION: f64 = 0.0026;
+const TOL_NOISELESS_INTENSITY_FRACTION: f64 = 0.008;
+const _: () = assert!(
+    TOL_NOISELESS_CENTRE_PX <= issue3::TOL_CENTRE_PX
+        && TOL_NOISELESS_RADIUS_PX <= issue3::TOL_RADIUS_PX
+        && TOL_NOISELESS_POSITION_FRACTION <= issue3::TOL_LIGHT_POSITION_FRACTION
+        && TOL_NOISELESS_INTENSITY_FRACTION <= issue3::TOL_INTENSITY_FRACTION
+);
 
 #[test]
 fn core_geometry_stage_recovers_the_truth_from_noiseless_radiance() {
@@ -670,7 +683,7 @@ fn core_geometry_stage_recovers_the_truth_from_noiseless_radiance() {
     }
     for (k, (_, ce, re)) in circles.iter().enumerate() {
         assert!(
-            *ce <= TOL_CENTRE_PX && *re <= TOL_RADIUS_PX,
+            *ce <= TOL_NOISELESS_CENTRE_PX && *re <= TOL_NOISELESS_RADIUS_PX,
             "sphere {k}: {ce} {re}"
         );
     }
@@ -684,11 +697,14 @@ fn core_geometry_stage_recovers_the_truth_from_noiseless_radiance() {
             .collect();
         for (b, pk) in peaks.iter().enumerate() {
             let want = light.highlights_px[b];
+            let off = (pk[0] - want[0]).hypot(pk[1] - want[1]);
             eprintln!(
-                "light {k} ball {b}: peak found {:.3?}, mirror point {:.3?}, off by {:.3} px",
-                pk,
-                want,
-                (pk[0] - want[0]).hypot(pk[1] - want[1])
+                "light {k} ball {b}: peak found {:.3?}, mirror point {:.3?}, off by {off:.4} px",
+                pk, want,
+            );
+            assert!(
+                off <= TOL_NOISELESS_PEAK_PX,
+                "light {k} ball {b}: peak {off} px from the mirror point"
             );
         }
         let got = lights::light_from_balls(&cam, &balls, &peaks).unwrap();
@@ -703,7 +719,7 @@ fn core_geometry_stage_recovers_the_truth_from_noiseless_radiance() {
             frac * 100.0,
             light.distance_mm
         );
-        assert!(frac <= TOL_LIGHT_POSITION_FRACTION, "light {k}: {frac}");
+        assert!(frac <= TOL_NOISELESS_POSITION_FRACTION, "light {k}: {frac}");
         // Intensity from the card's centre pixel and the truth pose.
         let cc = t.card.centre_mm;
         let [u, v] = [
@@ -726,7 +742,7 @@ fn core_geometry_stage_recovers_the_truth_from_noiseless_radiance() {
             let e = rel_err(*got_i, *want);
             eprintln!("light {k} ch {ch}: intensity error {:.4}%", e * 100.0);
             assert!(
-                e <= TOL_INTENSITY_FRACTION,
+                e <= TOL_NOISELESS_INTENSITY_FRACTION,
                 "light {k} ch {ch}: {got_i} vs {want}"
             );
         }
