@@ -190,30 +190,11 @@ fn start(rows: &[Row]) -> [f64; 7] {
                 (aa, ab, bb) = (aa + a * a, ab + a * b, bb + b * b);
                 (ay, by, yy) = (ay + a * y, by + b * y, yy + y * y);
             }
-            let cost = |p: f64, q: f64| {
-                yy - 2.0 * (p * ay + q * by) + p * p * aa + 2.0 * p * q * ab + q * q * bb
-            };
-            let mut cands = vec![(0.0, 0.0)];
-            let det = aa * bb - ab * ab;
-            if det > 0.0 {
-                let (p, q) = ((bb * ay - ab * by) / det, (aa * by - ab * ay) / det);
-                if p >= 0.0 && q >= 0.0 {
-                    cands.push((p, q));
-                }
-            }
-            if aa > 0.0 {
-                cands.push(((ay / aa).max(0.0), 0.0));
-            }
-            if bb > 0.0 {
-                cands.push((0.0, (by / bb).max(0.0)));
-            }
-            let (p, q) = cands
-                .into_iter()
-                .min_by(|s, t| cost(s.0, s.1).total_cmp(&cost(t.0, t.1)))
-                .unwrap();
+            let [p, q] = util::nnls2([[aa, ab], [ab, bb]], [ay, by]);
+            let cost = yy - 2.0 * (p * ay + q * by) + p * p * aa + 2.0 * p * q * ab + q * q * bb;
             x[c] = p;
             x[3 + c] = q;
-            total += cost(p, q);
+            total += cost;
         }
         if best.is_none_or(|(b, _)| total < b) {
             best = Some((total, x));

@@ -129,40 +129,14 @@ fn true_brdf_weight_rmse(sc: &SphereScene) -> (f64, f64) {
         if !usable {
             continue;
         }
-        // NNLS on 2 unknowns: the best feasible of the supports {0}, {1}, {0, 1}.
-        let cost = |w: [f64; 2]| {
-            g[0][0] * w[0] * w[0] + 2.0 * g[0][1] * w[0] * w[1] + g[1][1] * w[1] * w[1]
-                - 2.0 * (h[0] * w[0] + h[1] * w[1])
-        };
-        let mut best = [0.0f64; 2];
-        let det = g[0][0] * g[1][1] - g[0][1] * g[0][1];
-        let mut cands = vec![
-            [(h[0] / g[0][0]).max(0.0), 0.0],
-            [0.0, (h[1] / g[1][1]).max(0.0)],
-        ];
-        if det > 0.0 {
-            let w = [
-                (g[1][1] * h[0] - g[0][1] * h[1]) / det,
-                (g[0][0] * h[1] - g[0][1] * h[0]) / det,
-            ];
-            if w[0] >= 0.0 && w[1] >= 0.0 {
-                cands.push(w);
-            }
-        }
-        for w in cands {
-            if w.iter().all(|x| x.is_finite()) && cost(w) < cost(best) {
-                best = w;
-            }
-        }
+        let best = util::nnls2(g, h);
         est.push((i, best));
     }
     // The scale convention, as the fit applies it: each material's 99.5th percentile
     // (nearest rank) over these points is 1.
     let scale: [f64; 2] = std::array::from_fn(|m| {
         let mut col: Vec<f64> = est.iter().map(|(_, w)| w[m]).collect();
-        col.sort_by(f64::total_cmp);
-        let rank = (0.995 * col.len() as f64).ceil() as usize;
-        col[rank.clamp(1, col.len()) - 1]
+        util::nearest_rank(&mut col, 0.995)
     });
     let (mut se, mut se_scaled) = (0.0, 0.0);
     for (i, w) in &est {

@@ -359,3 +359,45 @@ pub fn replayed(preset: &str, lights: usize, seed: u64) -> &'static Replayed {
     cache.insert(key, r);
     r
 }
+
+/// Non-negative least squares on two unknowns: `argmin wᵀGw − 2hᵀw` over `w ≥ 0` for the
+/// symmetric positive semi-definite `g`, by comparing the best point of each support
+/// ({}, {0}, {1}, {0, 1}): the exact optimum of this convex problem. The estimator of the
+/// tests' true-BRDF weight floors and of the Cornell fit's start.
+pub fn nnls2(g: [[f64; 2]; 2], h: [f64; 2]) -> [f64; 2] {
+    let cost = |w: [f64; 2]| {
+        g[0][0] * w[0] * w[0] + 2.0 * g[0][1] * w[0] * w[1] + g[1][1] * w[1] * w[1]
+            - 2.0 * (h[0] * w[0] + h[1] * w[1])
+    };
+    let mut cands = vec![[0.0, 0.0]];
+    if g[0][0] > 0.0 {
+        cands.push([(h[0] / g[0][0]).max(0.0), 0.0]);
+    }
+    if g[1][1] > 0.0 {
+        cands.push([0.0, (h[1] / g[1][1]).max(0.0)]);
+    }
+    let det = g[0][0] * g[1][1] - g[0][1] * g[0][1];
+    if det > 0.0 {
+        let w = [
+            (g[1][1] * h[0] - g[0][1] * h[1]) / det,
+            (g[0][0] * h[1] - g[0][1] * h[0]) / det,
+        ];
+        if w[0] >= 0.0 && w[1] >= 0.0 {
+            cands.push(w);
+        }
+    }
+    cands
+        .into_iter()
+        .filter(|w| w.iter().all(|x| x.is_finite()))
+        .min_by(|a, b| cost(*a).total_cmp(&cost(*b)))
+        .expect("w = 0 is always a candidate")
+}
+
+/// The `q` quantile by nearest rank of `v` (sorted in place): the fit's scale convention
+/// uses q = 0.995.
+pub fn nearest_rank(v: &mut [f64], q: f64) -> f64 {
+    assert!(!v.is_empty(), "quantile of nothing");
+    v.sort_by(f64::total_cmp);
+    let rank = (q * v.len() as f64).ceil() as usize;
+    v[rank.clamp(1, v.len()) - 1]
+}
