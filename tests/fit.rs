@@ -8,7 +8,7 @@ use spherefit_host::photometric;
 use spherefit_host::synth::{Preset, Scene};
 use spherefit_testkit::synthetic::{Pattern, SphereScene, STRIPE_MATERIALS};
 
-use crate::util;
+use crate::util::{self, rel_err};
 
 /// Issue 4 acceptance: ρd and ρs within 2 % per channel.
 const TOL_RHO_REL: f64 = 0.02;
@@ -229,6 +229,13 @@ fn same_input_same_bits() {
 
 /// Every `DILIGENT_STRIDE`-th mask pixel (row-major order) is used, to keep the test fast.
 const DILIGENT_STRIDE: usize = 8;
+/// The core's K = 1 fits against scipy's on the same samples and objective
+/// (`benches/diligent_holdout.py`), relative: the held-out error (measured 1.1e-5 apart for
+/// Ward, 2.1e-6 for Lambert) ...
+const TOL_DILIGENT_HOLDOUT_VS_SCIPY: f64 = 2.5e-5;
+/// ... and the objective (measured 6e-12 and 7e-15 apart), bounded by the core LM's own
+/// stopping rule (`LmOptions::ftol` = 1e-10): the same minimum.
+const TOL_DILIGENT_OBJECTIVE_VS_SCIPY: f64 = 1e-10;
 
 #[test]
 fn diligent_ball_holdout_odd_true_normals() {
@@ -292,14 +299,30 @@ fn diligent_ball_holdout_odd_true_normals() {
     // --holdout odd: keep the 1st, 3rd, ... lights, hold out the 2nd, 4th, ...
     let kept: Vec<_> = all.iter().step_by(2).collect();
     let held: Vec<_> = all.iter().skip(1).step_by(2).collect();
+    // The scipy reference on these same pixels and samples (benches/diligent_holdout.py,
+    // variable projection over the weights, least_squares on the BRDF).
+    let reference = util::read_json(&std::path::PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../tests/data/reference/diligent_holdout.json"
+    )));
+    assert_eq!(
+        reference["pixels"].as_u64(),
+        Some(points.len() as u64),
+        "the reference was made on other pixels"
+    );
+    let first: Vec<u64> = pix.iter().take(5).map(|&i| i as u64).collect();
+    assert_eq!(
+        reference["first_pixels"],
+        serde_json::json!(first),
+        "the reference was made on other pixels"
+    );
     let mut results = Vec::new();
-    for (label, model, kk) in [
-        ("Ward K=1", Model::Ward, 1),
-        ("Ward K=2", Model::Ward, 2),
-        ("Lambert K=1", Model::Lambert, 1),
+    for (label, key, model) in [
+        ("Ward K=1", "ward", Model::Ward),
+        ("Lambert K=1", "lambert", Model::Lambert),
     ] {
         let cfg = FitConfig {
-            materials: kk,
+            materials: 1,
             model,
             ..FitConfig::default()
         };
@@ -315,22 +338,73 @@ fn diligent_ball_holdout_odd_true_normals() {
         let valid: Vec<&[bool]> = held.iter().map(|x| x.2.as_slice()).collect();
         let rr = holdout_relative_rmse(&f, &lights, &obs, &valid).unwrap();
         let e = f.estimate().unwrap();
+        let want = &reference["models"][key];
+        let (want_rr, want_q) = (
+            want["holdout_relative_rmse"].as_f64().unwrap(),
+            want["objective"].as_f64().unwrap(),
+        );
         println!(
-            "{label}: held-out relative RMSE {rr:.4} (Q {:.4e}, materials {:?})",
-            e.objective, e.materials
+            "{label}: held-out relative RMSE {rr:.6} (scipy {want_rr:.6}, {:.1e} apart), \
+             Q {:.6e} (scipy {want_q:.6e}, {:.1e} apart), materials {:?}",
+            rel_err(rr, want_rr),
+            e.objective,
+            rel_err(e.objective, want_q),
+            e.materials
+        );
+        assert!(
+            rel_err(rr, want_rr) <= TOL_DILIGENT_HOLDOUT_VS_SCIPY,
+            "{label}: held-out {rr} vs scipy's {want_rr}"
+        );
+        assert!(
+            rel_err(e.objective, want_q) <= TOL_DILIGENT_OBJECTIVE_VS_SCIPY,
+            "{label}: objective {} vs scipy's {want_q}",
+            e.objective
         );
         results.push(rr);
     }
     let _ = LIT_COS_MIN;
-    // The scipy reference on true normals (3000 random mask pixels): Ward 0.0915, Lambert
-    // 0.151. Our own reachable bounds: Ward must beat Lambert clearly and stay near the
-    // reference.
-    /// Ward K=1 held-out relative RMSE bound: the scipy reference 0.0915 plus 10 %.
-    const TOL_WARD_HOLDOUT: f64 = 0.0915 * 1.1;
-    assert!(results[0] <= TOL_WARD_HOLDOUT, "Ward K=1 {}", results[0]);
-    // Ward K=2 is printed but not asserted: on this single-material ball the second
-    // material degenerates into a β = beta_min specular spike that overfits the kept lights
-    // (held-out relative RMSE > 1, see the issue report); K=2 is a known failure here.
-    assert!(results[1].is_finite());
-    assert!(results[0] <= 0.65 * results[2], "Ward not ≤ 0.65 × Lambert");
+    // Ward must beat Lambert clearly (measured 0.0843 against 0.1346: 0.63).
+    assert!(results[0] <= 0.7 * results[1], "Ward not ≤ 0.7 × Lambert");
+    // K = 2 is not run here: on this single-material ball with its true normals the second
+    // material degenerates into a β = beta_min spike that overfits the kept lights
+    // (held-out 4.4). The default options, whatever they are, are held to a measured figure
+    // through the CLI in `diligent_ball_cli_default_options_holdout_odd`.
+}
+
+/// `spherefit fit --photometric ../shared/data/diligent-ball --holdout odd` through the CLI
+/// with every other option at its default (the production path behind the README's
+/// `fit` row: the loader, the sphere found in the images, every pixel, the default K and
+/// model): the held-out relative RMSE it writes to `residuals.json`, and the stdout line.
+#[test]
+fn diligent_ball_cli_default_options_holdout_odd() {
+    /// Measured 0.1097 with the defaults of this commit (K = 2, Ward, all 15.8k pixels of
+    /// the found circle); the bound is 10% above, under Lambert's 0.135 on true normals.
+    const TOL_CLI_HOLDOUT: f64 = 0.121;
+    let dir = util::Dir::new();
+    let out = dir.join("out");
+    let o = util::spherefit(["fit", "--photometric"])
+        .arg(util::shared_data().join("diligent-ball"))
+        .arg("--out")
+        .arg(&out)
+        .args(["--holdout", "odd"])
+        .ok();
+    let res = util::read_json(&out.join("residuals.json"));
+    let h = res["holdout_relative_rmse"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no holdout_relative_rmse in residuals.json:\n{o}"));
+    println!("{}\nheld-out relative RMSE {h:.4}", o.stdout);
+    assert!(
+        o.stdout
+            .contains(&format!("held-out relative RMSE (48 lights): {h:.4}")),
+        "{o}"
+    );
+    assert!(h <= TOL_CLI_HOLDOUT, "held-out relative RMSE {h}");
+    for f in [
+        "material.json",
+        "weights.exr",
+        "geometry.json",
+        "normals.exr",
+    ] {
+        assert!(out.join(f).is_file(), "no {f}");
+    }
 }

@@ -2,6 +2,7 @@
 //! Topic modules below; shared helpers in `util.rs`.
 mod accuracy;
 mod brdf;
+mod demo;
 mod fit;
 mod hdr;
 mod lights;
