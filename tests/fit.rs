@@ -10,12 +10,14 @@ use spherefit_testkit::synthetic::{Pattern, SphereScene, STRIPE_MATERIALS};
 
 use crate::util::{self, rel_err};
 
-/// Issue 4 acceptance: ρd and ρs within 2 % per channel.
-const TOL_RHO_REL: f64 = 0.02;
-/// Issue 4 acceptance: β within 3 %.
-const TOL_BETA_REL: f64 = 0.03;
-/// Issue 4 acceptance: weight-map RMSE after matching material order.
-const TOL_WEIGHT_RMSE: f64 = 0.02;
+/// ρd and ρs per channel, relative (issue 4 asked for 2%): measured at most 0.66% over the
+/// synthetic cases below (7 lights on the BRDF subset), the bound twice that.
+const TOL_RHO_REL: f64 = 0.0135;
+/// β, relative (issue 4: 3%): measured at most 0.11%.
+const TOL_BETA_REL: f64 = 0.0025;
+/// Weight-map RMSE after matching material order (issue 4: 0.02): measured 0.0032 on the
+/// stripes scenes (the vein scene is held to its true-BRDF floor instead).
+const TOL_WEIGHT_RMSE: f64 = 0.0065;
 
 /// The stripes scene of [`SphereScene`]: a unit sphere 10 units in front of a pinhole
 /// camera, sampled on a `grid`×`grid` lattice, two materials in stripes with linear blends
@@ -173,7 +175,7 @@ fn synthetic_two_materials_7_point_lights_brdf_subset() {
 }
 
 /// A rare dark material in mixed fringes (the `marble` preset's stone and veins, veins
-/// pure on ~5 % of the points, ~19 % mixed): ρ and β within the issue's 2 % and 3 %, and
+/// pure on ~5 % of the points, ~19 % mixed): ρ and β within [`TOL_RHO_REL`] and [`TOL_BETA_REL`], and
 /// the weight RMSE at most [`TOL_WEIGHT_FLOOR_FACTOR`] × the floor that per-point plain
 /// NNLS with the *true* BRDFs reaches on the same observations (0.0183: the dark material's
 /// weights are the noisiest, above the issue's 0.02 target at this noise level).
