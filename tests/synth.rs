@@ -79,7 +79,7 @@ fn random_unit(rng: &mut XorShift64) -> [f64; 3] {
 #[test]
 fn ward_of_the_renderer_matches_the_core() {
     use spherefit::ward::{Geometry, Ward};
-    let mut rng = XorShift64::new(0x5eed_0f_3a7d);
+    let mut rng = XorShift64::new(0x5EED_0F3A);
     let (mut compared, mut lobes, mut unlit) = (0usize, 0usize, 0usize);
     let (mut worst_f, mut worst_lobe) = (0.0f64, 0.0f64);
     while compared < 10_000 {
