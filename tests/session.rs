@@ -187,6 +187,18 @@ fn session_grbl_pty_full_and_replay_gives_the_same_material() {
         std::fs::read(out.join("material.json")).unwrap(),
         "spherefit replay of the rig's recording gives another material.json"
     );
+    // The same pipeline writes the fit's history for both.
+    assert_eq!(
+        read_fit_history(&tmp.path().join("replay")),
+        read_fit_history(&out),
+        "spherefit replay of the rig's recording gives another fit-history.json"
+    );
+}
+
+/// OUT/fit-history.json's bytes.
+fn read_fit_history(out: &Path) -> Vec<u8> {
+    let p = out.join("fit-history.json");
+    std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
 }
 
 /// The stepper's axis as the test pins see it.
@@ -488,6 +500,11 @@ fn session_console_transcript_every_state_pause_abort_and_resume() {
         std::fs::read(out.join("material.json")).unwrap(),
         whole,
         "resumed material.json differs from an uninterrupted run"
+    );
+    assert_eq!(
+        read_fit_history(&out),
+        read_fit_history(&tmp.path().join("whole")),
+        "resumed fit-history.json differs from an uninterrupted run"
     );
 }
 

@@ -31,7 +31,10 @@ use spherefit::HdrImage;
 use crate::device::{Arm, Camera, DeviceError, Frame, FrameData};
 use crate::session::{detect_layout, Control, Event, Layout, Observer, SessionError, State};
 use crate::storage::imageio;
-use crate::storage::{light_dir, write_response_csv, Header, RecordingWriter};
+use crate::storage::{
+    light_dir, write_fit_history, write_response_csv, FitUpdate, FitUpdateKind, Header,
+    RecordingWriter,
+};
 
 /// How the camera response is obtained.
 #[derive(Debug, Clone, PartialEq)]
@@ -171,6 +174,8 @@ pub struct Pipeline {
     lights: Vec<Light>,
     /// The fit and the row-major pixel index of each of its points.
     fitter: Option<(Fitter, Vec<u32>)>,
+    /// What each processed position did to the fit (`fit-history.json`).
+    history: Vec<FitUpdate>,
 }
 
 impl Pipeline {
@@ -208,6 +213,7 @@ impl Pipeline {
             layout: None,
             lights: Vec::new(),
             fitter: None,
+            history: Vec::new(),
         })
     }
 
@@ -401,6 +407,7 @@ impl Pipeline {
     /// the last position: at all), recalibrates every light and rebuilds the fit from the
     /// merged images, otherwise adds light `k` to the fit incrementally.
     fn update_fit(&mut self, k: usize, observer: &mut dyn Observer) -> Result<(), SessionError> {
+        let held_out = self.held_out(k);
         let hdr = &self.hdrs[k];
         let m = self
             .max_image
@@ -420,6 +427,15 @@ impl Pipeline {
             Err(e) => {
                 let msg = format!("position {k}: layout not established yet ({e}); fit deferred");
                 observer.event(&Event::Warning(&msg));
+                self.history.push(FitUpdate {
+                    light: k,
+                    kind: FitUpdateKind::Deferred,
+                    lights: 0,
+                    held_out_relative_rmse: held_out,
+                    objective: None,
+                    iterations: 0,
+                    convergence: Vec::new(),
+                });
                 return Ok(());
             }
         };
@@ -460,8 +476,36 @@ impl Pipeline {
                 objective: e.objective,
                 iterations: e.iterations,
             });
+            let update = FitUpdate {
+                light: k,
+                kind: if rebuild {
+                    FitUpdateKind::Batch
+                } else {
+                    FitUpdateKind::Incremental
+                },
+                lights: e.lights,
+                held_out_relative_rmse: held_out,
+                objective: Some(e.objective),
+                iterations: e.iterations,
+                convergence: e.convergence.clone(),
+            };
+            self.history.push(update);
         }
         Ok(())
+    }
+
+    /// The held-out error of light `k` before it is fitted: the current estimate (from
+    /// lights 0..k−1) predicting light `k` as calibrated on the current layout, relative
+    /// RMSE over its valid, lit samples. `None` before the first estimate, or when the light
+    /// does not calibrate (`update_fit` then reports that error itself).
+    fn held_out(&self, k: usize) -> Option<f64> {
+        let (layout, (fitter, pixels)) = (self.layout.as_ref()?, self.fitter.as_ref()?);
+        fitter.estimate()?;
+        let hdr = &self.hdrs[k];
+        let source = layout.light(hdr).ok()?.source();
+        let obs: Vec<[f32; 3]> = pixels.iter().map(|&p| hdr.rgb[p as usize]).collect();
+        let valid: Vec<bool> = pixels.iter().map(|&p| hdr.valid[p as usize]).collect();
+        fitter.residual_sums(&source, &obs, &valid).relative_rmse()
     }
 
     /// Calibrates light `j` with the current layout and adds it to the fit: updating the
@@ -512,14 +556,20 @@ impl Pipeline {
         &self.lights
     }
 
+    /// What each processed position did to the fit, in order (`fit-history.json`).
+    pub fn history(&self) -> &[FitUpdate] {
+        &self.history
+    }
+
     /// The layout, once established.
     pub fn layout(&self) -> Option<&Layout> {
         self.layout.as_ref()
     }
 
-    /// Writes the final outputs: `lights.json`, `masks/light-NN.png` and the fit's files
+    /// Writes the final outputs: `lights.json`, `masks/light-NN.png`, the fit's files
     /// (`material.json`, `weights.exr`, `weights.png`, `reference-spheres/`, `restored/`,
-    /// `residuals.json`; see [`crate::storage::write_outputs`]).
+    /// `residuals.json`; see [`crate::storage::write_outputs`]) and `fit-history.json`
+    /// ([`crate::storage::write_fit_history`]).
     pub fn write_outputs(&self, observer: &mut dyn Observer) -> Result<(), SessionError> {
         let lights: Vec<serde_json::Value> = self
             .lights
@@ -587,6 +637,7 @@ impl Pipeline {
                 card: layout.card.map(|c| (c.center, c.normal)),
             },
         )?;
+        write_fit_history(&self.out.join("fit-history.json"), &self.history)?;
         Ok(())
     }
 

@@ -20,7 +20,8 @@ pub mod replay;
 
 pub use error::ErrorKind;
 pub use outputs::{
-    write_json, write_outputs, write_response_csv, OutputLayout, REFERENCE_LIGHT, REFERENCE_SIZE,
+    write_fit_history, write_json, write_outputs, write_response_csv, FitUpdate, FitUpdateKind,
+    OutputLayout, REFERENCE_LIGHT, REFERENCE_SIZE,
 };
 pub use recording::{
     light_dir, read_frame, read_manifest, CardHint, CircleHint, FrameRecord, GeometryHints, Header,

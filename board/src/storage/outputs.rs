@@ -29,7 +29,10 @@
 //!   when the capture had them: what `spherefit texture`, `render` and `report` need;
 //! - `residuals.json`: per light (`"light"` from 0) and overall RMSE (absolute, in radiance units) and relative
 //!   RMSE `sqrt(Σ(pred − obs)² / Σ obs²)` over valid, lit samples, plus
-//!   `"holdout_relative_rmse"` when given.
+//!   `"holdout_relative_rmse"` when given;
+//! - `fit-history.json` ([`write_fit_history`], written by the pipeline beside these): per
+//!   position, what it did to the fit, the held-out error of its light before it was fitted,
+//!   and how that update converged.
 //!
 //! Pixels are addressed by index `row * width + col` (row 0 at the top).
 use super::imageio::{self, ImageIoError, LdrImage};
@@ -200,6 +203,72 @@ pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> 
         residuals["holdout_relative_rmse"] = json!(h);
     }
     write_json(&dir.join("residuals.json"), &residuals)
+}
+
+/// What one position did to the fit (an entry of `fit-history.json`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum FitUpdateKind {
+    /// The layout was not established yet: nothing was fitted.
+    Deferred,
+    /// The light was added and the estimate updated from the previous one.
+    Incremental,
+    /// The layout moved (or it is the first fit, or the last position): every light so far
+    /// recalibrated and fitted in one batch.
+    Batch,
+}
+
+impl FitUpdateKind {
+    fn as_str(self) -> &'static str {
+        match self {
+            FitUpdateKind::Deferred => "deferred",
+            FitUpdateKind::Incremental => "incremental",
+            FitUpdateKind::Batch => "batch",
+        }
+    }
+}
+
+/// One position's entry of `fit-history.json` ([`write_fit_history`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FitUpdate {
+    /// The position whose arrival made this update (0-based, as `hdr/light-NN`).
+    pub light: usize,
+    /// What was done.
+    pub kind: FitUpdateKind,
+    /// Lights in the fit after the update (0 when deferred).
+    pub lights: usize,
+    /// The held-out error of this light: the relative RMSE `sqrt(Σ(pred − obs)² / Σ obs²)`
+    /// of the estimate from the lights before it predicting it, before it was fitted
+    /// (`None` for the first light fitted, or without a signal).
+    pub held_out_relative_rmse: Option<f64>,
+    /// Objective (1) after the update (`None` when deferred).
+    pub objective: Option<f64>,
+    /// Alternations run.
+    pub iterations: u32,
+    /// The estimate's [`spherefit::fit::Estimate::convergence`]: relative RMSE after the
+    /// initialisation or warm start and after each alternation.
+    pub convergence: Vec<f64>,
+}
+
+/// Writes `fit-history.json`: `{"updates": [{"light", "kind", "lights",
+/// "held_out_relative_rmse", "objective", "iterations", "convergence"}, …]}`, one entry per
+/// position in capture order (`docs/recording.md`, "Outputs").
+pub fn write_fit_history(path: &Path, updates: &[FitUpdate]) -> Result<()> {
+    let list: Vec<_> = updates
+        .iter()
+        .map(|u| {
+            json!({
+                "light": u.light,
+                "kind": u.kind.as_str(),
+                "lights": u.lights,
+                "held_out_relative_rmse": u.held_out_relative_rmse,
+                "objective": u.objective,
+                "iterations": u.iterations,
+                "convergence": u.convergence,
+            })
+        })
+        .collect();
+    write_json(path, &json!({ "updates": list }))
 }
 
 /// Writes pretty JSON plus a newline (fsynced, atomic rename).
@@ -598,6 +667,50 @@ mod tests {
                 .join(format!("reference-spheres/material-{n}.png"));
             assert_eq!(read_png(&p), (REFERENCE_SIZE as u32, REFERENCE_SIZE as u32));
         }
+    }
+
+    #[test]
+    fn fit_history_parses_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("fit-history.json");
+        let updates = [
+            FitUpdate {
+                light: 0,
+                kind: FitUpdateKind::Deferred,
+                lights: 0,
+                held_out_relative_rmse: None,
+                objective: None,
+                iterations: 0,
+                convergence: Vec::new(),
+            },
+            FitUpdate {
+                light: 1,
+                kind: FitUpdateKind::Incremental,
+                lights: 2,
+                held_out_relative_rmse: Some(0.125),
+                objective: Some(3.5),
+                iterations: 2,
+                convergence: vec![0.5, 0.25, 0.125],
+            },
+        ];
+        write_fit_history(&path, &updates).unwrap();
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        let list = v["updates"].as_array().unwrap();
+        assert_eq!(list.len(), 2);
+        assert_eq!(list[0]["kind"], "deferred");
+        assert!(list[0]["held_out_relative_rmse"].is_null());
+        assert!(list[0]["objective"].is_null());
+        assert_eq!(list[1]["light"], 1);
+        assert_eq!(list[1]["kind"], "incremental");
+        assert_eq!(list[1]["lights"], 2);
+        assert_eq!(list[1]["held_out_relative_rmse"], 0.125);
+        assert_eq!(list[1]["objective"], 3.5);
+        assert_eq!(list[1]["iterations"], 2);
+        assert_eq!(
+            list[1]["convergence"],
+            serde_json::json!([0.5, 0.25, 0.125])
+        );
     }
 
     #[test]
