@@ -7,6 +7,7 @@ mod lights;
 mod nist;
 mod render;
 mod replay;
+mod report;
 mod session;
 mod synth;
 mod util;

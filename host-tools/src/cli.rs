@@ -23,7 +23,7 @@ pub enum Command {
     /// The main job on a built-in default: synthesise a scene, replay it, print what was
     /// recovered against the truth.
     Demo(cmd::demo::Args),
-    /// Compare a replay's outputs with a synthetic recording's truth.
+    /// A result for a person: an HTML page (--html), and/or a comparison with a synthetic truth (--truth).
     Report(cmd::report::Args),
     /// Geometry and fit on a photometric set (DiLiGenT layout).
     Fit(cmd::fit::Args),

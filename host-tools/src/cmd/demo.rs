@@ -1,17 +1,19 @@
-//! `spherefit demo`: synthesise a scene, replay it, compare with the truth (the three steps
-//! are `spherefit synth`, `spherefit replay` and `spherefit report`).
+//! `spherefit demo`: synthesise a scene, replay it, compare with the truth, render Fig. 3 and
+//! write the HTML report (the steps are `spherefit synth`, `spherefit replay`, `spherefit
+//! report --truth`, `spherefit render --mesh` and `spherefit report --html`).
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
 
 use crate::cmd::{render, replay, synth};
-use crate::shade;
+use crate::shade::{self, Rendered};
 
 /// Arguments of `spherefit demo`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Working directory: the recording goes to OUT/recording, the results to OUT/result.
+    /// Working directory: the recording goes to OUT/recording, the results to OUT/result,
+    /// the HTML report to OUT/report.html (and OUT/report_files/).
     /// Must be empty, missing, or a previous demo's directory (which is then replaced).
     #[arg(long, default_value = "out/demo")]
     pub out: PathBuf,
@@ -40,11 +42,15 @@ fn prepare(out: &Path) -> anyhow::Result<()> {
                     out.display()
                 );
             }
-            for sub in ["recording", "result"] {
+            for sub in ["recording", "result", "report_files"] {
                 let p = out.join(sub);
                 if p.exists() {
                     std::fs::remove_dir_all(&p).with_context(|| format!("{}", p.display()))?;
                 }
+            }
+            let page = out.join("report.html");
+            if page.exists() {
+                std::fs::remove_file(&page).with_context(|| format!("{}", page.display()))?;
             }
         }
     }
@@ -80,6 +86,12 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         "Fig. 3, the recovered texture on a teapot and a torus under two lights that were not captured: {}",
         fig3.display()
     );
+    let page = crate::report::page::write(
+        &result,
+        Some(&recording.join("truth")),
+        &args.out.join("report.html"),
+    )?;
+    println!("the report, to open in a browser: {}", page.html.display());
     println!("outputs in {}", result.display());
     Ok(())
 }
@@ -91,31 +103,44 @@ pub const FIG3_LIGHTS: [&str; 2] = ["-350,300,500", "450,120,250"];
 /// The demo's Fig. 3 viewpoint (scene frame, mm): the capture camera's distance, 19° above.
 pub const FIG3_EYE: &str = "0,490,1418";
 
-/// Renders the paper's Fig. 3 for a result into `RESULT/fig3/`: the teapot and the torus,
-/// each under each of [`FIG3_LIGHTS`], seen from [`FIG3_EYE`] with the capture camera's field of view, the texture tiled, as `{mesh}-{a,b}.exr/.png`,
-/// and all four in `fig3.png` (rows: teapot, torus; columns: light a, b; one exposure).
-/// Returns the path of `fig3.png`.
-pub fn fig3(result: &Path) -> anyhow::Result<PathBuf> {
-    let dir = result.join("fig3");
-    std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
-    let mut images = Vec::new();
-    let mut names = Vec::new();
-    for mesh in ["teapot", "torus"] {
+/// The meshes of Fig. 3, in the order of its rows.
+pub const FIG3_MESHES: [&str; 2] = ["teapot", "torus"];
+
+/// The paper's Fig. 3 for a result: the teapot and the torus ([`FIG3_MESHES`]), each under
+/// each of [`FIG3_LIGHTS`], seen from [`FIG3_EYE`] with the capture camera's field of view,
+/// the texture tiled, at `size` (`WxH`; default the capture's). Returns `{mesh}-{a,b}` and
+/// the image, in the order teapot a, teapot b, torus a, torus b.
+pub fn fig3_images(result: &Path, size: Option<&str>) -> anyhow::Result<Vec<(String, Rendered)>> {
+    let mut out = Vec::new();
+    for mesh in FIG3_MESHES {
         for (light, tag) in FIG3_LIGHTS.iter().zip(["a", "b"]) {
-            let mut a = render::Args::new(result, &dir.join(format!("{mesh}-{tag}.exr")));
+            let name = format!("{mesh}-{tag}");
+            let mut a = render::Args::new(result, Path::new(&format!("{name}.exr")));
             a.mesh = Some(mesh.into());
             a.light = vec![light.to_string()];
             // The texture tiled (the built-ins' UVs wrap), seen from a little above.
             a.tile = true;
             a.eye = Some(FIG3_EYE.into());
+            a.size = size.map(str::to_string);
             let mut img = render::render_images(&a)?;
-            images.push(img.remove(0));
-            names.push(a.out);
+            out.push((name, img.remove(0)));
         }
     }
+    Ok(out)
+}
+
+/// Renders [`fig3_images`] at the capture's size into `RESULT/fig3/` as `{mesh}-{a,b}.exr/.png`
+/// (one exposure), and all four in `fig3.png` (rows: teapot, torus; columns: light a, b).
+/// Returns the path of `fig3.png`.
+pub fn fig3(result: &Path) -> anyhow::Result<PathBuf> {
+    let dir = result.join("fig3");
+    std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    let (names, images): (Vec<String>, Vec<Rendered>) =
+        fig3_images(result, None)?.into_iter().unzip();
     let exposure = shade::exposure(&images);
-    for (img, exr) in images.iter().zip(&names) {
-        shade::write_exr(exr, img)?;
+    for (img, name) in images.iter().zip(&names) {
+        let exr = dir.join(format!("{name}.exr"));
+        shade::write_exr(&exr, img)?;
         shade::write_png(&exr.with_extension("png"), img, exposure)?;
     }
     let path = dir.join("fig3.png");
