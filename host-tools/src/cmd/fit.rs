@@ -13,7 +13,7 @@ use std::path::PathBuf;
 use anyhow::{bail, Context};
 use clap::ValueEnum;
 use spherefit::fit::{holdout_relative_rmse, FitConfig, Fitter, LightSource, Model, SurfacePoint};
-use spherefit_board::storage::{write_outputs, OutputLayout};
+use spherefit_board::storage::{write_outputs, FitUpdate, FitUpdateKind, OutputLayout};
 
 use crate::photometric;
 
@@ -43,7 +43,7 @@ pub struct Args {
     #[arg(long)]
     pub photometric: PathBuf,
     /// Output directory: geometry.json, normals.exr, material.json, weights.exr/png,
-    /// reference-spheres/, restored/, residuals.json.
+    /// reference-spheres/, restored/, residuals.json, fit-history.json (the one batch update).
     #[arg(long)]
     pub out: PathBuf,
     /// Number of materials K.
@@ -150,6 +150,22 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             card: None,
         },
     )?;
+    // One batch fit of every fitted light: its history is that one update (no light was
+    // predicted before it was fitted; `--holdout` scores held-out lights instead).
+    if let Some(e) = fitter.estimate() {
+        spherefit_board::storage::write_fit_history(
+            &args.out.join("fit-history.json"),
+            &[FitUpdate {
+                light: e.lights.saturating_sub(1),
+                kind: FitUpdateKind::Batch,
+                lights: e.lights,
+                held_out_relative_rmse: None,
+                objective: Some(e.objective),
+                iterations: e.iterations,
+                convergence: e.convergence.clone(),
+            }],
+        )?;
+    }
     // The fitted lights, as a result's lights.json: distant, in the set's normalised units.
     let lights: Vec<serde_json::Value> = (0..set.files.len())
         .filter(|j| !(args.holdout == Holdout::Odd && j % 2 == 1))

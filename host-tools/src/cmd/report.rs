@@ -40,11 +40,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         w.files.display(),
         w.pictures,
         w.charts,
-        if w.fig3_rendered {
-            "rendered"
-        } else {
-            "from the result"
-        }
+        w.fig3
     );
     Ok(())
 }

@@ -1,6 +1,6 @@
 //! The HTML report of a result (`spherefit report RESULT --html FILE.html`): one page that
 //! a person opens in a browser from the file system, with its pictures (PNG) and charts
-//! (SVG, [`super::plots`]) in `FILE_files/` beside it, linked relatively; no script or
+//! (SVG, drawn by `plotters`) in `FILE_files/` beside it, linked relatively; no script or
 //! style from elsewhere, nothing from the network (`docs/report.md`).
 //!
 //! What it reads from the result (`docs/recording.md`, "Outputs"): `material.json`,
@@ -27,7 +27,7 @@ use crate::result::CaptureResult;
 use crate::shade;
 use crate::texture::WeightMap;
 
-/// What [`write`] made.
+/// What [`write()`] made.
 #[derive(Debug, Clone)]
 pub struct Written {
     /// The page.
@@ -38,10 +38,31 @@ pub struct Written {
     pub pictures: usize,
     /// Charts (SVG) written.
     pub charts: usize,
-    /// Whether Fig. 3 was rendered here (the result had no `fig3/`).
-    pub fig3_rendered: bool,
+    /// Where Fig. 3 came from.
+    pub fig3: Fig3,
     /// The text comparison with the truth, when a truth was given.
     pub comparison: Option<super::Comparison>,
+}
+
+/// Where the page's Fig. 3 came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fig3 {
+    /// The result's own `fig3/` (what `spherefit demo` writes).
+    FromResult,
+    /// Rendered by the report, at half the capture's size.
+    Rendered,
+    /// Not shown: the result's lights are distant (a photometric set).
+    NotRendered,
+}
+
+impl std::fmt::Display for Fig3 {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Fig3::FromResult => "from-result",
+            Fig3::Rendered => "rendered",
+            Fig3::NotRendered => "not-rendered",
+        })
+    }
 }
 
 /// The side margin of the sphere crops, a fraction of the sphere's image diameter.
@@ -97,7 +118,7 @@ pub fn write(result: &Path, truth: Option<&Path>, html: &Path) -> anyhow::Result
     per_light_section(&mut body, &inputs, &views);
     fit_section(&mut body, &r, &inputs, &mut page)?;
     lights_section(&mut body, &r, &inputs, truth, &mut page)?;
-    let fig3_rendered = fig3(&mut body, &r, &mut page)?;
+    let fig3 = fig3(&mut body, &r, &mut page)?;
     if let (Some(t), Some(cmp)) = (truth, &comparison) {
         truth_section(
             &mut body,
@@ -126,7 +147,7 @@ pub fn write(result: &Path, truth: Option<&Path>, html: &Path) -> anyhow::Result
         files,
         pictures: page.pictures,
         charts: page.charts,
-        fig3_rendered,
+        fig3,
         comparison,
     })
 }
@@ -680,7 +701,7 @@ fn per_light_section(body: &mut String, inputs: &Inputs, views: &LightViews) {
             );
         }
         _ => body.push_str(
-            "<p class=\"missing\">No source images in this result (hdr/): no residuals.</p>\n",
+            "<p class=\"missing\">No source images in this result (no hdr/: a photometric set's images stay where they are): the restored spheres only; the fit's residuals per light are in the chart below.</p>\n",
         ),
     }
     body.push_str("<div class=\"cards\">\n");
@@ -705,6 +726,8 @@ fn per_light_section(body: &mut String, inputs: &Inputs, views: &LightViews) {
                         p.tag(THUMB)
                     );
                 }
+                // A result without any source shows its restored spheres alone.
+                None if !views.sources => {}
                 None => {
                     let _ = write!(body, "<div class=\"pic none\"><span>no {what}</span></div>");
                 }
@@ -797,9 +820,8 @@ fn fit_section(
         }
         None => body.push_str("<figure class=\"missing\"><p>No response.csv: the response was linear or given, not recovered.</p></figure>\n"),
     }
-    body.push_str("</div>\n");
     if let Some(h) = &inputs.history {
-        body.push_str("<table class=\"num\"><tr><th>light</th><th>update</th><th>lights fitted</th><th>alternations</th><th>held out before</th><th>start</th><th>after</th></tr>\n");
+        body.push_str("<figure><table class=\"num\"><tr><th>light</th><th>update</th><th>lights fitted</th><th>alternations</th><th>held out before</th><th>start</th><th>after</th></tr>\n");
         for u in h {
             let _ = writeln!(
                 body,
@@ -814,9 +836,9 @@ fn fit_section(
                 pct(u.convergence.last().copied()),
             );
         }
-        body.push_str("</table>\n");
+        body.push_str("</table><figcaption>Each position's update (fit-history.json): the relative RMSE of its light held out before it was fitted, and of the fit at the start and the end of the update.</figcaption></figure>\n");
     }
-    body.push_str("</section>\n");
+    body.push_str("</div></section>\n");
     Ok(())
 }
 
@@ -898,10 +920,11 @@ fn lights_section(
             l["commanded"]
                 .as_f64()
                 .map_or("–".into(), |a| format!("{a:.1}")),
-            pos.map_or("distant".into(), |p| format!(
-                "{:.1}, {:.1}, {:.1}",
-                p[0], p[1], p[2]
-            )),
+            match (pos, vec3(&l["direction"])) {
+                (Some(p), _) => format!("{:.1}, {:.1}, {:.1}", p[0], p[1], p[2]),
+                (None, Some(d)) => format!("distant, from {:.3}, {:.3}, {:.3}", d[0], d[1], d[2]),
+                (None, None) => "–".into(),
+            },
             pos.map_or("–".into(), |p| {
                 let d = rel(p);
                 format!(
@@ -922,9 +945,14 @@ fn lights_section(
     Ok(())
 }
 
-/// Fig. 3: the result's own `fig3/` pictures, else rendered here. Returns whether rendered.
-fn fig3(body: &mut String, r: &CaptureResult, page: &mut Page) -> anyhow::Result<bool> {
+/// Fig. 3: the result's own `fig3/` pictures, else rendered here (point lights only: its
+/// lights are placed in mm about the target).
+fn fig3(body: &mut String, r: &CaptureResult, page: &mut Page) -> anyhow::Result<Fig3> {
     use crate::cmd::demo::{fig3_images, FIG3_LIGHTS, FIG3_MESHES};
+    let point_lights = r
+        .lights
+        .iter()
+        .all(|l| matches!(l, LightSource::Point { .. }));
     let names: Vec<String> = FIG3_MESHES
         .iter()
         .flat_map(|m| ["a", "b"].map(|t| format!("{m}-{t}")))
@@ -937,6 +965,9 @@ fn fig3(body: &mut String, r: &CaptureResult, page: &mut Page) -> anyhow::Result
             pics.push(page.copy(&dir.join(format!("{n}.png")), &format!("fig3-{n}.png"), n)?);
         }
         false
+    } else if !point_lights {
+        body.push_str("<section id=\"fig3\"><h2>Fig. 3</h2>\n<p class=\"missing\">Not rendered: this result's lights are distant (a photometric set, in pixel units), and Fig. 3 places point lights in millimetres about the target. <code>spherefit render RESULT --mesh teapot --light X,Y,Z:R,G,B</code> renders one with lights you give.</p></section>\n");
+        return Ok(Fig3::NotRendered);
     } else {
         let g = &r.geometry;
         let size = format!("{}x{}", (g.width / 2).max(1), (g.height / 2).max(1));
@@ -981,7 +1012,11 @@ fn fig3(body: &mut String, r: &CaptureResult, page: &mut Page) -> anyhow::Result
             "From the result's fig3/."
         }
     );
-    Ok(rendered)
+    Ok(if rendered {
+        Fig3::Rendered
+    } else {
+        Fig3::FromResult
+    })
 }
 
 fn truth_section(

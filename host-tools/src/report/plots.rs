@@ -64,6 +64,16 @@ fn percent(v: &f64) -> String {
     }
 }
 
+/// A fraction as a percentage to two significant digits.
+fn percent_2(v: f64) -> String {
+    let p = 100.0 * v;
+    if !(p > 0.0) {
+        return "0".into();
+    }
+    let digits = (1 - p.log10().floor() as i32).max(0) as usize;
+    format!("{p:.digits$}%")
+}
+
 /// The camera response: `g = ln exposure` against the code, one line per channel.
 pub fn response(rows: &[(f64, [f64; 3])]) -> anyhow::Result<String> {
     let mut svg = String::new();
@@ -166,7 +176,12 @@ pub fn convergence(updates: &[Update<'_>]) -> anyhow::Result<String> {
             .margin(12)
             .x_label_area_size(40)
             .y_label_area_size(60)
-            .build_cartesian_2d(-0.2..(n as f64 - 0.8), (lo / 1.4..hi * 1.4).log_scale())
+            // The y axis is log10 of the value, labelled with the value: evenly spaced ticks
+            // however narrow the range (plotters' log axis labels powers of ten only).
+            .build_cartesian_2d(
+                -0.2..(n as f64 - 0.8),
+                (lo / 1.25).log10()..(hi * 1.25).log10(),
+            )
             .map_err(draw_err)?;
         chart
             .configure_mesh()
@@ -182,7 +197,8 @@ pub fn convergence(updates: &[Update<'_>]) -> anyhow::Result<String> {
                     String::new()
                 }
             })
-            .y_label_formatter(&percent)
+            .y_label_formatter(&|y| percent_2(10f64.powf(*y)))
+            .y_labels(8)
             .x_desc("alternation (0 = initialisation or warm start)")
             .y_desc("relative RMSE")
             .draw()
@@ -194,7 +210,7 @@ pub fn convergence(updates: &[Update<'_>]) -> anyhow::Result<String> {
                 .iter()
                 .enumerate()
                 .filter(|(_, v)| v.is_finite() && **v > 0.0)
-                .map(|(i, &v)| (i as f64, v))
+                .map(|(i, &v)| (i as f64, v.log10()))
                 .collect();
             let style = colour.stroke_width(2);
             let label = format!("light {} ({})", u.light, u.kind);
@@ -504,11 +520,17 @@ pub fn lights(l: &Layout) -> anyhow::Result<String> {
         .fold(0.0, f64::max)
         * 1.18
         + 1e-9;
+    // A square plotting area: the panel's width less the margins and the y labels, and as
+    // much height plus the x labels, the margins and the title.
     let (panel, head) = (372u32, 26u32);
+    let (m_left, m_right, m_top, m_bottom, xlab, ylab) = (4u32, 14u32, 4u32, 4u32, 36u32, 50u32);
+    let plot = panel - m_left - m_right - ylab;
+    let height = head + m_top + plot + xlab + m_bottom;
+    // Numbers beside the dots only while they stay readable.
+    let numbered = shown.len() <= 16;
     let mut svg = String::new();
     {
-        let root =
-            SVGBackend::with_string(&mut svg, (3 * panel, panel + head + 12)).into_drawing_area();
+        let root = SVGBackend::with_string(&mut svg, (3 * panel, height)).into_drawing_area();
         root.fill(&WHITE).map_err(draw_err)?;
         let panels = root.split_evenly((1, 3));
         for ((area, &(title, a, b, xa, ya)), m) in panels.iter().zip(&VIEWS).zip(&boxes) {
@@ -524,11 +546,12 @@ pub fn lights(l: &Layout) -> anyhow::Result<String> {
             let yr = (cb - side / 2.0)..(cb + side / 2.0);
             // Square plotting area: equal label areas, equal ranges.
             let mut chart = ChartBuilder::on(&body)
-                .margin_left(4)
-                .margin_right(14)
-                .margin_bottom(4)
-                .x_label_area_size(36)
-                .y_label_area_size(50)
+                .margin_left(m_left)
+                .margin_right(m_right)
+                .margin_top(m_top)
+                .margin_bottom(m_bottom)
+                .x_label_area_size(xlab)
+                .y_label_area_size(ylab)
                 .build_cartesian_2d(xr.clone(), yr.clone())
                 .map_err(draw_err)?;
             chart
@@ -631,7 +654,11 @@ pub fn lights(l: &Layout) -> anyhow::Result<String> {
                     EmptyElement::at(proj(p))
                         + Circle::new((0, 0), 5, light_colour(k).filled())
                         + Text::new(
-                            k.to_string(),
+                            if numbered {
+                                k.to_string()
+                            } else {
+                                String::new()
+                            },
                             (6, -14),
                             (FONT, 12).into_font().color(&light_colour(k)),
                         )
@@ -648,6 +675,15 @@ mod tests {
     use super::*;
 
     /// Each chart is one SVG document that holds what it was given.
+    #[test]
+    fn percentages_keep_two_significant_digits() {
+        assert_eq!(percent_2(0.1), "10%");
+        assert_eq!(percent_2(0.0158), "1.6%");
+        assert_eq!(percent_2(0.0063), "0.63%");
+        assert_eq!(percent_2(0.9), "90%");
+        assert_eq!(percent_2(0.0), "0");
+    }
+
     #[test]
     fn charts_are_svg_documents_with_their_labels() {
         let svg = response(&[(0.0, [-3.0, -3.1, -3.2]), (255.0, [1.0, 1.1, 1.2])]).unwrap();
