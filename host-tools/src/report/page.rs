@@ -96,7 +96,13 @@ pub fn write(result: &Path, truth: Option<&Path>, html: &Path) -> anyhow::Result
             files.display()
         );
     }
+    // Everything read and checked before anything is written.
     let r = CaptureResult::open(result)?;
+    let inputs = Inputs::read(&r)?;
+    let comparison = match truth {
+        Some(t) => Some(super::compare(t, result)?),
+        None => None,
+    };
     std::fs::create_dir_all(&files)
         .with_context(|| format!("{}: cannot create", files.display()))?;
     let mut page = Page {
@@ -105,12 +111,7 @@ pub fn write(result: &Path, truth: Option<&Path>, html: &Path) -> anyhow::Result
         pictures: 0,
         charts: 0,
     };
-    let inputs = Inputs::read(&r)?;
     let mut body = String::new();
-    let comparison = match truth {
-        Some(t) => Some(super::compare(t, result)?),
-        None => None,
-    };
 
     summary(&mut body, &r, &inputs, result, truth.is_some(), &mut page)?;
     let views = light_views(&r, &mut page)?;
@@ -137,10 +138,7 @@ pub fn write(result: &Path, truth: Option<&Path>, html: &Path) -> anyhow::Result
         esc(&title),
         esc(&files_name),
     );
-    if let Some(dir) = html.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("{}: cannot create", dir.display()))?;
-    }
+    // (Its directory exists: FILE_files/ was made in it.)
     std::fs::write(html, doc).with_context(|| format!("{}: cannot write", html.display()))?;
     Ok(Written {
         html: html.to_path_buf(),
