@@ -1,6 +1,7 @@
 //! Integration tests: replay recorded and real data through the CLI and the libraries.
 //! Topic modules below; shared helpers in `util.rs`.
 mod accuracy;
+mod export;
 mod fit;
 mod hdr;
 mod lights;

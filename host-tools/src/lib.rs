@@ -2,6 +2,7 @@
 pub mod calib;
 pub mod cli;
 pub mod democmd;
+pub mod export;
 pub mod fitcmd;
 pub mod hdrcmd;
 pub mod lightscmd;

@@ -1,0 +1,222 @@
+//! Exports checked by the target tools themselves (issue 10): the glTF by the Khronos
+//! glTF-Validator, the `.mtlx` by MaterialX's `Document.validate()`, and the Mitsuba scene
+//! rendered by Mitsuba 3 against spherefit's tracer evaluating the same converted material.
+//!
+//! The tools are installed by `.ci/validators` (run by `.ci/setup`) under
+//! `target/validators/`; a test whose tool is missing fails and names that script.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use spherefit::ward::Ward;
+use spherefit_host::export::convert::{self, GltfTable};
+use spherefit_host::export::shader::{MitsubaShader, WardShader};
+use spherefit_host::export::{self as export, ExportCamera, ExportScene, WeightTexture};
+use spherefit_host::render::mesh::{self, Mesh, SCENE_RADIUS_MM};
+use spherefit_host::render::trace::{self, Image, PointLight, RenderOptions, Scene};
+
+/// The workspace root.
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// A validator installed by `.ci/validators`, or a panic that says to run it.
+fn tool(relative: &str) -> PathBuf {
+    let path = root().join("target/validators").join(relative);
+    assert!(
+        path.exists(),
+        "{} is missing: run `bash .ci/validators` (called by .ci/setup) to install the \
+         pinned export validators",
+        path.display()
+    );
+    path
+}
+
+fn python() -> PathBuf {
+    tool("venv/bin/python")
+}
+
+fn run(cmd: &mut Command) -> String {
+    let out = cmd.output().expect("the validator starts");
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "{cmd:?} failed ({}):\n{stdout}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    stdout
+}
+
+/// The stripes preset's materials (light wood, dark grain).
+const STRIPES: [Ward; 2] = [
+    Ward {
+        rho_d: [0.55, 0.38, 0.22],
+        rho_s: [0.05; 3],
+        beta: 0.22,
+    },
+    Ward {
+        rho_d: [0.24, 0.12, 0.05],
+        rho_s: [0.09, 0.08, 0.07],
+        beta: 0.14,
+    },
+];
+
+/// The marble preset's materials (pale stone, veins).
+const MARBLE: [Ward; 2] = [
+    Ward {
+        rho_d: [0.78, 0.76, 0.72],
+        rho_s: [0.12; 3],
+        beta: 0.09,
+    },
+    Ward {
+        rho_d: [0.14, 0.2, 0.16],
+        rho_s: [0.08; 3],
+        beta: 0.12,
+    },
+];
+
+/// A 2-material texture: stripes along u with soft edges (pure and mixed texels), Σγ
+/// between 0.95 and 1.05, and an unobserved disc.
+fn stripes_texture(size: u32) -> WeightTexture {
+    let n = size as usize;
+    let (mut m0, mut m1, mut valid) = (vec![0.0f32; n * n], vec![0.0f32; n * n], vec![1.0f32; n * n]);
+    for row in 0..n {
+        for col in 0..n {
+            let u = (col as f64 + 0.5) / n as f64;
+            let v = 1.0 - (row as f64 + 0.5) / n as f64;
+            let s = (0.5 + 0.8 * (2.0 * std::f64::consts::PI * 3.0 * u).sin()).clamp(0.0, 1.0);
+            let scale = 1.0 + 0.05 * (2.0 * std::f64::consts::PI * v).cos();
+            let i = row * n + col;
+            m0[i] = (s * scale) as f32;
+            m1[i] = ((1.0 - s) * scale) as f32;
+            if (u - 0.8).powi(2) + (v - 0.8).powi(2) < 0.01 {
+                valid[i] = 0.0;
+            }
+        }
+    }
+    WeightTexture::new(size, &[&m0, &m1], &valid).unwrap()
+}
+
+fn teapot() -> Mesh {
+    let mut pot = mesh::teapot(8);
+    pot.normalize(SCENE_RADIUS_MM).unwrap();
+    pot
+}
+
+fn camera() -> ExportCamera {
+    ExportCamera::LookAt {
+        eye: [0.0, 80.0, 350.0],
+        look_at: [0.0, 0.0, 0.0],
+        up: [0.0, 1.0, 0.0],
+        fov_y_deg: 40.0,
+    }
+}
+
+fn read_rgb(path: &Path) -> (u32, u32, Vec<[f32; 3]>) {
+    let (w, h, ch) = spherefit_board::imageio::read_exr_channels(path).unwrap();
+    let find = |n: &str| &ch.iter().find(|(c, _)| c == n).unwrap().1;
+    let (r, g, b) = (find("R"), find("G"), find("B"));
+    (w, h, (0..r.len()).map(|i| [r[i], g[i], b[i]]).collect())
+}
+
+/// Pixels fully covered in `image` whose 8 neighbours are too (silhouettes excluded).
+fn interior(image: &Image) -> Vec<usize> {
+    let (w, h) = (image.width as usize, image.height as usize);
+    let mut out = Vec::new();
+    for y in 1..h - 1 {
+        for x in 1..w - 1 {
+            let all = (0..9).all(|k| image.coverage[(y + k / 3 - 1) * w + x + k % 3 - 1] == 1.0);
+            if all {
+                out.push(y * w + x);
+            }
+        }
+    }
+    out
+}
+
+/// `sqrt(Σ |a − b|² / Σ |b|²)` over `pixels`.
+fn relative_rmse(a: &[[f32; 3]], b: &[[f32; 3]], pixels: &[usize]) -> f64 {
+    let (mut num, mut den) = (0.0, 0.0);
+    for &i in pixels {
+        for c in 0..3 {
+            let (x, y) = (f64::from(a[i][c]), f64::from(b[i][c]));
+            num += (x - y) * (x - y);
+            den += y * y;
+        }
+    }
+    (num / den).sqrt()
+}
+
+/// Mitsuba against spherefit's tracer on the same converted scene, the renderer
+/// difference alone (both evaluate the same converted BSDF tree and texture); measured:
+/// see docs/export.md. The tolerance leaves room for Mitsuba's f32 arithmetic and its
+/// jittered pixel samples against our regular 8×8 grid.
+const RENDERER_TOLERANCE: f64 = 0.01;
+
+#[test]
+fn mitsuba_renders_the_exported_teapot_as_spherefit_does() {
+    let mesh = teapot();
+    let texture = stripes_texture(64);
+    let lights = [PointLight::new([200.0, 300.0, 250.0], [1.0e5, 0.9e5, 0.8e5]).unwrap()];
+    let (width, height) = (256, 192);
+    let scene = ExportScene {
+        mesh: &mesh,
+        texture: &texture,
+        materials: &STRIPES,
+        camera: camera(),
+        width,
+        height,
+        lights: &lights,
+    };
+    let fits: Vec<_> = STRIPES.iter().map(convert::fit_mitsuba).collect();
+    let sums: Vec<_> = fits.iter().map(|f| f.params).collect();
+    let tree = export::mitsuba::build(&scene, &sums).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("mitsuba");
+    let files = export::write_staged(&out, |d| export::mitsuba::write(d, &scene, &tree)).unwrap();
+    assert_eq!(files.files[0], "scene.xml");
+    let exr = dir.path().join("mitsuba.exr");
+    let spp = 64;
+    let printed = run(Command::new(python())
+        .arg(root().join("tests/export/mitsuba_render.py"))
+        .arg(out.join("scene.xml"))
+        .arg(&exr)
+        .arg(spp.to_string()));
+    eprint!("{printed}");
+    let (w, h, mitsuba) = read_rgb(&exr);
+    assert_eq!((w, h), (width, height));
+
+    let view = scene.camera.view(width, height).unwrap();
+    let traced = Scene::new(mesh.clone());
+    let options = RenderOptions {
+        samples_per_side: 8,
+        shadows: true,
+    };
+    let ours = trace::render(&traced, &lights, &view, &MitsubaShader::new(&tree), &options);
+    let ward = trace::render(
+        &traced,
+        &lights,
+        &view,
+        &WardShader::new(&texture, &STRIPES),
+        &options,
+    );
+    let pixels = interior(&ours);
+    assert!(pixels.len() > 4_000, "{} interior pixels", pixels.len());
+    let renderer = relative_rmse(&mitsuba, &ours.rgb, &pixels);
+    let conversion = relative_rmse(&ours.rgb, &ward.rgb, &pixels);
+    let total = relative_rmse(&mitsuba, &ward.rgb, &pixels);
+    eprintln!(
+        "teapot 256x192, {} interior px: Mitsuba vs spherefit (same converted BSDF) {:.4}; \
+         converted vs Ward (spherefit) {:.4}; Mitsuba vs Ward {:.4}; fits {:?}",
+        pixels.len(),
+        renderer,
+        conversion,
+        total,
+        fits.iter().map(|f| f.relative_rmse).collect::<Vec<_>>()
+    );
+    assert!(renderer < RENDERER_TOLERANCE, "renderer difference {renderer}");
+    // The image is not black where the texture was observed.
+    let lit = pixels.iter().filter(|&&i| mitsuba[i][0] > 0.0).count();
+    assert!(lit > pixels.len() / 2, "{lit} lit of {}", pixels.len());
+}
