@@ -80,7 +80,11 @@ const MARBLE: [Ward; 2] = [
 /// between 0.95 and 1.05, and an unobserved disc.
 fn stripes_texture(size: u32) -> WeightTexture {
     let n = size as usize;
-    let (mut m0, mut m1, mut valid) = (vec![0.0f32; n * n], vec![0.0f32; n * n], vec![1.0f32; n * n]);
+    let (mut m0, mut m1, mut valid) = (
+        vec![0.0f32; n * n],
+        vec![0.0f32; n * n],
+        vec![1.0f32; n * n],
+    );
     for row in 0..n {
         for col in 0..n {
             let u = (col as f64 + 0.5) / n as f64;
@@ -193,7 +197,13 @@ fn mitsuba_renders_the_exported_teapot_as_spherefit_does() {
         samples_per_side: 8,
         shadows: true,
     };
-    let ours = trace::render(&traced, &lights, &view, &MitsubaShader::new(&tree), &options);
+    let ours = trace::render(
+        &traced,
+        &lights,
+        &view,
+        &MitsubaShader::new(&tree),
+        &options,
+    );
     let ward = trace::render(
         &traced,
         &lights,
@@ -215,8 +225,117 @@ fn mitsuba_renders_the_exported_teapot_as_spherefit_does() {
         total,
         fits.iter().map(|f| f.relative_rmse).collect::<Vec<_>>()
     );
-    assert!(renderer < RENDERER_TOLERANCE, "renderer difference {renderer}");
+    assert!(
+        renderer < RENDERER_TOLERANCE,
+        "renderer difference {renderer}"
+    );
     // The image is not black where the texture was observed.
     let lit = pixels.iter().filter(|&&i| mitsuba[i][0] > 0.0).count();
     assert!(lit > pixels.len() / 2, "{lit} lit of {}", pixels.len());
+}
+
+fn gltf_report(file: &Path) -> serde_json::Value {
+    let npm = tool("npm/node_modules/gltf-validator").join("../..");
+    let text = run(Command::new("node")
+        .arg(root().join("tests/export/gltf_validate.mjs"))
+        .arg(npm)
+        .arg(file));
+    serde_json::from_str(&text).expect("the validator prints JSON")
+}
+
+/// Counts the report's issues and prints them; panics unless 0 errors and 0 warnings.
+fn assert_gltf_clean(file: &Path) {
+    let report = gltf_report(file);
+    let issues = &report["issues"];
+    eprintln!(
+        "glTF-Validator {}: {} errors, {} warnings, {} infos, {} hints: {}",
+        report["validatorVersion"],
+        issues["numErrors"],
+        issues["numWarnings"],
+        issues["numInfos"],
+        issues["numHints"],
+        issues["messages"]
+    );
+    assert_eq!(issues["numErrors"], 0, "{}", issues["messages"]);
+    assert_eq!(issues["numWarnings"], 0, "{}", issues["messages"]);
+    // The validator saw the whole asset: the mesh, the textures and the extensions.
+    let info = &report["info"];
+    assert_eq!(info["drawCallCount"], 1, "{info}");
+    assert!(
+        info["extensionsUsed"]
+            .as_array()
+            .is_some_and(|e| e.len() == 2),
+        "{info}"
+    );
+}
+
+#[test]
+fn gltf_of_a_teapot_with_two_materials_validates_cleanly() {
+    let mesh = teapot();
+    let texture = stripes_texture(64);
+    let lights = [
+        PointLight::new([200.0, 300.0, 250.0], [1.0e5, 0.9e5, 0.8e5]).unwrap(),
+        PointLight::new([-250.0, 100.0, 150.0], [3.0e4; 3]).unwrap(),
+    ];
+    let scene = ExportScene {
+        mesh: &mesh,
+        texture: &texture,
+        materials: &STRIPES,
+        camera: camera(),
+        width: 640,
+        height: 480,
+        lights: &lights,
+    };
+    let table = GltfTable::build(&STRIPES);
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("gltf");
+    let report = export::write_staged(&out, |d| export::gltf::write(d, &scene, &table)).unwrap();
+    eprintln!(
+        "glTF stripes: texel error mean {:.4} max {:.4} aggregate {:.4} over {} texels, {} clamped; \
+         table nodes worst {:.4}",
+        report.texel_error.mean,
+        report.texel_error.max,
+        report.texel_error.aggregate,
+        report.texel_error.texels,
+        report.clamped_texels,
+        table.worst_node_rmse()
+    );
+    for f in &report.files {
+        assert!(out.join(f).is_file(), "{f}");
+    }
+    assert_gltf_clean(&out.join("scene.gltf"));
+}
+
+#[test]
+fn materialx_document_of_two_materials_validates() {
+    let mesh = teapot();
+    let texture = stripes_texture(32);
+    let lights = [PointLight::new([200.0, 300.0, 250.0], [1.0e5; 3]).unwrap()];
+    let scene = ExportScene {
+        mesh: &mesh,
+        texture: &texture,
+        materials: &MARBLE,
+        camera: camera(),
+        width: 320,
+        height: 240,
+        lights: &lights,
+    };
+    let surfaces: Vec<_> = MARBLE
+        .iter()
+        .map(|w| convert::fit_standard_surface(w).params)
+        .collect();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("mtlx");
+    let files =
+        export::write_staged(&out, |d| export::materialx::write(d, &scene, &surfaces)).unwrap();
+    for f in &files.files {
+        assert!(out.join(f).is_file(), "{f}");
+    }
+    let printed = run(Command::new(python())
+        .arg(root().join("tests/export/mtlx_validate.py"))
+        .arg(out.join("material.mtlx")));
+    eprint!("{printed}");
+    assert!(printed.contains("valid; "), "{printed}");
+    // Two materials and the black shader, each resolved and compiled.
+    assert!(printed.contains(" 3 standard_surface, "), "{printed}");
 }

@@ -3,22 +3,24 @@
 //! **What is minimised.** For one Ward material `W` and a target model `T(x)`, the residuals
 //! are `r = √w_p · (T(x)_c − W_c)` over the fixed direction set below, per pair `p` and RGB
 //! channel `c`, with both BRDFs cosine-weighted (`f · cos θ_l`: what a light produces). The
-//! reported error is the relative RMSE `sqrt(Σ r² / Σ w_p W_c²)`, i.e. the L² norm of the
-//! difference of the cosine-weighted BRDFs over all (light, view) pairs of the hemisphere
-//! relative to the Ward lobe's own norm (the weights make the sum a quadrature of that
-//! integral).
+//! reported error is the relative RMSE `sqrt(Σ r² / Σ w_p W_c²)`: the weights make the sums
+//! quadratures of `∫∫ (·)² cos θ_v dω_v dω_l`, lights uniform over the hemisphere and views
+//! weighted by `cos θ_v` — the measure with which a rendered image (and the captured sphere
+//! the material was fitted from) sees the surface's orientations, so grazing views, where
+//! the Ward lobe and every microfacet lobe part ways most (Ward's `1/√(cos θ_i cos θ_v)`
+//! against the microfacet `1/cos θ_v`), count as much as they cover pixels.
 //!
 //! **The direction set** ([`DirectionSet::standard`]; fixed, deterministic). The BRDFs are
 //! isotropic, so the view direction can stay in the x–z plane:
-//! - [`VIEW_COUNT`] = 16 views `v_j = (sin θ_j, 0, cos θ_j)`, `cos θ_j = (j + ½)/16`
-//!   (θ from 10.2° to 88.2°), uniform in solid angle: weight 2π/16 each;
+//! - [`VIEW_COUNT`] = 16 views `v_j = (sin θ_j, 0, cos θ_j)`, `cos² θ_j = (j + ½)/16`
+//!   (θ from 10.2° to 79.8°), uniform in projected solid angle: weight π/16 each;
 //! - [`HALF_COUNT`] = 256 half vectors on a Fibonacci spiral, `s_i = (i + ½)/256`,
 //!   polar angle `θ_i = π/2 · s_i²` (dense near the normal, where the lobes are),
 //!   azimuth `φ_i = i · π(3 − √5)`; weight `(2π/256) · sin θ_i · π s_i` (the solid angle
 //!   of the cell);
 //! - each (v_j, h_i) gives the light `l = 2(v·h)h − v` and the pair weight
-//!   `(2π/16) · (2π/256) sin θ_i π s_i · 4 (v·h)` (dω_l = 4 (v·h) dω_h); pairs whose light
-//!   is below the surface (`l_z ≤ 10⁻⁶`) are dropped: [`DirectionSet::standard`] keeps 2 743
+//!   `(π/16) · (2π/256) sin θ_i π s_i · 4 (v·h)` (dω_l = 4 (v·h) dω_h); pairs whose light
+//!   is below the surface (`l_z ≤ 10⁻⁶`) are dropped: [`DirectionSet::standard`] keeps 2 825
 //!   of the 4 096.
 //!
 //! **Fitting**: [`spherefit::lm::minimize`] (the core's Levenberg–Marquardt) from a
@@ -34,9 +36,6 @@
 //! the specular term and for the diffuse term up to the factor `(1 − S·max F)/(1 − max F)`
 //! (a few 10⁻³ for `|S − 1| ≤ 0.1`, since max F ≈ 0.05 away from grazing).
 //! [`GltfTable::table_error`] measures the table against direct fits.
-
-// Index loops over parameters and channels read clearer than zipped iterators here.
-#![allow(clippy::needless_range_loop)]
 
 use std::sync::OnceLock;
 
@@ -604,7 +603,17 @@ impl Model for StandardSurfaceModel {
     fn bounds(&self) -> (Vec<f64>, Vec<f64>) {
         (
             vec![0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0316, 1.05],
-            vec![1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, STANDARD_SURFACE_MAX_IOR],
+            vec![
+                1.0,
+                1.0,
+                1.0,
+                1.0,
+                1.0,
+                1.0,
+                1.0,
+                1.0,
+                STANDARD_SURFACE_MAX_IOR,
+            ],
         )
     }
 }
@@ -978,17 +987,18 @@ mod tests {
     #[test]
     fn direction_set_integrates_a_lambertian_and_the_pair_measure() {
         let set = DirectionSet::standard();
-        assert_eq!(set.pairs().len(), 2743, "the documented pair count");
-        // Σ w cos θ_l / π over lights = 1 per view, so over views = 2π.
+        assert_eq!(set.pairs().len(), 2825, "the documented pair count");
+        // Σ w cos θ_l / π over lights = 1 per view, so over views = π (projected solid
+        // angle of the hemisphere).
         let lambert: f64 = set
             .pairs()
             .iter()
             .map(|p| p.weight * p.angles.nl / PI)
             .sum();
-        assert!((lambert / (2.0 * PI) - 1.0).abs() < QUADRATURE, "{lambert}");
-        // Σ w = (2π)² (every pair of hemisphere directions).
+        assert!((lambert / PI - 1.0).abs() < QUADRATURE, "{lambert}");
+        // Σ w = π · 2π (every light of the hemisphere for every view).
         let all: f64 = set.pairs().iter().map(|p| p.weight).sum();
-        assert!((all / (4.0 * PI * PI) - 1.0).abs() < 0.02, "{all}");
+        assert!((all / (2.0 * PI * PI) - 1.0).abs() < 0.02, "{all}");
         for p in set.pairs() {
             assert!(p.light[2] > 0.0 && p.view[2] > 0.0 && p.weight > 0.0);
         }
@@ -1035,7 +1045,11 @@ mod tests {
         let gltf = fit_gltf(&w);
         let naive = GltfModel::material(&gltf_start(&w));
         let naive_err = set.relative_rmse(|a| naive.eval(a), |a| model::ward(&w, a));
-        assert!(gltf.relative_rmse < naive_err, "{} {naive_err}", gltf.relative_rmse);
+        assert!(
+            gltf.relative_rmse < naive_err,
+            "{} {naive_err}",
+            gltf.relative_rmse
+        );
         assert!(gltf.relative_rmse < 0.1, "{}", gltf.relative_rmse);
         // The reported error is the one the direction set measures.
         let again = set.relative_rmse(|a| gltf.params.eval(a), |a| model::ward(&w, a));

@@ -101,7 +101,11 @@ pub fn build(scene: &ExportScene<'_>, fits: &[MitsubaSum]) -> Result<MitsubaScen
             for m in 0..k.saturating_sub(1) {
                 let tail: f64 = g[m..].iter().sum();
                 let rest: f64 = g[m + 1..].iter().sum();
-                blends[m][i] = if tail > 0.0 { (rest / tail) as f32 } else { 0.0 };
+                blends[m][i] = if tail > 0.0 {
+                    (rest / tail) as f32
+                } else {
+                    0.0
+                };
             }
         }
     }
@@ -181,7 +185,9 @@ fn scene_xml(scene: &ExportScene<'_>, tree: &MitsubaScene) -> Result<String, Exp
     ];
     let mut s = String::new();
     s.push_str("<?xml version=\"1.0\" encoding=\"utf-8\"?>\n");
-    s.push_str("<!-- spherefit export (docs/export.md): the recovered material as Mitsuba 3 BSDFs -->\n");
+    s.push_str(
+        "<!-- spherefit export (docs/export.md): the recovered material as Mitsuba 3 BSDFs -->\n",
+    );
     s.push_str("<scene version=\"3.0.0\">\n");
     let _ = writeln!(s, "  <default name=\"spp\" value=\"{DEFAULT_SPP}\"/>");
     s.push_str(

@@ -17,6 +17,11 @@
 //! texture's UV origin is bottom-left (OBJ's convention) with row 0 of the stored image at
 //! v = 1; each writer says how it maps that to its format.
 
+// Comparisons are written `!(x > y)` on purpose (as in the core and `render`): a NaN must
+// fail them. Index loops over RGB channels and parameters read clearer than zipped
+// iterators in this numeric code.
+#![allow(clippy::neg_cmp_op_on_partial_ord, clippy::needless_range_loop)]
+
 use std::path::{Path, PathBuf};
 
 use spherefit::geometry::Intrinsics;
@@ -27,8 +32,8 @@ use crate::render::mesh::Mesh;
 use crate::render::trace::PointLight;
 
 pub mod convert;
-// pub mod gltf;
-// pub mod materialx;
+pub mod gltf;
+pub mod materialx;
 pub mod mitsuba;
 pub mod model;
 pub mod shader;
@@ -178,7 +183,12 @@ impl WeightTexture {
         (0..self.size)
             .flat_map(|r| (0..self.size).map(move |c| (r, c)))
             .filter(|&(r, c)| self.valid(r, c))
-            .map(|(r, c)| self.weights(r, c).iter().map(|&g| f64::from(g)).sum::<f64>())
+            .map(|(r, c)| {
+                self.weights(r, c)
+                    .iter()
+                    .map(|&g| f64::from(g))
+                    .sum::<f64>()
+            })
             .fold(0.0, f64::max)
     }
 }
@@ -296,7 +306,7 @@ impl ExportCamera {
                 }
                 let finite = [k.fx, k.fy, k.cx, k.cy].iter().all(|x| x.is_finite())
                     && translation.iter().all(|x| x.is_finite());
-                if !finite || !(k.fx > 0.0 && k.fy > 0.0) {
+                if !(finite && k.fx > 0.0 && k.fy > 0.0) {
                     return Err(ExportError::Invalid(
                         "camera: intrinsics must be finite with fx, fy > 0".into(),
                     ));
@@ -367,7 +377,11 @@ impl ExportScene<'_> {
             )));
         }
         for (m, w) in self.materials.iter().enumerate() {
-            let ok = w.rho_d.iter().chain(&w.rho_s).all(|x| x.is_finite() && *x >= 0.0)
+            let ok = w
+                .rho_d
+                .iter()
+                .chain(&w.rho_s)
+                .all(|x| x.is_finite() && *x >= 0.0)
                 && w.beta.is_finite()
                 && w.beta > 0.0;
             if !ok {

@@ -43,9 +43,6 @@
 //!   which differs from `E·comp` by the analytic fit's error (MaterialX documents it as a
 //!   fit to Monte-Carlo data).
 
-// Index loops over RGB channels read clearer than zipped iterators in this numeric code.
-#![allow(clippy::needless_range_loop)]
-
 use std::f64::consts::{FRAC_1_PI, PI};
 
 /// The dot products an isotropic BRDF depends on, for unit `n`, `l` (toward the light) and
@@ -312,8 +309,7 @@ impl MitsubaMaterial {
         let w = self.weight.clamp(0.0, 1.0);
         let mut out = [0.0; 3];
         for c in 0..3 {
-            out[c] =
-                (1.0 - w) * self.diffuse[c] * FRAC_1_PI * a.nl + w * self.specular[c] * lobe;
+            out[c] = (1.0 - w) * self.diffuse[c] * FRAC_1_PI * a.nl + w * self.specular[c] * lobe;
         }
         out
     }
@@ -604,7 +600,9 @@ pub fn mx_ggx_dir_albedo(nv: f64, alpha: f64, f0: f64, f90: f64) -> f64 {
     let r1 = c([
         0.9345, -2.323, 2.229, -3.748, 1.424, -0.7684, 1.436, 0.2913, 0.6286,
     ]);
-    let r2 = c([1.0, -1.765, 8.263, 11.53, 28.96, -7.507, -36.11, 15.86, 33.37]);
+    let r2 = c([
+        1.0, -1.765, 8.263, 11.53, 28.96, -7.507, -36.11, 15.86, 33.37,
+    ]);
     let r3 = c([
         1.0, 0.2281, 15.94, -55.83, 13.08, 41.26, 54.9, 300.2, -285.1,
     ]);
@@ -645,8 +643,8 @@ impl StandardSurface {
             let dir_albedo = mx_ggx_dir_albedo(nv, alpha, f0, 1.0) * comp;
             throughput = 1.0 - dir_albedo * self.specular;
             for c in 0..3 {
-                response[c] = d * f * g * comp * self.specular_color[c].max(0.0) * self.specular
-                    / (4.0 * nv);
+                response[c] =
+                    d * f * g * comp * self.specular_color[c].max(0.0) * self.specular / (4.0 * nv);
             }
         }
         let mut out = [0.0; 3];
@@ -709,9 +707,7 @@ mod tests {
         let rho_d = [0.3, 0.2, 0.1];
         let k_s = [0.05, 0.06, 0.07];
         let want: Vec<f64> = (0..3)
-            .map(|c| {
-                rho_d[c] / PI * a.nl + k_s[c] * mitsuba_lobe(Distribution::Ggx, 0.2, &a)
-            })
+            .map(|c| rho_d[c] / PI * a.nl + k_s[c] * mitsuba_lobe(Distribution::Ggx, 0.2, &a))
             .collect();
         let m = MitsubaMaterial::from_sum(rho_d, k_s, Distribution::Ggx, 0.2, 1.0).unwrap();
         let got = sum(&m);
@@ -720,8 +716,9 @@ mod tests {
         }
         assert!(m.diffuse.iter().chain(&m.specular).all(|x| *x <= 1.0));
         // Too much energy for reflectances ≤ 1.
-        assert!(MitsubaMaterial::from_sum([0.9; 3], [0.2; 3], Distribution::Ggx, 0.2, 1.0)
-            .is_none());
+        assert!(
+            MitsubaMaterial::from_sum([0.9; 3], [0.2; 3], Distribution::Ggx, 0.2, 1.0).is_none()
+        );
     }
 
     /// Midpoint quadrature over the hemisphere: a few 1e-4 relative here.
@@ -756,8 +753,7 @@ mod tests {
         let e = albedo(|a| mitsuba_lobe(Distribution::Beckmann, 0.1, a), 1.0);
         assert!(e > 0.97 && e <= 1.0 + QUADRATURE, "{e}");
         // A Lambertian of albedo 1.
-        let m = MitsubaMaterial::from_sum([1.0; 3], [0.0; 3], Distribution::Ggx, 0.1, 1.0)
-            .unwrap();
+        let m = MitsubaMaterial::from_sum([1.0; 3], [0.0; 3], Distribution::Ggx, 0.1, 1.0).unwrap();
         let e = albedo(|a| m.eval(a)[0], 0.6);
         assert!((e - 1.0).abs() < QUADRATURE, "{e}");
     }
