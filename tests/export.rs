@@ -158,30 +158,18 @@ fn relative_rmse(a: &[[f32; 3]], b: &[[f32; 3]], pixels: &[usize]) -> f64 {
 /// jittered pixel samples against our regular 8×8 grid.
 const RENDERER_TOLERANCE: f64 = 0.01;
 
-#[test]
-fn mitsuba_renders_the_exported_teapot_as_spherefit_does() {
-    let mesh = teapot();
-    let texture = stripes_texture(64);
-    let lights = [PointLight::new([200.0, 300.0, 250.0], [1.0e5, 0.9e5, 0.8e5]).unwrap()];
-    let (width, height) = (256, 192);
-    let scene = ExportScene {
-        mesh: &mesh,
-        texture: &texture,
-        materials: &STRIPES,
-        camera: camera(),
-        width,
-        height,
-        lights: &lights,
-    };
-    let fits: Vec<_> = STRIPES.iter().map(convert::fit_mitsuba).collect();
+/// Renders `scene` with Mitsuba (through the export) and with spherefit's tracer (the same
+/// converted tree, and the Ward mixture); returns (renderer, conversion, total) relative
+/// RMSEs over interior pixels and prints them.
+fn mitsuba_against_spherefit(name: &str, scene: &ExportScene<'_>, spp: u32) -> (f64, f64, f64) {
+    let fits: Vec<_> = scene.materials.iter().map(convert::fit_mitsuba).collect();
     let sums: Vec<_> = fits.iter().map(|f| f.params).collect();
-    let tree = export::mitsuba::build(&scene, &sums).unwrap();
+    let tree = export::mitsuba::build(scene, &sums).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("mitsuba");
-    let files = export::write_staged(&out, |d| export::mitsuba::write(d, &scene, &tree)).unwrap();
+    let files = export::write_staged(&out, |d| export::mitsuba::write(d, scene, &tree)).unwrap();
     assert_eq!(files.files[0], "scene.xml");
     let exr = dir.path().join("mitsuba.exr");
-    let spp = 64;
     let printed = run(Command::new(python())
         .arg(root().join("tests/export/mitsuba_render.py"))
         .arg(out.join("scene.xml"))
@@ -189,49 +177,103 @@ fn mitsuba_renders_the_exported_teapot_as_spherefit_does() {
         .arg(spp.to_string()));
     eprint!("{printed}");
     let (w, h, mitsuba) = read_rgb(&exr);
-    assert_eq!((w, h), (width, height));
-
-    let view = scene.camera.view(width, height).unwrap();
-    let traced = Scene::new(mesh.clone());
+    assert_eq!((w, h), (scene.width, scene.height));
+    let view = scene.camera.view(scene.width, scene.height).unwrap();
+    let traced = Scene::new(scene.mesh.clone());
+    // 8 × 8 regular sub-samples against Mitsuba's stratified (jittered) samples.
     let options = RenderOptions {
         samples_per_side: 8,
         shadows: true,
     };
     let ours = trace::render(
         &traced,
-        &lights,
+        scene.lights,
         &view,
         &MitsubaShader::new(&tree),
         &options,
     );
     let ward = trace::render(
         &traced,
-        &lights,
+        scene.lights,
         &view,
-        &WardShader::new(&texture, &STRIPES),
+        &WardShader::new(scene.texture, scene.materials),
         &options,
     );
     let pixels = interior(&ours);
-    assert!(pixels.len() > 4_000, "{} interior pixels", pixels.len());
     let renderer = relative_rmse(&mitsuba, &ours.rgb, &pixels);
     let conversion = relative_rmse(&ours.rgb, &ward.rgb, &pixels);
     let total = relative_rmse(&mitsuba, &ward.rgb, &pixels);
     eprintln!(
-        "teapot 256x192, {} interior px: Mitsuba vs spherefit (same converted BSDF) {:.4}; \
-         converted vs Ward (spherefit) {:.4}; Mitsuba vs Ward {:.4}; fits {:?}",
+        "{name} {}x{}, {} interior px, Mitsuba {spp} spp: Mitsuba vs spherefit (same converted \
+         BSDF) {renderer:.4}; converted vs Ward (spherefit) {conversion:.4}; Mitsuba vs Ward \
+         {total:.4}; BRDF fits {:?}",
+        scene.width,
+        scene.height,
         pixels.len(),
-        renderer,
-        conversion,
-        total,
         fits.iter().map(|f| f.relative_rmse).collect::<Vec<_>>()
     );
+    // Enough of the image is surface, and it is lit.
+    assert!(pixels.len() > scene.width as usize * scene.height as usize / 20);
+    let lit = pixels.iter().filter(|&&i| mitsuba[i][0] > 0.0).count();
+    assert!(lit > pixels.len() / 2, "{lit} lit of {}", pixels.len());
+    (renderer, conversion, total)
+}
+
+#[test]
+fn mitsuba_renders_the_exported_teapot_as_spherefit_does() {
+    let mesh = teapot();
+    let texture = stripes_texture(64);
+    let lights = [PointLight::new([200.0, 300.0, 250.0], [1.0e5, 0.9e5, 0.8e5]).unwrap()];
+    for (name, materials) in [("stripes teapot", &STRIPES), ("marble teapot", &MARBLE)] {
+        let scene = ExportScene {
+            mesh: &mesh,
+            texture: &texture,
+            materials,
+            camera: camera(),
+            width: 256,
+            height: 192,
+            lights: &lights,
+        };
+        let (renderer, _, _) = mitsuba_against_spherefit(name, &scene, 64);
+        assert!(
+            renderer < RENDERER_TOLERANCE,
+            "{name}: renderer difference {renderer}"
+        );
+    }
+}
+
+#[test]
+fn mitsuba_capture_camera_has_the_principal_point_where_spherefit_has_it() {
+    // An off-centre principal point: a sign error in principal_point_offset would move the
+    // sphere by 2 × 12 px and fail the comparison at its silhouette and shading.
+    let mut mesh = mesh::Builtin::Sphere.mesh(4000);
+    mesh.normalize(SCENE_RADIUS_MM).unwrap();
+    let texture = stripes_texture(32);
+    let lights = [PointLight::new([-150.0, 200.0, 400.0], [2.0e5; 3]).unwrap()];
+    let intrinsics = spherefit::geometry::Intrinsics {
+        fx: 180.0,
+        fy: 180.0,
+        cx: 60.0,
+        cy: 40.0,
+        dist: [0.0; 5],
+    };
+    let scene = ExportScene {
+        mesh: &mesh,
+        texture: &texture,
+        materials: &STRIPES,
+        camera: ExportCamera::Capture {
+            intrinsics,
+            translation: [0.0, 0.0, 500.0],
+        },
+        width: 96,
+        height: 72,
+        lights: &lights,
+    };
+    let (renderer, _, _) = mitsuba_against_spherefit("capture-camera sphere", &scene, 64);
     assert!(
         renderer < RENDERER_TOLERANCE,
         "renderer difference {renderer}"
     );
-    // The image is not black where the texture was observed.
-    let lit = pixels.iter().filter(|&&i| mitsuba[i][0] > 0.0).count();
-    assert!(lit > pixels.len() / 2, "{lit} lit of {}", pixels.len());
 }
 
 fn gltf_report(file: &Path) -> serde_json::Value {
@@ -338,4 +380,85 @@ fn materialx_document_of_two_materials_validates() {
     assert!(printed.contains("valid; "), "{printed}");
     // Two materials and the black shader, each resolved and compiled.
     assert!(printed.contains(" 3 standard_surface, "), "{printed}");
+}
+
+/// The presets' conversion errors (relative RMSE of the cosine-weighted BRDFs over the
+/// direction set, `convert` module docs), measured: docs/export.md. The bound is the
+/// largest measured (marble veins, glTF) with a margin; the check that matters is the
+/// ranking below.
+const CONVERSION_BOUND: f64 = 0.32;
+
+#[test]
+fn preset_conversions_are_fitted_and_the_mitsuba_choice_is_the_best_candidate() {
+    let names = [
+        "stripes light wood",
+        "stripes dark grain",
+        "marble pale stone",
+        "marble veins",
+    ];
+    let materials = [STRIPES[0], STRIPES[1], MARBLE[0], MARBLE[1]];
+    for (name, w) in names.iter().zip(&materials) {
+        let gltf = convert::fit_gltf(w);
+        let mitsuba = convert::fit_mitsuba(w);
+        let mx = convert::fit_standard_surface(w);
+        let principled = convert::fit_mitsuba_principled(w);
+        let plastic = convert::fit_mitsuba_roughplastic(w);
+        let other = match mitsuba.params.distribution {
+            export::model::Distribution::Ggx => export::model::Distribution::Beckmann,
+            _ => export::model::Distribution::Ggx,
+        };
+        let other = convert::fit_mitsuba_with(w, other);
+        eprintln!(
+            "{name}: glTF {:.4} ({:?}) | Mitsuba diffuse+conductor {:?} {:.4} ({:?}), other \
+             distribution {:.4}, principled {:.4}, roughplastic {:.4} | standard_surface {:.4} ({:?})",
+            gltf.relative_rmse,
+            gltf.params,
+            mitsuba.params.distribution,
+            mitsuba.relative_rmse,
+            mitsuba.params,
+            other.relative_rmse,
+            principled.relative_rmse,
+            plastic.relative_rmse,
+            mx.relative_rmse,
+            mx.params
+        );
+        for e in [gltf.relative_rmse, mitsuba.relative_rmse, mx.relative_rmse] {
+            assert!(e < CONVERSION_BOUND, "{name}: {e}");
+        }
+        assert!(mitsuba.relative_rmse <= other.relative_rmse);
+        assert!(mitsuba.relative_rmse < principled.relative_rmse, "{name}");
+        assert!(mitsuba.relative_rmse < plastic.relative_rmse, "{name}");
+    }
+}
+
+/// The glTF mixture table against direct per-mixture fits (measured: docs/export.md): the
+/// interpolated table may cost at most this much relative RMSE over a direct fit, on
+/// average over the sampled mixtures.
+const TABLE_EXCESS: f64 = 0.01;
+
+#[test]
+fn gltf_mixture_table_is_close_to_direct_fits() {
+    for (name, mats) in [("stripes", STRIPES), ("marble", MARBLE)] {
+        let table = GltfTable::build(&mats);
+        let e = table.table_error(12);
+        eprintln!(
+            "{name}: table ({} nodes fitted, worst node {:.4}) over {} mixtures: mean {:.4} max {:.4}; \
+             direct fits mean {:.4} max {:.4}",
+            table.resolution() + 1,
+            table.worst_node_rmse(),
+            e.samples,
+            e.table_mean,
+            e.table_max,
+            e.direct_mean,
+            e.direct_max
+        );
+        assert!(
+            e.table_mean <= e.direct_mean + TABLE_EXCESS,
+            "{name}: {e:?}"
+        );
+        assert!(
+            e.direct_mean <= e.table_mean + 1e-9,
+            "{name}: a direct fit is no worse"
+        );
+    }
 }

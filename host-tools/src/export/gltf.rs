@@ -13,7 +13,7 @@
 //!   linear `specular` (both `specularColorTexture` and `specularTexture`, factor 1).
 //!
 //! Texels without an observation are black (base colour and specular 0), as spherefit's
-//! renderer adds no radiance there. 8-bit quantisation is part of the export; [`write`]
+//! renderer adds no radiance there. 8-bit quantisation is part of the export; [`write()`]
 //! measures the baked, quantised texels against the Ward mixtures ([`TexelError`]).
 //!
 //! **Geometry.** glTF's unit is the metre: positions are the scene frame's mm × 10⁻³.
@@ -60,7 +60,7 @@ pub struct TexelError {
     pub aggregate: f64,
 }
 
-/// What [`write`] wrote and measured.
+/// What [`write()`] wrote and measured.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GltfReport {
     /// File names, `scene.gltf` first.

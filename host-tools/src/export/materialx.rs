@@ -26,7 +26,7 @@ use super::mitsuba::MitsubaScene;
 use super::model::StandardSurface;
 use super::{io_err, unit_normals, write_file, ExportError, ExportScene};
 
-/// What [`write`] wrote.
+/// What [`write()`] wrote.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MaterialxFiles {
     /// File names, `material.mtlx` first.

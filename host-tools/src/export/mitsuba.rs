@@ -118,7 +118,7 @@ pub fn build(scene: &ExportScene<'_>, fits: &[MitsubaSum]) -> Result<MitsubaScen
     })
 }
 
-/// What [`write`] wrote.
+/// What [`write()`] wrote.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MitsubaFiles {
     /// File names in the directory, `scene.xml` first.
