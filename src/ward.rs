@@ -15,6 +15,8 @@
 // than zipped iterators in this numeric code.
 #![allow(clippy::needless_range_loop)]
 
+use crate::linalg::{add, dot, norm};
+
 /// One isotropic Ward material: 7 numbers (ρd RGB, ρs RGB, β).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Ward {
@@ -47,8 +49,8 @@ impl Geometry {
         if cos_i <= 0.0 || cos_r <= 0.0 {
             return None;
         }
-        let h = [l[0] + v[0], l[1] + v[1], l[2] + v[2]];
-        let hn = libm::sqrt(dot(h, h));
+        let h = add(l, v);
+        let hn = norm(h);
         if hn <= 0.0 {
             return None;
         }
@@ -82,6 +84,28 @@ impl Ward {
         let f = self.brdf(g);
         core::array::from_fn(|c| irradiance[c] * f[c] * g.cos_i)
     }
+}
+
+/// What the camera sees of a mix of materials: `Σ_m weights[m] · materials[m].radiance(g,
+/// irradiance)`, materials with weight 0 skipped. The fit's prediction and every render use
+/// this one sum.
+pub fn mix_radiance(
+    materials: &[Ward],
+    weights: &[f64],
+    g: &Geometry,
+    irradiance: [f64; 3],
+) -> [f64; 3] {
+    let mut out = [0.0; 3];
+    for (mat, &w) in materials.iter().zip(weights) {
+        if w == 0.0 {
+            continue;
+        }
+        let r = mat.radiance(g, irradiance);
+        for c in 0..3 {
+            out[c] += w * r[c];
+        }
+    }
+    out
 }
 
 /// Radiance per channel with its partial derivatives (see [`Ward::radiance_grad`]).
@@ -125,11 +149,6 @@ impl Ward {
         }
         out
     }
-}
-
-/// Dot product of two 3-vectors.
-pub fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
 #[cfg(test)]

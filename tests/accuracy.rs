@@ -8,7 +8,7 @@
 //! sensor, so fx ≈ 7111 px; balls ≈ 96 px radius, target ≈ 190 px, 113k target pixels):
 //! a lab's 1.2 MP sensor. At 640×480 the balls are 48 px and triangulated the 800 mm light
 //! to only 1.5–4.3% of its distance (measured on stripes, 7 lights, earlier code). Ball
-//! circles drop dim limb edges (`src/geometry.rs`, `DIM_LIMB_FRACTION`). The fit
+//! circles drop dim limb edges (`src/geometry/detect.rs`, `DIM_LIMB_FRACTION`). The fit
 //! runs its BRDF step on the default [`spherefit::fit::FitConfig::brdf_points`] subset (8192
 //! points, a deterministic stride) and solves every pixel's weights afterwards, which keeps
 //! a replay at 10–35 s in release.
@@ -17,12 +17,10 @@
 //! its bound is the figure reached (measured with the commands in `docs/synth.md`, rounded
 //! up by about 10%) and the comment says why; a regression past it fails.
 
-use std::path::Path;
-use std::process::Command;
-
 use spherefit_host::report::{compare, Comparison};
 
-use crate::util::spherefit_bin;
+use crate::util;
+use crate::util::issue3::{TOL_INTENSITY_FRACTION, TOL_LIGHT_POSITION_FRACTION};
 
 /// Largest allowed error of each figure (fractions).
 #[derive(Debug, Clone, Copy)]
@@ -44,8 +42,8 @@ struct Bounds {
 /// The issues' targets: lights (issue 3) within 0.5% of the distance and 1% in intensity;
 /// materials (issue 4) ρd and ρs within 2% per channel, β within 3%, weight RMSE ≤ 0.02.
 const ISSUE: Bounds = Bounds {
-    light_position: 0.005,
-    intensity: 0.01,
+    light_position: TOL_LIGHT_POSITION_FRACTION,
+    intensity: TOL_INTENSITY_FRACTION,
     rho_d: 0.02,
     rho_s: 0.02,
     beta: 0.03,
@@ -57,40 +55,12 @@ const WIDTH: u32 = 1280;
 /// See [`WIDTH`].
 const HEIGHT: u32 = 960;
 
-fn run(args: &[&str]) {
-    let out = Command::new(spherefit_bin())
-        .args(args)
-        .output()
-        .expect("run spherefit");
-    assert!(
-        out.status.success(),
-        "spherefit {args:?} failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
 /// Renders `preset` at [`WIDTH`]×[`HEIGHT`] with `lights` positions, replays it and compares.
 fn case(preset: &str, lights: usize) -> Comparison {
-    let dir = tempfile::tempdir().unwrap();
-    let scene = dir.path().join("scene.toml");
-    std::fs::write(
-        &scene,
-        format!("preset = \"{preset}\"\n[camera]\nwidth = {WIDTH}\nheight = {HEIGHT}\n"),
-    )
-    .unwrap();
-    let rec = dir.path().join("rec");
-    let out = dir.path().join("out");
-    let s = |p: &Path| p.to_str().unwrap().to_owned();
-    run(&[
-        "synth",
-        "--scene",
-        &s(&scene),
-        "--lights",
-        &lights.to_string(),
-        "--out",
-        &s(&rec),
-    ]);
-    run(&["replay", &s(&rec), "--out", &s(&out)]);
+    let scene = format!("preset = \"{preset}\"\n[camera]\nwidth = {WIDTH}\nheight = {HEIGHT}\n");
+    let (dir, rec) = util::synth(&scene, &["--lights", &lights.to_string()]);
+    let out = dir.join("out");
+    util::replay(&rec, &out, &[]);
     let c = compare(&rec.join("truth"), &out).unwrap();
     println!("{preset}, {lights} lights:\n{c}");
     c
@@ -148,7 +118,7 @@ fn check(preset: &str, lights: usize, bounds: Bounds) {
 // 0.20 0.16 against 0.78 0.76 0.72), so the stone pixels' sensor noise reads as vein
 // weight. That is the noise floor, not the fit: per-pixel NNLS given the true BRDFs, lights
 // and geometry reaches 0.038–0.045 (7 lights) and 0.029 (12) on the same replayed HDR
-// (`src/fit.rs` module doc, "Weight noise floor"). The bounds below are the figures reached.
+// (`docs/fit.md`, "The marble's weight noise floor"). The bounds below are the figures reached.
 
 #[test]
 fn stripes_7_lights() {

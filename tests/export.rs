@@ -118,7 +118,7 @@ fn camera() -> ExportCamera {
 }
 
 fn read_rgb(path: &Path) -> (u32, u32, Vec<[f32; 3]>) {
-    let (w, h, ch) = spherefit_board::imageio::read_exr_channels(path).unwrap();
+    let (w, h, ch) = spherefit_board::storage::imageio::read_exr_channels(path).unwrap();
     let find = |n: &str| &ch.iter().find(|(c, _)| c == n).unwrap().1;
     let (r, g, b) = (find("R"), find("G"), find("B"));
     (w, h, (0..r.len()).map(|i| [r[i], g[i], b[i]]).collect())

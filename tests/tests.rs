@@ -6,6 +6,7 @@ mod fit;
 mod hdr;
 mod lights;
 mod nist;
+mod render;
 mod replay;
 mod session;
 mod synth;

@@ -60,13 +60,13 @@ pub fn write(
     }
     for (name, plane) in &names {
         let path = dir.join(name);
-        spherefit_board::imageio::write_exr_channels(
+        spherefit_board::storage::imageio::write_exr_channels(
             &path,
             planes.size,
             planes.size,
             &[("Y", plane)],
         )
-        .map_err(|e| io_err(&path, e.message))?;
+        .map_err(|e| io_err(&path, e.what()))?;
         files.push(name.clone());
     }
     write_file(dir, "mesh.obj", obj(scene).as_bytes())?;

@@ -141,8 +141,8 @@ pub fn write(
     }
     for (name, plane) in &textures {
         let path = dir.join(name);
-        spherefit_board::imageio::write_exr_channels(&path, tree.size, tree.size, &[("Y", plane)])
-            .map_err(|e| io_err(&path, e.message))?;
+        spherefit_board::storage::imageio::write_exr_channels(&path, tree.size, tree.size, &[("Y", plane)])
+            .map_err(|e| io_err(&path, e.what()))?;
         files.push(name.clone());
     }
     write_file(dir, "scene.xml", scene_xml(scene, tree)?.as_bytes())?;

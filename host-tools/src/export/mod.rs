@@ -483,10 +483,10 @@ pub fn write_staged<T>(
 pub(crate) fn write_file(dir: &Path, name: &str, bytes: &[u8]) -> Result<(), ExportError> {
     use std::io::Write;
     let path = dir.join(name);
-    spherefit_board::imageio::write_atomically(&path, |w| {
-        w.write_all(bytes).map_err(|e| e.to_string())
+    spherefit_board::storage::imageio::write_atomically(&path, |w| {
+        Ok(w.write_all(bytes)?)
     })
-    .map_err(|e| io_err(&path, e.message))
+    .map_err(|e| io_err(&path, e.what()))
 }
 
 /// Encodes an 8-bit PNG (1 to 4 channels) in memory.

@@ -1,0 +1,609 @@
+//! The one pipeline: what the rig does while it captures and what replay does with a
+//! recording, stage by stage, per light position.
+//!
+//! ```text
+//! once:                 arm.home (State::Homing)
+//! for each position k:  arm.move_to → camera.begin_position(k)
+//!                       → for each exposure: camera.set_exposure, capture
+//!                        └─ each frame: journal.write_frame + HDR accumulators (streaming)
+//!                       journal.commit_position (the position is safe from here on)
+//!                       HDR_k → OUT/hdr/light-NN.exr → lights stage → fit.update → Event::Fit
+//! at the end:           outputs (OUT/material.json, weights, references, residuals)
+//! ```
+//!
+//! The devices ([`Camera`], [`Arm`]) and the [`Journal`] are plugged in by the caller: V4L2 +
+//! GRBL/GPIO + a [`RecordingWriter`] on the rig; a recording's replay devices + [`NoJournal`]
+//! in `spherefit replay`. The pipeline never asks which it has.
+//!
+//! Streaming, with one documented exception: when the response must be recovered
+//! ([`ResponsePlan::Recover`]), the first position's bracket is held in memory until the
+//! response is solved from it, then merged and dropped. Every later frame folds straight
+//! into the accumulators and is not kept.
+
+use std::path::{Path, PathBuf};
+
+use spherefit::fit::{Estimate, FitConfig, Fitter};
+use spherefit::hdr::BracketMerger;
+use spherefit::lights::Light;
+use spherefit::response::Response;
+use spherefit::HdrImage;
+
+use crate::device::{Arm, Camera, DeviceError, Frame, FrameData};
+use crate::session::{detect_layout, Control, Event, Layout, Observer, SessionError, State};
+use crate::storage::imageio;
+use crate::storage::{light_dir, write_response_csv, Header, RecordingWriter};
+
+/// How the camera response is obtained.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ResponsePlan {
+    /// Linear (raw sensors, linear 16-bit): no recovery.
+    Linear,
+    /// Debevec–Malik recovery from the first position's bracket.
+    Recover {
+        /// Smoothness weight λ.
+        lambda: f64,
+        /// Samples per channel.
+        samples: usize,
+    },
+    /// A response known beforehand (e.g. from `spherefit hdr` on a calibration bracket).
+    Given(Response),
+}
+
+impl ResponsePlan {
+    /// The default for a camera: recovery for 8-bit (and other ≤ 10-bit) codes, linear
+    /// above, where codes are raw sensor values.
+    pub fn default_for(bit_depth: u8) -> Self {
+        if bit_depth <= spherefit::response::MAX_TABLE_BITS {
+            ResponsePlan::Recover {
+                lambda: DEFAULT_LAMBDA,
+                samples: DEFAULT_SAMPLES,
+            }
+        } else {
+            ResponsePlan::Linear
+        }
+    }
+}
+
+/// Attached-shadow threshold of the masks written to `OUT/masks/` (n·l ≤ this is shadow);
+/// the fit uses the same 0.05 (`spherefit::fit`).
+pub const MASK_SHADOW_COS: f64 = 0.05;
+
+/// Default Debevec–Malik smoothness (see [`spherefit::response::DEFAULT_LAMBDA`]).
+pub const DEFAULT_LAMBDA: f64 = spherefit::response::DEFAULT_LAMBDA;
+/// Default samples per channel for response recovery. Measured on the synthetic `stripes`
+/// scene at 1280×960 (λ = 10, bracket 1/500, 1/160, 1/40, 1/8 s), worst |Δg| (R, G, B) over
+/// codes 20..236 after the best offset: 0.63, 0.89, 0.74% with 150 samples; 0.55, 0.37,
+/// 0.45% with 300; 0.20, 0.22, 0.44% with 1000. The sampler then keeps 32k candidate
+/// pixels: 192 KiB of codes per 8-bit RGB frame.
+pub const DEFAULT_SAMPLES: usize = 1000;
+
+/// What to capture and how.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// Arm positions, in capture order.
+    pub positions: Vec<f64>,
+    /// The bracket at every position, seconds.
+    pub exposures_s: Vec<f64>,
+    /// Camera response.
+    pub response: ResponsePlan,
+    /// The fit (materials, model, iterations).
+    pub fit: FitConfig,
+}
+
+/// Where frames go as they are accepted: the rig's recording, or nowhere when the source
+/// already is a recording.
+pub trait Journal {
+    /// A new position begins.
+    fn begin_position(&mut self, commanded: f64) -> Result<(), SessionError>;
+    /// A frame of the position in flight.
+    fn write_frame(&mut self, frame: &Frame<'_>, requested_s: f64) -> Result<(), SessionError>;
+    /// The position is complete: make it durable.
+    fn commit_position(&mut self, reported: f64) -> Result<(), SessionError>;
+    /// The position in flight is abandoned.
+    fn discard_position(&mut self) -> Result<(), SessionError>;
+}
+
+impl Journal for RecordingWriter {
+    fn begin_position(&mut self, commanded: f64) -> Result<(), SessionError> {
+        RecordingWriter::begin_position(self, commanded)?;
+        Ok(())
+    }
+    fn write_frame(&mut self, frame: &Frame<'_>, requested_s: f64) -> Result<(), SessionError> {
+        Ok(RecordingWriter::write_frame(self, frame, requested_s)?)
+    }
+    fn commit_position(&mut self, reported: f64) -> Result<(), SessionError> {
+        RecordingWriter::commit_position(self, reported)?;
+        Ok(())
+    }
+    fn discard_position(&mut self) -> Result<(), SessionError> {
+        Ok(RecordingWriter::discard_position(self)?)
+    }
+}
+
+/// A journal that keeps nothing: for sources that are recordings already.
+#[derive(Debug, Default)]
+pub struct NoJournal;
+
+impl Journal for NoJournal {
+    fn begin_position(&mut self, _: f64) -> Result<(), SessionError> {
+        Ok(())
+    }
+    fn write_frame(&mut self, _: &Frame<'_>, _: f64) -> Result<(), SessionError> {
+        Ok(())
+    }
+    fn commit_position(&mut self, _: f64) -> Result<(), SessionError> {
+        Ok(())
+    }
+    fn discard_position(&mut self) -> Result<(), SessionError> {
+        Ok(())
+    }
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// Every planned position was processed.
+    Completed,
+    /// Stopped at a checkpoint; positions before `next` are committed.
+    Aborted {
+        /// First position not committed.
+        next: usize,
+    },
+}
+
+/// The pipeline state that persists across positions.
+#[derive(Debug)]
+pub struct Pipeline {
+    header: Header,
+    plan: Plan,
+    out: PathBuf,
+    /// The HDR merge; it holds the calibration bracket while the response is recovered.
+    merger: BracketMerger,
+    /// A merged HDR delivered as such by the source, for the position in flight.
+    pending_hdr: Option<HdrImage>,
+    /// Merged HDR per processed position.
+    hdrs: Vec<HdrImage>,
+    /// Per-pixel maximum over the merged lights (valid pixels only), for the layout.
+    max_image: Option<HdrImage>,
+    /// The layout, once found; the fit below was built on it.
+    layout: Option<Layout>,
+    /// Calibrated light per processed position (with the current layout).
+    lights: Vec<Light>,
+    /// The fit and the row-major pixel index of each of its points.
+    fitter: Option<(Fitter, Vec<u32>)>,
+}
+
+impl Pipeline {
+    /// A pipeline for frames described by `header`, writing results under `out`.
+    pub fn new(header: Header, plan: Plan, out: &Path) -> Result<Self, SessionError> {
+        if plan.positions.is_empty() {
+            return Err(SessionError::EmptyPlan("light positions"));
+        }
+        if plan.exposures_s.is_empty() {
+            return Err(SessionError::EmptyPlan("exposures"));
+        }
+        let hdr_dir = out.join("hdr");
+        std::fs::create_dir_all(&hdr_dir).map_err(|source| SessionError::CreateDir {
+            path: hdr_dir.clone(),
+            source,
+        })?;
+        let (w, h) = (header.camera.width, header.camera.height);
+        let merger = match &plan.response {
+            ResponsePlan::Linear => {
+                BracketMerger::new(w, h, Response::linear(header.camera.bit_depth))
+            }
+            ResponsePlan::Given(r) => BracketMerger::new(w, h, r.clone()),
+            ResponsePlan::Recover { lambda, samples } => {
+                BracketMerger::recovering(w, h, *samples, *lambda)
+            }
+        };
+        Ok(Pipeline {
+            merger,
+            header,
+            plan,
+            out: out.to_path_buf(),
+            pending_hdr: None,
+            hdrs: Vec::new(),
+            max_image: None,
+            layout: None,
+            lights: Vec::new(),
+            fitter: None,
+        })
+    }
+
+    /// Positions processed so far.
+    pub fn processed(&self) -> usize {
+        self.hdrs.len()
+    }
+
+    /// The response in use (once known).
+    pub fn response(&self) -> Option<&Response> {
+        self.merger.response()
+    }
+
+    /// The merged HDR images so far, one per processed position.
+    pub fn hdrs(&self) -> &[HdrImage] {
+        &self.hdrs
+    }
+
+    /// The session's first step: brings `arm` to its reference (`State(Homing)`). Every arm
+    /// handed to [`Pipeline::run`] / [`Pipeline::run_to`] goes through this once first (a
+    /// replay arm's homing does nothing); the rig homes before it waits for `start`.
+    pub fn home(
+        &mut self,
+        arm: &mut dyn Arm,
+        observer: &mut dyn Observer,
+    ) -> Result<(), SessionError> {
+        observer.event(&Event::State(State::Homing));
+        arm.home().map_err(|e| dev("homing the arm", e))
+    }
+
+    /// Runs positions `self.processed()..plan.positions.len()` on the given devices (the
+    /// arm homed by [`Pipeline::home`]).
+    pub fn run(
+        &mut self,
+        camera: &mut dyn Camera,
+        arm: &mut dyn Arm,
+        journal: &mut dyn Journal,
+        observer: &mut dyn Observer,
+    ) -> Result<Outcome, SessionError> {
+        let n = self.plan.positions.len();
+        self.run_to(n, camera, arm, journal, observer)
+    }
+
+    /// Runs positions `self.processed()..end`. Per position `k`: `arm.move_to`, then
+    /// `camera.begin_position(k, commanded)`, then the bracket. Resuming an interrupted
+    /// recording is the same steps twice: the committed prefix from the recording's replay
+    /// devices (with [`NoJournal`]), then the rest from the live devices (with the reopened
+    /// writer); the camera is told which position it is at, so the live one needs no
+    /// replaying of the prefix.
+    pub fn run_to(
+        &mut self,
+        end: usize,
+        camera: &mut dyn Camera,
+        arm: &mut dyn Arm,
+        journal: &mut dyn Journal,
+        observer: &mut dyn Observer,
+    ) -> Result<Outcome, SessionError> {
+        let n = self.plan.positions.len();
+        let end = end.min(n);
+        if self.processed() >= end {
+            return Ok(Outcome::Completed);
+        }
+        while self.processed() < end {
+            let k = self.processed();
+            if let Some(outcome) = self.checkpoint(k, arm, journal, observer)? {
+                return Ok(outcome);
+            }
+            let commanded = self.plan.positions[k];
+            observer.event(&Event::State(State::Moving));
+            observer.event(&Event::Position { k, n, commanded });
+            let reported = arm
+                .move_to(commanded)
+                .map_err(|e| dev(&format!("position {k}: move to {commanded}"), e))?;
+            camera
+                .begin_position(k, commanded)
+                .map_err(|e| dev(&format!("position {k}: camera at {commanded}"), e))?;
+            journal.begin_position(commanded)?;
+            observer.event(&Event::State(State::Capturing));
+            let count = self.plan.exposures_s.len();
+            for index in 0..count {
+                if let Some(outcome) = self.checkpoint(k, arm, journal, observer)? {
+                    return Ok(outcome);
+                }
+                let t = self.plan.exposures_s[index];
+                camera
+                    .set_exposure(t)
+                    .map_err(|e| dev(&format!("position {k}: set exposure {t} s"), e))?;
+                let mut result: Result<f64, SessionError> = Ok(0.0);
+                camera
+                    .capture(&mut |frame| {
+                        result = journal
+                            .write_frame(frame, t)
+                            .and_then(|()| self.fold(k, frame))
+                            .map(|()| frame.exposure_s);
+                    })
+                    .map_err(|e| dev(&format!("position {k}: capture at {t} s"), e))?;
+                let exposure_s = result?;
+                observer.event(&Event::Exposure {
+                    k,
+                    index,
+                    count,
+                    exposure_s,
+                });
+            }
+            observer.event(&Event::State(State::Committing));
+            journal.commit_position(reported)?;
+            observer.event(&Event::Committed { k, n, reported });
+            observer.event(&Event::State(State::Fitting));
+            let hdr = self.finish_position(k)?;
+            let path = self.out.join("hdr").join(format!("{}.exr", light_dir(k)));
+            imageio::write_hdr_exr(&path, &hdr)?;
+            self.hdrs.push(hdr);
+            self.update_fit(k, observer)?;
+        }
+        if self.processed() == n {
+            self.write_outputs(observer)?;
+            observer.event(&Event::State(State::Done));
+        }
+        Ok(Outcome::Completed)
+    }
+
+    /// At a checkpoint: on abort, stop the arm and drop the position in flight.
+    fn checkpoint(
+        &mut self,
+        k: usize,
+        arm: &mut dyn Arm,
+        journal: &mut dyn Journal,
+        observer: &mut dyn Observer,
+    ) -> Result<Option<Outcome>, SessionError> {
+        if observer.checkpoint() == Control::Continue {
+            return Ok(None);
+        }
+        let stopped = arm.stop();
+        journal.discard_position()?;
+        self.merger.discard();
+        self.pending_hdr = None;
+        observer.event(&Event::State(State::Aborted));
+        stopped.map_err(|e| dev("stopping the arm on abort", e))?;
+        Ok(Some(Outcome::Aborted { next: k }))
+    }
+
+    /// Folds one accepted frame into the position's accumulators.
+    fn fold(&mut self, k: usize, frame: &Frame<'_>) -> Result<(), SessionError> {
+        match frame.data {
+            FrameData::Hdr(img) => {
+                // A recording that carries merged HDR: nothing to merge.
+                self.pending_hdr = Some(img.clone());
+                Ok(())
+            }
+            FrameData::Ldr(view) => self.fold_ldr(k, view, frame.exposure_s),
+        }
+    }
+
+    fn fold_ldr(
+        &mut self,
+        k: usize,
+        view: spherefit::FrameView<'_>,
+        exposure_s: f64,
+    ) -> Result<(), SessionError> {
+        // Merged, or (calibration bracket) sampled and held until `finish_position`.
+        self.merger
+            .push(&view, exposure_s)
+            .map(|_| ())
+            .map_err(|source| SessionError::Hdr { k, source })
+    }
+}
+
+impl Pipeline {
+    /// Merges the position's bracket: solves the response first if this is the
+    /// calibration bracket, then folds the held frames.
+    fn finish_position(&mut self, k: usize) -> Result<HdrImage, SessionError> {
+        if let Some(img) = self.pending_hdr.take() {
+            return Ok(img);
+        }
+        let hdr_err = |source| SessionError::Hdr { k, source };
+        if self.merger.response().is_none() {
+            // The calibration bracket: recover the response, then merge the held frames.
+            self.merger.solve().map_err(hdr_err)?;
+            if let Some(response) = self.merger.response() {
+                write_response_csv(&self.out.join("response.csv"), response)?;
+            }
+        }
+        if self.merger.frames() == 0 {
+            return Err(SessionError::NoFrames { k });
+        }
+        self.merger.finish().map_err(hdr_err)
+    }
+
+    /// Lights and fit after position `k` was merged: re-establishes the layout from the
+    /// running maximum; if it moved by more than [`crate::session::LAYOUT_TOLERANCE_PX`] (after
+    /// the last position: at all), recalibrates every light and rebuilds the fit from the
+    /// merged images, otherwise adds light `k` to the fit incrementally.
+    fn update_fit(&mut self, k: usize, observer: &mut dyn Observer) -> Result<(), SessionError> {
+        let hdr = &self.hdrs[k];
+        let m = self
+            .max_image
+            .get_or_insert_with(|| HdrImage::new(hdr.width, hdr.height));
+        // Detection image: the brightest valid radiance over the lights; invalid where no
+        // light gave a valid one (the core tells clipped from black by the surroundings).
+        for i in 0..m.pixels() {
+            if hdr.valid[i]
+                && (!m.valid[i] || hdr.rgb[i].iter().sum::<f32>() > m.rgb[i].iter().sum::<f32>())
+            {
+                m.rgb[i] = hdr.rgb[i];
+                m.valid[i] = true;
+            }
+        }
+        let layout = match detect_layout(m, &self.header) {
+            Ok(l) => l,
+            Err(e) => {
+                let msg = format!("position {k}: layout not established yet ({e}); fit deferred");
+                observer.event(&Event::Warning(&msg));
+                return Ok(());
+            }
+        };
+        let n = self.plan.positions.len();
+        // After the last position, any change at all rebuilds: the final estimate then has
+        // every light calibrated on the final layout (the incremental updates used the
+        // layout of their time, which may differ by up to the tolerance each time).
+        let tol = if k + 1 == n {
+            0.0
+        } else {
+            crate::session::LAYOUT_TOLERANCE_PX
+        };
+        let rebuild = !matches!(&self.layout, Some(old) if old.within(&layout, tol));
+        if rebuild {
+            let (w, h) = (self.header.camera.width, self.header.camera.height);
+            let (pixels, points) = layout.surface_points(w, h);
+            let fitter = Fitter::new(self.plan.fit, points)
+                .map_err(|source| SessionError::Fit { k, source })?;
+            self.lights.clear();
+            self.fitter = Some((fitter, pixels));
+            self.layout = Some(layout);
+            // Every light so far, recalibrated on the new layout, then one batch fit.
+            for j in 0..=k {
+                self.add_light(j, false, observer)?;
+            }
+            if let Some((f, _)) = &mut self.fitter {
+                f.refit()
+                    .map_err(|source| SessionError::Fit { k, source })?;
+            }
+        } else {
+            self.layout = Some(layout);
+            self.add_light(k, true, observer)?;
+        }
+        if let Some(e) = self.estimate() {
+            observer.event(&Event::Fit {
+                k,
+                n,
+                objective: e.objective,
+                iterations: e.iterations,
+            });
+        }
+        Ok(())
+    }
+
+    /// Calibrates light `j` with the current layout and adds it to the fit: updating the
+    /// estimate from the previous one (`update`), or only storing it for a batch refit.
+    fn add_light(
+        &mut self,
+        j: usize,
+        update: bool,
+        observer: &mut dyn Observer,
+    ) -> Result<(), SessionError> {
+        let (Some(layout), Some((fitter, pixels))) = (&self.layout, &mut self.fitter) else {
+            return Ok(());
+        };
+        let hdr = &self.hdrs[j];
+        let light = layout
+            .light(hdr)
+            .map_err(|source| SessionError::Light { k: j, source })?;
+        if light.intensity.is_none() && j == 0 {
+            observer.event(&Event::Warning(
+                "no gray card in the geometry hints: light intensities unknown, rho values are relative",
+            ));
+        }
+        let source = light.source();
+        let obs: Vec<[f32; 3]> = pixels.iter().map(|&p| hdr.rgb[p as usize]).collect();
+        let valid: Vec<bool> = pixels.iter().map(|&p| hdr.valid[p as usize]).collect();
+        let added = if update {
+            fitter.add_light(source, &obs, &valid).map(|_| ())
+        } else {
+            fitter.push_light(source, &obs, &valid)
+        };
+        added.map_err(|source| SessionError::Fit { k: j, source })?;
+        self.lights.push(light);
+        Ok(())
+    }
+
+    /// The current estimate, once the fit has started.
+    pub fn estimate(&self) -> Option<&Estimate> {
+        self.fitter.as_ref().and_then(|(f, _)| f.estimate())
+    }
+
+    /// The fit and its points' pixel indices, once started.
+    pub fn fitter(&self) -> Option<(&Fitter, &[u32])> {
+        self.fitter.as_ref().map(|(f, p)| (f, p.as_slice()))
+    }
+
+    /// The calibrated lights, one per position the fit has seen.
+    pub fn lights(&self) -> &[Light] {
+        &self.lights
+    }
+
+    /// The layout, once established.
+    pub fn layout(&self) -> Option<&Layout> {
+        self.layout.as_ref()
+    }
+
+    /// Writes the final outputs: `lights.json`, `masks/light-NN.png` and the fit's files
+    /// (`material.json`, `weights.exr`, `weights.png`, `reference-spheres/`, `restored/`,
+    /// `residuals.json`; see [`crate::storage::write_outputs`]).
+    pub fn write_outputs(&self, observer: &mut dyn Observer) -> Result<(), SessionError> {
+        let lights: Vec<serde_json::Value> = self
+            .lights
+            .iter()
+            .zip(&self.plan.positions)
+            .map(|(l, p)| {
+                serde_json::json!({
+                    "direction": l.direction,
+                    "position": l.position,
+                    "intensity": l.intensity,
+                    "residual": l.residual,
+                    "commanded": p,
+                })
+            })
+            .collect();
+        crate::storage::write_json(
+            &self.out.join("lights.json"),
+            &serde_json::json!({ "lights": lights }),
+        )?;
+        if let Some(m) = &self.max_image {
+            // What sphere detection saw: the maximum over the lights (clipped = invalid).
+            imageio::write_hdr_exr(&self.out.join("layout-max.exr"), m)?;
+        }
+        let (Some(layout), Some((fitter, pixels))) = (&self.layout, &self.fitter) else {
+            observer.event(&Event::Warning(
+                "the layout was never established: no fit outputs written",
+            ));
+            return Ok(());
+        };
+        let masks = self.out.join("masks");
+        std::fs::create_dir_all(&masks).map_err(|source| SessionError::CreateDir {
+            path: masks.clone(),
+            source,
+        })?;
+        for (k, (hdr, light)) in self.hdrs.iter().zip(&self.lights).enumerate() {
+            let m = spherefit::geometry::masks(
+                hdr,
+                &layout.camera,
+                &layout.target,
+                &light.source(),
+                MASK_SHADOW_COS,
+                0.0,
+            );
+            let img = crate::storage::imageio::LdrImage {
+                width: hdr.width,
+                height: hdr.height,
+                channels: 1,
+                bit_depth: 8,
+                data: m.iter().map(|b| (b.0 as u16) << 4).collect(),
+            };
+            imageio::write_png(&masks.join(format!("{}.png", light_dir(k))), &img)?;
+        }
+        let px: Vec<usize> = pixels.iter().map(|&p| p as usize).collect();
+        crate::storage::write_outputs(
+            &self.out,
+            fitter,
+            &crate::storage::OutputLayout {
+                width: self.header.camera.width as usize,
+                height: self.header.camera.height as usize,
+                pixels: &px,
+                holdout_relative_rmse: None,
+                camera: layout.camera,
+                target: layout.target,
+                balls: &layout.balls,
+                card: layout.card.map(|c| (c.center, c.normal)),
+            },
+        )?;
+        Ok(())
+    }
+
+    /// The camera description this pipeline was built for.
+    pub fn header(&self) -> &Header {
+        &self.header
+    }
+
+    /// Where outputs go.
+    pub fn out_dir(&self) -> &Path {
+        &self.out
+    }
+}
+
+fn dev(during: &str, source: DeviceError) -> SessionError {
+    SessionError::Device {
+        during: during.to_string(),
+        source,
+    }
+}

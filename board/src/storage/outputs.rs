@@ -1,0 +1,623 @@
+//! Writes a finished fit into an output directory. Every index in a file name or a JSON
+//! value is 0-based and the same as in the JSON files: material `m` is
+//! `material.json`'s `materials[m]`, weight channel `m{m}` and `reference-spheres/
+//! material-{m}.png`; light `k` is position `k` of the recording, `hdr/light-{kk}.exr`,
+//! `restored/light-{kk}.png` and `residuals.json`'s `"light": k` (`docs/recording.md`,
+//! "Outputs").
+//!
+//! - `material.json`: `{"model": "ward-isotropic" | "lambert", "materials": [{"rho_d":
+//!   [r,g,b], "rho_s": [r,g,b], "beta": b}, ...], "objective": Q, "iterations": n}`;
+//! - `weights.exr`: f32 channels `m0`, `m1`, ... (the weights under the fit's scale
+//!   convention) and `valid` (1 where the pixel is a fitted point with a usable sample);
+//! - `weights.png`: the paper's Fig. 2c, 8-bit sRGB-free linear encoding R = γ of material
+//!   0, G = γ of material 1, B = 1 − R − G (each clamped to [0, 1]); pixels outside the
+//!   points are black;
+//! - `reference-spheres/material-M.png` (M from 0): each material alone (γ = 1) on an
+//!   orthographic sphere, whole, with a margin ([`REFERENCE_MARGIN`]), lit by a fixed
+//!   directional light from upper left-front ([`REFERENCE_LIGHT`]) through
+//!   [`spherefit::fit::relight`] (the renderer's shading), tone-mapped `(π L)^(1/2.2)` so a
+//!   white Lambertian facing the light is 1;
+//! - `restored/light-NN.exr` (NN from 00): the restored sphere under light NN, f32 R, G, B
+//!   and `valid` (the fitted points with a usable sample): [`spherefit::fit::relight`] of the
+//!   weights as `weights.exr` stores them (f32), the same values `spherefit render` gives the
+//!   result under its own lights; `restored/light-NN.png`: source | restored side by side,
+//!   both with the same exposure (the source's 99.5th percentile over the points maps to 1),
+//!   gamma 1/2.2;
+//! - `scene.json`: the capture camera (`model` `pinhole` with fx, fy, cx, cy, dist, or
+//!   `orthographic`; width, height), the target sphere (`center`, `radius`, camera frame, in
+//!   `units`: mm, or pixels for an orthographic camera), and the balls and the gray card
+//!   when the capture had them: what `spherefit texture`, `render` and `report` need;
+//! - `residuals.json`: per light (`"light"` from 0) and overall RMSE (absolute, in radiance units) and relative
+//!   RMSE `sqrt(Σ(pred − obs)² / Σ obs²)` over valid, lit samples, plus
+//!   `"holdout_relative_rmse"` when given.
+//!
+//! Pixels are addressed by index `row * width + col` (row 0 at the top).
+use super::imageio::{self, ImageIoError, LdrImage};
+use super::recording::light_dir;
+use serde_json::json;
+use spherefit::fit::{relight, Fitter, LightSource, Model, ResidualSums, SurfacePoint};
+use spherefit::geometry::{Camera, Sphere};
+use spherefit::response::Response;
+use spherefit::ward::Ward;
+use std::path::Path;
+
+type Result<T> = std::result::Result<T, ImageIoError>;
+
+/// The fit and the layout given to [`write_outputs`] do not fit together.
+fn mismatch(dir: &Path, what: String) -> ImageIoError {
+    ImageIoError::invalid(dir, what, None)
+}
+
+fn create_dir(dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| ImageIoError::io(dir, "cannot create", e))
+}
+
+/// Unit direction of the light used for the reference spheres.
+pub const REFERENCE_LIGHT: [f64; 3] = [-0.381_0, 0.381_0, 0.842_4];
+/// Side of the reference-sphere images, in pixels.
+pub const REFERENCE_SIZE: usize = 256;
+/// The reference sphere's radius as a fraction of half the image side: the rest is margin.
+pub const REFERENCE_MARGIN: f64 = 0.9;
+
+/// What [`write_outputs`] needs besides the fitter.
+#[derive(Debug, Clone, Copy)]
+pub struct OutputLayout<'a> {
+    /// Image width in pixels.
+    pub width: usize,
+    /// Image height in pixels.
+    pub height: usize,
+    /// Pixel index (`row * width + col`) of each of the fitter's points.
+    pub pixels: &'a [usize],
+    /// Held-out relative RMSE to record, if any.
+    pub holdout_relative_rmse: Option<f64>,
+    /// The capture camera (`scene.json`).
+    pub camera: Camera,
+    /// The target sphere, camera frame (`scene.json`).
+    pub target: Sphere,
+    /// The calibration balls, if the capture had them (`scene.json`).
+    pub balls: &'a [Sphere],
+    /// The gray card's centre and unit normal, if the capture had one (`scene.json`).
+    pub card: Option<([f64; 3], [f64; 3])>,
+}
+
+/// Writes every output file of the fit into `dir` (created if missing).
+pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> Result<()> {
+    let est = fitter.estimate().ok_or_else(|| {
+        ImageIoError::invalid(dir, "the fit has no estimate yet: no light was added", None)
+    })?;
+    if layout.pixels.len() != fitter.points().len() {
+        return Err(mismatch(
+            dir,
+            format!(
+                "{} pixel indices for {} points",
+                layout.pixels.len(),
+                fitter.points().len()
+            ),
+        ));
+    }
+    let npx = layout.width * layout.height;
+    if let Some(&bad) = layout.pixels.iter().find(|&&p| p >= npx) {
+        return Err(mismatch(
+            dir,
+            format!(
+                "pixel index {bad} outside a {}x{} image",
+                layout.width, layout.height
+            ),
+        ));
+    }
+    create_dir(dir)?;
+    let model = match fitter.config().model {
+        Model::Lambert => "lambert",
+        _ => "ward-isotropic",
+    };
+    let materials: Vec<_> = est
+        .materials
+        .iter()
+        .map(|m| json!({"rho_d": m.rho_d, "rho_s": m.rho_s, "beta": m.beta}))
+        .collect();
+    let material = json!({
+        "model": model,
+        "materials": materials,
+        "objective": est.objective,
+        "iterations": est.iterations,
+        "lights": est.lights,
+    });
+    write_json(&dir.join("material.json"), &material)?;
+
+    write_json(&dir.join("scene.json"), &scene_json(layout))?;
+
+    let k = est.materials.len();
+    let valid_pts = fitter.valid_points();
+    write_weights_exr(
+        &dir.join("weights.exr"),
+        layout,
+        &est.weights,
+        k,
+        &valid_pts,
+    )?;
+    write_weights_png(
+        &dir.join("weights.png"),
+        layout,
+        &est.weights,
+        k,
+        &valid_pts,
+    )?;
+
+    let refdir = dir.join("reference-spheres");
+    create_dir(&refdir)?;
+    for (m, mat) in est.materials.iter().enumerate() {
+        write_reference_sphere(&refdir.join(format!("material-{m}.png")), mat)?;
+    }
+
+    let restored = dir.join("restored");
+    create_dir(&restored)?;
+    let mut per_light = Vec::new();
+    let mut total = ResidualSums::default();
+    // The weights as weights.exr stores them, so a render of the result reproduces these.
+    let stored: Vec<f64> = est.weights.iter().map(|&w| w as f32 as f64).collect();
+    for (l, light) in fitter.lights().iter().enumerate() {
+        let (obs, valid) = fitter.observations(l);
+        let pred: Vec<[f32; 3]> = fitter
+            .points()
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                relight(&est.materials, &stored[i * k..(i + 1) * k], p, light).map(|x| x as f32)
+            })
+            .collect();
+        let name = light_dir(l);
+        write_restored_exr(
+            &restored.join(format!("{name}.exr")),
+            layout,
+            &pred,
+            &valid_pts,
+        )?;
+        write_restored(
+            &restored.join(format!("{name}.png")),
+            layout,
+            &pred,
+            obs,
+            valid,
+        )?;
+        let s = fitter.residual_sums(light, obs, valid);
+        total.add(&s);
+        per_light.push(json!({
+            "light": l,
+            "rmse": s.rmse(),
+            "relative_rmse": s.relative_rmse(),
+            "samples": s.samples,
+        }));
+    }
+    let mut residuals = json!({
+        "per_light": per_light,
+        "overall": {
+            "rmse": total.rmse(),
+            "relative_rmse": total.relative_rmse(),
+            "samples": total.samples,
+        },
+    });
+    if let Some(h) = layout.holdout_relative_rmse {
+        residuals["holdout_relative_rmse"] = json!(h);
+    }
+    write_json(&dir.join("residuals.json"), &residuals)
+}
+
+/// Writes pretty JSON plus a newline (fsynced, atomic rename).
+pub fn write_json(path: &Path, v: &serde_json::Value) -> Result<()> {
+    let mut s = serde_json::to_string_pretty(v)
+        .map_err(|e| ImageIoError::invalid(path, "cannot serialise", Some(Box::new(e))))?;
+    s.push('\n');
+    write_text(path, &s)
+}
+
+/// Writes `text` (fsynced, atomic rename).
+fn write_text(path: &Path, text: &str) -> Result<()> {
+    imageio::write_atomically(path, |w| {
+        use std::io::Write;
+        Ok(w.write_all(text.as_bytes())?)
+    })
+}
+
+/// Writes `code,g_r,g_g,g_b` (g = ln exposure, g(mid) = 0) for every code (fsynced, atomic
+/// rename): the camera response as `OUT/response.csv`.
+pub fn write_response_csv(path: &Path, response: &Response) -> Result<()> {
+    use std::fmt::Write as _;
+    let t = [response.table(0), response.table(1), response.table(2)];
+    let mut text = String::from("code,g_r,g_g,g_b\n");
+    for (z, ((r, g), b)) in t[0].iter().zip(&t[1]).zip(&t[2]).enumerate() {
+        let _ = writeln!(text, "{z},{r},{g},{b}");
+    }
+    write_text(path, &text)
+}
+
+fn write_png_rgb8(path: &Path, width: usize, height: usize, data: &[u8]) -> Result<()> {
+    imageio::write_png(
+        path,
+        &LdrImage {
+            width: width as u32,
+            height: height as u32,
+            channels: 3,
+            bit_depth: 8,
+            data: data.iter().map(|&b| b as u16).collect(),
+        },
+    )
+}
+
+fn to_u8(x: f64) -> u8 {
+    (x.clamp(0.0, 1.0) * 255.0).round() as u8
+}
+
+fn write_weights_exr(
+    path: &Path,
+    layout: &OutputLayout<'_>,
+    weights: &[f64],
+    k: usize,
+    valid: &[bool],
+) -> Result<()> {
+    let npx = layout.width * layout.height;
+    let mut planes: Vec<(String, Vec<f32>)> = Vec::with_capacity(k + 1);
+    for m in 0..k {
+        let mut v = vec![0.0f32; npx];
+        for (i, &p) in layout.pixels.iter().enumerate() {
+            v[p] = weights[i * k + m] as f32;
+        }
+        planes.push((format!("m{m}"), v));
+    }
+    let mut v = vec![0.0f32; npx];
+    for (i, &p) in layout.pixels.iter().enumerate() {
+        v[p] = if valid[i] { 1.0 } else { 0.0 };
+    }
+    planes.push(("valid".into(), v));
+    let refs: Vec<(&str, &[f32])> = planes
+        .iter()
+        .map(|(n, v)| (n.as_str(), v.as_slice()))
+        .collect();
+    imageio::write_exr_channels(path, layout.width as u32, layout.height as u32, &refs)
+}
+
+fn write_weights_png(
+    path: &Path,
+    layout: &OutputLayout<'_>,
+    weights: &[f64],
+    k: usize,
+    valid: &[bool],
+) -> Result<()> {
+    let mut data = vec![0u8; layout.width * layout.height * 3];
+    for (i, &p) in layout.pixels.iter().enumerate() {
+        if !valid[i] {
+            continue;
+        }
+        let g1 = weights[i * k];
+        let g2 = if k > 1 { weights[i * k + 1] } else { 0.0 };
+        data[p * 3] = to_u8(g1);
+        data[p * 3 + 1] = to_u8(g2);
+        data[p * 3 + 2] = to_u8(1.0 - g1.clamp(0.0, 1.0) - g2.clamp(0.0, 1.0));
+    }
+    write_png_rgb8(path, layout.width, layout.height, &data)
+}
+
+fn write_reference_sphere(path: &Path, mat: &Ward) -> Result<()> {
+    let n = REFERENCE_SIZE;
+    let light = LightSource::Directional {
+        direction: REFERENCE_LIGHT,
+        irradiance: [1.0; 3],
+    };
+    let mut data = vec![0u8; n * n * 3];
+    for row in 0..n {
+        for col in 0..n {
+            let x = ((col as f64 + 0.5) / n as f64 * 2.0 - 1.0) / REFERENCE_MARGIN;
+            let y = (1.0 - (row as f64 + 0.5) / n as f64 * 2.0) / REFERENCE_MARGIN;
+            let r2 = x * x + y * y;
+            if r2 >= 1.0 {
+                continue;
+            }
+            let p = SurfacePoint {
+                normal: [x, y, (1.0 - r2).sqrt()],
+                view: [0.0, 0.0, 1.0],
+                position: [0.0; 3],
+            };
+            let l = relight(core::slice::from_ref(mat), &[1.0], &p, &light);
+            for c in 0..3 {
+                data[(row * n + col) * 3 + c] =
+                    to_u8((std::f64::consts::PI * l[c]).max(0.0).powf(1.0 / 2.2));
+            }
+        }
+    }
+    write_png_rgb8(path, n, n, &data)
+}
+
+/// `scene.json` (module docs).
+fn scene_json(layout: &OutputLayout<'_>) -> serde_json::Value {
+    let sphere = |s: &Sphere| json!({"center": s.center, "radius": s.radius});
+    let (camera, units) = match layout.camera {
+        Camera::Orthographic => (
+            json!({"model": "orthographic", "width": layout.width, "height": layout.height}),
+            "px",
+        ),
+        Camera::Pinhole(k) => (
+            json!({
+                "model": "pinhole",
+                "width": layout.width,
+                "height": layout.height,
+                "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy,
+                "dist": k.dist,
+            }),
+            "mm",
+        ),
+    };
+    json!({
+        "camera": camera,
+        "units": units,
+        "target": sphere(&layout.target),
+        "balls": layout.balls.iter().map(sphere).collect::<Vec<_>>(),
+        "card": layout.card.map(|(c, n)| json!({"center": c, "normal": n})),
+    })
+}
+
+fn write_restored_exr(
+    path: &Path,
+    layout: &OutputLayout<'_>,
+    pred: &[[f32; 3]],
+    valid: &[bool],
+) -> Result<()> {
+    let npx = layout.width * layout.height;
+    let mut planes = vec![vec![0.0f32; npx]; 4];
+    for (i, &p) in layout.pixels.iter().enumerate() {
+        for c in 0..3 {
+            planes[c][p] = pred[i][c];
+        }
+        planes[3][p] = if valid[i] { 1.0 } else { 0.0 };
+    }
+    imageio::write_exr_channels(
+        path,
+        layout.width as u32,
+        layout.height as u32,
+        &[
+            ("R", &planes[0]),
+            ("G", &planes[1]),
+            ("B", &planes[2]),
+            ("valid", &planes[3]),
+        ],
+    )
+}
+
+fn write_restored(
+    path: &Path,
+    layout: &OutputLayout<'_>,
+    pred: &[[f32; 3]],
+    obs: &[[f32; 3]],
+    valid: &[bool],
+) -> Result<()> {
+    let (w, h) = (layout.width, layout.height);
+    // Exposure: the source's 99.5th percentile over the valid points maps to 1.
+    let mut v: Vec<f64> = obs
+        .iter()
+        .zip(valid)
+        .filter(|(_, &ok)| ok)
+        .flat_map(|(o, _)| o.iter().map(|&x| x as f64))
+        .filter(|x| x.is_finite())
+        .collect();
+    v.sort_by(|a, b| a.total_cmp(b));
+    let scale = v
+        .get(((v.len() as f64 * 0.995).ceil() as usize).saturating_sub(1))
+        .copied()
+        .filter(|&s| s > 0.0)
+        .unwrap_or(1.0);
+    let tone = |x: f64| to_u8((x / scale).max(0.0).powf(1.0 / 2.2));
+    let mut data = vec![0u8; 2 * w * h * 3];
+    for (i, &p) in layout.pixels.iter().enumerate() {
+        let (row, col) = (p / w, p % w);
+        for c in 0..3 {
+            if valid[i] {
+                data[(row * 2 * w + col) * 3 + c] = tone(obs[i][c] as f64);
+            }
+            data[(row * 2 * w + w + col) * 3 + c] = tone(pred[i][c] as f64);
+        }
+    }
+    write_png_rgb8(path, 2 * w, h, &data)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use spherefit::fit::FitConfig;
+
+    /// A 12×10 image with a small orthographic sphere, one Ward material, 4 lights.
+    fn tiny() -> (Fitter, Vec<usize>, usize, usize) {
+        let (w, h) = (12usize, 10usize);
+        let truth = Ward {
+            rho_d: [0.5, 0.4, 0.3],
+            rho_s: [0.2; 3],
+            beta: 0.2,
+        };
+        let mut pts = Vec::new();
+        let mut pix = Vec::new();
+        for row in 0..h {
+            for col in 0..w {
+                let x = (col as f64 + 0.5 - 6.0) / 4.5;
+                let y = -(row as f64 + 0.5 - 5.0) / 4.5;
+                let r2 = x * x + y * y;
+                if r2 < 0.95 {
+                    pts.push(SurfacePoint {
+                        normal: [x, y, (1.0 - r2).sqrt()],
+                        view: [0.0, 0.0, 1.0],
+                        position: [0.0; 3],
+                    });
+                    pix.push(row * w + col);
+                }
+            }
+        }
+        let cfg = FitConfig {
+            materials: 2,
+            ..FitConfig::default()
+        };
+        let mut f = Fitter::new(cfg, pts.clone()).unwrap();
+        for d in [
+            [0.0, 0.0, 1.0],
+            [0.5, 0.0, 0.866],
+            [0.0, 0.5, 0.866],
+            [-0.4, -0.3, 0.866],
+        ] {
+            let l = LightSource::Directional {
+                direction: d,
+                irradiance: [1.0; 3],
+            };
+            let obs: Vec<[f32; 3]> = pts
+                .iter()
+                .map(|p| match l.at(p) {
+                    Some((g, irr)) => truth.radiance(&g, irr).map(|x| x as f32),
+                    None => [0.0; 3],
+                })
+                .collect();
+            f.add_light(l, &obs, &vec![true; pts.len()]).unwrap();
+        }
+        (f, pix, w, h)
+    }
+
+    fn read_png(path: &Path) -> (u32, u32) {
+        let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
+        let mut r = dec.read_info().unwrap();
+        let mut buf = vec![0u8; r.output_buffer_size()];
+        let info = r.next_frame(&mut buf).unwrap();
+        (info.width, info.height)
+    }
+
+    #[test]
+    fn written_files_parse_back() {
+        let (f, pix, w, h) = tiny();
+        let dir = tempfile::tempdir().unwrap();
+        let layout = OutputLayout {
+            width: w,
+            height: h,
+            pixels: &pix,
+            holdout_relative_rmse: Some(0.125),
+            camera: Camera::Orthographic,
+            target: Sphere {
+                center: [6.0, -5.0, 0.0],
+                radius: 4.5,
+            },
+            balls: &[],
+            card: None,
+        };
+        write_outputs(dir.path(), &f, &layout).unwrap();
+        let est = f.estimate().unwrap();
+
+        let m: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.path().join("material.json")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(m["model"], "ward-isotropic");
+        assert_eq!(m["materials"].as_array().unwrap().len(), 2);
+        assert_eq!(
+            m["materials"][0]["beta"].as_f64().unwrap(),
+            est.materials[0].beta
+        );
+        assert_eq!(m["iterations"].as_u64().unwrap(), est.iterations as u64);
+
+        let r: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.path().join("residuals.json")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(r["per_light"].as_array().unwrap().len(), 4);
+        for (k, l) in r["per_light"].as_array().unwrap().iter().enumerate() {
+            assert_eq!(
+                l["light"].as_u64(),
+                Some(k as u64),
+                "0-based, as hdr/light-NN"
+            );
+        }
+        assert_eq!(r["holdout_relative_rmse"].as_f64().unwrap(), 0.125);
+        assert!(r["overall"]["relative_rmse"].as_f64().unwrap() < 0.05);
+
+        use exr::prelude::*;
+        let img = read_all_flat_layers_from_file(dir.path().join("weights.exr")).unwrap();
+        let layer = &img.layer_data[0];
+        let names: Vec<String> = layer
+            .channel_data
+            .list
+            .iter()
+            .map(|c| c.name.to_string())
+            .collect();
+        assert_eq!(names, ["m0", "m1", "valid"]);
+        let m0: Vec<f32> = layer.channel_data.list[0]
+            .sample_data
+            .values_as_f32()
+            .collect();
+        assert_eq!(m0.len(), w * h);
+        assert_eq!(m0[pix[3]], est.weights[3 * 2] as f32);
+
+        assert_eq!(
+            read_png(&dir.path().join("weights.png")),
+            (w as u32, h as u32)
+        );
+        assert_eq!(
+            read_png(&dir.path().join("restored/light-03.png")),
+            (2 * w as u32, h as u32)
+        );
+        assert!(!dir.path().join("restored/light-04.png").exists());
+        // restored/*.exr: the renderer's shading of the stored (f32) weights; where the fit
+        // samples (n·l > LIT_COS_MIN) that is the fit's own prediction to f32 rounding.
+        let (rw, rh, planes) =
+            imageio::read_exr_channels(&dir.path().join("restored/light-03.exr")).unwrap();
+        assert_eq!((rw as usize, rh as usize), (w, h));
+        let plane = |n: &str| &planes.iter().find(|(c, _)| c == n).unwrap().1;
+        let light = f.lights()[3];
+        let mut compared = 0;
+        for (i, &p) in pix.iter().enumerate() {
+            let pt = &f.points()[i];
+            if light.at(pt).is_none() {
+                continue;
+            }
+            let want = f.predict(i, &light);
+            for (c, name) in ["R", "G", "B"].iter().enumerate() {
+                let got = plane(name)[p] as f64;
+                assert!(
+                    (got - want[c]).abs() <= 1e-6 * want[c].abs().max(1e-3),
+                    "{got} vs {}",
+                    want[c]
+                );
+            }
+            assert_eq!(plane("valid")[p], 1.0);
+            compared += 1;
+        }
+        assert!(
+            compared > pix.len() / 3,
+            "{compared} of {} points compared",
+            pix.len()
+        );
+        let scene: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.path().join("scene.json")).unwrap())
+                .unwrap();
+        assert_eq!(scene["camera"]["model"], "orthographic");
+        assert_eq!(scene["target"]["radius"].as_f64().unwrap(), 4.5);
+        assert_eq!(scene["units"], "px");
+        assert!(!dir.path().join("reference-spheres/material-2.png").exists());
+        for n in 0..2 {
+            let p = dir
+                .path()
+                .join(format!("reference-spheres/material-{n}.png"));
+            assert_eq!(read_png(&p), (REFERENCE_SIZE as u32, REFERENCE_SIZE as u32));
+        }
+    }
+
+    #[test]
+    fn mismatched_pixels_are_an_error() {
+        let (f, pix, w, h) = tiny();
+        let dir = tempfile::tempdir().unwrap();
+        let layout = OutputLayout {
+            width: w,
+            height: h,
+            pixels: &pix[1..],
+            holdout_relative_rmse: None,
+            camera: Camera::Orthographic,
+            target: Sphere {
+                center: [6.0, -5.0, 0.0],
+                radius: 4.5,
+            },
+            balls: &[],
+            card: None,
+        };
+        let e = write_outputs(dir.path(), &f, &layout).unwrap_err();
+        assert_eq!(e.kind(), crate::storage::ErrorKind::Invalid, "{e}");
+    }
+}

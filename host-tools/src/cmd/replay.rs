@@ -1,0 +1,181 @@
+//! `spherefit replay DIR --out OUT`: runs the pipeline over a recording, with the
+//! recording's replay devices plugged in where the rig plugs in its camera and arm.
+//!
+//! `--calib FILE` replaces the intrinsics of the recording's header with an OpenCV
+//! calibration file's ([`crate::calib`]): a lab calibrates its camera with OpenCV (or
+//! Bouguet's toolbox, which OpenCV follows), often after the capture, and replays with it.
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use spherefit_board::session::{Event, Observer};
+use spherefit_board::session::{NoJournal, Outcome, Pipeline, Plan, ResponsePlan};
+use spherefit_board::storage::replay;
+use spherefit_board::storage::Intrinsics;
+
+/// Arguments of `spherefit replay`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Recording directory (with manifest.json), as the rig or `spherefit synth` wrote it.
+    pub recording: PathBuf,
+    /// Output directory (created; existing files of the same names are replaced).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Camera response: `recover` (Debevec–Malik from the first bracket), `linear`, or
+    /// `auto` (recover for ≤ 10-bit codes, linear above).
+    #[arg(long, default_value = "auto")]
+    pub response: String,
+    /// Smoothness λ for response recovery, as for 50 samples (it is scaled by
+    /// √(samples / 50)).
+    #[arg(long, value_name = "L", default_value_t = spherefit_board::session::DEFAULT_LAMBDA)]
+    pub lambda: f64,
+    /// OpenCV calibration file (YAML or JSON with `camera_matrix` and
+    /// `distortion_coefficients`, as `calibrateCamera` writes them): its pinhole intrinsics
+    /// and distortion replace the recording header's. A file that names another
+    /// `image_width`/`image_height` than the recording's is refused.
+    #[arg(long, value_name = "FILE")]
+    pub calib: Option<PathBuf>,
+}
+
+/// Prints each estimate as a `key=value` line on stdout (the sequence the rig's console
+/// shows) and drives a progress bar on stderr when stderr is a terminal.
+pub struct Reporter {
+    bar: Option<indicatif::ProgressBar>,
+}
+
+impl Reporter {
+    /// A reporter for `positions × exposures` frames.
+    pub fn new(total_frames: u64) -> Self {
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let b = indicatif::ProgressBar::new(total_frames);
+            b.set_style(
+                indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames {msg}")
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            b
+        });
+        Reporter { bar }
+    }
+
+    fn line(&self, s: String) {
+        match &self.bar {
+            Some(b) => b.println(s),
+            None => println!("{s}"),
+        }
+    }
+}
+
+impl Observer for Reporter {
+    fn event(&mut self, event: &Event<'_>) {
+        match event {
+            Event::Exposure { .. } => {
+                if let Some(b) = &self.bar {
+                    b.inc(1);
+                }
+            }
+            Event::Position { k, n, .. } => {
+                if let Some(b) = &self.bar {
+                    b.set_message(format!("light {}/{n}", k + 1));
+                }
+            }
+            Event::Fit {
+                k,
+                n,
+                objective,
+                iterations,
+            } => self.line(format!(
+                "light={}/{n} objective={objective:.6e} iterations={iterations}",
+                k + 1
+            )),
+            Event::Warning(w) => self.line(format!("warning={w:?}")),
+            _ => {}
+        }
+    }
+}
+
+impl Drop for Reporter {
+    fn drop(&mut self) {
+        if let Some(b) = &self.bar {
+            b.finish_and_clear();
+        }
+    }
+}
+
+/// Parses `--response` and checks `--lambda`.
+pub fn response_plan(name: &str, lambda: f64, bit_depth: u8) -> anyhow::Result<ResponsePlan> {
+    if !(lambda.is_finite() && lambda >= 0.0) {
+        anyhow::bail!("--lambda {lambda}: must be finite and >= 0");
+    }
+    Ok(match name {
+        "auto" => match ResponsePlan::default_for(bit_depth) {
+            ResponsePlan::Recover { samples, .. } => ResponsePlan::Recover { lambda, samples },
+            other => other,
+        },
+        "linear" => ResponsePlan::Linear,
+        "recover" => ResponsePlan::Recover {
+            lambda,
+            samples: spherefit_board::session::DEFAULT_SAMPLES,
+        },
+        other => anyhow::bail!("--response {other:?}: expected auto, linear or recover"),
+    })
+}
+
+/// Runs `spherefit replay`.
+pub fn run(args: &Args) -> anyhow::Result<()> {
+    let (mut camera, mut arm, manifest) = replay::open(&args.recording)?;
+    if manifest.positions.is_empty() {
+        anyhow::bail!(
+            "{}: the recording has no committed light positions",
+            args.recording.display()
+        );
+    }
+    let mut header = manifest.header.clone();
+    if let Some(path) = &args.calib {
+        let k = crate::calib::for_image(path, header.camera.width, header.camera.height)?;
+        println!(
+            "intrinsics from {}: fx {} fy {} cx {} cy {} dist {:?}",
+            path.display(),
+            k.fx,
+            k.fy,
+            k.cx,
+            k.cy,
+            k.dist
+        );
+        header.intrinsics = Some(Intrinsics {
+            fx: k.fx,
+            fy: k.fy,
+            cx: k.cx,
+            cy: k.cy,
+            dist: k.dist,
+        });
+    }
+    let (positions, exposures_s) = replay::plan_of(&manifest);
+    let plan = Plan {
+        response: response_plan(
+            &args.response,
+            args.lambda,
+            manifest.header.camera.bit_depth,
+        )?,
+        positions,
+        exposures_s,
+        fit: spherefit::fit::FitConfig::default(),
+    };
+    let frames = (plan.positions.len() * plan.exposures_s.len()) as u64;
+    let mut pipeline = Pipeline::new(header, plan, &args.out)
+        .with_context(|| format!("output directory {}", args.out.display()))?;
+    let mut reporter = Reporter::new(frames);
+    pipeline.home(&mut arm, &mut reporter)?;
+    match pipeline.run(&mut camera, &mut arm, &mut NoJournal, &mut reporter)? {
+        Outcome::Completed => {}
+        Outcome::Aborted { next } => anyhow::bail!("replay stopped at position {next}"),
+    }
+    drop(reporter);
+    println!(
+        "replayed {} positions from {} into {}",
+        pipeline.processed(),
+        args.recording.display(),
+        args.out.display()
+    );
+    Ok(())
+}
