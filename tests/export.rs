@@ -1,19 +1,32 @@
-//! Exports checked by the target tools themselves (issue 10): the glTF by the Khronos
-//! glTF-Validator, the `.mtlx` by MaterialX's `Document.validate()`, and the Mitsuba scene
-//! rendered by Mitsuba 3 against spherefit's tracer evaluating the same converted material.
+//! Issue 10: `spherefit export` checked by the target tools themselves — the glTF by the
+//! Khronos glTF-Validator, the `.mtlx` by MaterialX's `Document.validate()`, and the Mitsuba
+//! scenes rendered by Mitsuba 3 against `spherefit render` of the same scene — on the issue's
+//! own results: the stripes and marble presets at 7 lights, `synth --seed 3`, replayed
+//! (`util::replayed`).
 //!
 //! The tools are installed by `.ci/validators` (run by `.ci/setup`) under
 //! `target/validators/`; a test whose tool is missing fails and names that script.
+//!
+//! The figures (`cargo test -p spherefit-host --test tests -- export:: --nocapture`) are
+//! quoted in docs/export.md.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use spherefit::ward::Ward;
+use spherefit_host::cli::{Cli, Command as Sub};
 use spherefit_host::export::convert::{self, GltfTable};
-use spherefit_host::export::shader::{MitsubaShader, WardShader};
-use spherefit_host::export::{self as export, ExportCamera, ExportScene, WeightTexture};
-use spherefit_host::render::mesh::{self, Mesh, SCENE_RADIUS_MM};
-use spherefit_host::render::trace::{self, Image, PointLight, RenderOptions, Scene};
+use spherefit_host::export::model::MitsubaMaterial;
+use spherefit_host::export::report::{interior_pixels, relative_rmse};
+use spherefit_host::export::shader::BlendShader;
+use spherefit_host::export::{self as export, ExportScene};
+use spherefit_host::render::camera::ViewSpec;
+use spherefit_host::render::mesh::{self, SCENE_RADIUS_MM};
+use spherefit_host::render::trace::{self, PointLight, RenderOptions, Scene};
+use spherefit_host::shade::{read_exr, Rendered};
+use spherefit_host::texture::Texture;
+
+use crate::util::{self, read_json, Dir};
 
 /// The workspace root.
 fn root() -> PathBuf {
@@ -37,7 +50,9 @@ fn python() -> PathBuf {
 }
 
 fn run(cmd: &mut Command) -> String {
-    let out = cmd.output().expect("the validator starts");
+    let out = cmd
+        .output()
+        .unwrap_or_else(|e| panic!("{cmd:?} does not start: {e}"));
     let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
     assert!(
         out.status.success(),
@@ -48,7 +63,492 @@ fn run(cmd: &mut Command) -> String {
     stdout
 }
 
-/// The stripes preset's materials (light wood, dark grain).
+/// The issue's teapot scene: the built-in teapot (60k triangles) under two novel point lights
+/// at about 50° from the camera (intensity: the result's mean), a look-at camera at 256×192.
+const TEAPOT: [&str; 12] = [
+    "--mesh",
+    "teapot",
+    "--eye",
+    "0,80,350",
+    "--fov",
+    "40",
+    "--size",
+    "256x192",
+    "--light",
+    "200,300,250",
+    "--light=-250,100,150",
+    "--tile",
+];
+
+/// `spherefit export RESULT --format FORMAT --out OUT ARGS...`, which must succeed; prints
+/// its output and returns the report.
+fn export_cli(result: &Path, format: &str, out: &Path, args: &[&str]) -> serde_json::Value {
+    let o = util::spherefit(["export"])
+        .arg(result)
+        .args(["--format", format, "--out"])
+        .arg(out)
+        .args(args)
+        .ok();
+    eprint!("{}", o.stdout);
+    read_json(&out.join("export-report.json"))
+}
+
+/// The same export's scene, assembled in-process from the same command line.
+fn prepared(result: &Path, out: &Path, args: &[&str]) -> spherefit_host::cmd::export::Prepared {
+    use clap::Parser;
+    let mut line: Vec<String> = ["spherefit", "export"].map(String::from).to_vec();
+    line.push(result.display().to_string());
+    line.extend(["--format", "mitsuba", "--out"].map(String::from));
+    line.push(out.display().to_string());
+    line.extend(args.iter().map(|a| a.to_string()));
+    let Sub::Export(a) = Cli::parse_from(line).command else {
+        unreachable!("parsed as export")
+    };
+    spherefit_host::cmd::export::prepare(&a).unwrap()
+}
+
+/// Renders `scene` with Mitsuba 3 (tests/export/mitsuba_render.py: one light at a time,
+/// summed) at `spp` samples per pixel.
+fn mitsuba(scene: &Path, out: &Path, spp: u32) -> Rendered {
+    let printed = run(Command::new(python())
+        .arg(root().join("tests/export/mitsuba_render.py"))
+        .arg(scene)
+        .arg(out)
+        .arg(spp.to_string()));
+    eprint!("{printed}");
+    read_exr(out).unwrap()
+}
+
+/// Mitsuba's samples per pixel in the scene comparisons (stratified: 8×8 jittered), and
+/// spherefit's regular sub-samples per side: measured, the Ward plugin's difference with
+/// spherefit falls from 1.3% at 16 spp to 0.3% at 64 (marble, whose veins vary inside a
+/// pixel), so the comparison is not limited by pixel sampling noise at 64.
+const MITSUBA_SPP: u32 = 64;
+const SPHEREFIT_SAMPLES_PER_SIDE: &str = "8";
+
+/// Mitsuba against spherefit on the same material: the *renderer* difference. Measured
+/// 0.2–0.3% (docs/export.md) for both the portable scene (Mitsuba's stock BSDFs against
+/// spherefit's evaluation of the same tree) and the exact one (the Ward plugin against
+/// `spherefit render`); bound at about 3×, leaving room for Mitsuba's f32 arithmetic and its
+/// jittered samples against spherefit's regular grid.
+const RENDERER_TOLERANCE: f64 = 0.01;
+/// The issue's target for Mitsuba's render of the exported scene against `spherefit
+/// render`; met by the exact (Ward plugin) scene.
+const ISSUE_TARGET: f64 = 0.05;
+/// The portable scene's conversion cost in the render (the fitted microfacet material
+/// against Ward in spherefit's renderer), measured 1.0% (stripes) and 1.4% (marble) in this
+/// scene; bound at 2× the larger, so a regression of the fit shows.
+const PORTABLE_CONVERSION_BOUND: f64 = 0.03;
+/// The report's own figure (2×2 samples per pixel) against the same at 8×8.
+const REPORT_SAMPLING: f64 = 0.003;
+
+fn mitsuba_teapot(preset: &str) {
+    let fx = util::replayed(preset, 7, 3);
+    let dir = Dir::new();
+    let out = dir.join("mitsuba");
+    let report = export_cli(&fx.result, "mitsuba", &out, &TEAPOT);
+    for f in report["files"].as_array().unwrap() {
+        assert!(out.join(f.as_str().unwrap()).is_file(), "{f}");
+    }
+    // spherefit render of the same scene: the report's own command line, 8×8 sub-samples.
+    let line = report["provenance"]["render_equivalent"].as_str().unwrap();
+    let ward_exr = dir.join("ward.exr");
+    let words: Vec<String> = line
+        .split_whitespace()
+        .skip(2)
+        .map(|w| {
+            if w == "IMG.exr" {
+                ward_exr.display().to_string()
+            } else {
+                w.to_string()
+            }
+        })
+        .collect();
+    let o = util::spherefit(["render"])
+        .args(&words)
+        .args(["--supersample", SPHEREFIT_SAMPLES_PER_SIDE])
+        .ok();
+    eprint!("{}", o.stdout);
+    let ward = read_exr(&ward_exr).unwrap();
+    // spherefit's own evaluation of scene.xml's converted tree, same sampling.
+    let p = prepared(&fx.result, &dir.join("unused"), &TEAPOT);
+    let scene = p.scene();
+    let fits: Vec<_> = scene
+        .materials
+        .iter()
+        .map(|w| convert::fit_mitsuba(w).params)
+        .collect();
+    let tree = export::mitsuba::build(&scene, &fits).unwrap();
+    let view = scene.view().unwrap();
+    let options = RenderOptions {
+        samples_per_side: 8,
+        shadows: true,
+    };
+    let converted = Rendered::from_trace(trace::render(
+        &Scene::new(scene.mesh.clone()),
+        scene.lights,
+        &view,
+        &BlendShader::<MitsubaMaterial>::new(&tree.materials, &tree.planes),
+        &options,
+    ));
+    let portable = mitsuba(
+        &out.join("scene.xml"),
+        &dir.join("portable.exr"),
+        MITSUBA_SPP,
+    );
+    let exact = mitsuba(
+        &out.join("scene-ward.xml"),
+        &dir.join("exact.exr"),
+        MITSUBA_SPP,
+    );
+    let pixels = interior_pixels(&ward);
+    let e = |a: &Rendered, b: &Rendered| relative_rmse(&a.rgb, &b.rgb, &pixels);
+    let (renderer, conversion, total) = (
+        e(&portable, &converted),
+        e(&converted, &ward),
+        e(&portable, &ward),
+    );
+    let exact_total = e(&exact, &ward);
+    let report_conversion = report["render"]["relative_rmse"].as_f64().unwrap();
+    let fit_errors: Vec<f64> = report["materials"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m["relative_rmse"].as_f64().unwrap())
+        .collect();
+    eprintln!(
+        "{preset} teapot {}x{}, 2 lights, {} interior px, Mitsuba {MITSUBA_SPP} spp vs spherefit \
+         {s}x{s}:\n  exact (scene-ward.xml, Ward plugin) vs spherefit render: {exact_total:.4}\n  \
+         portable (scene.xml) vs spherefit render: {total:.4} = conversion {conversion:.4} \
+         (spherefit: converted vs Ward; the report's 2x2 figure {report_conversion:.4}) + \
+         renderers {renderer:.4} (Mitsuba vs spherefit, same converted BSDF)\n  per-material \
+         BRDF fits {fit_errors:.4?}",
+        ward.width,
+        ward.height,
+        pixels.len(),
+        s = SPHEREFIT_SAMPLES_PER_SIDE
+    );
+    // Most of the image is surface, and it is lit.
+    assert!(pixels.len() > 4000, "{}", pixels.len());
+    let lit = pixels.iter().filter(|&&i| ward.rgb[i][0] > 0.0).count();
+    assert!(lit > pixels.len() / 2, "{lit} lit of {}", pixels.len());
+    assert!(
+        exact_total < RENDERER_TOLERANCE,
+        "{preset}: Ward plugin {exact_total}"
+    );
+    assert!(exact_total < ISSUE_TARGET);
+    assert!(
+        renderer < RENDERER_TOLERANCE,
+        "{preset}: renderer {renderer}"
+    );
+    assert!(
+        conversion < PORTABLE_CONVERSION_BOUND,
+        "{preset}: conversion {conversion}"
+    );
+    assert!(
+        (report_conversion - conversion).abs() < REPORT_SAMPLING,
+        "{preset}: report {report_conversion} vs {conversion}"
+    );
+}
+
+#[test]
+fn mitsuba_renders_the_exported_stripes_teapot_as_spherefit_renders_it() {
+    mitsuba_teapot("stripes");
+}
+
+#[test]
+fn mitsuba_renders_the_exported_marble_teapot_as_spherefit_renders_it() {
+    mitsuba_teapot("marble");
+}
+
+fn gltf_report(file: &Path) -> serde_json::Value {
+    let npm = tool("npm/node_modules/gltf-validator").join("../..");
+    let text = run(Command::new("node")
+        .arg(root().join("tests/export/gltf_validate.mjs"))
+        .arg(npm)
+        .arg(file));
+    serde_json::from_str(&text).expect("the validator prints JSON")
+}
+
+/// Prints the validator's counts; panics unless 0 errors and 0 warnings.
+fn assert_gltf_clean(name: &str, file: &Path) {
+    let report = gltf_report(file);
+    let issues = &report["issues"];
+    eprintln!(
+        "{name}: glTF-Validator {}: {} errors, {} warnings, {} infos, {} hints {}",
+        report["validatorVersion"],
+        issues["numErrors"],
+        issues["numWarnings"],
+        issues["numInfos"],
+        issues["numHints"],
+        issues["messages"]
+    );
+    assert_eq!(issues["numErrors"], 0, "{}", issues["messages"]);
+    assert_eq!(issues["numWarnings"], 0, "{}", issues["messages"]);
+    // The validator saw the whole asset: the mesh, the textures and the extensions.
+    let info = &report["info"];
+    assert_eq!(info["drawCallCount"], 1, "{info}");
+    assert_eq!(info["materialCount"], 1, "{info}");
+    assert!(
+        info["extensionsUsed"]
+            .as_array()
+            .is_some_and(|e| e.len() == 2),
+        "{info}"
+    );
+    let resources = info["resources"].as_array().unwrap();
+    assert_eq!(
+        resources
+            .iter()
+            .filter(|r| r["pointer"].as_str().unwrap().starts_with("/images/"))
+            .count(),
+        3,
+        "{info}"
+    );
+}
+
+#[test]
+fn gltf_of_the_stripes_and_marble_results_validates_with_no_errors_or_warnings() {
+    for preset in ["stripes", "marble"] {
+        let fx = util::replayed(preset, 7, 3);
+        let dir = Dir::new();
+        let out = dir.join("gltf");
+        let report = export_cli(&fx.result, "gltf", &out, &TEAPOT);
+        let mix = &report["format_details"]["mixtures"];
+        eprintln!(
+            "{preset} glTF: render conversion {:.4}; baked texels mean {:.4} max {:.4}, {} clamped; table worst node {:.4}",
+            report["render"]["relative_rmse"].as_f64().unwrap(),
+            mix["baked_texel_relative_rmse_mean"].as_f64().unwrap(),
+            mix["baked_texel_relative_rmse_max"].as_f64().unwrap(),
+            mix["clamped_texels"],
+            mix["table_worst_node_relative_rmse"].as_f64().unwrap()
+        );
+        assert_gltf_clean(preset, &out.join("scene.gltf"));
+    }
+}
+
+#[test]
+fn materialx_of_the_stripes_and_marble_results_validates() {
+    for preset in ["stripes", "marble"] {
+        let fx = util::replayed(preset, 7, 3);
+        let dir = Dir::new();
+        let out = dir.join("mtlx");
+        let report = export_cli(&fx.result, "materialx", &out, &TEAPOT);
+        let printed = run(Command::new(python())
+            .arg(root().join("tests/export/mtlx_validate.py"))
+            .arg(out.join("material.mtlx")));
+        eprint!(
+            "{preset} MaterialX: render conversion {:.4}; {printed}",
+            report["render"]["relative_rmse"].as_f64().unwrap()
+        );
+        assert!(printed.contains(" valid; "), "{printed}");
+        // Two materials and the black shader, each resolved and compiled.
+        assert!(printed.contains(" 3 standard_surface, "), "{printed}");
+    }
+}
+
+#[test]
+fn export_defaults_are_renders_defaults_and_texture_size_resamples() {
+    let fx = util::replayed("stripes", 7, 3);
+    let dir = Dir::new();
+    // No scene option: the captured sphere, the capture camera, every light of the result.
+    let p = prepared(&fx.result, &dir.join("unused"), &[]);
+    let result = spherefit_host::result::CaptureResult::open(&fx.result).unwrap();
+    let r = result.geometry.sphere.radius;
+    assert!(p
+        .mesh
+        .positions()
+        .iter()
+        .all(|x| ((x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt() / r - 1.0).abs() < 1e-9));
+    assert!(p.mesh.triangles().len() >= 60_000);
+    assert_eq!(p.lights.len(), result.lights.len());
+    assert!(matches!(p.camera, ViewSpec::Capture { .. }));
+    assert_eq!(
+        (p.width, p.height),
+        (result.geometry.width, result.geometry.height)
+    );
+    assert_eq!(p.texture.size(), spherefit_host::texture::DEFAULT_SIZE);
+    // The whole default export.
+    let out = dir.join("default");
+    let report = export_cli(&fx.result, "mitsuba", &out, &[]);
+    let pixels = report["render"]["pixels"].as_u64().unwrap();
+    eprintln!(
+        "default export (captured sphere, capture camera, the 7 capture lights): render conversion {:.4} over {pixels} px",
+        report["render"]["relative_rmse"].as_f64().unwrap()
+    );
+    assert!(pixels > 50_000, "{pixels}");
+    // --texture-size: the weight map unwrapped at N, or a given texture resampled to N.
+    let small = dir.join("small");
+    export_cli(
+        &fx.result,
+        "mitsuba",
+        &small,
+        &[
+            "--mesh",
+            "sphere",
+            "--texture-size",
+            "64",
+            "--size",
+            "64x48",
+        ],
+    );
+    let t64 = Texture::read_exr(&small.join("texture.exr")).unwrap();
+    assert_eq!(t64.size(), 64);
+    let again = dir.join("again");
+    export_cli(
+        &fx.result,
+        "mitsuba",
+        &again,
+        &[
+            "--mesh",
+            "sphere",
+            "--size",
+            "64x48",
+            "--texture",
+            &small.join("texture.exr").display().to_string(),
+            "--texture-size",
+            "32",
+        ],
+    );
+    let t32 = Texture::read_exr(&again.join("texture.exr")).unwrap();
+    assert_eq!(t32.size(), 32);
+    // A 2×2 block average at texel centres of the coarser grid (bilinear halfway).
+    let mut w64 = [0.0; 4];
+    let mut w32 = [0.0; 4];
+    assert!(t64.sample([0.5 + 1.0 / 64.0, 0.5 + 1.0 / 64.0], &mut w64));
+    assert!(t32.sample([0.5 + 1.0 / 64.0, 0.5 + 1.0 / 64.0], &mut w32));
+    assert!((w64[0] - w32[0]).abs() < 1e-6, "{w64:?} {w32:?}");
+}
+
+/// Bad input: one clear line on stderr, exit status 1, nothing left as if complete.
+fn refused(result: &Path, format: &str, out: &Path, want: &str) {
+    let o = util::spherefit(["export"])
+        .arg(result)
+        .args(["--format", format, "--out"])
+        .arg(out)
+        .args(["--mesh", "sphere", "--size", "32x24"])
+        .fails();
+    let err = &o.stderr;
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "one line: {err}");
+    assert!(err.contains(want), "expected '{want}' in: {err}");
+    let mut partial = out.as_os_str().to_owned();
+    partial.push(".partial");
+    assert!(
+        !Path::new(&partial).exists(),
+        "a staging directory was left"
+    );
+}
+
+#[test]
+fn export_refuses_bad_input_in_one_line() {
+    let fx = util::replayed("stripes", 7, 3);
+    let dir = Dir::new();
+    // A result without weights.
+    let bare = dir.join("bare");
+    std::fs::create_dir(&bare).unwrap();
+    for f in ["material.json", "lights.json", "scene.json"] {
+        std::fs::copy(fx.result.join(f), bare.join(f)).unwrap();
+    }
+    let out = dir.join("out");
+    refused(&bare, "gltf", &out, "no weight map in this result");
+    assert!(!out.exists());
+    refused(&fx.result, "obj", &out, "--format obj: unknown format");
+    assert!(!out.exists());
+    // An existing non-empty directory is left as it was.
+    let full = dir.write("full/keep.txt", "mine");
+    refused(
+        &fx.result,
+        "mitsuba",
+        full.parent().unwrap(),
+        "exists and is not empty",
+    );
+    assert_eq!(std::fs::read_to_string(&full).unwrap(), "mine");
+    assert_eq!(
+        std::fs::read_dir(full.parent().unwrap()).unwrap().count(),
+        1
+    );
+    let file = dir.write("a-file", "x");
+    refused(
+        &fx.result,
+        "mitsuba",
+        &file,
+        "exists and is not a directory",
+    );
+}
+
+#[test]
+fn mitsuba_capture_camera_has_the_principal_point_where_spherefit_has_it() {
+    // An off-centre principal point: a sign error in principal_point_offset would move the
+    // sphere by 2 × 12 px and fail the comparison at its silhouette and shading.
+    let mut mesh = mesh::Builtin::Sphere.mesh(4000);
+    mesh.normalize(SCENE_RADIUS_MM).unwrap();
+    let n = 32usize;
+    let mut w = vec![0.0f32; n * n * 2];
+    for t in 0..n * n {
+        let u = ((t % n) as f64 + 0.5) / n as f64;
+        let s = (0.5 + 0.8 * (2.0 * std::f64::consts::PI * 3.0 * u).sin()).clamp(0.0, 1.0);
+        w[2 * t] = s as f32;
+        w[2 * t + 1] = (1.0 - s) as f32;
+    }
+    let texture = Texture::from_texels(n as u32, 2, w, vec![true; n * n], true).unwrap();
+    let lights = [PointLight::new([-150.0, 200.0, 400.0], [2.0e5; 3]).unwrap()];
+    let camera = ViewSpec::Capture {
+        camera: spherefit::geometry::Camera::Pinhole(spherefit::geometry::Intrinsics {
+            fx: 180.0,
+            fy: 180.0,
+            cx: 60.0,
+            cy: 40.0,
+            dist: [0.0; 5],
+        }),
+        translation: [0.0, 0.0, 500.0],
+    };
+    let scene = ExportScene {
+        mesh: &mesh,
+        texture: &texture,
+        materials: &STRIPES,
+        camera,
+        width: 96,
+        height: 72,
+        lights: &lights,
+    };
+    let dir = Dir::new();
+    let out = dir.join("mitsuba");
+    export::write_staged(&out, |d| {
+        export::report::export(
+            d,
+            &scene,
+            export::report::Format::Mitsuba,
+            serde_json::json!({}),
+        )
+    })
+    .unwrap();
+    let fits: Vec<_> = STRIPES
+        .iter()
+        .map(|w| convert::fit_mitsuba(w).params)
+        .collect();
+    let tree = export::mitsuba::build(&scene, &fits).unwrap();
+    let ours = Rendered::from_trace(trace::render(
+        &Scene::new(mesh.clone()),
+        &lights,
+        &scene.view().unwrap(),
+        &BlendShader::<MitsubaMaterial>::new(&tree.materials, &tree.planes),
+        &RenderOptions {
+            samples_per_side: 8,
+            shadows: true,
+        },
+    ));
+    let theirs = mitsuba(&out.join("scene.xml"), &dir.join("m.exr"), MITSUBA_SPP);
+    let pixels = interior_pixels(&ours);
+    let renderer = relative_rmse(&theirs.rgb, &ours.rgb, &pixels);
+    eprintln!(
+        "capture-camera sphere 96x72, principal point (60, 40): Mitsuba vs spherefit (same converted BSDF) {renderer:.4} over {} px",
+        pixels.len()
+    );
+    assert!(pixels.len() > 1000);
+    assert!(renderer < RENDERER_TOLERANCE, "{renderer}");
+}
+
+/// The stripes preset's true materials (light wood, dark grain).
 const STRIPES: [Ward; 2] = [
     Ward {
         rho_d: [0.55, 0.38, 0.22],
@@ -62,7 +562,7 @@ const STRIPES: [Ward; 2] = [
     },
 ];
 
-/// The marble preset's materials (pale stone, veins).
+/// The marble preset's true materials (pale stone, veins).
 const MARBLE: [Ward; 2] = [
     Ward {
         rho_d: [0.78, 0.76, 0.72],
@@ -76,317 +576,11 @@ const MARBLE: [Ward; 2] = [
     },
 ];
 
-/// A 2-material texture: stripes along u with soft edges (pure and mixed texels), Σγ
-/// between 0.95 and 1.05, and an unobserved disc.
-fn stripes_texture(size: u32) -> WeightTexture {
-    let n = size as usize;
-    let (mut m0, mut m1, mut valid) = (
-        vec![0.0f32; n * n],
-        vec![0.0f32; n * n],
-        vec![1.0f32; n * n],
-    );
-    for row in 0..n {
-        for col in 0..n {
-            let u = (col as f64 + 0.5) / n as f64;
-            let v = 1.0 - (row as f64 + 0.5) / n as f64;
-            let s = (0.5 + 0.8 * (2.0 * std::f64::consts::PI * 3.0 * u).sin()).clamp(0.0, 1.0);
-            let scale = 1.0 + 0.05 * (2.0 * std::f64::consts::PI * v).cos();
-            let i = row * n + col;
-            m0[i] = (s * scale) as f32;
-            m1[i] = ((1.0 - s) * scale) as f32;
-            if (u - 0.8).powi(2) + (v - 0.8).powi(2) < 0.01 {
-                valid[i] = 0.0;
-            }
-        }
-    }
-    WeightTexture::new(size, &[&m0, &m1], &valid).unwrap()
-}
-
-fn teapot() -> Mesh {
-    let mut pot = mesh::teapot(8);
-    pot.normalize(SCENE_RADIUS_MM).unwrap();
-    pot
-}
-
-fn camera() -> ExportCamera {
-    ExportCamera::LookAt {
-        eye: [0.0, 80.0, 350.0],
-        look_at: [0.0, 0.0, 0.0],
-        up: [0.0, 1.0, 0.0],
-        fov_y_deg: 40.0,
-    }
-}
-
-fn read_rgb(path: &Path) -> (u32, u32, Vec<[f32; 3]>) {
-    let (w, h, ch) = spherefit_board::storage::imageio::read_exr_channels(path).unwrap();
-    let find = |n: &str| &ch.iter().find(|(c, _)| c == n).unwrap().1;
-    let (r, g, b) = (find("R"), find("G"), find("B"));
-    (w, h, (0..r.len()).map(|i| [r[i], g[i], b[i]]).collect())
-}
-
-/// Pixels fully covered in `image` whose 8 neighbours are too (silhouettes excluded).
-fn interior(image: &Image) -> Vec<usize> {
-    let (w, h) = (image.width as usize, image.height as usize);
-    let mut out = Vec::new();
-    for y in 1..h - 1 {
-        for x in 1..w - 1 {
-            let all = (0..9).all(|k| image.coverage[(y + k / 3 - 1) * w + x + k % 3 - 1] == 1.0);
-            if all {
-                out.push(y * w + x);
-            }
-        }
-    }
-    out
-}
-
-/// `sqrt(Σ |a − b|² / Σ |b|²)` over `pixels`.
-fn relative_rmse(a: &[[f32; 3]], b: &[[f32; 3]], pixels: &[usize]) -> f64 {
-    let (mut num, mut den) = (0.0, 0.0);
-    for &i in pixels {
-        for c in 0..3 {
-            let (x, y) = (f64::from(a[i][c]), f64::from(b[i][c]));
-            num += (x - y) * (x - y);
-            den += y * y;
-        }
-    }
-    (num / den).sqrt()
-}
-
-/// Mitsuba against spherefit's tracer on the same converted scene, the renderer
-/// difference alone (both evaluate the same converted BSDF tree and texture); measured:
-/// see docs/export.md. The tolerance leaves room for Mitsuba's f32 arithmetic and its
-/// jittered pixel samples against our regular 8×8 grid.
-const RENDERER_TOLERANCE: f64 = 0.01;
-
-/// Renders `scene` with Mitsuba (through the export) and with spherefit's tracer (the same
-/// converted tree, and the Ward mixture); returns (renderer, conversion, total) relative
-/// RMSEs over interior pixels and prints them.
-fn mitsuba_against_spherefit(name: &str, scene: &ExportScene<'_>, spp: u32) -> (f64, f64, f64) {
-    let fits: Vec<_> = scene.materials.iter().map(convert::fit_mitsuba).collect();
-    let sums: Vec<_> = fits.iter().map(|f| f.params).collect();
-    let tree = export::mitsuba::build(scene, &sums).unwrap();
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("mitsuba");
-    let files = export::write_staged(&out, |d| export::mitsuba::write(d, scene, &tree)).unwrap();
-    assert_eq!(files.files[0], "scene.xml");
-    let exr = dir.path().join("mitsuba.exr");
-    let printed = run(Command::new(python())
-        .arg(root().join("tests/export/mitsuba_render.py"))
-        .arg(out.join("scene.xml"))
-        .arg(&exr)
-        .arg(spp.to_string()));
-    eprint!("{printed}");
-    let (w, h, mitsuba) = read_rgb(&exr);
-    assert_eq!((w, h), (scene.width, scene.height));
-    let view = scene.camera.view(scene.width, scene.height).unwrap();
-    let traced = Scene::new(scene.mesh.clone());
-    // 8 × 8 regular sub-samples against Mitsuba's stratified (jittered) samples.
-    let options = RenderOptions {
-        samples_per_side: 8,
-        shadows: true,
-    };
-    let ours = trace::render(
-        &traced,
-        scene.lights,
-        &view,
-        &MitsubaShader::new(&tree),
-        &options,
-    );
-    let ward = trace::render(
-        &traced,
-        scene.lights,
-        &view,
-        &WardShader::new(scene.texture, scene.materials),
-        &options,
-    );
-    let pixels = interior(&ours);
-    let renderer = relative_rmse(&mitsuba, &ours.rgb, &pixels);
-    let conversion = relative_rmse(&ours.rgb, &ward.rgb, &pixels);
-    let total = relative_rmse(&mitsuba, &ward.rgb, &pixels);
-    eprintln!(
-        "{name} {}x{}, {} interior px, Mitsuba {spp} spp: Mitsuba vs spherefit (same converted \
-         BSDF) {renderer:.4}; converted vs Ward (spherefit) {conversion:.4}; Mitsuba vs Ward \
-         {total:.4}; BRDF fits {:?}",
-        scene.width,
-        scene.height,
-        pixels.len(),
-        fits.iter().map(|f| f.relative_rmse).collect::<Vec<_>>()
-    );
-    // Enough of the image is surface, and it is lit.
-    assert!(pixels.len() > scene.width as usize * scene.height as usize / 20);
-    let lit = pixels.iter().filter(|&&i| mitsuba[i][0] > 0.0).count();
-    assert!(lit > pixels.len() / 2, "{lit} lit of {}", pixels.len());
-    (renderer, conversion, total)
-}
-
-#[test]
-fn mitsuba_renders_the_exported_teapot_as_spherefit_does() {
-    let mesh = teapot();
-    let texture = stripes_texture(64);
-    let lights = [PointLight::new([200.0, 300.0, 250.0], [1.0e5, 0.9e5, 0.8e5]).unwrap()];
-    for (name, materials) in [("stripes teapot", &STRIPES), ("marble teapot", &MARBLE)] {
-        let scene = ExportScene {
-            mesh: &mesh,
-            texture: &texture,
-            materials,
-            camera: camera(),
-            width: 256,
-            height: 192,
-            lights: &lights,
-        };
-        let (renderer, _, _) = mitsuba_against_spherefit(name, &scene, 64);
-        assert!(
-            renderer < RENDERER_TOLERANCE,
-            "{name}: renderer difference {renderer}"
-        );
-    }
-}
-
-#[test]
-fn mitsuba_capture_camera_has_the_principal_point_where_spherefit_has_it() {
-    // An off-centre principal point: a sign error in principal_point_offset would move the
-    // sphere by 2 × 12 px and fail the comparison at its silhouette and shading.
-    let mut mesh = mesh::Builtin::Sphere.mesh(4000);
-    mesh.normalize(SCENE_RADIUS_MM).unwrap();
-    let texture = stripes_texture(32);
-    let lights = [PointLight::new([-150.0, 200.0, 400.0], [2.0e5; 3]).unwrap()];
-    let intrinsics = spherefit::geometry::Intrinsics {
-        fx: 180.0,
-        fy: 180.0,
-        cx: 60.0,
-        cy: 40.0,
-        dist: [0.0; 5],
-    };
-    let scene = ExportScene {
-        mesh: &mesh,
-        texture: &texture,
-        materials: &STRIPES,
-        camera: ExportCamera::Capture {
-            intrinsics,
-            translation: [0.0, 0.0, 500.0],
-        },
-        width: 96,
-        height: 72,
-        lights: &lights,
-    };
-    let (renderer, _, _) = mitsuba_against_spherefit("capture-camera sphere", &scene, 64);
-    assert!(
-        renderer < RENDERER_TOLERANCE,
-        "renderer difference {renderer}"
-    );
-}
-
-fn gltf_report(file: &Path) -> serde_json::Value {
-    let npm = tool("npm/node_modules/gltf-validator").join("../..");
-    let text = run(Command::new("node")
-        .arg(root().join("tests/export/gltf_validate.mjs"))
-        .arg(npm)
-        .arg(file));
-    serde_json::from_str(&text).expect("the validator prints JSON")
-}
-
-/// Counts the report's issues and prints them; panics unless 0 errors and 0 warnings.
-fn assert_gltf_clean(file: &Path) {
-    let report = gltf_report(file);
-    let issues = &report["issues"];
-    eprintln!(
-        "glTF-Validator {}: {} errors, {} warnings, {} infos, {} hints: {}",
-        report["validatorVersion"],
-        issues["numErrors"],
-        issues["numWarnings"],
-        issues["numInfos"],
-        issues["numHints"],
-        issues["messages"]
-    );
-    assert_eq!(issues["numErrors"], 0, "{}", issues["messages"]);
-    assert_eq!(issues["numWarnings"], 0, "{}", issues["messages"]);
-    // The validator saw the whole asset: the mesh, the textures and the extensions.
-    let info = &report["info"];
-    assert_eq!(info["drawCallCount"], 1, "{info}");
-    assert!(
-        info["extensionsUsed"]
-            .as_array()
-            .is_some_and(|e| e.len() == 2),
-        "{info}"
-    );
-}
-
-#[test]
-fn gltf_of_a_teapot_with_two_materials_validates_cleanly() {
-    let mesh = teapot();
-    let texture = stripes_texture(64);
-    let lights = [
-        PointLight::new([200.0, 300.0, 250.0], [1.0e5, 0.9e5, 0.8e5]).unwrap(),
-        PointLight::new([-250.0, 100.0, 150.0], [3.0e4; 3]).unwrap(),
-    ];
-    let scene = ExportScene {
-        mesh: &mesh,
-        texture: &texture,
-        materials: &STRIPES,
-        camera: camera(),
-        width: 640,
-        height: 480,
-        lights: &lights,
-    };
-    let table = GltfTable::build(&STRIPES);
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("gltf");
-    let report = export::write_staged(&out, |d| export::gltf::write(d, &scene, &table)).unwrap();
-    eprintln!(
-        "glTF stripes: texel error mean {:.4} max {:.4} aggregate {:.4} over {} texels, {} clamped; \
-         table nodes worst {:.4}",
-        report.texel_error.mean,
-        report.texel_error.max,
-        report.texel_error.aggregate,
-        report.texel_error.texels,
-        report.clamped_texels,
-        table.worst_node_rmse()
-    );
-    for f in &report.files {
-        assert!(out.join(f).is_file(), "{f}");
-    }
-    assert_gltf_clean(&out.join("scene.gltf"));
-}
-
-#[test]
-fn materialx_document_of_two_materials_validates() {
-    let mesh = teapot();
-    let texture = stripes_texture(32);
-    let lights = [PointLight::new([200.0, 300.0, 250.0], [1.0e5; 3]).unwrap()];
-    let scene = ExportScene {
-        mesh: &mesh,
-        texture: &texture,
-        materials: &MARBLE,
-        camera: camera(),
-        width: 320,
-        height: 240,
-        lights: &lights,
-    };
-    let surfaces: Vec<_> = MARBLE
-        .iter()
-        .map(|w| convert::fit_standard_surface(w).params)
-        .collect();
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("mtlx");
-    let files =
-        export::write_staged(&out, |d| export::materialx::write(d, &scene, &surfaces)).unwrap();
-    for f in &files.files {
-        assert!(out.join(f).is_file(), "{f}");
-    }
-    let printed = run(Command::new(python())
-        .arg(root().join("tests/export/mtlx_validate.py"))
-        .arg(out.join("material.mtlx")));
-    eprint!("{printed}");
-    assert!(printed.contains("valid; "), "{printed}");
-    // Two materials and the black shader, each resolved and compiled.
-    assert!(printed.contains(" 3 standard_surface, "), "{printed}");
-}
-
 /// The presets' conversion errors (relative RMSE of the cosine-weighted BRDFs over the
-/// direction set, `convert` module docs), measured: docs/export.md. The bound is the
-/// largest measured (marble veins, glTF) with a margin; the check that matters is the
+/// standard direction set, `convert` module docs), measured: docs/export.md. The bound is
+/// the largest measured (the glTF veins) with a margin; the check that matters is the
 /// ranking below.
-const CONVERSION_BOUND: f64 = 0.32;
+const CONVERSION_BOUND: f64 = 0.15;
 
 #[test]
 fn preset_conversions_are_fitted_and_the_mitsuba_choice_is_the_best_candidate() {
@@ -397,6 +591,7 @@ fn preset_conversions_are_fitted_and_the_mitsuba_choice_is_the_best_candidate() 
         "marble veins",
     ];
     let materials = [STRIPES[0], STRIPES[1], MARBLE[0], MARBLE[1]];
+    let all = convert::DirectionSet::hemisphere();
     for (name, w) in names.iter().zip(&materials) {
         let gltf = convert::fit_gltf(w);
         let mitsuba = convert::fit_mitsuba(w);
@@ -408,18 +603,23 @@ fn preset_conversions_are_fitted_and_the_mitsuba_choice_is_the_best_candidate() 
             _ => export::model::Distribution::Ggx,
         };
         let other = convert::fit_mitsuba_with(w, other);
+        let ward = |a: &export::model::Angles| export::model::ward(w, a);
         eprintln!(
-            "{name}: glTF {:.4} ({:?}) | Mitsuba diffuse+conductor {:?} {:.4} ({:?}), other \
-             distribution {:.4}, principled {:.4}, roughplastic {:.4} | standard_surface {:.4} ({:?})",
+            "{name}: glTF {:.4} (all lights {:.4}) {:?} | Mitsuba diffuse+conductor {:?} {:.4} \
+             (all lights {:.4}) {:?}, other distribution {:.4}, principled {:.4}, roughplastic \
+             {:.4} | standard_surface {:.4} (all lights {:.4}) {:?}",
             gltf.relative_rmse,
+            all.relative_rmse(|a| gltf.params.eval(a), ward),
             gltf.params,
             mitsuba.params.distribution,
             mitsuba.relative_rmse,
+            all.relative_rmse(|a| mitsuba.params.eval(a), ward),
             mitsuba.params,
             other.relative_rmse,
             principled.relative_rmse,
             plastic.relative_rmse,
             mx.relative_rmse,
+            all.relative_rmse(|a| mx.params.eval(a), ward),
             mx.params
         );
         for e in [gltf.relative_rmse, mitsuba.relative_rmse, mx.relative_rmse] {

@@ -37,6 +37,9 @@ pub enum Command {
     Texture(cmd::texture::Args),
     /// Render a result's material under any lights: on the captured sphere, or on a mesh.
     Render(cmd::render::Args),
+    /// Export a result's material to glTF 2.0, Mitsuba 3 or MaterialX, converted, with the
+    /// conversion's error measured (DIR/export-report.json).
+    Export(cmd::export::Args),
 }
 
 /// Runs the chosen subcommand.
@@ -51,5 +54,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Synth(a) => cmd::synth::run(&a),
         Command::Texture(a) => cmd::texture::run(&a),
         Command::Render(a) => cmd::render::run(&a),
+        Command::Export(a) => cmd::export::run(&a),
     }
 }

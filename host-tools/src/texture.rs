@@ -465,45 +465,97 @@ impl Texture {
         self.valid.iter().filter(|&&b| b).count() as f64 / self.valid.len() as f64
     }
 
-    /// Bilinear lookup at `uv` into `out` (wrapping if tiled, else clamped to the edge);
-    /// `false` if any of the four texels with a non-zero share is unobserved or `uv` is not
-    /// finite.
+    /// Bilinear lookup at `uv` into `out` (wrapping if tiled, else clamped to the edge;
+    /// [`bilinear_taps`]); `false` if any of the four texels with a non-zero share is
+    /// unobserved or `uv` is not finite.
     pub fn sample(&self, uv: [f64; 2], out: &mut [f64]) -> bool {
-        if !(uv[0].is_finite() && uv[1].is_finite()) {
+        let Some(taps) = bilinear_taps(uv, self.size, self.tile) else {
             return false;
-        }
-        let n = self.size as i64;
-        // Texel space: column x = u·N − ½, row y = (1 − v)·N − ½.
-        let x = uv[0] * n as f64 - 0.5;
-        let y = (1.0 - uv[1]) * n as f64 - 0.5;
-        let (x0, y0) = (x.floor(), y.floor());
-        let (fx, fy) = (x - x0, y - y0);
-        let (x0, y0) = (x0 as i64, y0 as i64);
-        let index = |c: i64| -> usize {
-            if self.tile {
-                c.rem_euclid(n) as usize
-            } else {
-                c.clamp(0, n - 1) as usize
-            }
         };
         let k = self.materials;
         out[..k].iter_mut().for_each(|o| *o = 0.0);
-        for (dy, wy) in [(0, 1.0 - fy), (1, fy)] {
-            for (dx, wx) in [(0, 1.0 - fx), (1, fx)] {
-                let f = wx * wy;
-                if f == 0.0 {
-                    continue;
-                }
-                let t = index(y0 + dy) * n as usize + index(x0 + dx);
-                if !self.valid[t] {
-                    return false;
-                }
-                for m in 0..k {
-                    out[m] += f * self.weights[t * k + m] as f64;
-                }
+        for (t, f) in taps {
+            if f == 0.0 {
+                continue;
+            }
+            if !self.valid[t] {
+                return false;
+            }
+            for m in 0..k {
+                out[m] += f * self.weights[t * k + m] as f64;
             }
         }
         true
+    }
+
+    /// A texture from its parts: `materials` weights per texel (row-major, row 0 at v = 1)
+    /// and the texels' validity; the weights of invalid texels are set to 0. The side must be
+    /// even (as [`Texture::tiled`] needs) and every valid weight finite.
+    pub fn from_texels(
+        size: u32,
+        materials: usize,
+        mut weights: Vec<f32>,
+        valid: Vec<bool>,
+        tile: bool,
+    ) -> Result<Texture, TextureError> {
+        let n = size as usize * size as usize;
+        if !(2..=MAX_SIZE).contains(&size) || size % 2 != 0 {
+            return Err(TextureError::Parameter(format!(
+                "a texture side must be even and between 2 and {MAX_SIZE}, not {size}"
+            )));
+        }
+        if !(1..=spherefit::fit::MAX_MATERIALS).contains(&materials)
+            || weights.len() != n * materials
+            || valid.len() != n
+        {
+            return Err(TextureError::Parameter(format!(
+                "a {size}x{size} texture with {materials} materials needs {} weights and {n} flags (got {} and {})",
+                n * materials,
+                weights.len(),
+                valid.len()
+            )));
+        }
+        for (t, ok) in valid.iter().enumerate() {
+            let w = &mut weights[t * materials..(t + 1) * materials];
+            if !ok {
+                w.iter_mut().for_each(|x| *x = 0.0);
+            } else if let Some(m) = w.iter().position(|x| !x.is_finite()) {
+                return Err(TextureError::Parameter(format!(
+                    "texel {t}: weight m{m} is NaN or infinite"
+                )));
+            }
+        }
+        Ok(Texture {
+            size,
+            materials,
+            weights,
+            valid,
+            tile,
+        })
+    }
+
+    /// The same texture at `size`² texels: each new texel is [`Texture::sample`] at its
+    /// centre (so at the same size it is the texture itself), unobserved where the lookup
+    /// touches an unobserved texel; tiling is kept.
+    pub fn resampled(&self, size: u32) -> Result<Texture, TextureError> {
+        let n = size as usize;
+        let k = self.materials;
+        let mut weights = vec![0.0f32; n * n * k];
+        let mut valid = vec![false; n * n];
+        let mut w = [0.0f64; spherefit::fit::MAX_MATERIALS];
+        for j in 0..n {
+            for i in 0..n {
+                let (u, v) = texel_uv(i, j, n);
+                let t = j * n + i;
+                if self.sample([u, v], &mut w) {
+                    valid[t] = true;
+                    for m in 0..k {
+                        weights[t * k + m] = w[m] as f32;
+                    }
+                }
+            }
+        }
+        Texture::from_texels(size, k, weights, valid, self.tile)
     }
 
     /// Writes the texture as EXR (module docs) atomically.
@@ -684,6 +736,39 @@ pub fn cube_sphere_mesh(face: &CubeFace, n: u32) -> crate::render::mesh::Mesh {
     let normals = positions.clone();
     crate::render::mesh::Mesh::new(positions, Some(normals), uvs, triangles)
         .expect("the cube sphere is finite and indexed in range")
+}
+
+/// The four texels (index `row · size + column`) and shares of a bilinear lookup at `uv` on
+/// a `size`² texture stored as [`Texture`] is (row 0 at v = 1): texel space `x = u·N − ½`,
+/// `y = (1 − v)·N − ½`, the four texels around `(x, y)` with the shares
+/// `(1 − fx)(1 − fy), fx(1 − fy), (1 − fx)fy, fx·fy`, indices wrapped (`tile`) or clamped
+/// to the edge. This is also how Mitsuba's `bitmap` (wrap modes `repeat`, `clamp`) and a
+/// glTF or MaterialX linear sampler read a texture, which the exports rely on. `None` for
+/// a non-finite `uv`.
+pub fn bilinear_taps(uv: [f64; 2], size: u32, tile: bool) -> Option<[(usize, f64); 4]> {
+    if !(uv[0].is_finite() && uv[1].is_finite()) {
+        return None;
+    }
+    let n = size as i64;
+    let x = uv[0] * n as f64 - 0.5;
+    let y = (1.0 - uv[1]) * n as f64 - 0.5;
+    let (x0, y0) = (x.floor(), y.floor());
+    let (fx, fy) = (x - x0, y - y0);
+    let (x0, y0) = (x0 as i64, y0 as i64);
+    let index = |c: i64| -> usize {
+        if tile {
+            c.rem_euclid(n) as usize
+        } else {
+            c.clamp(0, n - 1) as usize
+        }
+    };
+    let at = |dx: i64, dy: i64| index(y0 + dy) * n as usize + index(x0 + dx);
+    Some([
+        (at(0, 0), (1.0 - fx) * (1.0 - fy)),
+        (at(1, 0), fx * (1.0 - fy)),
+        (at(0, 1), (1.0 - fx) * fy),
+        (at(1, 1), fx * fy),
+    ])
 }
 
 /// The unshifted copy's weight at `s ∈ [0, 1]` (module docs, tiling).
@@ -1082,6 +1167,62 @@ mod tests {
         assert_eq!(a, c);
         assert!(tex.sample([1.25, 0.5], &mut a) && tex.sample([0.999, 0.5], &mut c));
         assert_eq!(a, c);
+    }
+
+    #[test]
+    fn resampling_at_the_same_size_is_the_texture_and_halving_averages_blocks() {
+        let g = ortho_capture(400, 360, 150.0);
+        let map = map_of(&g, &|n| [n[0].abs(), 0.5 + 0.3 * n[1]], &|n| n[0] < -0.5);
+        let (tex, _) = Texture::unwrap(&map, &g, 64).unwrap();
+        for t in [tex.clone(), tex.tiled()] {
+            assert_eq!(t.resampled(t.size()).unwrap(), t);
+            let half = t.resampled(32).unwrap();
+            assert_eq!(half.is_tiled(), t.is_tiled());
+            for j in 0..32u32 {
+                for i in 0..32u32 {
+                    // The coarse texel's centre is the corner shared by four fine texels.
+                    let block: Vec<Option<&[f32]>> = [(0, 0), (1, 0), (0, 1), (1, 1)]
+                        .iter()
+                        .map(|(di, dj)| t.texel(2 * i + di, 2 * j + dj))
+                        .collect();
+                    match half.texel(i, j) {
+                        Some(w) => {
+                            for m in 0..2 {
+                                let mean: f64 =
+                                    block.iter().map(|b| b.unwrap()[m] as f64).sum::<f64>() / 4.0;
+                                assert!((w[m] as f64 - mean).abs() < 1e-6);
+                            }
+                        }
+                        None => assert!(block.iter().any(|b| b.is_none()), "{i},{j} lost"),
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn from_texels_checks_its_parts_and_zeroes_unobserved_weights() {
+        let t = Texture::from_texels(
+            2,
+            1,
+            vec![0.5, 7.0, 0.25, 1.0],
+            vec![true, false, true, true],
+            false,
+        )
+        .unwrap();
+        assert_eq!(t.texel(1, 0), None);
+        assert_eq!(t.texel(0, 1), Some(&[0.25f32][..]));
+        assert!(Texture::from_texels(3, 1, vec![0.0; 9], vec![true; 9], false).is_err());
+        assert!(Texture::from_texels(2, 1, vec![0.0; 3], vec![true; 4], false).is_err());
+        assert!(Texture::from_texels(2, 1, vec![f32::NAN; 4], vec![true; 4], false).is_err());
+        // The taps: texel centres get the whole share; the wrap and the clamp at the edge.
+        let taps = bilinear_taps([0.25, 0.75], 2, false).unwrap();
+        assert_eq!(taps[0], (0, 1.0));
+        let wrap = bilinear_taps([0.0, 0.75], 2, true).unwrap();
+        assert_eq!((wrap[0].0, wrap[1].0), (1, 0));
+        let clamp = bilinear_taps([0.0, 0.75], 2, false).unwrap();
+        assert_eq!((clamp[0].0, clamp[1].0), (0, 0));
+        assert!(bilinear_taps([f64::NAN, 0.5], 2, true).is_none());
     }
 
     #[test]

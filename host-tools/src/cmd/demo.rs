@@ -103,11 +103,11 @@ pub fn fig3(result: &Path) -> anyhow::Result<PathBuf> {
     for mesh in ["teapot", "torus"] {
         for (light, tag) in FIG3_LIGHTS.iter().zip(["a", "b"]) {
             let mut a = render::Args::new(result, &dir.join(format!("{mesh}-{tag}.exr")));
-            a.mesh = Some(mesh.into());
-            a.light = vec![light.to_string()];
+            a.scene.mesh = Some(mesh.into());
+            a.scene.light = vec![light.to_string()];
             // The texture tiled (the built-ins' UVs wrap), seen from a little above.
-            a.tile = true;
-            a.eye = Some(FIG3_EYE.into());
+            a.scene.tile = true;
+            a.scene.eye = Some(FIG3_EYE.into());
             let mut img = render::render_images(&a)?;
             images.push(img.remove(0));
             names.push(a.out);

@@ -2,6 +2,7 @@
 //! `crate::cli` only dispatches to them; what is not a subcommand (photometric sets, the
 //! report comparison, the synthetic renderer, calibration files) lives in modules of its own.
 pub mod demo;
+pub mod export;
 pub mod fit;
 pub mod hdr;
 pub mod lights;

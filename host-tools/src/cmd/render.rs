@@ -17,22 +17,18 @@ use anyhow::{bail, Context};
 use spherefit::fit::LightSource;
 use spherefit::geometry::Camera;
 
-use crate::render::camera::View;
+use crate::render::camera::ViewSpec;
 use crate::render::mesh::{Builtin, Mesh, SCENE_RADIUS_MM};
 use crate::render::trace::{self, PointLight, RenderOptions, Scene};
 use crate::result::{read_lights, CaptureResult};
 use crate::shade::{self, MaterialMix, Rendered};
 use crate::texture::{Texture, DEFAULT_SIZE};
 
-/// Arguments of `spherefit render`.
-#[derive(clap::Args, Debug, Clone)]
-pub struct Args {
-    /// A result directory (material.json, weights.exr, lights.json, scene.json).
-    pub result: PathBuf,
-    /// The image to write (linear EXR: R, G, B, A = coverage, `unobserved`), plus a
-    /// tone-mapped sRGB IMG.png. With several images (a --lights file), IMG-NN.exr/.png.
-    #[arg(long, value_name = "IMG.exr")]
-    pub out: PathBuf,
+/// The scene options `spherefit render` and `spherefit export` share (docs/texture.md,
+/// docs/export.md): the object, its texture, the lights and the camera, with one meaning and
+/// one set of defaults for both, so one scene can be rendered by both.
+#[derive(clap::Args, Debug, Clone, PartialEq)]
+pub struct SceneArgs {
     /// The object: an OBJ file with texture coordinates, or a built-in `sphere`, `torus`,
     /// `teapot`. Without it: the captured sphere itself, from the capture camera.
     #[arg(long, value_name = "FILE.obj|sphere|torus|teapot")]
@@ -76,12 +72,52 @@ pub struct Args {
     #[arg(long, value_name = "R", default_value_t = SCENE_RADIUS_MM)]
     pub radius: f64,
     /// Triangles of a built-in mesh (at least).
-    #[arg(long, value_name = "N", default_value_t = 60_000)]
+    #[arg(long, value_name = "N", default_value_t = DEFAULT_TRIANGLES)]
     pub triangles: usize,
+}
+
+/// `--triangles`' default.
+pub const DEFAULT_TRIANGLES: usize = 60_000;
+
+impl Default for SceneArgs {
+    /// The defaults of the command line (no option given).
+    fn default() -> SceneArgs {
+        SceneArgs {
+            mesh: None,
+            texture: None,
+            tile: false,
+            lights: None,
+            light: Vec::new(),
+            eye: None,
+            look_at: "0,0,0".into(),
+            up: "0,1,0".into(),
+            fov: None,
+            size: None,
+            radius: SCENE_RADIUS_MM,
+            triangles: DEFAULT_TRIANGLES,
+        }
+    }
+}
+
+/// Arguments of `spherefit render`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct Args {
+    /// A result directory (material.json, weights.exr, lights.json, scene.json).
+    pub result: PathBuf,
+    /// The image to write (linear EXR: R, G, B, A = coverage, `unobserved`), plus a
+    /// tone-mapped sRGB IMG.png. With several images (a --lights file), IMG-NN.exr/.png.
+    #[arg(long, value_name = "IMG.exr")]
+    pub out: PathBuf,
+    /// The scene.
+    #[command(flatten)]
+    pub scene: SceneArgs,
     /// Anti-aliasing with --mesh: N×N samples per pixel on a regular grid.
-    #[arg(long, value_name = "N", default_value_t = 2)]
+    #[arg(long, value_name = "N", default_value_t = DEFAULT_SUPERSAMPLE)]
     pub supersample: u32,
 }
+
+/// `--supersample`'s default.
+pub const DEFAULT_SUPERSAMPLE: u32 = 2;
 
 /// Runs `spherefit render`.
 pub fn run(args: &Args) -> anyhow::Result<()> {
@@ -104,15 +140,19 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
 /// The images `spherefit render` with `args` makes (`args.out` unused), one per light set.
 pub fn render_images(args: &Args) -> anyhow::Result<Vec<Rendered>> {
     let result = CaptureResult::open(&args.result)?;
-    if args.mesh.is_none() {
-        for (given, what) in [(args.texture.is_some(), "--texture"), (args.tile, "--tile")] {
+    let scene = &args.scene;
+    if scene.mesh.is_none() {
+        for (given, what) in [
+            (scene.texture.is_some(), "--texture"),
+            (scene.tile, "--tile"),
+        ] {
             if given {
                 bail!("{what} needs --mesh: without a mesh the captured sphere is rendered with its own weight map");
             }
         }
     }
-    let sets = light_sets(args, &result)?;
-    match &args.mesh {
+    let sets = light_sets(scene, &result)?;
+    match &scene.mesh {
         None => Ok(sets
             .iter()
             .map(|lights| shade::captured_sphere(&result, lights))
@@ -127,19 +167,8 @@ impl Args {
         Args {
             result: result.to_path_buf(),
             out: out.to_path_buf(),
-            mesh: None,
-            texture: None,
-            tile: false,
-            lights: None,
-            light: Vec::new(),
-            eye: None,
-            look_at: "0,0,0".into(),
-            up: "0,1,0".into(),
-            fov: None,
-            size: None,
-            radius: SCENE_RADIUS_MM,
-            triangles: 60_000,
-            supersample: 2,
+            scene: SceneArgs::default(),
+            supersample: DEFAULT_SUPERSAMPLE,
         }
     }
 }
@@ -157,8 +186,12 @@ fn check_out(out: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The lights of each image to render, in the capture camera's frame.
-fn light_sets(args: &Args, result: &CaptureResult) -> anyhow::Result<Vec<Vec<LightSource>>> {
+/// The lights of each image to render, in the capture camera's frame: all `--light`s as
+/// one set, or one set per light of the `--lights` file or of the result's `lights.json`.
+pub fn light_sets(
+    args: &SceneArgs,
+    result: &CaptureResult,
+) -> anyhow::Result<Vec<Vec<LightSource>>> {
     if !args.light.is_empty() {
         let default = mean_intensity(&result.lights);
         let c = result.geometry.sphere.center;
@@ -271,15 +304,16 @@ pub fn load_mesh(name: &str, triangles: usize, radius: f64) -> anyhow::Result<Me
     Ok(mesh)
 }
 
-/// The view: the capture camera (scaled to `size`), or a look-at camera.
-fn view_of(args: &Args, result: &CaptureResult) -> anyhow::Result<View> {
+/// The camera and image size the options give: the capture camera (scaled to `--size`), or
+/// a look-at camera.
+pub fn view_spec(args: &SceneArgs, result: &CaptureResult) -> anyhow::Result<(ViewSpec, u32, u32)> {
     let g = &result.geometry;
     let (w, h) = match &args.size {
         Some(s) => parse_size(s)?,
         None => (g.width, g.height),
     };
     let c = g.sphere.center;
-    match &args.eye {
+    let spec = match &args.eye {
         None => {
             let camera = match g.camera {
                 Camera::Orthographic => Camera::Orthographic,
@@ -297,7 +331,10 @@ fn view_of(args: &Args, result: &CaptureResult) -> anyhow::Result<View> {
             if matches!(camera, Camera::Orthographic) && (w, h) != (g.width, g.height) {
                 bail!("--size: an orthographic capture camera renders at its own size only");
             }
-            Ok(View::capture(camera, [-c[0], -c[1], -c[2]], w, h)?)
+            ViewSpec::Capture {
+                camera,
+                translation: [-c[0], -c[1], -c[2]],
+            }
         }
         Some(eye) => {
             let fov = match (args.fov, g.camera) {
@@ -307,35 +344,49 @@ fn view_of(args: &Args, result: &CaptureResult) -> anyhow::Result<View> {
                 }
                 (None, Camera::Orthographic) => 30.0,
             };
-            let v = View::look_at(
-                parse_vec3(eye).context("--eye")?,
-                parse_vec3(&args.look_at).context("--look-at")?,
-                parse_vec3(&args.up).context("--up")?,
-                fov,
-                w,
-                h,
-            )
-            .context("--eye/--look-at/--up/--fov")?;
-            Ok(v)
+            ViewSpec::LookAt {
+                eye: parse_vec3(eye).context("--eye")?,
+                look_at: parse_vec3(&args.look_at).context("--look-at")?,
+                up: parse_vec3(&args.up).context("--up")?,
+                fov_deg: fov,
+            }
         }
-    }
+    };
+    // Validated here, with the options' names, for every caller.
+    spec.view(w, h).context(match spec {
+        ViewSpec::LookAt { .. } => "--eye/--look-at/--up/--fov",
+        _ => "the capture camera (scene.json)",
+    })?;
+    Ok((spec, w, h))
 }
 
-fn render_mesh(
-    args: &Args,
+/// The weight texture of the scene: `--texture` (used as it is, or resampled to `size`),
+/// or the result's weight map unwrapped at `size` (default [`DEFAULT_SIZE`]), tiled with
+/// `--tile`; its channels must match the result's materials.
+pub fn scene_texture(
+    args: &SceneArgs,
     result: &CaptureResult,
-    mesh_name: &str,
-    sets: &[Vec<LightSource>],
-) -> anyhow::Result<Vec<Rendered>> {
+    size: Option<u32>,
+) -> anyhow::Result<Texture> {
     let texture = match &args.texture {
         Some(p) => {
             if args.tile {
                 bail!("--tile: the texture {} is used as it is (make a tiled one with `spherefit texture --tile`)", p.display());
             }
-            Texture::read_exr(p)?
+            let t = Texture::read_exr(p)?;
+            match size {
+                Some(n) if n != t.size() => t
+                    .resampled(n)
+                    .with_context(|| format!("{}: resampled to {n}", p.display()))?,
+                _ => t,
+            }
         }
         None => {
-            let (t, _) = Texture::unwrap(&result.weights, &result.geometry, DEFAULT_SIZE)?;
+            let (t, _) = Texture::unwrap(
+                &result.weights,
+                &result.geometry,
+                size.unwrap_or(DEFAULT_SIZE),
+            )?;
             if args.tile {
                 t.tiled()
             } else {
@@ -354,10 +405,44 @@ fn render_mesh(
             result.materials.len()
         );
     }
-    let mesh = load_mesh(mesh_name, args.triangles, args.radius)?;
-    let scene = Scene::new(mesh);
-    let view = view_of(args, result)?;
+    Ok(texture)
+}
+
+/// A light set (capture camera frame) moved into the scene frame (origin at the captured
+/// sphere's centre) as the tracer's point lights; distant lights are refused.
+pub fn scene_lights(
+    set: &[LightSource],
+    result: &CaptureResult,
+) -> anyhow::Result<Vec<PointLight>> {
     let c = result.geometry.sphere.center;
+    set.iter()
+        .map(|l| match *l {
+            LightSource::Point {
+                position,
+                intensity,
+            } => PointLight::new(
+                [position[0] - c[0], position[1] - c[1], position[2] - c[2]],
+                intensity,
+            )
+            .map_err(anyhow::Error::from),
+            LightSource::Directional { .. } => bail!(
+                "this result's lights are distant (an orthographic photometric set); give point lights with --light X,Y,Z:R,G,B"
+            ),
+        })
+        .collect()
+}
+
+fn render_mesh(
+    args: &Args,
+    result: &CaptureResult,
+    mesh_name: &str,
+    sets: &[Vec<LightSource>],
+) -> anyhow::Result<Vec<Rendered>> {
+    let texture = scene_texture(&args.scene, result, None)?;
+    let mesh = load_mesh(mesh_name, args.scene.triangles, args.scene.radius)?;
+    let scene = Scene::new(mesh);
+    let (spec, w, h) = view_spec(&args.scene, result)?;
+    let view = spec.view(w, h)?;
     let mix = MaterialMix::new(&result.materials);
     let options = RenderOptions {
         samples_per_side: args.supersample.clamp(1, 16),
@@ -365,23 +450,7 @@ fn render_mesh(
     };
     let mut out = Vec::new();
     for set in sets {
-        // Into the scene frame: the origin at the captured sphere's centre.
-        let lights = set
-            .iter()
-            .map(|l| match *l {
-                LightSource::Point {
-                    position,
-                    intensity,
-                } => PointLight::new(
-                    [position[0] - c[0], position[1] - c[1], position[2] - c[2]],
-                    intensity,
-                )
-                .map_err(anyhow::Error::from),
-                LightSource::Directional { .. } => bail!(
-                    "this result's lights are distant (an orthographic photometric set); give point lights with --light X,Y,Z:R,G,B"
-                ),
-            })
-            .collect::<anyhow::Result<Vec<_>>>()?;
+        let lights = scene_lights(set, result)?;
         let shader = shade::TextureShader::new(&mix, &texture, &lights);
         let img = trace::render(&scene, &lights, &view, &shader, &options);
         out.push(Rendered::from_trace(img));

@@ -1,27 +1,35 @@
 //! Fitting the export targets' parameters to Ward lobes (issue 10, item 1).
 //!
 //! **What is minimised.** For one Ward material `W` and a target model `T(x)`, the residuals
-//! are `r = √w_p · (T(x)_c − W_c)` over the fixed direction set below, per pair `p` and RGB
-//! channel `c`, with both BRDFs cosine-weighted (`f · cos θ_l`: what a light produces). The
-//! reported error is the relative RMSE `sqrt(Σ r² / Σ w_p W_c²)`: the weights make the sums
-//! quadratures of `∫∫ (·)² cos θ_v dω_v dω_l`, lights uniform over the hemisphere and views
-//! weighted by `cos θ_v` — the measure with which a rendered image (and the captured sphere
-//! the material was fitted from) sees the surface's orientations, so grazing views, where
-//! the Ward lobe and every microfacet lobe part ways most (Ward's `1/√(cos θ_i cos θ_v)`
-//! against the microfacet `1/cos θ_v`), count as much as they cover pixels.
+//! are `r = √w_p · (T(x)_c − W_c)` over a fixed direction set, per pair `p` and RGB channel
+//! `c`, with both BRDFs cosine-weighted (`f · cos θ_l`: what a light produces). The reported
+//! error is the relative RMSE `sqrt(Σ r² / Σ w_p W_c²)`.
 //!
-//! **The direction set** ([`DirectionSet::standard`]; fixed, deterministic). The BRDFs are
-//! isotropic, so the view direction can stay in the x–z plane:
-//! - [`VIEW_COUNT`] = 16 views `v_j = (sin θ_j, 0, cos θ_j)`, `cos² θ_j = (j + ½)/16`
-//!   (θ from 10.2° to 79.8°), uniform in projected solid angle: weight π/16 each;
-//! - [`HALF_COUNT`] = 256 half vectors on a Fibonacci spiral, `s_i = (i + ½)/256`,
-//!   polar angle `θ_i = π/2 · s_i²` (dense near the normal, where the lobes are),
-//!   azimuth `φ_i = i · π(3 − √5)`; weight `(2π/256) · sin θ_i · π s_i` (the solid angle
-//!   of the cell);
-//! - each (v_j, h_i) gives the light `l = 2(v·h)h − v` and the pair weight
-//!   `(π/16) · (2π/256) sin θ_i π s_i · 4 (v·h)` (dω_l = 4 (v·h) dω_h); pairs whose light
-//!   is below the surface (`l_z ≤ 10⁻⁶`) are dropped: [`DirectionSet::standard`] keeps 2 825
-//!   of the 4 096.
+//! **The direction set** ([`DirectionSet::standard`]; fixed, deterministic): the pixels of
+//! images of a sphere lit from the camera's side. No microfacet lobe follows Ward's across
+//! light–camera angles (Ward's cosine-weighted peak is `ρs/(4πβ²)` at the mirror
+//! configuration for every view, a microfacet peak grows as `1/cos θ_v`), so a fit can be
+//! right for some range of lightings only, and the range sets what a render shows. The set
+//! is the range the material was captured in and most renders use — lights in the
+//! hemisphere on the camera's side of the object — measured as a render measures it:
+//! - the camera far away along +z, `v = (0, 0, 1)`; [`FRONT_LIGHTS`] = 16 distant lights at
+//!   angles ψ_j from the camera, `cos ψ_j = 1 − (j + ½)/16` (ψ from 10° to 88°: uniform over
+//!   the camera's side of the sphere of light directions), each of weight `2π/16`;
+//! - per light, [`NORMALS`] = 256 surface normals on a Fibonacci spiral about the half
+//!   vector `h_j` of light and camera (where the highlight is): `s_i = (i + ½)/256`, polar
+//!   angle from `h_j` `θ_i = π/2 · s_i²` (dense at the highlight), azimuth
+//!   `φ_i = i · π(3 − √5)`, cell solid angle `(2π/256) · sin θ_i · π s_i`, times the
+//!   normal's projected area `cos θ_v` (the pixels it covers in the image);
+//! - pairs whose light or view is below the surface (`≤ 10⁻⁶`) are dropped
+//!   ([`DirectionSet::standard`] keeps 3 631 of the 4 096).
+//!
+//! So the sums are quadratures of `∫_ψ ∫_image (f·cos θ_l)² dA dω_ψ` over front-lit sphere
+//! images: the relative RMSE of an image of a sphere, pooled over the lightings.
+//! [`DirectionSet::hemisphere`] is the other measure the reports quote: views weighted by
+//! `cos θ_v` over the hemisphere and, for each, lights *anywhere* above the surface, so it
+//! includes back- and rim-lit configurations that the standard set leaves out (and where
+//! the fits do worse: docs/export.md has the figures for both, and renders at four
+//! lightings).
 //!
 //! **Fitting**: [`spherefit::lm::minimize`] (the core's Levenberg–Marquardt) from a
 //! rule-of-thumb start (α = β, F0 = ρs, ...), with box bounds by projection; gradients by
@@ -47,9 +55,13 @@ use super::model::{
     RoughPlasticTables, StandardSurface,
 };
 
-/// Views in the direction set.
+/// Lights (angles from the camera) in the standard direction set.
+pub const FRONT_LIGHTS: usize = 16;
+/// Normals per light in the standard direction set.
+pub const NORMALS: usize = 256;
+/// Views in [`DirectionSet::hemisphere`].
 pub const VIEW_COUNT: usize = 16;
-/// Half vectors in the direction set.
+/// Half vectors per view in [`DirectionSet::hemisphere`].
 pub const HALF_COUNT: usize = 256;
 
 /// One (light, view) pair with its quadrature weight.
@@ -65,27 +77,79 @@ pub struct Pair {
     pub weight: f64,
 }
 
-/// The fixed set of (light, view) pairs the conversions are fitted and measured over
-/// (module docs).
+/// A fixed set of (light, view) pairs the conversions are fitted or measured over (module
+/// docs).
 #[derive(Debug, Clone, PartialEq)]
 pub struct DirectionSet {
     pairs: Vec<Pair>,
 }
 
 impl DirectionSet {
-    /// The set the module docs describe, built once.
+    /// The set the fits minimise over (module docs: front-lit sphere images), built once.
     pub fn standard() -> &'static DirectionSet {
         static SET: OnceLock<DirectionSet> = OnceLock::new();
-        SET.get_or_init(|| DirectionSet::build(VIEW_COUNT, HALF_COUNT))
+        SET.get_or_init(|| DirectionSet::front_lit(FRONT_LIGHTS, NORMALS))
     }
 
-    /// The same construction at other sizes (the tests' convergence checks).
-    pub fn build(views: usize, halves: usize) -> DirectionSet {
+    /// Views over the hemisphere with lights anywhere above the surface (module docs),
+    /// built once.
+    pub fn hemisphere() -> &'static DirectionSet {
+        static SET: OnceLock<DirectionSet> = OnceLock::new();
+        SET.get_or_init(|| DirectionSet::all_lights(VIEW_COUNT, HALF_COUNT))
+    }
+
+    /// The standard set's construction at other sizes (the tests' convergence checks).
+    pub fn front_lit(lights: usize, normals: usize) -> DirectionSet {
+        use std::f64::consts::PI;
+        let golden = PI * (3.0 - 5f64.sqrt());
+        let mut pairs = Vec::with_capacity(lights * normals);
+        let v0 = [0.0, 0.0, 1.0];
+        let wl = 2.0 * PI / lights as f64;
+        for j in 0..lights {
+            let cp = 1.0 - (j as f64 + 0.5) / lights as f64;
+            let l0 = [(1.0 - cp * cp).sqrt(), 0.0, cp];
+            let h0 = unit3([l0[0], l0[1], l0[2] + 1.0]);
+            let (t0, b0) = frame_of(h0);
+            for i in 0..normals {
+                let s = (i as f64 + 0.5) / normals as f64;
+                let theta = 0.5 * PI * s * s;
+                let phi = i as f64 * golden;
+                let (st, ct) = theta.sin_cos();
+                let n = unit3(
+                    [0, 1, 2].map(|k| st * phi.cos() * t0[k] + st * phi.sin() * b0[k] + ct * h0[k]),
+                );
+                let (nv, nl) = (dot3(n, v0), dot3(n, l0));
+                if nv <= 1e-6 || nl <= 1e-6 {
+                    continue;
+                }
+                let (t, b) = frame_of(n);
+                let local = |d: [f64; 3]| [dot3(d, t), dot3(d, b), dot3(d, n)];
+                let (l, v) = (local(l0), local(v0));
+                let Some(angles) = Angles::local(l, v) else {
+                    continue;
+                };
+                let cell = 2.0 * PI / normals as f64 * st * PI * s;
+                pairs.push(Pair {
+                    light: l,
+                    view: v,
+                    angles,
+                    weight: wl * cell * nv,
+                });
+            }
+        }
+        DirectionSet { pairs }
+    }
+
+    /// [`DirectionSet::hemisphere`]'s construction: `views` views `v_j = (sin θ_j, 0,
+    /// cos θ_j)` with `cos² θ_j = (j + ½)/views` (uniform in projected solid angle, weight
+    /// π/views each), and per view `halves` half vectors on the same spiral as the standard
+    /// set's normals (about the normal), the light their mirror of the view `l = 2(v·h)h − v`
+    /// with weight `cell · 4 (v·h)` (dω_l = 4 (v·h) dω_h); lights below the surface dropped.
+    pub fn all_lights(views: usize, halves: usize) -> DirectionSet {
         use std::f64::consts::PI;
         let golden = PI * (3.0 - 5f64.sqrt());
         let mut pairs = Vec::with_capacity(views * halves);
         for j in 0..views {
-            // cos²θ_v uniform: a view's weight is its projected solid angle, π/views.
             let mu = ((j as f64 + 0.5) / views as f64).sqrt();
             let v = [(1.0 - mu * mu).sqrt(), 0.0, mu];
             let wv = PI / views as f64;
@@ -95,15 +159,11 @@ impl DirectionSet {
                 let phi = i as f64 * golden;
                 let (st, ct) = theta.sin_cos();
                 let h = [st * phi.cos(), st * phi.sin(), ct];
-                let vh = v[0] * h[0] + v[1] * h[1] + v[2] * h[2];
+                let vh = dot3(v, h);
                 if vh <= 0.0 {
                     continue;
                 }
-                let l = [
-                    2.0 * vh * h[0] - v[0],
-                    2.0 * vh * h[1] - v[1],
-                    2.0 * vh * h[2] - v[2],
-                ];
+                let l = [0, 1, 2].map(|k| 2.0 * vh * h[k] - v[k]);
                 if l[2] <= 1e-6 {
                     continue;
                 }
@@ -144,6 +204,26 @@ impl DirectionSet {
         }
         (num / den).sqrt()
     }
+}
+
+fn dot3(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+fn unit3(a: [f64; 3]) -> [f64; 3] {
+    let n = dot3(a, a).sqrt();
+    a.map(|x| x / n)
+}
+
+/// Two unit vectors completing `n` to an orthonormal frame.
+fn frame_of(n: [f64; 3]) -> ([f64; 3], [f64; 3]) {
+    let a = if n[0].abs() < 0.9 {
+        [1.0, 0.0, 0.0]
+    } else {
+        [0.0, 1.0, 0.0]
+    };
+    let t = unit3(super::cross(a, n));
+    (t, super::cross(n, t))
 }
 
 /// A target model with a parameter vector, box bounds and a start from a Ward material.
@@ -983,10 +1063,40 @@ mod tests {
 
     /// The quadrature's error on smooth integrands at the standard size.
     const QUADRATURE: f64 = 5e-3;
+    /// The same where the integrand is cut at a terminator (cells straddle it).
+    const QUADRATURE_TERMINATOR: f64 = 0.02;
 
     #[test]
-    fn direction_set_integrates_a_lambertian_and_the_pair_measure() {
+    fn standard_set_measures_the_lit_part_of_sphere_images() {
         let set = DirectionSet::standard();
+        assert_eq!(set.pairs().len(), 3631, "the documented pair count");
+        // Per light at ψ the weights sum to the lit part of the unit sphere's image: half
+        // the disc plus half an ellipse of semi-axes 1 and cos ψ, π(1 + cos ψ)/2; over the
+        // lights (2π/16 each, cos ψ uniform in (0, 1)) that is 2π · π · 3/4.
+        let all: f64 = set.pairs().iter().map(|p| p.weight).sum();
+        let want = 2.0 * PI * PI * 0.75;
+        assert!(
+            (all / want - 1.0).abs() < QUADRATURE_TERMINATOR,
+            "{all} vs {want}"
+        );
+        for p in set.pairs() {
+            assert!(p.light[2] > 0.0 && p.view[2] > 0.0 && p.weight > 0.0);
+            // The view is the camera's: the light is at ψ < 90° from it.
+            assert!(dot3(p.light, p.view) > 0.0);
+        }
+        // A finer set gives the same fit error to 10⁻³ (the quadrature has converged where
+        // it matters).
+        let fine = DirectionSet::front_lit(32, 1024);
+        let fit = fit_mitsuba(&LIGHT_WOOD);
+        let e = |s: &DirectionSet| {
+            s.relative_rmse(|a| fit.params.eval(a), |a| model::ward(&LIGHT_WOOD, a))
+        };
+        assert!((e(set) - e(&fine)).abs() < 1e-3, "{} {}", e(set), e(&fine));
+    }
+
+    #[test]
+    fn hemisphere_set_integrates_a_lambertian_and_the_pair_measure() {
+        let set = DirectionSet::hemisphere();
         assert_eq!(set.pairs().len(), 2825, "the documented pair count");
         // Σ w cos θ_l / π over lights = 1 per view, so over views = π (projected solid
         // angle of the hemisphere).

@@ -13,8 +13,10 @@
 //!   linear `specular` (both `specularColorTexture` and `specularTexture`, factor 1).
 //!
 //! Texels without an observation are black (base colour and specular 0), as spherefit's
-//! renderer adds no radiance there. 8-bit quantisation is part of the export; [`write()`]
-//! measures the baked, quantised texels against the Ward mixtures ([`TexelError`]).
+//! renderer adds no radiance there. 8-bit quantisation is part of the export; [`bake`]
+//! measures the baked, quantised texels against the Ward mixtures ([`TexelError`]). The
+//! sampler is linear with `REPEAT` for a tiled texture and `CLAMP_TO_EDGE` otherwise, as
+//! spherefit reads the texture.
 //!
 //! **Geometry.** glTF's unit is the metre: positions are the scene frame's mm × 10⁻³.
 //! UVs: glTF's origin is the top-left of the image (v down), so `TEXCOORD_0 = (u, 1 − v)`
@@ -24,7 +26,7 @@
 //!
 //! **Camera and lights.** One perspective camera (yfov from the vertical field of view,
 //! aspect W/H, znear 1 mm; the capture camera's principal point offset cannot be
-//! expressed and is dropped, its size is reported by [`GltfReport::principal_offset`]).
+//! expressed and is dropped: `export-report.json` says so, with its size).
 //! Point lights through `KHR_lights_punctual`: `color = I / max(I)`, `intensity = max(I) ×
 //! 10⁻⁶` so that `intensity / r²` with r in metres is the same irradiance number as
 //! spherefit's `I / r²` with r in mm. The extension calls the unit candela; spherefit's
@@ -36,7 +38,8 @@ use std::path::Path;
 use super::convert::{DirectionSet, GltfTable};
 use super::model::{self, GltfMaterial};
 use super::{
-    png_bytes, srgb8, srgb_to_linear, unit_normals, unorm8, write_file, ExportError, ExportScene,
+    camera_frame, cross, png_bytes, srgb8, srgb_to_linear, texel_weights, unorm8, write_file,
+    ExportError, ExportScene,
 };
 
 /// glTF's metres per scene unit (mm).
@@ -60,29 +63,37 @@ pub struct TexelError {
     pub aggregate: f64,
 }
 
-/// What [`write()`] wrote and measured.
+/// The baked textures as a viewer decodes them (linear values per texel, row-major, row 0
+/// at v = 1; unobserved texels black, roughness 1), with the texture's wrapping.
 #[derive(Debug, Clone, PartialEq)]
-pub struct GltfReport {
-    /// File names, `scene.gltf` first.
-    pub files: Vec<String>,
-    /// Valid texels whose baked `baseColor` or `specular` was clamped to 1.
-    pub clamped_texels: usize,
-    /// The baked texels' error.
-    pub texel_error: TexelError,
-    /// `specularColorFactor`.
-    pub specular_color_factor: [f64; 3],
-    /// The capture camera's principal point offset that glTF cannot store (fractions of
-    /// the image size; 0 for a look-at camera).
-    pub principal_offset: [f64; 2],
+pub struct GltfTextures {
+    /// Texture side.
+    pub size: u32,
+    /// Lookups wrap (`REPEAT`) or clamp (`CLAMP_TO_EDGE`).
+    pub tile: bool,
+    /// The decoded material per texel.
+    pub texels: Vec<GltfMaterial>,
 }
 
-/// Writes the glTF export of `scene` into `dir` (which must exist), the materials baked
-/// through `table` (built for `scene.materials`).
-pub fn write(
-    dir: &Path,
-    scene: &ExportScene<'_>,
-    table: &GltfTable,
-) -> Result<GltfReport, ExportError> {
+/// The baked export of a scene: the three images (8-bit, as written) and what they decode to.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GltfBake {
+    base: Vec<u8>,
+    mr: Vec<u8>,
+    spec: Vec<u8>,
+    /// `specularColorFactor`: the per-channel maximum of the baked specular colours.
+    pub specular_color_factor: [f64; 3],
+    /// Valid texels whose baked `baseColor` or `specular` was clamped to 1.
+    pub clamped_texels: usize,
+    /// The decoded textures.
+    pub decoded: GltfTextures,
+    /// The decoded texels against the Ward mixtures they stand for.
+    pub texel_error: TexelError,
+}
+
+/// Bakes every texel of `scene.texture` through `table` (built for `scene.materials`) into
+/// 8-bit textures, and measures what a viewer decodes against the Ward mixtures.
+pub fn bake(scene: &ExportScene<'_>, table: &GltfTable) -> Result<GltfBake, ExportError> {
     scene.check()?;
     if table.materials() != scene.materials {
         return Err(ExportError::Invalid(
@@ -91,22 +102,18 @@ pub fn write(
     }
     let tex = scene.texture;
     let size = tex.size();
+    let k = tex.materials();
     let n = size as usize * size as usize;
-    // Bake every texel.
     let mut baked: Vec<Option<GltfMaterial>> = Vec::with_capacity(n);
     let mut clamped = 0;
     for row in 0..size {
         for col in 0..size {
-            if !tex.valid(row, col) {
+            let (g, valid) = texel_weights(tex, col, row);
+            if !valid {
                 baked.push(None);
                 continue;
             }
-            let g: Vec<f64> = tex
-                .weights(row, col)
-                .iter()
-                .map(|&x| f64::from(x))
-                .collect();
-            match table.bake(&g) {
+            match table.bake(&g[..k]) {
                 Some(b) => {
                     clamped += usize::from(b.clamped);
                     baked.push(Some(b.material));
@@ -141,55 +148,79 @@ pub fn write(
             }
         }
     }
-    // What a viewer decodes, measured against the mixtures.
-    let decoded = |i: usize| GltfMaterial {
-        base_color: [0, 1, 2].map(|c| srgb_to_linear(base[3 * i + c])),
-        roughness: f64::from(mr[3 * i + 1]) / 255.0,
-        specular: f64::from(spec[4 * i + 3]) / 255.0,
-        specular_color: [0, 1, 2].map(|c| srgb_to_linear(spec[4 * i + c]) * factor[c]),
-    };
-    let texel_error = measure(scene, &decoded);
-    write_file(dir, "baseColor.png", &png_bytes(size, size, 3, &base))?;
-    write_file(dir, "metallicRoughness.png", &png_bytes(size, size, 3, &mr))?;
-    write_file(dir, "specular.png", &png_bytes(size, size, 4, &spec))?;
-    let (bin, doc) = document(scene, factor)?;
-    write_file(dir, "mesh.bin", &bin)?;
-    let text = serde_json::to_string_pretty(&doc).expect("JSON of plain values");
-    write_file(dir, "scene.gltf", text.as_bytes())?;
-    let cam = scene.camera.frame(scene.width, scene.height)?;
-    Ok(GltfReport {
-        files: [
-            "scene.gltf",
-            "mesh.bin",
-            "baseColor.png",
-            "metallicRoughness.png",
-            "specular.png",
-        ]
-        .map(String::from)
-        .to_vec(),
-        clamped_texels: clamped,
-        texel_error,
+    // What a viewer decodes.
+    let texels: Vec<GltfMaterial> = (0..n)
+        .map(|i| GltfMaterial {
+            base_color: [0, 1, 2].map(|c| srgb_to_linear(base[3 * i + c])),
+            roughness: f64::from(mr[3 * i + 1]) / 255.0,
+            specular: f64::from(spec[4 * i + 3]) / 255.0,
+            specular_color: [0, 1, 2].map(|c| srgb_to_linear(spec[4 * i + c]) * factor[c]),
+        })
+        .collect();
+    let texel_error = measure(scene, &texels);
+    Ok(GltfBake {
+        base,
+        mr,
+        spec,
         specular_color_factor: factor,
-        principal_offset: cam.principal_offset,
+        clamped_texels: clamped,
+        decoded: GltfTextures {
+            size,
+            tile: tex.is_tiled(),
+            texels,
+        },
+        texel_error,
     })
 }
 
-fn measure(scene: &ExportScene<'_>, decoded: &dyn Fn(usize) -> GltfMaterial) -> TexelError {
+/// Writes the glTF export of `scene` (baked by [`bake`]) into `dir` (which must exist);
+/// returns the file names, `scene.gltf` first.
+pub fn write(
+    dir: &Path,
+    scene: &ExportScene<'_>,
+    baked: &GltfBake,
+) -> Result<Vec<String>, ExportError> {
+    scene.check()?;
+    let size = scene.texture.size();
+    write_file(dir, "baseColor.png", &png_bytes(size, size, 3, &baked.base))?;
+    write_file(
+        dir,
+        "metallicRoughness.png",
+        &png_bytes(size, size, 3, &baked.mr),
+    )?;
+    write_file(dir, "specular.png", &png_bytes(size, size, 4, &baked.spec))?;
+    let (bin, doc) = document(scene, baked.specular_color_factor)?;
+    write_file(dir, "mesh.bin", &bin)?;
+    let text = serde_json::to_string_pretty(&doc).expect("JSON of plain values");
+    write_file(dir, "scene.gltf", text.as_bytes())?;
+    Ok([
+        "scene.gltf",
+        "mesh.bin",
+        "baseColor.png",
+        "metallicRoughness.png",
+        "specular.png",
+    ]
+    .map(String::from)
+    .to_vec())
+}
+
+fn measure(scene: &ExportScene<'_>, decoded: &[GltfMaterial]) -> TexelError {
     let tex = scene.texture;
     let size = tex.size();
+    let observed = |i: usize| {
+        let (c, r) = ((i % size as usize) as u32, (i / size as usize) as u32);
+        let (g, valid) = texel_weights(tex, c, r);
+        (valid && g.iter().any(|&x| x > 0.0)).then_some(g)
+    };
     let valid: Vec<usize> = (0..size as usize * size as usize)
-        .filter(|&i| {
-            let (r, c) = ((i / size as usize) as u32, (i % size as usize) as u32);
-            tex.valid(r, c) && tex.weights(r, c).iter().any(|&g| g > 0.0)
-        })
+        .filter(|&i| observed(i).is_some())
         .collect();
     let stride = valid.len().div_ceil(MEASURED_TEXELS).max(1);
     let set = DirectionSet::standard();
     let (mut count, mut sum, mut max, mut num, mut den) = (0, 0.0, 0.0f64, 0.0, 0.0);
     for &i in valid.iter().step_by(stride) {
-        let (r, c) = ((i / size as usize) as u32, (i % size as usize) as u32);
-        let g = tex.weights(r, c);
-        let m = decoded(i);
+        let g = observed(i).expect("filtered");
+        let m = &decoded[i];
         let (mut tn, mut td) = (0.0, 0.0);
         for p in set.pairs() {
             let a = m.eval(&p.angles);
@@ -197,7 +228,7 @@ fn measure(scene: &ExportScene<'_>, decoded: &dyn Fn(usize) -> GltfMaterial) -> 
             for (w, gm) in scene.materials.iter().zip(g) {
                 let f = model::ward(w, &p.angles);
                 for k in 0..3 {
-                    b[k] += f64::from(*gm) * f[k];
+                    b[k] += gm * f[k];
                 }
             }
             for k in 0..3 {
@@ -281,7 +312,7 @@ fn document(scene: &ExportScene<'_>, factor: [f64; 3]) -> Result<(Vec<u8>, Value
         }
     }
     let normals_at = bin.len();
-    for n in unit_normals(mesh) {
+    for n in mesh.unit_normals() {
         // Renormalised in f32 so the validator's unit-length check holds.
         let f = n.map(|x| x as f32);
         let len = (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt();
@@ -302,13 +333,12 @@ fn document(scene: &ExportScene<'_>, factor: [f64; 3]) -> Result<(Vec<u8>, Value
     }
     let total = bin.len();
     let index_count = mesh.triangles().len() * 3;
-    let cam = scene.camera.frame(scene.width, scene.height)?;
-    let cross = |a: [f64; 3], b: [f64; 3]| {
-        [
-            a[1] * b[2] - a[2] * b[1],
-            a[2] * b[0] - a[0] * b[2],
-            a[0] * b[1] - a[1] * b[0],
-        ]
+    let cam = camera_frame(&scene.camera, scene.width, scene.height)?;
+    // REPEAT or CLAMP_TO_EDGE, as the texture is looked up by spherefit.
+    let wrap = if scene.texture.is_tiled() {
+        10497
+    } else {
+        33071
     };
     let right = cross(cam.forward, cam.up);
     let back = cam.forward.map(|x| -x);
@@ -388,7 +418,7 @@ fn document(scene: &ExportScene<'_>, factor: [f64; 3]) -> Result<(Vec<u8>, Value
             {"sampler": 0, "source": 1},
             {"sampler": 0, "source": 2},
         ],
-        "samplers": [{"magFilter": 9729, "minFilter": 9729, "wrapS": 10497, "wrapT": 10497}],
+        "samplers": [{"magFilter": 9729, "minFilter": 9729, "wrapS": wrap, "wrapT": wrap}],
         "images": [
             {"uri": "baseColor.png"},
             {"uri": "metallicRoughness.png"},

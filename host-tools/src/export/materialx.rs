@@ -10,35 +10,38 @@
 //! mix = c)` with `c = Σγ/g`. Mixing shaders, rather than baking per-texel parameters as
 //! for glTF, keeps the mixture exact: a surface-shader mix is linear in the radiance, a
 //! parameter mix is not (roughness and IOR enter non-linearly). The global factor `g`
-//! (≥ 1, for Σγ > 1) is folded exactly into `base` (= g) and `specular_color` (× g): the
+//! (the largest Σγ) is folded exactly into `base` (= g) and `specular_color` (× g): the
 //! layer's response is linear in both and its albedo (which darkens the base) depends on
 //! neither.
 //!
-//! **Textures**: `image` nodes of type float, `uaddressmode`/`vaddressmode` periodic,
-//! `filtertype` linear, on `texcoord` 0. MaterialX's texture space has its origin at the
+//! **Textures**: `image` nodes of type float, `uaddressmode`/`vaddressmode` `periodic` for a
+//! tiled texture and `clamp` otherwise, `filtertype` linear, on `texcoord` 0. MaterialX's texture space has its origin at the
 //! bottom-left with the image's first row at v = 1, spherefit's convention, so the
 //! textures are stored as they are and the OBJ's UVs are used unchanged.
 
 use std::fmt::Write as _;
 use std::path::Path;
 
-use super::mitsuba::MitsubaScene;
 use super::model::StandardSurface;
-use super::{io_err, unit_normals, write_file, ExportError, ExportScene};
+use super::{write_file, BlendPlanes, ExportError, ExportScene};
 
 /// What [`write()`] wrote.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MaterialxFiles {
     /// File names, `material.mtlx` first.
     pub files: Vec<String>,
-    /// The global factor `g`.
-    pub gain: f64,
+    /// The weight planes the document reads (with the global factor `g`).
+    pub planes: BlendPlanes,
+}
+
+/// The weight planes of a MaterialX export of `scene`: the global factor from the texture
+/// alone, `g = max Σγ` (standard_surface takes inputs above 1, so nothing is clipped).
+pub fn planes(scene: &ExportScene<'_>) -> BlendPlanes {
+    BlendPlanes::new(scene.texture, BlendPlanes::unclipped_gain(scene.texture))
 }
 
 /// Writes the MaterialX export of `scene` into `dir` (which must exist): `surfaces` are
-/// the fitted standard surfaces, one per material. The weight planes are the Mitsuba
-/// export's (coverage and blends) with the global factor from the texture alone,
-/// `g = max(1, max Σγ)`: standard_surface takes inputs above 1.
+/// the fitted standard surfaces, one per material.
 pub fn write(
     dir: &Path,
     scene: &ExportScene<'_>,
@@ -52,103 +55,26 @@ pub fn write(
             surfaces.len()
         )));
     }
-    let planes = weight_planes(scene);
+    let planes = planes(scene);
     let mut files = vec!["material.mtlx".to_string(), "mesh.obj".to_string()];
-    let mut names = vec![("coverage.exr".to_string(), &planes.coverage)];
-    for (m, p) in planes.blends.iter().enumerate() {
-        names.push((format!("blend-{m}.exr"), p));
-    }
-    for (name, plane) in &names {
-        let path = dir.join(name);
-        spherefit_board::storage::imageio::write_exr_channels(
-            &path,
-            planes.size,
-            planes.size,
-            &[("Y", plane)],
-        )
-        .map_err(|e| io_err(&path, e.what()))?;
-        files.push(name.clone());
-    }
-    write_file(dir, "mesh.obj", obj(scene).as_bytes())?;
+    files.extend(planes.write(dir)?);
+    write_file(dir, "mesh.obj", scene.mesh.to_obj().as_bytes())?;
+    let address = if planes.tile { "periodic" } else { "clamp" };
     write_file(
         dir,
         "material.mtlx",
-        document(surfaces, planes.gain, k).as_bytes(),
+        document(surfaces, planes.gain, k, address).as_bytes(),
     )?;
-    Ok(MaterialxFiles {
-        files,
-        gain: planes.gain,
-    })
-}
-
-/// Coverage and blend planes with `g = max(1, max Σγ)`.
-fn weight_planes(scene: &ExportScene<'_>) -> MitsubaScene {
-    let tex = scene.texture;
-    let k = tex.materials();
-    let gain = 1.0f64.max(tex.max_sum());
-    let size = tex.size();
-    let n = size as usize * size as usize;
-    let mut coverage = vec![0.0f32; n];
-    let mut blends = vec![vec![0.0f32; n]; k - 1];
-    for row in 0..size {
-        for col in 0..size {
-            if !tex.valid(row, col) {
-                continue;
-            }
-            let i = row as usize * size as usize + col as usize;
-            let g: Vec<f64> = tex
-                .weights(row, col)
-                .iter()
-                .map(|&x| f64::from(x))
-                .collect();
-            coverage[i] = (g.iter().sum::<f64>() / gain) as f32;
-            for m in 0..k - 1 {
-                let tail: f64 = g[m..].iter().sum();
-                let rest: f64 = g[m + 1..].iter().sum();
-                blends[m][i] = if tail > 0.0 {
-                    (rest / tail) as f32
-                } else {
-                    0.0
-                };
-            }
-        }
-    }
-    MitsubaScene {
-        materials: Vec::new(),
-        gain,
-        size,
-        coverage,
-        blends,
-    }
-}
-
-fn obj(scene: &ExportScene<'_>) -> String {
-    let mesh = scene.mesh;
-    let mut s = String::new();
-    s.push_str("# spherefit export: scene frame (mm), UV origin bottom-left\n");
-    for p in mesh.positions() {
-        let _ = writeln!(s, "v {} {} {}", p[0], p[1], p[2]);
-    }
-    for t in mesh.uvs() {
-        let _ = writeln!(s, "vt {} {}", t[0], t[1]);
-    }
-    for n in unit_normals(mesh) {
-        let _ = writeln!(s, "vn {} {} {}", n[0], n[1], n[2]);
-    }
-    for t in mesh.triangles() {
-        let [a, b, c] = t.map(|i| i + 1);
-        let _ = writeln!(s, "f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}");
-    }
-    s
+    Ok(MaterialxFiles { files, planes })
 }
 
 fn color(c: [f64; 3]) -> String {
     format!("{}, {}, {}", c[0], c[1], c[2])
 }
 
-fn image(name: &str, file: &str) -> String {
+fn image(name: &str, file: &str, address: &str) -> String {
     format!(
-        "  <image name=\"{name}\" type=\"float\">\n    <input name=\"file\" type=\"filename\" value=\"{file}\" />\n    <input name=\"default\" type=\"float\" value=\"0\" />\n    <input name=\"uaddressmode\" type=\"string\" value=\"periodic\" />\n    <input name=\"vaddressmode\" type=\"string\" value=\"periodic\" />\n    <input name=\"filtertype\" type=\"string\" value=\"linear\" />\n  </image>\n"
+        "  <image name=\"{name}\" type=\"float\">\n    <input name=\"file\" type=\"filename\" value=\"{file}\" />\n    <input name=\"default\" type=\"float\" value=\"0\" />\n    <input name=\"uaddressmode\" type=\"string\" value=\"{address}\" />\n    <input name=\"vaddressmode\" type=\"string\" value=\"{address}\" />\n    <input name=\"filtertype\" type=\"string\" value=\"linear\" />\n  </image>\n"
     )
 }
 
@@ -193,7 +119,7 @@ fn surface(name: &str, s: &StandardSurface, gain: f64) -> String {
     out
 }
 
-fn document(surfaces: &[StandardSurface], gain: f64, k: usize) -> String {
+fn document(surfaces: &[StandardSurface], gain: f64, k: usize, address: &str) -> String {
     let mut s = String::new();
     s.push_str("<?xml version=\"1.0\"?>\n");
     s.push_str("<!-- spherefit export (docs/export.md): K standard_surface shaders mixed per texel by the weight textures -->\n");
@@ -202,9 +128,13 @@ fn document(surfaces: &[StandardSurface], gain: f64, k: usize) -> String {
         s,
         "  <!-- global weight factor g = {gain}: base and specular_color carry it, coverage.exr holds sum(gamma)/g -->"
     );
-    s.push_str(&image("coverage", "coverage.exr"));
+    s.push_str(&image("coverage", "coverage.exr", address));
     for m in 0..k - 1 {
-        s.push_str(&image(&format!("blend_{m}"), &format!("blend-{m}.exr")));
+        s.push_str(&image(
+            &format!("blend_{m}"),
+            &format!("blend-{m}.exr"),
+            address,
+        ));
     }
     for (m, sf) in surfaces.iter().enumerate() {
         s.push_str(&surface(&format!("SR_material_{m}"), sf, gain));

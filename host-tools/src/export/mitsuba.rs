@@ -1,58 +1,68 @@
-//! The Mitsuba 3 export: `scene.xml`, `mesh.obj` and single-channel EXR weight textures.
+//! The Mitsuba 3 export: two scenes over one mesh, camera and lights.
 //!
-//! **The BSDF tree.** Each material `m` is `blendbsdf(weight w_m, diffuse(R_d),
+//! - `scene.xml`, **portable** (stock Mitsuba plugins only): the material converted to a
+//!   microfacet BSDF per material, mixed per texel by `blendbsdf`s.
+//! - `scene-ward.xml` with `ward.py` ([`WARD_PLUGIN`]), **exact**: the Ward BRDFs themselves
+//!   as a Python BSDF plugin (`spherefit_ward`, registered by `import ward`) that reads the
+//!   weight textures `weight-M.exr` (γ_m itself) and sums `Σ γ_m Ward_m`: spherefit's own
+//!   model, with no conversion.
+//!
+//! **The portable BSDF tree.** Each material `m` is `blendbsdf(weight w_m, diffuse(R_d),
 //! roughconductor(material none, distribution, alpha, specular_reflectance R_s))`
 //! (`model::MitsubaMaterial`: exactly the fitted sum `ρd'/π cos θ_l + k_s D G/(4 cos θ_v)`).
-//! The K materials are mixed per texel by nested `blendbsdf`s, `B_m = (1 − u_m)·mat_m +
-//! u_m·B_{m+1}`, `B_{K−1} = mat_{K−1}`, with `u_m = Σ_{j>m} γ_j / Σ_{j≥m} γ_j` from the
-//! texture `blend-m.exr`, so `B_0 = Σ γ_m mat_m / Σγ`; the overall amount is one more
-//! `blendbsdf` against a black `diffuse` with weight `c = Σγ / g` (`coverage.exr`). Mitsuba
-//! clips blend weights to [0, 1], so weights whose sum exceeds 1 go through the global
-//! factor `g = max(1, max Σγ, max_m(max ρd'_m + max k_s,m))` folded into the reflectances
-//! (the last term keeps every reflectance ≤ 1, which Mitsuba requires). At texel centres
-//! the tree is exactly `Σ γ_m mat_m`; between them Mitsuba interpolates `c` and the `u_m`
-//! bilinearly (not the γ's), and [`super::shader::MitsubaShader`] does the same. Texels
-//! without an observation get `c = 0` (black), as spherefit's renderer adds no radiance
-//! there. The whole tree is wrapped in `twosided`, as spherefit's tracer shades the side
-//! it sees.
+//! The K materials are mixed per texel by nested `blendbsdf`s over the texture's
+//! [`BlendPlanes`] (`blend-m.exr`), and the overall amount by one more `blendbsdf` against a
+//! black `diffuse` with weight `c = Σγ / g` (`coverage.exr`), the global factor `g` folded
+//! into the reflectances. Mitsuba clips blend weights to [0, 1], so `g` should be at least
+//! the largest Σγ; and it refuses reflectances above 1, so `g·(max ρd'_m + max k_s,m) ≤ 1` for
+//! every material: `g = min(max Σγ, 1 / max_m(max ρd'_m + max k_s,m))`. Where the second
+//! bound is the smaller, texels with Σγ > g are clipped to `c = 1` (the report counts them
+//! and says by how much: a material of total albedo 0.87 leaves room for Σγ up to 1.15).
+//! At texel centres the tree is otherwise exactly `Σ γ_m mat_m`; between them Mitsuba interpolates `c` and the `u_m` bilinearly (not
+//! the γ's), and [`super::shader::BlendShader`] does the same. Texels without an
+//! observation get `c = 0` (black). The whole tree is wrapped in `twosided`, as spherefit's
+//! tracer shades the side it sees.
 //!
 //! **Textures**: `bitmap` with `raw = true` (data, no sRGB decoding), `filter_type
-//! bilinear`, `wrap_mode repeat`; EXR with one f32 channel `Y`. Mitsuba's OBJ loader flips
-//! v (`uv.y = 1 − v`) and its bitmap puts `uv.y = 0` at row 0, so the texture is stored as
-//! it is (row 0 at v = 1).
+//! bilinear`, `wrap_mode` `repeat` for a tiled texture and `clamp` otherwise (as
+//! [`crate::texture::Texture::sample`]); EXR with one f32 channel `Y`. Mitsuba's OBJ loader
+//! flips v (`uv.y = 1 − v`) and its bitmap puts `uv.y = 0` at row 0, so the texture is stored
+//! as it is (row 0 at v = 1). What Mitsuba cannot do is refuse a lookup that touches an
+//! unobserved texel, as spherefit's renderer does (it marks the sample unobserved): there the
+//! weights fade to 0 over one texel; comparisons leave those pixels out.
 //!
-//! **Scene**: `perspective` sensor (`fov_axis y`, the vertical field of view;
-//! for the capture camera `principal_point_offset_x/y = ½ − cx/W, ½ − cy/H`, from fy),
-//! `lookat` in the scene frame (mm), `hdrfilm` (RGB float32) with a `box` filter,
-//! `stratified` sampler with `$spp` samples per pixel (default [`DEFAULT_SPP`]), `point`
-//! emitters with RGB `intensity` (the same units: radiance = intensity / r² · BSDF), and
-//! the `direct` integrator with emitter samples only (`bsdf_samples = 0`: point lights
-//! cannot be hit by BSDF samples anyway).
+//! **Scene**: `perspective` sensor (`fov_axis y`, the vertical field of view; for the capture
+//! camera `principal_point_offset_x/y = ½ − cx/W, ½ − cy/H`, from fy), `lookat` in the scene
+//! frame (mm), `hdrfilm` (RGB float32) with a `box` filter, `stratified` sampler with `$spp`
+//! samples per pixel (default [`DEFAULT_SPP`]), `point` emitters with RGB `intensity` (the
+//! same units: radiance = intensity / r² · BSDF), and the `direct` integrator with emitter
+//! samples only (`bsdf_samples = 0`: point lights cannot be hit by BSDF samples anyway).
+//! Mitsuba's `direct` integrator picks one light at random per sample, so a scene with many
+//! lights needs many samples (or one render per light, summed, as the tests do).
 
 use std::fmt::Write as _;
 use std::path::Path;
 
 use super::convert::MitsubaSum;
 use super::model::MitsubaMaterial;
-use super::{io_err, unit_normals, write_file, ExportError, ExportScene};
+use super::{
+    camera_frame, texel_weights, write_file, write_plane, BlendPlanes, ExportError, ExportScene,
+};
 
-/// Samples per pixel when `scene.xml` is loaded without `spp`.
+/// Samples per pixel when a scene is loaded without `spp`.
 pub const DEFAULT_SPP: u32 = 64;
 
-/// The Mitsuba material tree of an export, with the texture planes it reads (the same f32
-/// values the EXR files hold).
+/// The Python plugin `ward.py` (module docs): the Ward mixture as a Mitsuba 3 BSDF.
+pub const WARD_PLUGIN: &str = include_str!("ward.py");
+
+/// The portable Mitsuba material tree of an export, with the texture planes it reads (the
+/// same f32 values the EXR files hold).
 #[derive(Debug, Clone, PartialEq)]
 pub struct MitsubaScene {
-    /// One blend per material, reflectances already multiplied by `gain`.
+    /// One blend per material, reflectances already multiplied by the planes' gain.
     pub materials: Vec<MitsubaMaterial>,
-    /// The global factor `g` (module docs).
-    pub gain: f64,
-    /// Texture side.
-    pub size: u32,
-    /// `c = Σγ/g` per texel, row 0 at v = 1.
-    pub coverage: Vec<f32>,
-    /// `u_m` per texel for m = 0..K−1 (K − 1 planes).
-    pub blends: Vec<Vec<f32>>,
+    /// Coverage and blend weights; `planes.gain` is `g` (module docs).
+    pub planes: BlendPlanes,
 }
 
 /// Builds the tree for `scene` from the fitted sums (one per material).
@@ -70,114 +80,108 @@ pub fn build(scene: &ExportScene<'_>, fits: &[MitsubaSum]) -> Result<MitsubaScen
         .iter()
         .map(|f| max3(f.rho_d) + max3(f.k_s))
         .fold(0.0f64, f64::max);
-    let gain = 1.0f64.max(scene.texture.max_sum()).max(energy);
+    let gain = if energy > 0.0 {
+        BlendPlanes::unclipped_gain(scene.texture).min(1.0 / energy)
+    } else {
+        BlendPlanes::unclipped_gain(scene.texture)
+    };
     let materials = fits
         .iter()
         .enumerate()
         .map(|(m, f)| {
             MitsubaMaterial::from_sum(f.rho_d, f.k_s, f.distribution, f.alpha, gain).ok_or_else(
-                || ExportError::Invalid(format!("material {m}: zero or non-finite reflectance")),
+                || ExportError::Invalid(format!("material {m}: non-finite reflectance")),
             )
         })
         .collect::<Result<Vec<_>, _>>()?;
-    let size = scene.texture.size();
-    let n = size as usize * size as usize;
-    let mut coverage = vec![0.0f32; n];
-    let mut blends = vec![vec![0.0f32; n]; k.saturating_sub(1)];
-    for row in 0..size {
-        for col in 0..size {
-            if !scene.texture.valid(row, col) {
-                continue;
-            }
-            let i = row as usize * size as usize + col as usize;
-            let g: Vec<f64> = scene
-                .texture
-                .weights(row, col)
-                .iter()
-                .map(|&x| f64::from(x))
-                .collect();
-            let sum: f64 = g.iter().sum();
-            coverage[i] = (sum / gain) as f32;
-            for m in 0..k.saturating_sub(1) {
-                let tail: f64 = g[m..].iter().sum();
-                let rest: f64 = g[m + 1..].iter().sum();
-                blends[m][i] = if tail > 0.0 {
-                    (rest / tail) as f32
-                } else {
-                    0.0
-                };
-            }
-        }
-    }
     Ok(MitsubaScene {
         materials,
-        gain,
-        size,
-        coverage,
-        blends,
+        planes: BlendPlanes::new(scene.texture, gain),
     })
 }
 
-/// What [`write()`] wrote.
-#[derive(Debug, Clone, PartialEq)]
-pub struct MitsubaFiles {
-    /// File names in the directory, `scene.xml` first.
-    pub files: Vec<String>,
-}
-
-/// Writes `scene.xml`, `mesh.obj`, `coverage.exr` and `blend-M.exr` into `dir` (which must
-/// exist) for `scene` and its tree `tree` (from [`build`]).
+/// Writes both scenes, `ward.py`, `mesh.obj` and the textures into `dir` (which must
+/// exist) for `scene` and its tree `tree` (from [`build`]); returns the file names,
+/// `scene.xml` first.
 pub fn write(
     dir: &Path,
     scene: &ExportScene<'_>,
     tree: &MitsubaScene,
-) -> Result<MitsubaFiles, ExportError> {
+) -> Result<Vec<String>, ExportError> {
     scene.check()?;
-    let mut files = vec!["scene.xml".to_string(), "mesh.obj".to_string()];
-    write_file(dir, "mesh.obj", obj_text(scene).as_bytes())?;
-    let mut textures = vec![("coverage.exr".to_string(), &tree.coverage)];
-    for (m, plane) in tree.blends.iter().enumerate() {
-        textures.push((format!("blend-{m}.exr"), plane));
+    let mut files = vec![
+        "scene.xml".to_string(),
+        "scene-ward.xml".to_string(),
+        "ward.py".to_string(),
+        "mesh.obj".to_string(),
+    ];
+    write_file(dir, "mesh.obj", scene.mesh.to_obj().as_bytes())?;
+    files.extend(tree.planes.write(dir)?);
+    let tex = scene.texture;
+    let size = tex.size();
+    for m in 0..tex.materials() {
+        let mut plane = vec![0.0f32; size as usize * size as usize];
+        for row in 0..size {
+            for col in 0..size {
+                plane[(row * size + col) as usize] = texel_weights(tex, col, row).0[m] as f32;
+            }
+        }
+        let name = format!("weight-{m}.exr");
+        write_plane(dir, &name, size, &plane)?;
+        files.push(name);
     }
-    for (name, plane) in &textures {
-        let path = dir.join(name);
-        spherefit_board::storage::imageio::write_exr_channels(&path, tree.size, tree.size, &[("Y", plane)])
-            .map_err(|e| io_err(&path, e.what()))?;
-        files.push(name.clone());
+    write_file(dir, "ward.py", WARD_PLUGIN.as_bytes())?;
+    let wrap = if tex.is_tiled() { "repeat" } else { "clamp" };
+    let common = scene_common(scene)?;
+    let mut portable = common.clone();
+    let _ = writeln!(
+        portable,
+        "  <!-- global weight factor g = {}: reflectances are multiplied by it, coverage.exr holds sum(gamma)/g -->",
+        tree.planes.gain
+    );
+    portable.push_str("  <bsdf type=\"twosided\" id=\"material\">\n");
+    portable.push_str("    <bsdf type=\"blendbsdf\">\n");
+    portable.push_str(&bitmap("weight", "coverage.exr", wrap, 6));
+    portable.push_str("      <bsdf type=\"diffuse\">\n        <rgb name=\"reflectance\" value=\"0, 0, 0\"/>\n      </bsdf>\n");
+    portable.push_str(&mix_xml(tree, 0, wrap, 6));
+    portable.push_str("    </bsdf>\n  </bsdf>\n");
+    portable.push_str(SHAPE);
+    write_file(dir, "scene.xml", portable.as_bytes())?;
+    let mut exact = common;
+    exact.push_str(
+        "  <!-- the Ward BRDFs themselves: `import ward` (ward.py, beside this file) before loading -->\n",
+    );
+    exact.push_str("  <bsdf type=\"spherefit_ward\" id=\"material\">\n");
+    for (m, w) in scene.materials.iter().enumerate() {
+        let _ = writeln!(
+            exact,
+            "    <!-- material {m} -->\n    <rgb name=\"rho_d_{m}\" value=\"{}\"/>\n    <rgb name=\"rho_s_{m}\" value=\"{}\"/>\n    <float name=\"beta_{m}\" value=\"{}\"/>",
+            v3(w.rho_d),
+            v3(w.rho_s),
+            w.beta
+        );
+        exact.push_str(&bitmap(
+            &format!("weight_{m}"),
+            &format!("weight-{m}.exr"),
+            wrap,
+            4,
+        ));
     }
-    write_file(dir, "scene.xml", scene_xml(scene, tree)?.as_bytes())?;
-    Ok(MitsubaFiles { files })
+    exact.push_str("  </bsdf>\n");
+    exact.push_str(SHAPE);
+    write_file(dir, "scene-ward.xml", exact.as_bytes())?;
+    Ok(files)
 }
 
-/// The mesh as OBJ: `v` (scene frame), `vt` (as stored: Mitsuba flips v on load), `vn`
-/// (unit; a vertex without a normal gets its faces' area-weighted normal).
-fn obj_text(scene: &ExportScene<'_>) -> String {
-    let mesh = scene.mesh;
-    let normals = unit_normals(mesh);
-    let mut s = String::with_capacity(mesh.vertex_count() * 96);
-    s.push_str("# spherefit export: scene frame (mm), UV origin bottom-left\n");
-    for p in mesh.positions() {
-        let _ = writeln!(s, "v {} {} {}", p[0], p[1], p[2]);
-    }
-    for t in mesh.uvs() {
-        let _ = writeln!(s, "vt {} {}", t[0], t[1]);
-    }
-    for n in &normals {
-        let _ = writeln!(s, "vn {} {} {}", n[0], n[1], n[2]);
-    }
-    for t in mesh.triangles() {
-        let [a, b, c] = t.map(|i| i + 1);
-        let _ = writeln!(s, "f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}");
-    }
-    s
-}
+const SHAPE: &str = "  <shape type=\"obj\">\n    <string name=\"filename\" value=\"mesh.obj\"/>\n    <ref id=\"material\"/>\n  </shape>\n</scene>\n";
 
 fn v3(a: [f64; 3]) -> String {
     format!("{}, {}, {}", a[0], a[1], a[2])
 }
 
-fn scene_xml(scene: &ExportScene<'_>, tree: &MitsubaScene) -> Result<String, ExportError> {
-    let cam = scene.camera.frame(scene.width, scene.height)?;
+/// The header, integrator, sensor and emitters both scenes share.
+fn scene_common(scene: &ExportScene<'_>) -> Result<String, ExportError> {
+    let cam = camera_frame(&scene.camera, scene.width, scene.height)?;
     let target = [
         cam.position[0] + cam.forward[0],
         cam.position[1] + cam.forward[1],
@@ -185,14 +189,15 @@ fn scene_xml(scene: &ExportScene<'_>, tree: &MitsubaScene) -> Result<String, Exp
     ];
     let mut s = String::new();
     s.push_str("<?xml version=\"1.0\" encoding=\"utf-8\"?>\n");
-    s.push_str(
-        "<!-- spherefit export (docs/export.md): the recovered material as Mitsuba 3 BSDFs -->\n",
-    );
+    s.push_str("<!-- spherefit export (docs/export.md): the recovered material in Mitsuba 3 -->\n");
     s.push_str("<scene version=\"3.0.0\">\n");
     let _ = writeln!(s, "  <default name=\"spp\" value=\"{DEFAULT_SPP}\"/>");
     s.push_str(
         "  <integrator type=\"direct\">\n    <integer name=\"emitter_samples\" value=\"1\"/>\n    <integer name=\"bsdf_samples\" value=\"0\"/>\n  </integrator>\n",
     );
+    if cam.distortion_dropped {
+        s.push_str("  <!-- the capture camera's lens distortion is not exported -->\n");
+    }
     s.push_str("  <sensor type=\"perspective\">\n");
     let _ = writeln!(s, "    <float name=\"fov\" value=\"{}\"/>", cam.fov_y_deg);
     s.push_str("    <string name=\"fov_axis\" value=\"y\"/>\n");
@@ -225,41 +230,31 @@ fn scene_xml(scene: &ExportScene<'_>, tree: &MitsubaScene) -> Result<String, Exp
             v3(light.intensity())
         );
     }
-    let _ = writeln!(
-        s,
-        "  <!-- global weight factor g = {}: reflectances are multiplied by it, coverage.exr holds sum(gamma)/g -->",
-        tree.gain
-    );
-    s.push_str("  <bsdf type=\"twosided\" id=\"material\">\n");
-    s.push_str("    <bsdf type=\"blendbsdf\">\n");
-    s.push_str(&bitmap("coverage.exr", 6));
-    s.push_str("      <bsdf type=\"diffuse\">\n        <rgb name=\"reflectance\" value=\"0, 0, 0\"/>\n      </bsdf>\n");
-    s.push_str(&mix_xml(tree, 0, 6));
-    s.push_str("    </bsdf>\n  </bsdf>\n");
-    s.push_str(
-        "  <shape type=\"obj\">\n    <string name=\"filename\" value=\"mesh.obj\"/>\n    <ref id=\"material\"/>\n  </shape>\n",
-    );
-    s.push_str("</scene>\n");
     Ok(s)
 }
 
-fn bitmap(file: &str, indent: usize) -> String {
+fn bitmap(name: &str, file: &str, wrap: &str, indent: usize) -> String {
     let p = " ".repeat(indent);
     format!(
-        "{p}<texture type=\"bitmap\" name=\"weight\">\n{p}  <string name=\"filename\" value=\"{file}\"/>\n{p}  <boolean name=\"raw\" value=\"true\"/>\n{p}  <string name=\"filter_type\" value=\"bilinear\"/>\n{p}  <string name=\"wrap_mode\" value=\"repeat\"/>\n{p}</texture>\n"
+        "{p}<texture type=\"bitmap\" name=\"{name}\">\n{p}  <string name=\"filename\" value=\"{file}\"/>\n{p}  <boolean name=\"raw\" value=\"true\"/>\n{p}  <string name=\"filter_type\" value=\"bilinear\"/>\n{p}  <string name=\"wrap_mode\" value=\"{wrap}\"/>\n{p}</texture>\n"
     )
 }
 
 /// `B_m` (module docs).
-fn mix_xml(tree: &MitsubaScene, m: usize, indent: usize) -> String {
+fn mix_xml(tree: &MitsubaScene, m: usize, wrap: &str, indent: usize) -> String {
     let p = " ".repeat(indent);
     if m + 1 == tree.materials.len() {
         return material_xml(&tree.materials[m], m, indent);
     }
     let mut s = format!("{p}<bsdf type=\"blendbsdf\">\n");
-    s.push_str(&bitmap(&format!("blend-{m}.exr"), indent + 2));
+    s.push_str(&bitmap(
+        "weight",
+        &format!("blend-{m}.exr"),
+        wrap,
+        indent + 2,
+    ));
     s.push_str(&material_xml(&tree.materials[m], m, indent + 2));
-    s.push_str(&mix_xml(tree, m + 1, indent + 2));
+    s.push_str(&mix_xml(tree, m + 1, wrap, indent + 2));
     s.push_str(&format!("{p}</bsdf>\n"));
     s
 }

@@ -109,6 +109,31 @@ pub fn ward(w: &spherefit::ward::Ward, a: &Angles) -> [f64; 3] {
     f.map(|x| x * a.nl)
 }
 
+/// A converted material as spherefit's tracer evaluates it for the exports' shaders
+/// (`super::shader`): the cosine-weighted BSDF of the target's own definition.
+pub trait CosineBsdf: Sync {
+    /// `f(l, v) · cos θ_l` per RGB channel.
+    fn eval_cos(&self, a: &Angles) -> [f64; 3];
+}
+
+impl CosineBsdf for GltfMaterial {
+    fn eval_cos(&self, a: &Angles) -> [f64; 3] {
+        self.eval(a)
+    }
+}
+
+impl CosineBsdf for MitsubaMaterial {
+    fn eval_cos(&self, a: &Angles) -> [f64; 3] {
+        self.eval(a)
+    }
+}
+
+impl CosineBsdf for StandardSurface {
+    fn eval_cos(&self, a: &Angles) -> [f64; 3] {
+        self.eval(a)
+    }
+}
+
 /// A microfacet normal distribution.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[non_exhaustive]
@@ -272,11 +297,12 @@ pub struct MitsubaMaterial {
 }
 
 impl MitsubaMaterial {
-    /// The BSDF for the sum `ρd/π cos θ_l + k_s·D·G/(4 cos θ_v)`, scaled by `gain` (≥ 1: the
+    /// The BSDF for the sum `ρd/π cos θ_l + k_s·D·G/(4 cos θ_v)`, scaled by `gain` (the
     /// weights' global factor, module docs of `export::mitsuba`), with the blend weight
     /// chosen so both reflectances are as far below 1 as they can be together:
-    /// `w = max k_s / (max ρd + max k_s)`. `None` when `gain·(max ρd + max k_s) > 1` (no
-    /// weight keeps both reflectances ≤ 1) or when both are zero.
+    /// `w = max k_s / (max ρd + max k_s)` (½ for a black material). `None` when
+    /// `gain·(max ρd + max k_s) > 1`: no weight keeps both reflectances ≤ 1, which Mitsuba
+    /// requires.
     pub fn from_sum(
         rho_d: [f64; 3],
         k_s: [f64; 3],
@@ -286,11 +312,15 @@ impl MitsubaMaterial {
     ) -> Option<MitsubaMaterial> {
         let md = rho_d.iter().fold(0.0f64, |m, x| m.max(*x)) * gain;
         let ms = k_s.iter().fold(0.0f64, |m, x| m.max(*x)) * gain;
-        if !(md + ms <= 1.0 + 1e-12) || !(md + ms > 0.0) {
+        if !(md + ms <= 1.0 + 1e-12) {
             return None;
         }
         // Keep w strictly inside (0, 1) so both children stay defined.
-        let w = (ms / (md + ms)).clamp(1e-6, 1.0 - 1e-6);
+        let w = if md + ms > 0.0 {
+            (ms / (md + ms)).clamp(1e-6, 1.0 - 1e-6)
+        } else {
+            0.5
+        };
         Some(MitsubaMaterial {
             weight: w,
             diffuse: rho_d.map(|x| (x * gain / (1.0 - w)).min(1.0)),

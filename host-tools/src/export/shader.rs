@@ -1,171 +1,136 @@
-//! Shaders for spherefit's tracer (`render::trace`) that evaluate an export's material, so
-//! one scene can be rendered by the target renderer and by spherefit, and the difference
-//! split into *renderer* (same converted material, two renderers) and *conversion*
-//! (converted material against the Ward mixture, one renderer).
+//! Shaders for spherefit's tracer (`crate::render::trace`) that evaluate an export's
+//! material as the target reads it, so one scene can be rendered by the target renderer and
+//! by spherefit, and the difference split into *renderer* (same converted material, two
+//! renderers) and *conversion* (converted material against the Ward mixture, one renderer:
+//! `crate::shade::TextureShader` is the Ward side).
 //!
-//! - [`MitsubaShader`]: the Mitsuba tree of [`super::mitsuba::MitsubaScene`], with the
-//!   texture looked up as Mitsuba's `bitmap` does (`uv' = (u, 1 − v)` after its OBJ
-//!   loader's flip, position `uv'·N − ½`, bilinear between the four nearest texels, wrap
-//!   `repeat`), each blend weight interpolated on its own and clipped to [0, 1].
-//! - [`WardShader`]: the Ward mixture `Σ γ_m Ward_m` with γ interpolated the same way,
-//!   declining texels without observations (all four neighbours invalid): the reference.
+//! - [`BlendShader`]: a blend tree over [`BlendPlanes`] (Mitsuba's nested `blendbsdf`s,
+//!   MaterialX's `mix` nodes), each plane looked up on its own with the texture's bilinear
+//!   rule ([`crate::texture::bilinear_taps`], as Mitsuba's `bitmap` and MaterialX's linear
+//!   `image`) and clipped to [0, 1], over one converted BSDF per material.
+//! - [`GltfShader`]: the baked, decoded glTF textures, each parameter interpolated
+//!   bilinearly (what a GPU's linear sampler does with decoded sRGB and linear textures).
 //!
 //! Both take the shading point's normal as the tracer gives it (on the viewer's side, as
-//! Mitsuba's `twosided` does) and return `I/r² · (BSDF · cos θ_l)`.
+//! Mitsuba's `twosided` and glTF's `doubleSided` do) and return `I/r² · (BSDF · cos θ_l)`.
+//! Neither declines a hit: a target has no notion of an unobserved texel (it reads weights
+//! fading to 0), so comparisons leave out the pixels the Ward render marks unobserved.
 
-use spherefit::ward::Ward;
-
-use super::mitsuba::MitsubaScene;
-use super::model::{self, Angles, MitsubaMaterial};
-use super::WeightTexture;
+use super::gltf::GltfTextures;
+use super::model::{Angles, CosineBsdf, GltfMaterial};
+use super::BlendPlanes;
 use crate::render::trace::{Incident, Shader, ShadingPoint};
-
-/// Bilinear weights and texel indices of Mitsuba's lookup at `uv` on an `n × n` texture:
-/// four (index, weight) pairs.
-pub fn bilinear(uv: [f64; 2], n: u32) -> [(usize, f64); 4] {
-    let nf = f64::from(n);
-    let x = uv[0] * nf - 0.5;
-    let y = (1.0 - uv[1]) * nf - 0.5;
-    let (x0, y0) = (x.floor(), y.floor());
-    let (fx, fy) = (x - x0, y - y0);
-    let wrap = |i: f64| (i.rem_euclid(nf)) as usize;
-    let (c0, c1) = (wrap(x0), wrap(x0 + 1.0));
-    let (r0, r1) = (wrap(y0), wrap(y0 + 1.0));
-    let n = n as usize;
-    [
-        (r0 * n + c0, (1.0 - fx) * (1.0 - fy)),
-        (r0 * n + c1, fx * (1.0 - fy)),
-        (r1 * n + c0, (1.0 - fx) * fy),
-        (r1 * n + c1, fx * fy),
-    ]
-}
+use crate::texture::bilinear_taps;
 
 fn sample(plane: &[f32], taps: &[(usize, f64); 4]) -> f64 {
     taps.iter().map(|&(i, w)| w * f64::from(plane[i])).sum()
 }
 
-/// The Mitsuba export's material in spherefit's tracer (module docs).
+/// A blend tree `c · B_0`, `B_m = (1 − u_m)·mat_m + u_m·B_{m+1}`, `B_{K−1} = mat_{K−1}`
+/// (module docs; [`BlendPlanes`]).
 #[derive(Debug, Clone)]
-pub struct MitsubaShader<'a> {
-    tree: &'a MitsubaScene,
+pub struct BlendShader<'a, B> {
+    materials: &'a [B],
+    planes: &'a BlendPlanes,
 }
 
-impl<'a> MitsubaShader<'a> {
-    /// A shader over `tree`.
-    pub fn new(tree: &'a MitsubaScene) -> Self {
-        MitsubaShader { tree }
+impl<'a, B: CosineBsdf> BlendShader<'a, B> {
+    /// A shader over `planes` with one material per texture channel (`planes.blends.len()
+    /// + 1` of them; each already carries the planes' gain).
+    pub fn new(materials: &'a [B], planes: &'a BlendPlanes) -> Self {
+        assert_eq!(
+            materials.len(),
+            planes.blends.len() + 1,
+            "one material per weight channel"
+        );
+        BlendShader { materials, planes }
     }
 }
 
 /// The blend weights at a hit: coverage, then u_m.
 #[derive(Debug, Clone)]
-pub struct MitsubaWeights {
+pub struct BlendWeights {
     coverage: f64,
-    blends: Vec<f64>,
+    blends: [f64; 3],
 }
 
-fn eval_tree(mats: &[MitsubaMaterial], blends: &[f64], a: &Angles) -> [f64; 3] {
-    let mut acc = mats[mats.len() - 1].eval(a);
-    for m in (0..mats.len() - 1).rev() {
-        let u = blends[m].clamp(0.0, 1.0);
-        let f = mats[m].eval(a);
-        acc = [0, 1, 2].map(|c| (1.0 - u) * f[c] + u * acc[c]);
-    }
-    acc
-}
+impl<B: CosineBsdf> Shader for BlendShader<'_, B> {
+    type Surface = BlendWeights;
 
-impl Shader for MitsubaShader<'_> {
-    type Surface = MitsubaWeights;
-
-    fn surface(&self, point: &ShadingPoint) -> Option<MitsubaWeights> {
-        let taps = bilinear(point.uv, self.tree.size);
-        Some(MitsubaWeights {
-            coverage: sample(&self.tree.coverage, &taps),
-            blends: self.tree.blends.iter().map(|p| sample(p, &taps)).collect(),
+    fn surface(&self, point: &ShadingPoint) -> Option<BlendWeights> {
+        let taps = bilinear_taps(point.uv, self.planes.size, self.planes.tile)?;
+        let mut blends = [0.0; 3];
+        for (b, p) in blends.iter_mut().zip(&self.planes.blends) {
+            *b = sample(p, &taps).clamp(0.0, 1.0);
+        }
+        Some(BlendWeights {
+            coverage: sample(&self.planes.coverage, &taps).clamp(0.0, 1.0),
+            blends,
         })
     }
 
-    fn shade(&self, point: &ShadingPoint, w: &MitsubaWeights, light: &Incident) -> [f64; 3] {
+    fn shade(&self, point: &ShadingPoint, w: &BlendWeights, light: &Incident) -> [f64; 3] {
         let Some(a) = Angles::new(point.normal, light.direction, point.view) else {
             return [0.0; 3];
         };
-        let c = w.coverage.clamp(0.0, 1.0);
-        if c == 0.0 {
+        if w.coverage == 0.0 {
             return [0.0; 3];
         }
-        let f = eval_tree(&self.tree.materials, &w.blends, &a);
+        let k = self.materials.len();
+        let mut acc = self.materials[k - 1].eval_cos(&a);
+        for m in (0..k - 1).rev() {
+            let u = w.blends[m];
+            let f = self.materials[m].eval_cos(&a);
+            acc = [0, 1, 2].map(|c| (1.0 - u) * f[c] + u * acc[c]);
+        }
         let r2 = light.distance * light.distance;
-        [0, 1, 2].map(|k| light.intensity[k] / r2 * c * f[k])
+        [0, 1, 2].map(|c| light.intensity[c] / r2 * w.coverage * acc[c])
     }
 }
 
-/// The Ward mixture with bilinear γ (module docs): spherefit's own model of the texture.
+/// The glTF export's decoded textures (module docs).
 #[derive(Debug, Clone)]
-pub struct WardShader<'a> {
-    texture: &'a WeightTexture,
-    materials: &'a [Ward],
+pub struct GltfShader<'a> {
+    textures: &'a GltfTextures,
 }
 
-impl<'a> WardShader<'a> {
-    /// A shader over `texture` with one material per channel.
-    pub fn new(texture: &'a WeightTexture, materials: &'a [Ward]) -> Self {
-        WardShader { texture, materials }
+impl<'a> GltfShader<'a> {
+    /// A shader over the decoded textures of a bake.
+    pub fn new(textures: &'a GltfTextures) -> Self {
+        GltfShader { textures }
     }
 }
 
-impl Shader for WardShader<'_> {
-    type Surface = Vec<f64>;
+impl Shader for GltfShader<'_> {
+    type Surface = GltfMaterial;
 
-    fn surface(&self, point: &ShadingPoint) -> Option<Vec<f64>> {
-        let n = self.texture.size();
-        let taps = bilinear(point.uv, n);
-        let k = self.texture.materials();
-        let mut gamma = vec![0.0; k];
-        let mut any = false;
-        for &(i, w) in &taps {
-            let (row, col) = ((i / n as usize) as u32, (i % n as usize) as u32);
-            if w > 0.0 && self.texture.valid(row, col) {
-                any = true;
+    fn surface(&self, point: &ShadingPoint) -> Option<GltfMaterial> {
+        let t = self.textures;
+        let taps = bilinear_taps(point.uv, t.size, t.tile)?;
+        let mut m = GltfMaterial {
+            base_color: [0.0; 3],
+            roughness: 0.0,
+            specular: 0.0,
+            specular_color: [0.0; 3],
+        };
+        for (i, w) in taps {
+            let x = &t.texels[i];
+            for c in 0..3 {
+                m.base_color[c] += w * x.base_color[c];
+                m.specular_color[c] += w * x.specular_color[c];
             }
-            for (m, g) in self.texture.weights(row, col).iter().enumerate() {
-                gamma[m] += w * f64::from(*g);
-            }
+            m.roughness += w * x.roughness;
+            m.specular += w * x.specular;
         }
-        any.then_some(gamma)
+        Some(m)
     }
 
-    fn shade(&self, point: &ShadingPoint, gamma: &Vec<f64>, light: &Incident) -> [f64; 3] {
+    fn shade(&self, point: &ShadingPoint, m: &GltfMaterial, light: &Incident) -> [f64; 3] {
         let Some(a) = Angles::new(point.normal, light.direction, point.view) else {
             return [0.0; 3];
         };
+        let f = m.eval(&a);
         let r2 = light.distance * light.distance;
-        let mut out = [0.0; 3];
-        for (w, g) in self.materials.iter().zip(gamma) {
-            let f = model::ward(w, &a);
-            for k in 0..3 {
-                out[k] += light.intensity[k] / r2 * g * f[k];
-            }
-        }
-        out
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn bilinear_follows_mitsubas_texel_centres() {
-        // Texel (row 0, col 0) centre is at u = 0.5/n, v = 1 − 0.5/n.
-        let n = 4;
-        let t = bilinear([0.125, 0.875], n);
-        assert_eq!(t[0], (0, 1.0));
-        // Half way between columns 0 and 1 on row 3.
-        let t = bilinear([0.25, 0.125], n);
-        assert_eq!((t[0].0, t[1].0), (12, 13));
-        assert!((t[0].1 - 0.5).abs() < 1e-12 && (t[1].1 - 0.5).abs() < 1e-12);
-        // Wraps: u = 0 is half way between the last and the first column.
-        let t = bilinear([0.0, 0.875], n);
-        assert_eq!((t[0].0, t[1].0), (3, 0));
+        [0, 1, 2].map(|c| light.intensity[c] / r2 * f[c])
     }
 }

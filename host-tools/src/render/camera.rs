@@ -53,6 +53,49 @@ impl std::fmt::Display for ViewError {
 
 impl std::error::Error for ViewError {}
 
+/// What a [`View`] is made from, for code that must also write the camera out (the
+/// exports, which describe the same camera to another renderer).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
+pub enum ViewSpec {
+    /// [`View::look_at`]'s arguments (`fov_deg`: the full vertical field of view).
+    LookAt {
+        /// Eye position.
+        eye: [f64; 3],
+        /// The point looked at.
+        look_at: [f64; 3],
+        /// The image's up direction (need not be orthogonal to the view).
+        up: [f64; 3],
+        /// Vertical field of view, degrees.
+        fov_deg: f64,
+    },
+    /// [`View::capture`]'s arguments.
+    Capture {
+        /// The capture camera (intrinsics in pixels of this view's image).
+        camera: Camera,
+        /// The camera frame's translation into the scene.
+        translation: [f64; 3],
+    },
+}
+
+impl ViewSpec {
+    /// The view over a `width × height` image.
+    pub fn view(&self, width: u32, height: u32) -> Result<View, ViewError> {
+        match *self {
+            ViewSpec::LookAt {
+                eye,
+                look_at,
+                up,
+                fov_deg,
+            } => View::look_at(eye, look_at, up, fov_deg, width, height),
+            ViewSpec::Capture {
+                camera,
+                translation,
+            } => View::capture(camera, translation, width, height),
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Kind {
     /// `right` and `up` are scaled to the image plane at distance 1 (half-extents).

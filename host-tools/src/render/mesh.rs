@@ -380,13 +380,7 @@ impl Mesh {
         for t in &self.uvs {
             let _ = writeln!(s, "vt {} {}", t[0], t[1]);
         }
-        for (i, n) in self.normals.iter().enumerate() {
-            // A zero normal means "the triangle's own": give a reader a unit one.
-            let n = if *n == [0.0; 3] {
-                self.any_face_normal(i as u32)
-            } else {
-                *n
-            };
+        for n in self.unit_normals() {
             let _ = writeln!(s, "vn {} {} {}", n[0], n[1], n[2]);
         }
         for t in &self.triangles {
@@ -394,6 +388,23 @@ impl Mesh {
             let _ = writeln!(s, "f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}");
         }
         s
+    }
+
+    /// A unit normal at every vertex, for formats that need one everywhere (OBJ, glTF): the
+    /// shading normal, or where it is `[0, 0, 0]` ("the triangle's own", module docs) the
+    /// unit normal of some triangle using the vertex.
+    pub fn unit_normals(&self) -> Vec<V3> {
+        self.normals
+            .iter()
+            .enumerate()
+            .map(|(i, n)| {
+                if *n == [0.0; 3] {
+                    self.any_face_normal(i as u32)
+                } else {
+                    *n
+                }
+            })
+            .collect()
     }
 
     /// The unit normal of some triangle using vertex `v` (for OBJ output).
