@@ -261,6 +261,121 @@ fn mitsuba_renders_the_exported_marble_teapot_as_spherefit_renders_it() {
     mitsuba_teapot("marble");
 }
 
+/// Lightings of the teapot (camera at 0,80,350) at growing angles ψ between light and camera
+/// (as seen from the origin): the conversion's cost depends on it.
+const LIGHTINGS: [(&str, &[&str]); 4] = [
+    ("front, psi 8", &["--light", "50,120,400"]),
+    (
+        "two lights, psi 45 and 57",
+        &["--light", "200,300,250", "--light=-250,100,150"],
+    ),
+    ("side, psi 90", &["--light", "350,0,0"]),
+    ("back, psi 127", &["--light", "0,250,-300"]),
+];
+
+#[test]
+fn the_front_lit_direction_set_lowers_the_render_error_of_front_lit_scenes() {
+    // Issue 10's question (a): the Mitsuba conversion fitted over the standard (front-lit
+    // sphere images) and over the hemisphere set (lights anywhere above the surface), each
+    // rendered against Ward in the teapot scene under four lightings.
+    let base = [
+        "--mesh", "teapot", "--eye", "0,80,350", "--fov", "40", "--size", "256x192", "--tile",
+    ];
+    let dir = Dir::new();
+    for preset in ["stripes", "marble"] {
+        let fx = util::replayed(preset, 7, 3);
+        for (name, lights) in LIGHTINGS {
+            let args: Vec<&str> = base.iter().chain(lights.iter()).copied().collect();
+            let p = prepared(&fx.result, &dir.join("unused"), &args);
+            let scene = p.scene();
+            let error = |set: &convert::DirectionSet| {
+                let fits: Vec<_> = scene
+                    .materials
+                    .iter()
+                    .map(|w| convert::fit_mitsuba_over(set, w).params)
+                    .collect();
+                let tree = export::mitsuba::build(&scene, &fits).unwrap();
+                let shader = BlendShader::<MitsubaMaterial>::new(&tree.materials, &tree.planes);
+                export::report::compare(&scene, &shader, 2)
+                    .unwrap()
+                    .relative_rmse
+            };
+            let front = error(convert::DirectionSet::standard());
+            let all = error(convert::DirectionSet::hemisphere());
+            eprintln!(
+                "{preset} teapot, {name}: render conversion (Mitsuba) fitted over front-lit spheres {front:.4}, over the hemisphere {all:.4}"
+            );
+            if name.starts_with("front") || name.starts_with("two") {
+                assert!(front < all, "{preset}, {name}: {front} vs {all}");
+            }
+        }
+    }
+}
+
+/// The exported Ward plugin against spherefit's Ward: Mitsuba evaluates it in f32.
+const TOL_PLUGIN_F32: f64 = 1e-5;
+
+#[test]
+fn the_mitsuba_ward_plugin_is_spherefits_ward_brdf() {
+    let w = STRIPES[1];
+    let mut rng = spherefit::rng::XorShift64::new(10);
+    let mut dir = || {
+        let z = 2.0 * rng.next_f64() - 1.0;
+        let phi = 2.0 * std::f64::consts::PI * rng.next_f64();
+        let r = (1.0 - z * z).sqrt();
+        [r * phi.cos(), r * phi.sin(), z]
+    };
+    let pairs: Vec<[[f64; 3]; 2]> = (0..400).map(|_| [dir(), dir()]).collect();
+    let cases = serde_json::json!({
+        "material": {"rho_d": w.rho_d, "rho_s": w.rho_s, "beta": w.beta},
+        "pairs": pairs,
+    });
+    let dir = Dir::new();
+    let plugin = dir.write("ward.py", export::mitsuba::WARD_PLUGIN);
+    let mut child = Command::new(python())
+        .arg(root().join("tests/export/ward_eval.py"))
+        .arg(plugin.parent().unwrap())
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("python starts");
+    {
+        use std::io::Write;
+        let mut stdin = child.stdin.take().unwrap();
+        stdin.write_all(cases.to_string().as_bytes()).unwrap();
+    }
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    let got: Vec<[f64; 3]> = serde_json::from_slice(&out.stdout).unwrap();
+    let (mut worst, mut lit) = (0.0f64, 0);
+    for ([wi, wo], g) in pairs.iter().zip(&got) {
+        // Two-sided: the viewer's side is the front.
+        let n = if wi[2] < 0.0 {
+            [0.0, 0.0, -1.0]
+        } else {
+            [0.0, 0.0, 1.0]
+        };
+        let want = match spherefit::ward::Geometry::new(n, *wo, *wi) {
+            Some(geo) => {
+                lit += 1;
+                w.brdf(&geo).map(|f| f * geo.cos_i)
+            }
+            None => [0.0; 3],
+        };
+        for c in 0..3 {
+            let e = (g[c] - want[c]).abs() / want[c].abs().max(1e-3);
+            worst = worst.max(e);
+        }
+    }
+    eprintln!("ward.py against spherefit::ward at {} pairs ({lit} lit): worst relative difference {worst:.2e}", pairs.len());
+    assert!(lit > 50, "{lit}");
+    assert!(worst < TOL_PLUGIN_F32, "{worst}");
+}
+
 fn gltf_report(file: &Path) -> serde_json::Value {
     let npm = tool("npm/node_modules/gltf-validator").join("../..");
     let text = run(Command::new("node")

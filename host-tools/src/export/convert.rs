@@ -374,7 +374,15 @@ fn run<M: Model>(
     target: impl Fn(&Angles) -> [f64; 3],
     start: &[f64],
 ) -> (Vec<f64>, f64, u32, Termination) {
-    let set = DirectionSet::standard();
+    run_over(DirectionSet::standard(), model, target, start)
+}
+
+fn run_over<M: Model>(
+    set: &DirectionSet,
+    model: &M,
+    target: impl Fn(&Angles) -> [f64; 3],
+    start: &[f64],
+) -> (Vec<f64>, f64, u32, Termination) {
     let problem = Problem::new(model, set, target);
     let report = lm::minimize(&problem, start, &lm_options());
     let rel = report.cost.sqrt();
@@ -524,6 +532,16 @@ impl MitsubaSum {
 
 /// Fits Mitsuba's diffuse + conductor sum with `distribution` to `w`.
 pub fn fit_mitsuba_with(w: &Ward, distribution: Distribution) -> Fit<MitsubaSum> {
+    fit_mitsuba_with_over(DirectionSet::standard(), w, distribution)
+}
+
+/// [`fit_mitsuba_with`] over another direction set (the comparison of the sets, tests and
+/// docs/export.md).
+pub fn fit_mitsuba_with_over(
+    set: &DirectionSet,
+    w: &Ward,
+    distribution: Distribution,
+) -> Fit<MitsubaSum> {
     let start = vec![
         w.rho_d[0],
         w.rho_d[1],
@@ -533,8 +551,12 @@ pub fn fit_mitsuba_with(w: &Ward, distribution: Distribution) -> Fit<MitsubaSum>
         w.rho_s[2],
         w.beta.max(MITSUBA_MIN_ALPHA),
     ];
-    let (x, rel, iterations, termination) =
-        run(&MitsubaModel(distribution), |a| model::ward(w, a), &start);
+    let (x, rel, iterations, termination) = run_over(
+        set,
+        &MitsubaModel(distribution),
+        |a| model::ward(w, a),
+        &start,
+    );
     Fit {
         params: MitsubaSum {
             rho_d: [x[0], x[1], x[2]],
@@ -550,8 +572,13 @@ pub fn fit_mitsuba_with(w: &Ward, distribution: Distribution) -> Fit<MitsubaSum>
 
 /// Fits both distributions and keeps the better (smaller relative RMSE).
 pub fn fit_mitsuba(w: &Ward) -> Fit<MitsubaSum> {
-    let ggx = fit_mitsuba_with(w, Distribution::Ggx);
-    let beckmann = fit_mitsuba_with(w, Distribution::Beckmann);
+    fit_mitsuba_over(DirectionSet::standard(), w)
+}
+
+/// [`fit_mitsuba`] over another direction set.
+pub fn fit_mitsuba_over(set: &DirectionSet, w: &Ward) -> Fit<MitsubaSum> {
+    let ggx = fit_mitsuba_with_over(set, w, Distribution::Ggx);
+    let beckmann = fit_mitsuba_with_over(set, w, Distribution::Beckmann);
     if beckmann.relative_rmse < ggx.relative_rmse {
         beckmann
     } else {
