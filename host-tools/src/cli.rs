@@ -39,6 +39,11 @@ pub enum Command {
     Render(cmd::render::Args),
     /// Export a result's material to glTF 2.0, Mitsuba 3 or MaterialX, converted, with the
     /// conversion's error measured (DIR/export-report.json).
+    ///
+    /// The scene options are `spherefit render`'s, with the same meaning and defaults; an
+    /// export is one scene, so it holds every light at once (render's one image per light
+    /// sums to it), and without --mesh the captured sphere is exported as a mesh (the cube
+    /// sphere carrying the texture), seen from the capture camera.
     Export(cmd::export::Args),
 }
 

@@ -16,7 +16,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::Context;
+use anyhow::{bail, Context};
 use serde_json::json;
 use spherefit::ward::Ward;
 
@@ -27,7 +27,7 @@ use crate::render::camera::ViewSpec;
 use crate::render::mesh::Mesh;
 use crate::render::trace::PointLight;
 use crate::result::CaptureResult;
-use crate::texture::{cube_sphere_mesh, CubeFace, Texture};
+use crate::texture::{cube_sphere_mesh, CubeFace, Texture, MAX_SIZE};
 
 /// Arguments of `spherefit export`.
 #[derive(clap::Args, Debug, Clone)]
@@ -119,6 +119,11 @@ pub fn prepare(args: &Args) -> anyhow::Result<Prepared> {
 /// Runs `spherefit export`.
 pub fn run(args: &Args) -> anyhow::Result<()> {
     let format: Format = args.format.parse().map_err(anyhow::Error::msg)?;
+    if let Some(n) = args.texture_size {
+        if !(2..=MAX_SIZE).contains(&n) || n % 2 != 0 {
+            bail!("--texture-size {n}: the texture side must be even and between 2 and {MAX_SIZE}");
+        }
+    }
     check_out_dir(&args.out)?;
     let prepared = prepare(args)?;
     let scene = prepared.scene();
