@@ -37,6 +37,14 @@ pub enum Command {
     Texture(cmd::texture::Args),
     /// Render a result's material under any lights: on the captured sphere, or on a mesh.
     Render(cmd::render::Args),
+    /// Export a result's material to glTF 2.0, Mitsuba 3 or MaterialX, converted, with the
+    /// conversion's error measured (DIR/export-report.json).
+    ///
+    /// The scene options are `spherefit render`'s, with the same meaning and defaults; an
+    /// export is one scene, so it holds every light at once (render's one image per light
+    /// sums to it), and without --mesh the captured sphere is exported as a mesh (the cube
+    /// sphere carrying the texture), seen from the capture camera.
+    Export(cmd::export::Args),
 }
 
 /// Runs the chosen subcommand.
@@ -51,5 +59,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Synth(a) => cmd::synth::run(&a),
         Command::Texture(a) => cmd::texture::run(&a),
         Command::Render(a) => cmd::render::run(&a),
+        Command::Export(a) => cmd::export::run(&a),
     }
 }
