@@ -116,12 +116,12 @@ pub fn fig3_images(result: &Path, size: Option<&str>) -> anyhow::Result<Vec<(Str
         for (light, tag) in FIG3_LIGHTS.iter().zip(["a", "b"]) {
             let name = format!("{mesh}-{tag}");
             let mut a = render::Args::new(result, Path::new(&format!("{name}.exr")));
-            a.mesh = Some(mesh.into());
-            a.light = vec![light.to_string()];
+            a.scene.mesh = Some(mesh.into());
+            a.scene.light = vec![light.to_string()];
             // The texture tiled (the built-ins' UVs wrap), seen from a little above.
-            a.tile = true;
-            a.eye = Some(FIG3_EYE.into());
-            a.size = size.map(str::to_string);
+            a.scene.tile = true;
+            a.scene.eye = Some(FIG3_EYE.into());
+            a.scene.size = size.map(str::to_string);
             let mut img = render::render_images(&a)?;
             out.push((name, img.remove(0)));
         }
