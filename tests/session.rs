@@ -86,7 +86,7 @@ fn homing_peer() -> GrblPeer {
 }
 
 /// The fit's outputs that must come out bit-identical from the same frames.
-const FIT_OUTPUTS: [&str; 2] = ["material.json", "weights.exr"];
+const FIT_OUTPUTS: [&str; 3] = ["material.json", "weights.exr", "fit-history.json"];
 
 /// Panics unless `a` and `b` hold the same [`FIT_OUTPUTS`], byte for byte.
 #[track_caller]

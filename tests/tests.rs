@@ -3,12 +3,14 @@
 mod accuracy;
 mod brdf;
 mod demo;
+mod export;
 mod fit;
 mod hdr;
 mod lights;
 mod nist;
 mod render;
 mod replay;
+mod report;
 mod session;
 mod synth;
 mod util;
