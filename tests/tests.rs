@@ -1,6 +1,8 @@
 //! Integration tests: replay recorded and real data through the CLI and the libraries.
 //! Topic modules below; shared helpers in `util.rs`.
 mod accuracy;
+mod brdf;
+mod demo;
 mod export;
 mod fit;
 mod hdr;
