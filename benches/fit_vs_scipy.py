@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Time to converge: spherefit's fit vs scipy.optimize.least_squares on the same objective.
 
-Makes its own venv under benches/.venv (numpy + scipy), runs the Rust bench binary
+Makes or completes the shared venv benches/.venv (numpy + scipy, installed if missing), runs the Rust bench binary
 (`cargo bench --bench fit_vs_scipy -- --dump FILE`), which generates a synthetic
 ~20k points x 40 point lights problem, fits it and prints its time and objective (1); then
 loads the same problem and fits objective (1) jointly over (BRDFs, weights) with
@@ -25,6 +25,9 @@ PY = os.path.join(VENV, "bin", "python")
 if os.path.realpath(sys.prefix) != os.path.realpath(VENV):
     if not os.path.exists(PY):
         subprocess.check_call([sys.executable, "-m", "venv", VENV])
+    # The venv is shared with benches/opencv_compare.sh, which installs other packages:
+    # install ours whenever they are missing, not only when the venv is new.
+    if subprocess.run([PY, "-c", "import numpy, scipy"], capture_output=True).returncode != 0:
         subprocess.check_call([PY, "-m", "pip", "install", "-q", "numpy", "scipy"])
     os.execv(PY, [PY] + sys.argv)
 
