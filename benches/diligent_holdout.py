@@ -28,17 +28,11 @@ import os
 import subprocess
 import sys
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-VENV = os.path.join(ROOT, "benches", ".venv")
-PY = os.path.join(VENV, "bin", "python")
+import benchvenv  # noqa: E402  (benches/, beside this script)
 
-if os.path.realpath(sys.prefix) != os.path.realpath(VENV):
-    if not os.path.exists(PY):
-        subprocess.check_call([sys.executable, "-m", "venv", VENV])
-    if subprocess.call([PY, "-c", "import numpy, scipy, cv2"], stderr=subprocess.DEVNULL):
-        subprocess.check_call([PY, "-m", "pip", "install", "-q", "numpy", "scipy",
-                               "opencv-python-headless"])
-    os.execv(PY, [PY] + sys.argv)
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+benchvenv.ensure('numpy, scipy, cv2', ['numpy', 'scipy', 'opencv-python-headless'])
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402

@@ -18,18 +18,11 @@ import subprocess
 import sys
 import time
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-VENV = os.path.join(ROOT, "benches", ".venv")
-PY = os.path.join(VENV, "bin", "python")
+import benchvenv  # noqa: E402  (benches/, beside this script)
 
-if os.path.realpath(sys.prefix) != os.path.realpath(VENV):
-    if not os.path.exists(PY):
-        subprocess.check_call([sys.executable, "-m", "venv", VENV])
-    # The venv is shared with benches/opencv_compare.sh, which installs other packages:
-    # install ours whenever they are missing, not only when the venv is new.
-    if subprocess.run([PY, "-c", "import numpy, scipy"], capture_output=True).returncode != 0:
-        subprocess.check_call([PY, "-m", "pip", "install", "-q", "numpy", "scipy"])
-    os.execv(PY, [PY] + sys.argv)
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+benchvenv.ensure('numpy, scipy', ['numpy', 'scipy'])
 
 import numpy as np  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
