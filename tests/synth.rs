@@ -331,7 +331,7 @@ fn cli_writes_a_recording_replay_accepts() {
     for (k, pos) in manifest.positions.iter().enumerate() {
         assert_eq!(pos.commanded, r.truth.lights[k].commanded_deg);
         arm.move_to(pos.commanded).unwrap();
-        cam.begin_position(k, pos.commanded).unwrap();
+        cam.begin_position(k, pos.commanded, None).unwrap();
         for (j, rec) in pos.frames.iter().enumerate() {
             let bytes_a = std::fs::read(a.join(&rec.file)).unwrap();
             let bytes_b = std::fs::read(b.join(&rec.file)).unwrap();

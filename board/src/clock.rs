@@ -3,11 +3,14 @@
 //! Drivers that wait (the GRBL link polling `?`, the console computing an ETA) take a
 //! [`Clock`] instead of calling `std::time` themselves, so tests can run them against a
 //! [`ManualClock`] whose `sleep` only advances a counter: no test sleeps unless it talks to a
-//! real peer thread. Time base: a [`Duration`] since an arbitrary origin fixed per clock.
+//! real peer thread. Time base: a [`Duration`] since an origin fixed per clock; for
+//! [`StdClock`] that origin is the kernel's `CLOCK_MONOTONIC` zero (boot), the clock V4L2
+//! stamps frame buffers with and ftrace's `mono` clock: a time the arm hands over (the end
+//! of a move, [`crate::device::Arm::settled_at`]) compares directly with a frame's timestamp.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// A monotonic time source that can also wait.
 pub trait Clock {
@@ -17,19 +20,26 @@ pub trait Clock {
     fn sleep(&mut self, d: Duration);
 }
 
-/// The wall clock: `Instant` since construction and `std::thread::sleep`.
+/// The system's monotonic clock: `CLOCK_MONOTONIC` (time since boot, as V4L2 buffer
+/// timestamps) and `std::thread::sleep`.
 #[derive(Debug, Clone, Copy)]
 pub struct StdClock {
-    origin: Instant,
+    _private: (),
 }
 
 impl StdClock {
-    /// A clock whose origin is now.
+    /// The system clock (every `StdClock` reads the same `CLOCK_MONOTONIC`).
     pub fn new() -> Self {
-        StdClock {
-            origin: Instant::now(),
-        }
+        StdClock { _private: () }
     }
+}
+
+/// `CLOCK_MONOTONIC` now. It cannot fail on Linux for this clock id (EINVAL/EFAULT are the
+/// only errors); should it, the time stays at zero, which only makes waits end early.
+pub fn monotonic_now() -> Duration {
+    nix::time::clock_gettime(nix::time::ClockId::CLOCK_MONOTONIC)
+        .map(Duration::from)
+        .unwrap_or_default()
 }
 
 impl Default for StdClock {
@@ -40,7 +50,7 @@ impl Default for StdClock {
 
 impl Clock for StdClock {
     fn now(&mut self) -> Duration {
-        self.origin.elapsed()
+        monotonic_now()
     }
     fn sleep(&mut self, d: Duration) {
         std::thread::sleep(d)
@@ -99,5 +109,18 @@ mod tests {
         let a = c.now();
         c.sleep(Duration::from_millis(2));
         assert!(c.now() >= a + Duration::from_millis(2));
+    }
+
+    #[test]
+    fn std_clocks_share_one_origin() {
+        // The time base is the system's CLOCK_MONOTONIC, not the construction of the clock:
+        // a clock made later never reads earlier than one made before it.
+        let mut first = StdClock::new();
+        std::thread::sleep(Duration::from_millis(5));
+        let mut second = StdClock::new();
+        let a = first.now();
+        let b = second.now();
+        assert!(b >= a, "{b:?} < {a:?}");
+        assert!(a > Duration::from_millis(5), "origin is boot, not construction");
     }
 }

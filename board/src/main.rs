@@ -1,6 +1,8 @@
 //! `spherefit-rig`: the headless appliance. Parses the command line, installs the SIGTERM
 //! flag and hands over to [`spherefit_board::app::run`]; exit status 0 when the session
-//! completed or was stopped cleanly (SIGTERM/`abort`: resume with `--resume`), 1 on an error.
+//! completed or was stopped cleanly (SIGTERM/`abort`: resume with `--resume`), 1 on an error,
+//! 3 when every position was recorded but no material was made (the layout was never found;
+//! 2 is clap's for a bad command line).
 #![forbid(unsafe_code)]
 
 use std::process::ExitCode;
@@ -11,7 +13,10 @@ use clap::Parser;
 use spherefit_board::app::{self, Hooks, OneLine, RigArgs, RigError};
 use spherefit_board::session::Outcome;
 
-fn run() -> Result<(), RigError> {
+/// Exit status of a session that recorded everything but made no material.
+const EXIT_NO_MATERIAL: u8 = 3;
+
+fn run() -> Result<ExitCode, RigError> {
     let args = RigArgs::parse();
     let stop = Arc::new(AtomicBool::new(false));
     app::register_sigterm(&stop)?;
@@ -33,13 +38,22 @@ fn run() -> Result<(), RigError> {
             report.committed,
             report.recording.display()
         ),
+        Outcome::NoMaterial => {
+            eprintln!(
+                "spherefit-rig: no material was made: the sphere and balls were never found in the frames, so nothing was fitted (no material.json in {}); all {} positions are recorded in {} (check the framing and geometry hints, then `spherefit replay` it)",
+                report.out.display(),
+                report.committed,
+                report.recording.display()
+            );
+            return Ok(ExitCode::from(EXIT_NO_MATERIAL));
+        }
     }
-    Ok(())
+    Ok(ExitCode::SUCCESS)
 }
 
 fn main() -> ExitCode {
     match run() {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => code,
         Err(e) => {
             eprintln!("spherefit-rig: {}", OneLine(&e));
             ExitCode::FAILURE

@@ -150,6 +150,12 @@ pub struct ArmConfig {
     /// Run a homing cycle (`$H`, needs `$22=1`; or the GPIO switch seek) at start.
     #[serde(default)]
     pub home: bool,
+    /// GRBL: the machine coordinate (MPos) of session position 0, set as the G54 work
+    /// origin after homing (`G10 L2 P1 X…`). GRBL 1.1's machine travel after `$H` is
+    /// `−$130 … 0`, so a plan of −60 … 60 needs an origin such as −100; the rig refuses a
+    /// plan that would leave the travel before the first move.
+    #[serde(default)]
+    pub work_origin: Option<f64>,
     /// A step/dir driver on GPIO lines instead of GRBL.
     #[serde(default)]
     pub gpio: Option<GpioArmConfig>,

@@ -400,6 +400,10 @@ impl<C: Clock> Observer for Console<C> {
                     ("fit", format!("iterations={iterations}"))
                 }
                 Event::Warning(m) => ("warning", format!("message={}", quote(&echo_all(m)))),
+                Event::Failed(reason) => {
+                    s.state = State::Failed;
+                    ("state", format!("error={}", quote(&echo_all(reason))))
+                }
             }
         };
         self.emit(name, &extra);
@@ -415,11 +419,17 @@ impl<C: Clock> Observer for Console<C> {
             lock(&self.shared.snap).state = State::Paused;
             self.emit("state", "hint=\"type resume\"");
             let c = self.block_until(|f| !f.pause);
-            lock(&self.shared.snap).state = before;
             if c == Control::Abort {
                 return self.aborted();
             }
-            self.emit("state", "");
+            // A checkpoint is between steps. Inside a bracket the session goes on
+            // capturing; before a move the last position's work (committing, fitting) is
+            // over, and the session's next state line (`moving`) follows at once: no stale
+            // `state=fitting` in between.
+            if before == State::Capturing {
+                lock(&self.shared.snap).state = before;
+                self.emit("state", "");
+            }
         }
         if self.aborting(&lock(&self.shared.flags)) {
             return self.aborted();
@@ -435,13 +445,18 @@ impl<C: Clock> Console<C> {
         } else {
             "console"
         };
+        // What the session does from here on is stopping: the line says so, not the state
+        // of the step before the checkpoint.
+        lock(&self.shared.snap).state = State::Aborted;
         self.emit("abort", &format!("by={why}"));
         Control::Abort
     }
 }
 
 /// Opens a console tty (raw, 8N1) and returns a reader and a writer on it, for
-/// [`Console::new`].
+/// [`Console::new`]. Input already waiting in the tty (typed before this session, or left
+/// over from an earlier one while something else held the tty open) is discarded
+/// (`tcflush(TCIFLUSH)`): a stale `start` or `abort` must never act.
 #[cfg(feature = "serial")]
 pub fn open_tty(
     path: &str,
@@ -456,6 +471,7 @@ pub fn open_tty(
         .timeout(Duration::from_secs(3600))
         .open_native()
         .map_err(err)?;
+    serialport::SerialPort::clear(&writer, serialport::ClearBuffer::Input).map_err(err)?;
     let reader = writer.try_clone_native().map_err(err)?;
     Ok((reader, writer))
 }

@@ -38,16 +38,16 @@ use std::time::Duration;
 
 use super::config::{ArmSource, CameraSource, Config, Overrides};
 use super::console::{Console, ConsoleConfig};
-use super::error::{Mismatch, RigError};
+use super::error::{Mismatch, OneLine, RigError};
 use super::notify::{Notifier, Watchdog};
 use crate::clock::StdClock;
 use crate::device::{Arm, Camera, Settle};
 use crate::session::{
-    Control, Event, NoJournal, Observer, Outcome, Pipeline, Plan, Quiet, ResponsePlan,
-    SessionError, State,
+    check_bracket, Control, Event, NoJournal, Observer, Outcome, Pipeline, Plan, Quiet,
+    ResponsePlan, SessionError, State,
 };
 use crate::storage::replay::{self, ReplayCamera};
-use crate::storage::{read_manifest, Header, RecordingWriter};
+use crate::storage::{is_empty_recording, read_manifest, Header, RecordingWriter};
 
 /// The recording's directory under the output directory.
 pub const RECORDING_DIR: &str = "recording";
@@ -192,12 +192,18 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
         positions,
         exposures_s,
     } = open_camera(&cfg)?;
-    // Fail early on the recording directory, before any device is touched.
+    // The bracket must be able to give the camera's response: checked now, before the arm
+    // homes or moves (a one-exposure bracket on an 8-bit camera used to fail only after
+    // homing, a move and a capture).
+    let response = ResponsePlan::default_for(header.camera.bit_depth);
+    check_bracket(&response, &exposures_s, header.camera.bit_depth)?;
+    // Fail early on the recording directory, before any device is touched. An empty
+    // recording (a run that failed or stopped before its first commit) counts as absent.
     let manifest_path = rec_dir.join("manifest.json");
     if args.resume && !manifest_path.is_file() {
         return Err(RigError::NothingToResume { dir: rec_dir });
     }
-    if !args.resume && manifest_path.exists() {
+    if !args.resume && manifest_path.exists() && !is_empty_recording(&rec_dir) {
         return Err(RigError::RecordingExists { dir: rec_dir });
     }
 
@@ -205,7 +211,7 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
     let mut owned_arm: Option<Box<dyn Arm>> = None;
     let live_arm: &mut dyn Arm = match hooks.arm {
         Some(a) => a,
-        None => owned_arm.insert(open_arm(&cfg)?).as_mut(),
+        None => owned_arm.insert(open_arm(&cfg, &positions)?).as_mut(),
     };
     let settle = Duration::from_millis(cfg.session.settle_ms);
     let mut arm = Settle::new(live_arm, settle, StdClock::new());
@@ -213,29 +219,39 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
     // The console.
     let mut console = open_console(&cfg, hooks.console, stop.clone())?;
 
+    // Home, tell systemd we are up, wait for `start` (unless autostart). The recording is
+    // only touched once the arm is homed: a failed homing leaves nothing behind.
+    let notifier = Notifier::from_env();
+    let plan = Plan {
+        positions: positions.clone(),
+        exposures_s,
+        response,
+        fit: spherefit::fit::FitConfig::default(),
+    };
+    let mut pipeline = Pipeline::new(header.clone(), plan, &out)?;
+    if let Err(e) = pipeline.home(&mut arm, &mut console) {
+        return Err(failed(&mut console, &mut arm, e.into()));
+    }
+
     // The recording: new, or the interrupted one reopened.
-    let mut writer = if args.resume {
-        let w = RecordingWriter::resume(&rec_dir).map_err(|source| RigError::Recording {
-            resume: true,
-            source,
-        })?;
-        check_resumable(&w, &header, &positions)?;
-        w
+    let opened = if args.resume {
+        RecordingWriter::resume(&rec_dir)
+            .map_err(|source| RigError::Recording {
+                resume: true,
+                source,
+            })
+            .and_then(|w| check_resumable(&w, &header, &positions).map(|()| w))
     } else {
         RecordingWriter::create(&rec_dir, header.clone()).map_err(|source| RigError::Recording {
             resume: false,
             source,
-        })?
+        })
+    };
+    let mut writer = match opened {
+        Ok(w) => w,
+        Err(e) => return Err(failed(&mut console, &mut arm, e)),
     };
     let committed = writer.manifest().positions.len();
-
-    let plan = Plan {
-        positions: positions.clone(),
-        exposures_s,
-        response: ResponsePlan::default_for(header.camera.bit_depth),
-        fit: spherefit::fit::FitConfig::default(),
-    };
-    let mut pipeline = Pipeline::new(header, plan, &out)?;
 
     if committed > 0 {
         // The committed prefix: the same pipeline steps, on the recording's own devices.
@@ -244,7 +260,7 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
         ));
         let (mut pcam, mut parm, _) =
             replay::from_manifest(&rec_dir, Arc::new(writer.manifest().clone()));
-        pipeline
+        let replayed = pipeline
             .home(&mut parm, &mut Quiet)
             .and_then(|()| {
                 pipeline.run_to(committed, &mut pcam, &mut parm, &mut NoJournal, &mut Quiet)
@@ -252,15 +268,12 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
             .map_err(|source| RigError::Replay {
                 dir: rec_dir.clone(),
                 source,
-            })?;
+            });
+        if let Err(e) = replayed {
+            return Err(failed(&mut console, &mut arm, e));
+        }
     }
 
-    // Home, tell systemd we are up, wait for `start` (unless autostart).
-    let notifier = Notifier::from_env();
-    if let Err(e) = pipeline.home(&mut arm, &mut console) {
-        console.event(&Event::State(State::Failed));
-        return Err(e.into());
-    }
     // Without a notify socket these are no-ops; a lost message only delays systemd.
     let _ = notifier.ready();
     console.event(&Event::State(State::Idle));
@@ -282,14 +295,24 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
         pipeline
             .run(camera.as_mut(), &mut arm, &mut writer, &mut observer)
             .map_err(|e| {
-                observer.event(&Event::State(State::Failed));
                 // The position in flight is not committed; the recording stays resumable.
                 let _ = writer.discard_position();
                 RigError::Session(e)
             })
     };
     let _ = notifier.stopping();
-    let outcome = result?;
+    let outcome = match result {
+        Ok(o) => o,
+        Err(e) => return Err(failed(&mut observer, &mut arm, e)),
+    };
+    // Done, no material, or aborted: the driver is not left energised.
+    if let Err(source) = arm.park() {
+        let e = RigError::Session(SessionError::Device {
+            during: "parking the arm at the end of the session".into(),
+            source,
+        });
+        return Err(failed(&mut observer, &mut arm, e));
+    }
     Ok(Report {
         outcome,
         committed: writer.manifest().positions.len(),
@@ -298,6 +321,16 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
         recording: rec_dir,
         out,
     })
+}
+
+/// The session stopped on `e`: the console shows `state=failed` with the reason, the arm is
+/// parked (a stepper driver de-energised), and `e` is handed back for the exit status.
+fn failed(observer: &mut dyn Observer, arm: &mut dyn Arm, e: RigError) -> RigError {
+    let reason = OneLine(&e).to_string();
+    observer.event(&Event::Failed(&reason));
+    // The session's own error is the one to report.
+    let _ = arm.park();
+    e
 }
 
 /// A recording can be resumed by this config only if it was made with the same camera,
@@ -403,7 +436,9 @@ fn open_camera(cfg: &Config) -> Result<OpenedCamera, RigError> {
     }
 }
 
-fn open_arm(cfg: &Config) -> Result<Box<dyn Arm>, RigError> {
+/// Opens the configured arm; a GRBL arm also checks that `positions` stay inside the
+/// machine's travel (read by `$$`) before anything moves.
+fn open_arm(cfg: &Config, positions: &[f64]) -> Result<Box<dyn Arm>, RigError> {
     match cfg.arm.source() {
         #[cfg(feature = "serial")]
         ArmSource::Grbl(tty) => {
@@ -413,10 +448,13 @@ fn open_arm(cfg: &Config) -> Result<Box<dyn Arm>, RigError> {
                 axis: cfg.arm.axis,
                 feed: cfg.arm.feed,
                 home: cfg.arm.home,
+                work_origin: cfg.arm.work_origin,
                 ..GrblConfig::default()
             };
             let arm = GrblArm::open(port, StdClock::new(), g)
                 .map_err(|e| device(format!("arm: GRBL on {tty}"), e))?;
+            arm.check_plan(positions)
+                .map_err(|e| device(format!("arm: GRBL on {tty}: session.positions"), e))?;
             Ok(Box::new(arm))
         }
         #[cfg(not(feature = "serial"))]
@@ -428,6 +466,12 @@ fn open_arm(cfg: &Config) -> Result<Box<dyn Arm>, RigError> {
         ArmSource::Gpio(g) => {
             let arm = crate::device::open_gpio_arm(&g.lines(), g.stepper_config())
                 .map_err(|e| device("arm: GPIO".into(), e))?;
+            let rt = arm.realtime();
+            if let Err(why) = rt.fifo.as_ref().and(rt.locked.as_ref()) {
+                eprintln!(
+                    "spherefit-rig: note: step pulses are not real-time ({why}); run as root or give the service LimitRTPRIO=40 and LimitMEMLOCK=infinity"
+                );
+            }
             Ok(Box::new(arm))
         }
         #[cfg(not(feature = "gpio"))]

@@ -24,16 +24,22 @@ mod arm;
 mod camera;
 
 #[cfg(feature = "gpio")]
-pub use arm::{open_gpio_arm, request_line, GpioError, GpioStepperArm, OptionalPin, CONSUMER};
+pub use arm::{
+    open_gpio_arm, request_line, GpioError, GpioStepperArm, OptionalPin, PulseDelay, RealtimeArm,
+    RealtimeStatus, CONSUMER,
+};
 #[cfg(feature = "serial")]
 pub use arm::{open_serial, SerialOpenError, SerialTransport, DEFAULT_BAUD};
 pub use arm::{
-    trapezoid_intervals_ns, GpioLines, GrblArm, GrblConfig, GrblError, LineRef, NoPin,
+    trapezoid_intervals_ns, GpioLines, GrblArm, GrblConfig, GrblError, LineRef, MachineSettings,
+    NoPin, OutsideTravel,
     ProtocolError, Settle, StepperArm, StepperConfig, StepperError, Trace, MAX_RX_LINE,
 };
 pub use camera::pixfmt;
 #[cfg(feature = "v4l")]
 pub use camera::{V4lCamera, V4lConfig, V4lError};
+
+use std::time::Duration;
 
 use spherefit::{FrameView, HdrImage};
 
@@ -88,13 +94,21 @@ pub trait Camera {
     /// Size and format of what [`Camera::capture`] delivers.
     fn info(&self) -> CameraInfo;
     /// Light position `k` (0-based, in plan order), commanded at `commanded`, begins: the
-    /// arm has finished its move.
+    /// arm has finished its move, and came to rest at `settled_at` ([`Arm::settled_at`]:
+    /// the end of the move plus the settle wait, on `CLOCK_MONOTONIC`; `None` when the arm
+    /// cannot tell).
     ///
-    /// Contract: every frame delivered after this call was exposed after the call, so no
-    /// frame taken while the light was moving (or still at the previous position) reaches
-    /// the bracket. A camera whose frames are files (replay) serves position `k`'s frames
-    /// from here on, and fails if it holds no such position.
-    fn begin_position(&mut self, k: usize, commanded: f64) -> Result<(), DeviceError>;
+    /// Contract: every frame delivered after this call was exposed after the call, and,
+    /// where the frames carry monotonic timestamps, its exposure began at or after
+    /// `settled_at`: no frame taken while the light was moving (or still at the previous
+    /// position) reaches the bracket. A camera whose frames are files (replay) serves
+    /// position `k`'s frames from here on, and fails if it holds no such position.
+    fn begin_position(
+        &mut self,
+        k: usize,
+        commanded: f64,
+        settled_at: Option<Duration>,
+    ) -> Result<(), DeviceError>;
     /// Requests a manual exposure time; returns the time the driver actually set.
     fn set_exposure(&mut self, seconds: f64) -> Result<f64, DeviceError>;
     /// Waits for the next frame taken with the current exposure (frames started before the
@@ -112,6 +126,18 @@ pub trait Arm {
     fn move_to(&mut self, position: f64) -> Result<f64, DeviceError>;
     /// Stops motion now (feed hold / disable); used on abort.
     fn stop(&mut self) -> Result<(), DeviceError>;
+    /// When the last successful move ended and the arm came to rest (after any settle
+    /// wait), on [`crate::clock::StdClock`]'s time base (`CLOCK_MONOTONIC`, the clock of
+    /// V4L2 frame timestamps); `None` when the arm cannot tell. [`Settle`] knows it; the
+    /// pipeline hands it to [`Camera::begin_position`].
+    fn settled_at(&self) -> Option<Duration> {
+        None
+    }
+    /// The session is over (done, failed or aborted): leave the arm safe. The stepper
+    /// de-energises its driver; GRBL needs nothing (it idles its own motors, `$1`).
+    fn park(&mut self) -> Result<(), DeviceError> {
+        Ok(())
+    }
 }
 
 impl<A: Arm + ?Sized> Arm for &mut A {
@@ -123,5 +149,11 @@ impl<A: Arm + ?Sized> Arm for &mut A {
     }
     fn stop(&mut self) -> Result<(), DeviceError> {
         (**self).stop()
+    }
+    fn settled_at(&self) -> Option<Duration> {
+        (**self).settled_at()
+    }
+    fn park(&mut self) -> Result<(), DeviceError> {
+        (**self).park()
     }
 }

@@ -87,6 +87,14 @@ pub enum Line {
     Home,
     /// `$$`: print all settings.
     Settings,
+    /// `G10 L2 P1 X-100.000`: the G54 work origin of one axis, at machine coordinate
+    /// `machine` (work position 0 is machine position `machine`).
+    WorkOrigin {
+        /// Axis.
+        axis: Axis,
+        /// Machine coordinate (MPos) of the work origin.
+        machine: f64,
+    },
 }
 
 impl Line {
@@ -119,6 +127,12 @@ impl Line {
             Line::Unlock => "$X\n".to_string(),
             Line::Home => "$H\n".to_string(),
             Line::Settings => "$$\n".to_string(),
+            Line::WorkOrigin { axis, machine } => format!(
+                "G10 L2 P1 {}{:.*}\n",
+                axis.letter(),
+                POSITION_DECIMALS,
+                machine
+            ),
         }
     }
 }
@@ -624,6 +638,11 @@ mod tests {
         assert_eq!(Line::Home.encode(), "$H\n");
         assert_eq!(Line::Metric.encode(), "G21\n");
         assert_eq!(Line::Settings.encode(), "$$\n");
+        let o = Line::WorkOrigin {
+            axis: Axis::X,
+            machine: -100.0,
+        };
+        assert_eq!(o.encode(), "G10 L2 P1 X-100.000\n");
     }
 
     #[test]

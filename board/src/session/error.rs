@@ -20,6 +20,14 @@ pub enum SessionError {
     /// The plan cannot run: it lists no light positions, or no exposures (the field says
     /// which).
     EmptyPlan(&'static str),
+    /// The bracket cannot give a response: recovery (≤ 10-bit codes) needs at least two
+    /// different exposures.
+    BracketTooShort {
+        /// Distinct exposures in the bracket.
+        exposures: usize,
+        /// The camera's bits per sample.
+        bit_depth: u8,
+    },
     /// A camera or arm failed; `during` says at which step.
     Device {
         /// Step, e.g. "position 3: move to 40".
@@ -72,6 +80,13 @@ impl fmt::Display for SessionError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             SessionError::EmptyPlan(what) => write!(f, "the plan has no {what}"),
+            SessionError::BracketTooShort {
+                exposures,
+                bit_depth,
+            } => write!(
+                f,
+                "session.exposures_s: {exposures} distinct exposure(s) cannot recover the response of a {bit_depth}-bit camera; give at least 2 (a one-exposure bracket needs a linear camera, > 10 bits)"
+            ),
             SessionError::Device { during, .. } => f.write_str(during),
             SessionError::Recording(_) => f.write_str("recording"),
             SessionError::Output(_) => f.write_str("output"),
@@ -98,6 +113,7 @@ impl std::error::Error for SessionError {
             SessionError::Light { source, .. } => Some(source),
             SessionError::Fit { source, .. } => Some(source),
             SessionError::EmptyPlan(_)
+            | SessionError::BracketTooShort { .. }
             | SessionError::NoFrames { .. }
             | SessionError::Internal(_) => None,
         }

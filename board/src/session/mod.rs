@@ -21,7 +21,7 @@ mod scene;
 pub use error::SessionError;
 pub use observer::{Control, Event, Observer, Quiet, State};
 pub use pipeline::{
-    Journal, NoJournal, Outcome, Pipeline, Plan, ResponsePlan, DEFAULT_LAMBDA, DEFAULT_SAMPLES,
+    check_bracket, Journal, NoJournal, Outcome, Pipeline, Plan, ResponsePlan, DEFAULT_LAMBDA, DEFAULT_SAMPLES,
     MASK_SHADOW_COS,
 };
 pub use scene::{

@@ -28,6 +28,9 @@ pub enum State {
     Paused,
     /// All positions done, outputs written.
     Done,
+    /// All positions done and recorded, but no material was made: the layout (sphere,
+    /// balls) was never found in the frames, so nothing was fitted.
+    NoMaterial,
     /// Stopped by `abort` or a signal; the position in flight was discarded.
     Aborted,
     /// Stopped by an error.
@@ -46,6 +49,7 @@ impl State {
             State::Fitting => "fitting",
             State::Paused => "paused",
             State::Done => "done",
+            State::NoMaterial => "no-material",
             State::Aborted => "aborted",
             State::Failed => "failed",
         }
@@ -106,6 +110,8 @@ pub enum Event<'a> {
     },
     /// Something the user should know that does not stop the session.
     Warning(&'a str),
+    /// The session stopped on an error (`State::Failed`); the reason, on one line.
+    Failed(&'a str),
 }
 
 /// What the session should do at a checkpoint.

@@ -90,6 +90,42 @@ pub struct Plan {
     pub fit: FitConfig,
 }
 
+impl Plan {
+    /// Checks the plan against the camera before any device moves: positions and
+    /// exposures present, and a bracket that can give the response (recovery needs at least
+    /// two distinct exposures).
+    pub fn check(&self, bit_depth: u8) -> Result<(), SessionError> {
+        if self.positions.is_empty() {
+            return Err(SessionError::EmptyPlan("light positions"));
+        }
+        if self.exposures_s.is_empty() {
+            return Err(SessionError::EmptyPlan("exposures"));
+        }
+        check_bracket(&self.response, &self.exposures_s, bit_depth)
+    }
+}
+
+/// Whether `exposures_s` can give the response `plan` asks for (see [`Plan::check`]); the
+/// rig runs it right after opening the camera, before homing.
+pub fn check_bracket(
+    plan: &ResponsePlan,
+    exposures_s: &[f64],
+    bit_depth: u8,
+) -> Result<(), SessionError> {
+    if let ResponsePlan::Recover { .. } = plan {
+        let mut distinct: Vec<f64> = exposures_s.to_vec();
+        distinct.sort_by(f64::total_cmp);
+        distinct.dedup();
+        if distinct.len() < 2 {
+            return Err(SessionError::BracketTooShort {
+                exposures: distinct.len(),
+                bit_depth,
+            });
+        }
+    }
+    Ok(())
+}
+
 /// Where frames go as they are accepted: the rig's recording, or nowhere when the source
 /// already is a recording.
 pub trait Journal {
@@ -149,6 +185,9 @@ pub enum Outcome {
         /// First position not committed.
         next: usize,
     },
+    /// Every planned position was processed, but the layout (sphere, balls) was never
+    /// found, so no material was fitted (`State::NoMaterial`); the recording is complete.
+    NoMaterial,
 }
 
 /// The pipeline state that persists across positions.
@@ -176,12 +215,7 @@ pub struct Pipeline {
 impl Pipeline {
     /// A pipeline for frames described by `header`, writing results under `out`.
     pub fn new(header: Header, plan: Plan, out: &Path) -> Result<Self, SessionError> {
-        if plan.positions.is_empty() {
-            return Err(SessionError::EmptyPlan("light positions"));
-        }
-        if plan.exposures_s.is_empty() {
-            return Err(SessionError::EmptyPlan("exposures"));
-        }
+        plan.check(header.camera.bit_depth)?;
         let hdr_dir = out.join("hdr");
         std::fs::create_dir_all(&hdr_dir).map_err(|source| SessionError::CreateDir {
             path: hdr_dir.clone(),
@@ -252,7 +286,7 @@ impl Pipeline {
     }
 
     /// Runs positions `self.processed()..end`. Per position `k`: `arm.move_to`, then
-    /// `camera.begin_position(k, commanded)`, then the bracket. Resuming an interrupted
+    /// `camera.begin_position(k, commanded, arm.settled_at())`, then the bracket. Resuming an interrupted
     /// recording is the same steps twice: the committed prefix from the recording's replay
     /// devices (with [`NoJournal`]), then the rest from the live devices (with the reopened
     /// writer); the camera is told which position it is at, so the live one needs no
@@ -282,7 +316,7 @@ impl Pipeline {
                 .move_to(commanded)
                 .map_err(|e| dev(&format!("position {k}: move to {commanded}"), e))?;
             camera
-                .begin_position(k, commanded)
+                .begin_position(k, commanded, arm.settled_at())
                 .map_err(|e| dev(&format!("position {k}: camera at {commanded}"), e))?;
             journal.begin_position(commanded)?;
             observer.event(&Event::State(State::Capturing));
@@ -324,6 +358,10 @@ impl Pipeline {
         }
         if self.processed() == n {
             self.write_outputs(observer)?;
+            if self.fitter.is_none() {
+                observer.event(&Event::State(State::NoMaterial));
+                return Ok(Outcome::NoMaterial);
+            }
             observer.event(&Event::State(State::Done));
         }
         Ok(Outcome::Completed)

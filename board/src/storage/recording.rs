@@ -455,6 +455,12 @@ pub fn read_frame(
     Ok(img)
 }
 
+/// Whether `dir` holds a readable recording with no committed position (what a run that
+/// failed before its first commit leaves); such a recording counts as absent.
+pub fn is_empty_recording(dir: &Path) -> bool {
+    read_manifest(dir).is_ok_and(|m| m.positions.is_empty())
+}
+
 /// Writes a recording, one committed position at a time.
 #[derive(Debug)]
 pub struct RecordingWriter {
@@ -465,11 +471,21 @@ pub struct RecordingWriter {
 
 impl RecordingWriter {
     /// Starts a new recording in `dir` (created if missing). Refuses a directory that
-    /// already holds a manifest.
+    /// already holds a recording with a committed position; an empty one (a run that failed
+    /// or was stopped before its first commit: homing, the first bracket) holds nothing and
+    /// counts as absent ([`is_empty_recording`]): its stray frames are removed and it is
+    /// started over.
     pub fn create(dir: &Path, header: Header) -> Result<Self, RecordingError> {
         fs::create_dir_all(dir).map_err(|e| RecordingError::io(dir, "cannot create", e))?;
         let path = dir.join(MANIFEST);
-        if path.exists() {
+        if path.exists() && is_empty_recording(dir) {
+            let stray = dir.join("frames");
+            if stray.exists() {
+                fs::remove_dir_all(&stray).map_err(|e| {
+                    RecordingError::io(&stray, "cannot remove the uncommitted frames", e)
+                })?;
+            }
+        } else if path.exists() {
             return Err(RecordingError::new(
                 ErrorKind::Exists,
                 &path,
@@ -667,6 +683,29 @@ mod tests {
             timestamp_us: seq * 1000,
             exposure_s: t,
         }
+    }
+
+    #[test]
+    fn an_empty_recording_counts_as_absent_one_with_a_commit_does_not() {
+        let dir = tempfile::tempdir().unwrap();
+        let data: Vec<u16> = (0..24).map(|i| i * 10).collect();
+        // A run that failed before its first commit (homing, or mid-bracket).
+        let mut w = RecordingWriter::create(dir.path(), header()).unwrap();
+        w.begin_position(10.0).unwrap();
+        w.write_frame(&frame(&data, 0.0101, 1), 0.01).unwrap();
+        drop(w);
+        assert!(is_empty_recording(dir.path()));
+        let mut w = RecordingWriter::create(dir.path(), header()).unwrap();
+        assert!(
+            !dir.path().join("frames").exists(),
+            "the stray frames of the failed run are gone"
+        );
+        w.begin_position(10.0).unwrap();
+        w.write_frame(&frame(&data, 0.0101, 1), 0.01).unwrap();
+        w.commit_position(10.0).unwrap();
+        assert!(!is_empty_recording(dir.path()));
+        let e = RecordingWriter::create(dir.path(), header()).unwrap_err();
+        assert_eq!(e.kind(), ErrorKind::Exists);
     }
 
     #[test]

@@ -189,7 +189,12 @@ impl Camera for ReplayCamera {
     /// Serves position `k` from here on; fails unless the recording holds a position `k`
     /// commanded at `commanded`. Every frame is a file recorded at that position, so the
     /// contract (no frame from before the call) holds trivially.
-    fn begin_position(&mut self, k: usize, commanded: f64) -> Result<(), DeviceError> {
+    fn begin_position(
+        &mut self,
+        k: usize,
+        commanded: f64,
+        _settled_at: Option<std::time::Duration>,
+    ) -> Result<(), DeviceError> {
         let rec = recorded(&self.manifest, k, commanded)?;
         self.position = Some(k);
         self.frame = None;
@@ -305,7 +310,7 @@ mod tests {
             "a move alone begins nothing"
         );
         assert_eq!(
-            refused(cam.begin_position(0, 6.0).unwrap_err()),
+            refused(cam.begin_position(0, 6.0, None).unwrap_err()),
             ReplayError::WrongPosition {
                 k: 0,
                 recorded: 5.0,
@@ -313,10 +318,10 @@ mod tests {
             }
         );
         assert_eq!(
-            refused(cam.begin_position(2, 25.0).unwrap_err()),
+            refused(cam.begin_position(2, 25.0, None).unwrap_err()),
             ReplayError::NoPosition { k: 2, recorded: 2 }
         );
-        cam.begin_position(0, 5.0).unwrap();
+        cam.begin_position(0, 5.0, None).unwrap();
         assert_eq!(cam.set_exposure(0.02).unwrap(), 0.02 * 1.01);
         let mut got = Vec::new();
         cam.capture(&mut |f| {
@@ -363,7 +368,7 @@ mod tests {
         // The camera stands alone: it jumps to any recorded position with no arm at all
         // (a resumed session's live camera starts at the first uncommitted position).
         let mut cam = ReplayCamera::new(dir.path(), m);
-        cam.begin_position(1, 15.0).unwrap();
+        cam.begin_position(1, 15.0, None).unwrap();
         cam.set_exposure(0.01).unwrap();
         cam.capture(&mut |f| {
             if let FrameData::Ldr(v) = f.data {

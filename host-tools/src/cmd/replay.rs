@@ -166,10 +166,11 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         .with_context(|| format!("output directory {}", args.out.display()))?;
     let mut reporter = Reporter::new(frames);
     pipeline.home(&mut arm, &mut reporter)?;
-    match pipeline.run(&mut camera, &mut arm, &mut NoJournal, &mut reporter)? {
-        Outcome::Completed => {}
+    let material = match pipeline.run(&mut camera, &mut arm, &mut NoJournal, &mut reporter)? {
+        Outcome::Completed => true,
+        Outcome::NoMaterial => false,
         Outcome::Aborted { next } => anyhow::bail!("replay stopped at position {next}"),
-    }
+    };
     drop(reporter);
     println!(
         "replayed {} positions from {} into {}",
@@ -177,5 +178,8 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         args.recording.display(),
         args.out.display()
     );
+    if !material {
+        println!("no material was made: the layout (sphere, balls) was never found, so nothing was fitted");
+    }
     Ok(())
 }

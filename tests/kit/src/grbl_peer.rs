@@ -16,7 +16,14 @@
 //!   [`PeerConfig::hard_limit_at`] → `ALARM:1`; both followed by `[MSG:Reset to continue]`
 //!   and silence (even to `?`) until 0x18, after which the machine is alarm-locked;
 //! * G-code while locked → `error:9`; unknown lines → `error:20`;
-//! * an RX-buffer check: more than 128 unacknowledged line bytes sets [`PeerLog::overflow`].
+//! * an RX-buffer check: more than 128 unacknowledged line bytes sets [`PeerLog::overflow`];
+//! * machine space ([`PeerConfig::machine`], [`Machine`]), as GRBL 1.1 has it: the carriage
+//!   sits somewhere on a rail whose ends are limit switches; power-up calls that spot MPos 0;
+//!   `$H` seeks the switch `$23` names, pulls off `$27` and sets MPos so the travel is
+//!   `−$130 … 0` (switch at 0 when homing towards +); with `$21=1` reaching either switch is
+//!   `ALARM:1` (then silence until 0x18), with `$20=1` a target outside the travel is
+//!   `ALARM:2`; `G10 L2 P1 X…` sets the work origin, reported as `WCO:` and used for every
+//!   `X` target, and `$$` prints the settings.
 
 use std::collections::VecDeque;
 use std::io::{Read, Write};
@@ -52,6 +59,41 @@ pub struct PeerConfig {
     pub home_time: Duration,
     /// The axis it moves.
     pub axis: Axis,
+    /// A physical rail with switches at both ends (`None`: an endless axis whose only
+    /// limits are [`PeerConfig::soft_limits`] / [`PeerConfig::hard_limit_at`]).
+    pub machine: Option<Machine>,
+}
+
+/// GRBL 1.1's machine space on a rail with a limit switch at each end.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Machine {
+    /// `$130`: the axis's travel, units (the rail between the switches).
+    pub max_travel: f64,
+    /// `$27`: homing pull-off, units.
+    pub pulloff: f64,
+    /// `$23` bit of the axis: home towards − (the switch at the rail's − end).
+    pub homes_negative: bool,
+    /// `$21`: reaching a switch raises `ALARM:1`.
+    pub hard_limits: bool,
+    /// `$20`: a target outside `−$130 … 0` raises `ALARM:2`.
+    pub soft_limits: bool,
+    /// Where the carriage is at power-up, as distance from the + switch (units, > 0).
+    pub start_from_plus_switch: f64,
+}
+
+impl Default for Machine {
+    /// A typical rotary arm: 200 units of travel, 1 unit pull-off, homing towards +, hard
+    /// limits on, soft limits off, powered up 37 units inside the + switch.
+    fn default() -> Self {
+        Machine {
+            max_travel: 200.0,
+            pulloff: 1.0,
+            homes_negative: false,
+            hard_limits: true,
+            soft_limits: false,
+            start_from_plus_switch: 37.0,
+        }
+    }
 }
 
 impl Default for PeerConfig {
@@ -66,6 +108,19 @@ impl Default for PeerConfig {
             silent: false,
             home_time: Duration::from_millis(100),
             axis: Axis::X,
+            machine: None,
+        }
+    }
+}
+
+impl PeerConfig {
+    /// A GRBL as shipped on a machine with switches: `$22=1` (boots alarm-locked), the
+    /// [`Machine::default`] rail, hard limits on.
+    pub fn with_switches() -> Self {
+        PeerConfig {
+            homing_enabled: true,
+            machine: Some(Machine::default()),
+            ..PeerConfig::default()
         }
     }
 }
@@ -212,11 +267,17 @@ struct Sim {
     out: Vec<u8>,
     log: Arc<Mutex<PeerLog>>,
     shared_pos: Arc<Mutex<f64>>,
+    /// Physical carriage position (distance from the + switch, ≤ 0) minus MPos.
+    rail_offset: f64,
+    /// G54 work origin of the axis (MPos of work 0).
+    wco: f64,
 }
 
 impl Sim {
     fn new(cfg: PeerConfig, log: Arc<Mutex<PeerLog>>, shared_pos: Arc<Mutex<f64>>) -> Self {
         let boot_until = Instant::now() + cfg.boot_ignore;
+        // Power-up calls wherever the carriage is MPos 0.
+        let rail_offset = cfg.machine.map_or(0.0, |m| -m.start_from_plus_switch);
         Sim {
             cfg,
             mode: Mode::Booting,
@@ -230,6 +291,8 @@ impl Sim {
             out: Vec::new(),
             log,
             shared_pos,
+            rail_offset,
+            wco: 0.0,
         }
     }
 
@@ -385,16 +448,23 @@ impl Sim {
                     0.0
                 };
                 let mut coords = [0.0f64; 3];
+                let mut wco = [0.0f64; 3];
                 if let Some(c) = coords.get_mut(self.cfg.axis.index()) {
                     *c = self.pos;
                 }
+                if let Some(c) = wco.get_mut(self.cfg.axis.index()) {
+                    *c = self.wco;
+                }
                 let s = format!(
-                    "<{}|MPos:{:.3},{:.3},{:.3}|FS:{:.0},0>",
+                    "<{}|MPos:{:.3},{:.3},{:.3}|FS:{:.0},0|WCO:{:.3},{:.3},{:.3}>",
                     self.status_word(),
                     coords[0],
                     coords[1],
                     coords[2],
-                    feed
+                    feed,
+                    wco[0],
+                    wco[1],
+                    wco[2]
                 );
                 self.say(&s);
             }
@@ -455,6 +525,27 @@ impl Sim {
                 ((now - m.start).as_secs_f64() / m.duration.as_secs_f64()).min(1.0)
             };
             let p = m.from + (m.to - m.from) * f;
+            if let Some(rail) = self.cfg.machine {
+                // The switches are at the rail's ends: physical 0 (+) and −$130 (−).
+                let phys = p + self.rail_offset;
+                let end = if phys >= 0.0 {
+                    Some(0.0)
+                } else if phys <= -rail.max_travel {
+                    Some(-rail.max_travel)
+                } else {
+                    None
+                };
+                if let Some(end) = end {
+                    self.pos = end - self.rail_offset;
+                    if rail.hard_limits {
+                        self.critical(1);
+                        return;
+                    }
+                    // No hard limits: the carriage stalls against the end stop.
+                    self.motion = None;
+                    return;
+                }
+            }
             if let Some(limit) = self.cfg.hard_limit_at {
                 let crossed = (m.from - limit) * (p - limit) <= 0.0 && m.from != limit;
                 if crossed {
@@ -475,7 +566,20 @@ impl Sim {
         }
         if let Mode::Homing { until } = self.mode {
             if now >= until {
-                self.pos = 0.0;
+                match self.cfg.machine {
+                    // GRBL 1.1 (HOMING_FORCE_SET_ORIGIN off): the travel becomes −$130 … 0;
+                    // after the pull-off the carriage is $27 inside the switch it homed to.
+                    Some(rail) => {
+                        let (phys, mpos) = if rail.homes_negative {
+                            (-rail.max_travel + rail.pulloff, -rail.max_travel + rail.pulloff)
+                        } else {
+                            (-rail.pulloff, -rail.pulloff)
+                        };
+                        self.pos = mpos;
+                        self.rail_offset = phys - mpos;
+                    }
+                    None => self.pos = 0.0,
+                }
                 self.mode = Mode::Idle;
                 self.ack("ok");
             }
@@ -517,8 +621,27 @@ impl Sim {
             }
             "$$" => {
                 let h = u8::from(self.cfg.homing_enabled);
+                let rail = self.cfg.machine.unwrap_or(Machine {
+                    hard_limits: false,
+                    soft_limits: false,
+                    ..Machine::default()
+                });
+                self.say(&format!("$20={}", u8::from(rail.soft_limits)));
+                self.say(&format!("$21={}", u8::from(rail.hard_limits)));
                 self.say(&format!("$22={h}"));
+                let mask = if rail.homes_negative {
+                    1u32 << self.cfg.axis.index()
+                } else {
+                    0
+                };
+                self.say(&format!("$23={mask}"));
+                self.say(&format!("$27={:.3}", rail.pulloff));
                 self.say(&format!("$110={:.3}", self.cfg.rate_per_s * 60.0));
+                self.say(&format!(
+                    "${}={:.3}",
+                    130 + self.cfg.axis.index(),
+                    rail.max_travel
+                ));
                 self.ack("ok");
             }
             _ if locked => self.ack("error:9"),
@@ -530,10 +653,25 @@ impl Sim {
     fn gcode(&mut self, line: &str) {
         let mut target = None;
         let mut ok = true;
-        for word in line.split_whitespace() {
+        let words: Vec<&str> = line.split_whitespace().collect();
+        if words.first() == Some(&"G10") {
+            // G10 L2 P1 X…: the G54 work origin, in machine coordinates.
+            let axis = self.cfg.axis.letter();
+            let value = words.iter().find_map(|w| w.strip_prefix(axis));
+            let origin = value.and_then(|v| v.parse::<f64>().ok());
+            match (words.get(1), words.get(2), origin) {
+                (Some(&"L2"), Some(&"P1"), Some(o)) => {
+                    self.wco = o;
+                    self.ack("ok");
+                }
+                _ => self.ack("error:20"),
+            }
+            return;
+        }
+        for word in words {
             let (letter, value) = word.split_at(1);
             match letter {
-                "G" if matches!(value, "0" | "1" | "4" | "21" | "90") => {}
+                "G" if matches!(value, "0" | "1" | "4" | "21" | "54" | "90") => {}
                 "F" | "P" if value.parse::<f64>().is_ok() => {}
                 l if l.starts_with(self.cfg.axis.letter()) => match value.parse::<f64>() {
                     Ok(v) => target = Some(v),
@@ -547,14 +685,22 @@ impl Sim {
             return;
         }
         if let Some(t) = target {
+            // Work coordinates in, machine coordinates inside.
+            let machine = t + self.wco;
             if let Some((lo, hi)) = self.cfg.soft_limits {
-                if t < lo || t > hi {
+                if machine < lo || machine > hi {
+                    self.critical(2);
+                    return;
+                }
+            }
+            if let Some(rail) = self.cfg.machine {
+                if rail.soft_limits && !(-rail.max_travel..=0.0).contains(&machine) {
                     self.critical(2);
                     return;
                 }
             }
             self.with_log(|l| l.moves.push(t));
-            self.queue.push_back(t);
+            self.queue.push_back(machine);
         }
         self.ack("ok");
     }
@@ -706,6 +852,93 @@ mod tests {
         assert_eq!(arm.move_to(10.0).unwrap(), 10.0);
         let log = sim.shutdown();
         assert_eq!(log.resets, 3, "bring-up + one reset per critical alarm");
+    }
+
+    /// Issue 11: with switches (`$22=1`, `$21=1`, homing towards +) the travel after `$H` is
+    /// −$130 … 0. Positions commanded as machine coordinates run into the + switch as soon
+    /// as one is ≥ 0 (the rig's −60 … 60 plan: ALARM:1 at the fourth position); the arm now
+    /// reads `$$`, refuses such a plan up front, and a work origin places it in the travel.
+    #[test]
+    fn machine_space_switch_at_zero_plan_refused_or_placed_by_the_work_origin() {
+        let plan = [-60.0, -30.0, -10.0, 10.0, 30.0, 60.0];
+        let sim = GrblPeer::spawn(PeerConfig::with_switches()).unwrap();
+        let mut arm = open(
+            &sim,
+            GrblConfig {
+                home: true,
+                ..cfg()
+            },
+        )
+        .unwrap();
+        let m = *arm.machine();
+        assert!(m.homing && m.hard_limits && !m.homes_negative, "{m:?}");
+        assert_eq!(m.max_travel, Some(200.0));
+        assert_eq!(m.usable_travel(), Some((-200.0, -1.0)));
+        let e = arm.check_plan(&plan).unwrap_err();
+        assert_eq!(e.position, 10.0, "the first position past −$27: {e}");
+        // What the rig used to do: the positions as machine coordinates.
+        arm.home().unwrap();
+        assert!((sim.position() - -1.0).abs() < 1e-9, "pulled off the + switch");
+        for &p in &plan[..2] {
+            assert_eq!(arm.move_to(p).unwrap(), p);
+        }
+        arm.move_to(plan[2]).unwrap();
+        let e = arm.move_to(plan[3]).unwrap_err().downcast::<GrblError>().unwrap();
+        assert_eq!(*e, GrblError::Alarm(1), "the + switch at MPos 0");
+        assert!(sim.position().abs() < 1e-9, "stopped on the switch");
+        drop(arm);
+        let log = sim.shutdown();
+        assert!(log.lines.iter().any(|l| l == "$$"), "settings read at bring-up");
+
+        // With a work origin the same plan stays inside: machine −160 … −40.
+        let sim = GrblPeer::spawn(PeerConfig::with_switches()).unwrap();
+        let mut arm = open(
+            &sim,
+            GrblConfig {
+                home: true,
+                work_origin: Some(-100.0),
+                ..cfg()
+            },
+        )
+        .unwrap();
+        arm.check_plan(&plan).unwrap();
+        arm.home().unwrap();
+        for &p in &plan {
+            let reported = arm.move_to(p).unwrap();
+            assert!((reported - p).abs() < 1e-9, "work position {reported} vs {p}");
+            assert!((sim.position() - (p - 100.0)).abs() < 1e-9, "machine {}", sim.position());
+        }
+        let log = sim.shutdown();
+        assert!(log.lines.iter().any(|l| l == "G10 L2 P1 X-100.000"), "{:?}", log.lines);
+    }
+
+    #[test]
+    fn machine_space_homing_towards_minus_puts_the_switch_at_minus_travel() {
+        let sim = GrblPeer::spawn(PeerConfig {
+            machine: Some(Machine {
+                homes_negative: true,
+                ..Machine::default()
+            }),
+            ..PeerConfig::with_switches()
+        })
+        .unwrap();
+        let mut arm = open(
+            &sim,
+            GrblConfig {
+                home: true,
+                ..cfg()
+            },
+        )
+        .unwrap();
+        assert_eq!(arm.machine().usable_travel(), Some((-199.0, 0.0)));
+        arm.home().unwrap();
+        assert!((sim.position() - -199.0).abs() < 1e-9, "{}", sim.position());
+        // Past the − switch: ALARM:1, and `?` gets no answer until 0x18.
+        let e = arm.move_to(-250.0).unwrap_err().downcast::<GrblError>().unwrap();
+        assert_eq!(*e, GrblError::Alarm(1));
+        assert!((sim.position() - -200.0).abs() < 1e-9);
+        arm.home().unwrap(); // soft reset, then $H again
+        assert_eq!(arm.move_to(-100.0).unwrap(), -100.0);
     }
 
     #[test]

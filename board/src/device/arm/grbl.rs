@@ -18,6 +18,15 @@
 //!   the arm remembers that and [`Arm::home`] soft-resets before unlocking or homing.
 //! * [`Arm::stop`] sends feed hold `!`, waits (bounded) for the hold to complete, then soft
 //!   reset 0x18 and waits for the banner.
+//! * Machine space: bring-up reads `$$` ([`GrblArm::machine`]). With homing on (`$22=1`)
+//!   GRBL 1.1 sets machine coordinates at `$H` so that the travel is `−$130 … 0` whichever
+//!   way it homes (`$23`): the switch is at MPos 0 when homing towards + (the default), at
+//!   −$130 when towards −, and the pull-off `$27` leaves the arm that far inside. With hard
+//!   limits (`$21=1`) touching the switch is `ALARM:1`, so the usable travel stops `$27`
+//!   short of the switch end. The session's positions are *work* coordinates: after homing
+//!   the arm sets the G54 origin to [`GrblConfig::work_origin`] (`G10 L2 P1 X…`), and
+//!   [`GrblArm::check_plan`] refuses, before anything moves, a plan whose machine targets
+//!   leave the usable travel.
 //!
 //! Units: positions are in the configured units of the one configured axis (mm, or degrees
 //! when GRBL's steps/mm setting holds steps/degree); feeds in units/min; timeouts in
@@ -57,6 +66,9 @@ pub struct GrblConfig {
     pub motion_timeout: Duration,
     /// Interval between `?` polls while waiting.
     pub poll_interval: Duration,
+    /// Machine coordinate (MPos) of the session's position 0: set as the G54 work origin
+    /// after homing (`G10 L2 P1`); `None` leaves GRBL's work offset as it is.
+    pub work_origin: Option<f64>,
 }
 
 impl Default for GrblConfig {
@@ -70,6 +82,7 @@ impl Default for GrblConfig {
             reply_timeout: Duration::from_millis(1000),
             motion_timeout: Duration::from_secs(120),
             poll_interval: Duration::from_millis(50),
+            work_origin: None,
         }
     }
 }
@@ -154,6 +167,69 @@ fn io_err<E: embedded_io::Error>(e: E) -> GrblError {
     GrblError::Io(e.kind())
 }
 
+/// The machine space as `$$` describes it (the settings the arm needs).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct MachineSettings {
+    /// `$20`: soft limits.
+    pub soft_limits: bool,
+    /// `$21`: hard limits (touching a switch raises `ALARM:1`).
+    pub hard_limits: bool,
+    /// `$22`: homing cycle enabled.
+    pub homing: bool,
+    /// `$23` bit of the arm's axis: homes towards − (the switch at −$130).
+    pub homes_negative: bool,
+    /// `$27`: homing pull-off, units.
+    pub pulloff: f64,
+    /// `$130 + axis`: maximum travel of the arm's axis, units.
+    pub max_travel: Option<f64>,
+}
+
+impl MachineSettings {
+    /// The machine coordinates the arm may be commanded to, when GRBL defines them (homing
+    /// on and `$13x` known): `−$130 … 0`, less `$27` at the switch end with hard limits.
+    pub fn usable_travel(&self) -> Option<(f64, f64)> {
+        let travel = self.max_travel.filter(|_| self.homing)?;
+        let (mut lo, mut hi) = (-travel, 0.0);
+        if self.hard_limits {
+            if self.homes_negative {
+                lo += self.pulloff;
+            } else {
+                hi -= self.pulloff;
+            }
+        }
+        Some((lo, hi))
+    }
+}
+
+/// A planned position that would leave the machine's travel.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OutsideTravel {
+    /// The session position (work coordinate).
+    pub position: f64,
+    /// Its machine coordinate (`work_origin + position`).
+    pub machine: f64,
+    /// The usable machine travel.
+    pub travel: (f64, f64),
+    /// The configured work origin.
+    pub work_origin: Option<f64>,
+}
+
+impl fmt::Display for OutsideTravel {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "position {} is machine X{} (work origin {}), outside the usable travel {} … {} ($130, $27, $21 as read by `$$`); set [arm] work_origin so that origin + every position lies inside",
+            self.position,
+            self.machine,
+            self.work_origin.map_or("unset: 0".into(), |o| o.to_string()),
+            self.travel.0,
+            self.travel.1
+        )
+    }
+}
+
+impl std::error::Error for OutsideTravel {}
+
 /// What a waiter decides about one received response.
 enum Step<R> {
     Done(R),
@@ -174,6 +250,7 @@ pub struct GrblArm<T, C> {
     needs_reset: Option<u8>,
     version: String,
     messages: Vec<String>,
+    machine: MachineSettings,
 }
 
 impl<T, C> fmt::Debug for GrblArm<T, C> {
@@ -204,9 +281,75 @@ where
             needs_reset: None,
             version: String::new(),
             messages: Vec::new(),
+            machine: MachineSettings::default(),
         };
         arm.bring_up()?;
+        arm.read_settings()?;
         Ok(arm)
+    }
+
+    /// The machine space read by `$$` at bring-up.
+    pub fn machine(&self) -> &MachineSettings {
+        &self.machine
+    }
+
+    /// Refuses a plan whose positions (work coordinates) leave the usable machine travel
+    /// ([`MachineSettings::usable_travel`]) once placed at [`GrblConfig::work_origin`];
+    /// nothing to check when GRBL does not define its machine space (homing off).
+    pub fn check_plan(&self, positions: &[f64]) -> Result<(), OutsideTravel> {
+        let Some(travel) = self.machine.usable_travel() else {
+            return Ok(());
+        };
+        let origin = self.cfg.work_origin;
+        for &p in positions {
+            let m = origin.unwrap_or(0.0) + p;
+            // The controller rounds to 3 decimals; allow that.
+            if m < travel.0 - 5e-4 || m > travel.1 + 5e-4 {
+                return Err(OutsideTravel {
+                    position: p,
+                    machine: m,
+                    travel,
+                    work_origin: origin,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// `$$`: the settings that define the machine space.
+    fn read_settings(&mut self) -> Result<(), GrblError> {
+        self.send_line(Line::Settings)?;
+        let timeout = self.cfg.reply_timeout;
+        let axis = self.cfg.axis.index();
+        let mut m = MachineSettings::default();
+        let on = |v: &str| v.trim().parse::<f64>().is_ok_and(|x| x != 0.0);
+        let done = self.wait_for("`ok` after `$$`", timeout, |r| match r {
+            Response::Setting { number, value } => {
+                match *number {
+                    20 => m.soft_limits = on(value),
+                    21 => m.hard_limits = on(value),
+                    22 => m.homing = on(value),
+                    23 => {
+                        let mask = value.trim().parse::<u32>().unwrap_or(0);
+                        m.homes_negative = mask & (1 << axis) != 0;
+                    }
+                    27 => m.pulloff = value.trim().parse().unwrap_or(0.0),
+                    n if usize::from(n) == 130 + axis => m.max_travel = value.trim().parse().ok(),
+                    _ => {}
+                }
+                Step::Continue
+            }
+            Response::Ok => Step::Done(None),
+            Response::Error(n) => Step::Done(Some(*n)),
+            Response::Alarm(n) => Step::Fail(GrblError::Alarm(*n)),
+            _ => Step::Continue,
+        })?;
+        self.flow.on_ack()?;
+        if let Some(n) = done {
+            return Err(GrblError::Error(n));
+        }
+        self.machine = m;
+        Ok(())
     }
 
     /// GRBL version from the banner (`1.1h`).
@@ -476,6 +619,17 @@ where
         }
         let t = self.cfg.reply_timeout;
         self.command(Line::Metric, t)?;
+        if let Some(machine) = self.cfg.work_origin {
+            let axis = self.cfg.axis;
+            self.command(Line::WorkOrigin { axis, machine }, t)?;
+            // The next status report carries the new WCO; until then use ours.
+            let mut c = [0.0; crate::protocol::gcode::MAX_AXES];
+            if let Some(w) = self.wco {
+                c[..w.as_slice().len()].copy_from_slice(w.as_slice());
+            }
+            c[axis.index()] = machine;
+            self.wco = Some(Coords::new(&c[..=axis.index().max(2)]));
+        }
         let t = self.cfg.motion_timeout;
         self.poll_until("`Idle` after homing", t, |s| s == MachineState::Idle)?;
         Ok(())

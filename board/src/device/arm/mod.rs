@@ -10,11 +10,15 @@ mod stepper;
 
 #[cfg(feature = "serial")]
 pub use grbl::{open_serial, SerialOpenError, SerialTransport, DEFAULT_BAUD};
-pub use grbl::{GrblArm, GrblConfig, GrblError, ProtocolError, Trace, MAX_RX_LINE};
+pub use grbl::{
+    GrblArm, GrblConfig, GrblError, MachineSettings, OutsideTravel, ProtocolError, Trace,
+    MAX_RX_LINE,
+};
 pub use lines::{GpioLines, LineRef};
 #[cfg(feature = "gpio")]
 pub use linux_gpio::{
-    open_gpio_arm, request_line, GpioError, GpioStepperArm, OptionalPin, CONSUMER,
+    open_gpio_arm, request_line, GpioError, GpioStepperArm, OptionalPin, PulseDelay, RealtimeArm,
+    RealtimeStatus, CONSUMER,
 };
 pub use settle::Settle;
 pub use stepper::{trapezoid_intervals_ns, NoPin, StepperArm, StepperConfig, StepperError};

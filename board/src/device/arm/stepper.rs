@@ -13,6 +13,9 @@
 //! * Homing: seek toward the switch at `home_speed` (at most `home_travel`), back off slowly
 //!   until it releases, re-seek slowly for a precise edge, then pull off by `pulloff`; that
 //!   point is `home_position`.
+//! * Energised only while it has to be: a failed homing or a limit hit disables the driver
+//!   before the error returns, and [`Arm::park`] (the end of a session) and [`Arm::stop`]
+//!   disable it; a move or homing enables it again.
 //!
 //! Units: positions in configured units (deg or mm) × `steps_per_unit` microsteps; speeds in
 //! units/s, acceleration in units/s², pulse timings in nanoseconds. The blocking delays are the
@@ -247,9 +250,25 @@ where
         positive != self.cfg.home_negative
     }
 
+    /// `r`, with the driver disabled first if it is an error: a stalled or blocked arm must
+    /// not stay energised (heat, and a motor holding against the switch).
+    fn disable_on_error<T>(&mut self, r: Result<T, StepperError>) -> Result<T, StepperError> {
+        if r.is_err() {
+            // The original error is the one to report; a failing enable pin shows on the
+            // next call anyway.
+            let _ = self.set_enabled(false);
+        }
+        r
+    }
+
     /// Moves to `target` microsteps along the trapezoid, watching the switch when moving
-    /// toward it.
+    /// toward it; on a limit hit the driver is disabled.
     pub fn move_steps(&mut self, target: i64) -> Result<(), StepperError> {
+        let r = self.move_steps_inner(target);
+        self.disable_on_error(r)
+    }
+
+    fn move_steps_inner(&mut self, target: i64) -> Result<(), StepperError> {
         let delta = target - self.position;
         if delta == 0 {
             return Ok(());
@@ -291,8 +310,13 @@ where
         Ok(self.switch_pressed()? == until_pressed)
     }
 
-    /// The homing cycle (see the module doc).
+    /// The homing cycle (see the module doc); on failure the driver is disabled.
     pub fn home_cycle(&mut self) -> Result<(), StepperError> {
+        let r = self.home_cycle_inner();
+        self.disable_on_error(r)
+    }
+
+    fn home_cycle_inner(&mut self) -> Result<(), StepperError> {
         let spu = self.cfg.steps_per_unit;
         let toward = !self.cfg.home_negative;
         self.set_enabled(true)?;
@@ -346,6 +370,9 @@ where
     }
     fn stop(&mut self) -> Result<(), DeviceError> {
         // Moves block the caller, so there is no motion in flight here: de-energise.
+        Ok(self.set_enabled(false)?)
+    }
+    fn park(&mut self) -> Result<(), DeviceError> {
         Ok(self.set_enabled(false)?)
     }
 }
@@ -480,7 +507,8 @@ mod tests {
     fn limit_switch_stops_a_move_toward_it() {
         let step = Pin::new(&pulses(1));
         let dir = Pin::new(&[T::set(State::Low)]);
-        let en = Pin::new(&[T::set(State::Low)]);
+        // Enabled for the move, disabled (active low: high) when the switch stops it.
+        let en = Pin::new(&[T::set(State::Low), T::set(State::High)]);
         // Free on the first step, pressed (active low) before the second.
         let home = Pin::new(&[T::get(State::High), T::get(State::Low)]);
         let mut arm = StepperArm::new(step, dir, en, home, NoopDelay::new(), cfg());
@@ -519,10 +547,12 @@ mod tests {
             T::set(State::Low),  // re-seek
             T::set(State::High), // pull off
         ]);
-        let en = Pin::new(&[T::set(State::Low)]);
+        // Enabled for homing; parked (disabled) when the session is over.
+        let en = Pin::new(&[T::set(State::Low), T::set(State::High)]);
         let mut arm = StepperArm::new(step, dir, en, home, NoopDelay::new(), c);
         arm.home().unwrap();
         assert_eq!(arm.position(), -90.0);
+        arm.park().unwrap();
         let (mut s, mut d, mut e, mut h, _) = arm.release();
         s.done();
         d.done();
@@ -539,7 +569,8 @@ mod tests {
         let home = Pin::new(&vec![T::get(State::High); 4]);
         let step = Pin::new(&pulses(3));
         let dir = Pin::new(&[T::set(State::Low)]);
-        let en = Pin::new(&[T::set(State::Low)]);
+        // Enabled to seek, disabled again when the switch was not found.
+        let en = Pin::new(&[T::set(State::Low), T::set(State::High)]);
         let mut arm = StepperArm::new(step, dir, en, home, NoopDelay::new(), c);
         let e = arm.home_cycle().unwrap_err();
         assert_eq!(e, StepperError::HomeNotFound);

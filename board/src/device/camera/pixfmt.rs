@@ -392,6 +392,18 @@ impl ExposureGate {
     }
 }
 
+/// Whether a frame stamped `ts_us` (camera clock, µs) was exposed entirely at or after
+/// `not_before_us`: the exposure starts at the stamp for start-of-exposure stamps (`soe`,
+/// V4L2 `TSTAMP_SRC_SOE`), else (end of frame, the V4L2 default) one exposure earlier.
+pub fn exposed_after(ts_us: u64, soe: bool, exposure_s: f64, not_before_us: u64) -> bool {
+    let start = if soe {
+        ts_us
+    } else {
+        ts_us.saturating_sub((exposure_s.max(0.0) * 1e6).ceil() as u64)
+    };
+    start >= not_before_us
+}
+
 /// Whether `mean` is closer (in log ratio) to the reference level than to the level the
 /// new exposure predicts. Skipped (false) when either level is unreliable or the ratio is
 /// too close to 1.
@@ -584,6 +596,20 @@ mod tests {
         // Decreasing exposure: the old level is 4× the new one.
         assert!(looks_like_old(0.04, 160.0, 0.01, 150.0, 255.0));
         assert!(!looks_like_old(0.04, 160.0, 0.01, 41.0, 255.0));
+    }
+
+    #[test]
+    fn frames_exposed_before_the_arm_came_to_rest_are_not_after_it() {
+        // Rest at 10 s. End-of-frame stamps: a 20 ms frame stamped 10.015 s began at 9.995 s.
+        assert!(!exposed_after(10_015_000, false, 0.020, 10_000_000));
+        assert!(exposed_after(10_020_000, false, 0.020, 10_000_000));
+        // Start-of-exposure stamps: the stamp is the start.
+        assert!(exposed_after(10_000_000, true, 0.020, 10_000_000));
+        assert!(!exposed_after(9_999_999, true, 0.020, 10_000_000));
+        // A frame stamped 2.7 s before the last step pulse (the frame): refused.
+        assert!(!exposed_after(7_300_000, false, 0.010, 10_000_000));
+        // No rest time known: nothing to gate on.
+        assert!(exposed_after(5, false, 0.010, 0));
     }
 
     #[test]

@@ -20,7 +20,15 @@
 //!   the next capture queues the buffers again and restarts it (`VIDIOC_STREAMON`). A frame
 //!   is only exposed while the stream is on, so every frame delivered after the call was
 //!   exposed after it: none taken while the arm was moving survives in a queued buffer.
-//!   This costs one stream restart per light position (the mmap buffers are kept).
+//!   This costs one stream restart per light position (the mmap buffers are kept). On top
+//!   of that, and for drivers that keep a frame across a restart, every frame is gated on
+//!   its timestamp: when the driver stamps on `CLOCK_MONOTONIC`, a frame whose exposure
+//!   began before the arm's `settled_at` (the start of exposure is the timestamp for
+//!   `TSTAMP_SRC_SOE`, the timestamp minus the exposure for end-of-frame stamps) is
+//!   dropped ([`crate::device::pixfmt::exposed_after`]).
+//! * Format: the driver may answer `VIDIOC_S_FMT` with another format or size than asked;
+//!   [`V4lCamera::open`] then refuses ([`V4lError::FormatRefused`]) rather than record
+//!   something the config did not ask for.
 //!
 //! Not tested here: there is no camera on the build machine. The conversions and the gate
 //! are pure and unit-tested in [`crate::device::pixfmt`]; this file is the thin ioctl layer.
@@ -30,15 +38,16 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use spherefit::FrameView;
-use v4l::buffer::Type;
+use v4l::buffer::{Flags, Type};
 use v4l::control::{Control, Value};
 use v4l::io::mmap::Stream;
 use v4l::io::traits::{CaptureStream, Stream as _};
 use v4l::video::Capture;
 use v4l::{Device, FourCC};
 
+use crate::clock::monotonic_now;
 use crate::device::pixfmt::{
-    convert, mean_level, ConvertError, ExposureGate, PixelFormat, Verdict,
+    convert, exposed_after, mean_level, ConvertError, ExposureGate, PixelFormat, Verdict,
 };
 use crate::device::{Camera, CameraInfo, DeviceError, Frame, FrameData};
 
@@ -114,10 +123,19 @@ pub enum V4lError {
     Convert(ConvertError),
     /// The converted samples did not form a valid frame (a bug: conversion sizes them).
     Frame(spherefit::image::ImageError),
-    /// The exposure never seemed to take effect.
+    /// The exposure never seemed to take effect, or no frame exposed after the move came.
     Stale {
         /// Frames dropped in a row.
         dropped: u32,
+    },
+    /// The driver gave another pixel format or size than the one asked for.
+    FormatRefused {
+        /// Device path.
+        path: PathBuf,
+        /// Asked: fourcc, width, height (`None`: keep the driver's).
+        asked: (Option<[u8; 4]>, Option<u32>, Option<u32>),
+        /// What the driver set instead.
+        got: ([u8; 4], u32, u32),
     },
 }
 
@@ -139,8 +157,23 @@ impl fmt::Display for V4lError {
             V4lError::Frame(e) => write!(f, "converted frame: {e}"),
             V4lError::Stale { dropped } => write!(
                 f,
-                "{dropped} frames in a row looked taken before the new exposure; giving up"
+                "{dropped} frames in a row looked taken before the new exposure or the end of the move; giving up"
             ),
+            V4lError::FormatRefused { path, asked, got } => {
+                let four = |c: &[u8; 4]| String::from_utf8_lossy(c).into_owned();
+                let (af, aw, ah) = asked;
+                write!(
+                    f,
+                    "{}: the driver cannot give the configured format {} {}x{}; it offers {} {}x{} (set camera.pixel_format/width/height to what the camera supports: v4l2-ctl --list-formats-ext)",
+                    path.display(),
+                    af.as_ref().map_or("(current)".into(), four),
+                    aw.map_or("-".into(), |w| w.to_string()),
+                    ah.map_or("-".into(), |h| h.to_string()),
+                    four(&got.0),
+                    got.1,
+                    got.2
+                )
+            }
         }
     }
 }
@@ -170,6 +203,12 @@ pub struct V4lCamera {
     exposure_s: f64,
     /// Camera timestamp (µs) of the last dequeued frame and when it was dequeued.
     last_frame: Option<(u64, Instant)>,
+    /// The driver stamps frames on `CLOCK_MONOTONIC` (learnt from the first frame).
+    monotonic: bool,
+    /// The arm came to rest at this `CLOCK_MONOTONIC` time (µs): no earlier exposure counts.
+    settled_us: Option<u64>,
+    /// Frames dropped at the current position because exposed before `settled_us`.
+    dropped_before_rest: u32,
 }
 
 impl fmt::Debug for V4lCamera {
@@ -207,6 +246,16 @@ impl V4lCamera {
             fmt.height = h;
         }
         let fmt = dev.set_format(&fmt).map_err(io(&cfg.path, "set format"))?;
+        let refused = cfg.fourcc.is_some_and(|f| f != fmt.fourcc.repr)
+            || cfg.width.is_some_and(|w| w != fmt.width)
+            || cfg.height.is_some_and(|h| h != fmt.height);
+        if refused {
+            return Err(V4lError::FormatRefused {
+                path: cfg.path.clone(),
+                asked: (cfg.fourcc, cfg.width, cfg.height),
+                got: (fmt.fourcc.repr, fmt.width, fmt.height),
+            });
+        }
         let format =
             PixelFormat::from_fourcc(fmt.fourcc.repr).ok_or_else(|| V4lError::Unsupported {
                 path: cfg.path.clone(),
@@ -224,6 +273,9 @@ impl V4lCamera {
             gate: ExposureGate::new(lag),
             exposure_s: 0.0,
             last_frame: None,
+            monotonic: false,
+            settled_us: None,
+            dropped_before_rest: 0,
             cfg,
         })
     }
@@ -262,8 +314,10 @@ impl V4lCamera {
             Value::Integer(v) => v as f64 * EXPOSURE_UNIT_S,
             _ => units as f64 * EXPOSURE_UNIT_S,
         };
-        // Lower bound of the change time on the camera clock (see the module doc).
+        // The change time on the camera clock: read directly when the driver stamps on
+        // CLOCK_MONOTONIC, else a lower bound (see the module doc).
         let after_us = match self.last_frame {
+            _ if self.monotonic => monotonic_now().as_micros() as u64,
             Some((ts, at)) => ts + at.elapsed().as_micros() as u64,
             None => 0,
         };
@@ -274,7 +328,15 @@ impl V4lCamera {
         Ok(actual)
     }
 
-    fn begin_position_impl(&mut self) -> Result<(), V4lError> {
+    /// Frames dropped at the current position because their exposure began before the arm
+    /// came to rest (after the stream restart, normally 0).
+    pub fn dropped_before_rest(&self) -> u32 {
+        self.dropped_before_rest
+    }
+
+    fn begin_position_impl(&mut self, settled_at: Option<Duration>) -> Result<(), V4lError> {
+        self.settled_us = settled_at.map(|t| t.as_micros() as u64);
+        self.dropped_before_rest = 0;
         if let Some(stream) = self.stream.as_mut() {
             // STREAMOFF drops every queued and filled buffer; the next `next()` requeues
             // them all and turns the stream back on (the v4l crate tracks that).
@@ -303,6 +365,20 @@ impl V4lCamera {
             let (buf, meta) = stream.next().map_err(io(&path, "dequeue frame"))?;
             let ts_us = meta.timestamp.sec as u64 * 1_000_000 + meta.timestamp.usec as u64;
             let sequence = meta.sequence as u64;
+            let flags = meta.flags;
+            self.monotonic = flags & Flags::TIMESTAMP_MASK == Flags::TIMESTAMP_MONOTONIC;
+            let soe = flags & Flags::TSTAMP_SRC_MASK == Flags::TSTAMP_SRC_SOE;
+            if self.monotonic
+                && !exposed_after(ts_us, soe, self.exposure_s, self.settled_us.unwrap_or(0))
+            {
+                // Exposed (at least partly) before the arm came to rest: not this position.
+                self.dropped_before_rest += 1;
+                dropped += 1;
+                if dropped >= max_stale {
+                    return Err(V4lError::Stale { dropped });
+                }
+                continue;
+            }
             // Some drivers leave bytesused at 0 for fixed-size raw formats.
             let used = match meta.bytesused as usize {
                 0 => buf.len(),
@@ -346,8 +422,13 @@ impl Camera for V4lCamera {
             bit_depth: self.format.bit_depth(),
         }
     }
-    fn begin_position(&mut self, _k: usize, _commanded: f64) -> Result<(), DeviceError> {
-        Ok(self.begin_position_impl()?)
+    fn begin_position(
+        &mut self,
+        _k: usize,
+        _commanded: f64,
+        settled_at: Option<Duration>,
+    ) -> Result<(), DeviceError> {
+        Ok(self.begin_position_impl(settled_at)?)
     }
     fn set_exposure(&mut self, seconds: f64) -> Result<f64, DeviceError> {
         Ok(self.set_exposure_impl(seconds)?)
