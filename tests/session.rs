@@ -77,10 +77,12 @@ fn args(config: &str, src: &Path, arm: Option<&str>, out: &Path, resume: bool) -
 }
 
 fn homing_peer() -> GrblPeer {
-    // rig-pi.toml has home = true: the controller must have $22=1.
+    // rig-pi.toml has home = true: a controller with switches ($22=1, hard limits, travel
+    // −200 … 0 after $H). Its positions reach +67.5: only the work origin keeps the arm off
+    // the + switch (issue 11 item 11).
     GrblPeer::spawn(PeerConfig {
-        homing_enabled: true,
-        ..PeerConfig::default()
+        rate_per_s: 2000.0,
+        ..PeerConfig::with_switches()
     })
     .unwrap()
 }
@@ -276,6 +278,73 @@ impl embedded_hal::delay::DelayNs for Delay {
     }
 }
 
+/// Issue 11 items 3, 4, 5: a homing that never finds the switch fails with its reason on the
+/// console, leaves the driver disabled and no recording, and the next run is not refused.
+#[test]
+fn session_gpio_failed_homing_says_why_disables_the_driver_and_leaves_no_recording() {
+    let tmp = tempfile::tempdir().unwrap();
+    let src = tmp.path().join("src");
+    source_recording(&src);
+    let out = tmp.path().join("rig");
+    let a = args("rig-gpio.toml", &src, None, &out, false);
+    let cfg = app::load_config(&a).unwrap();
+    let mut sc = cfg.arm.gpio.clone().unwrap().stepper_config();
+    sc.home_travel = 2.0;
+    let axis = Shared::default();
+    let pins = |axis: &Shared, switch_at| {
+        StepperArm::new(
+            StepPin(axis.clone()),
+            DirPin(axis.clone()),
+            EnablePin(axis.clone()),
+            HomeSwitch {
+                axis: axis.clone(),
+                switch_at,
+                negative: sc.home_negative,
+                active_low: sc.home_active_low,
+            },
+            Delay(Arc::new(Mutex::new(0))),
+            sc,
+        )
+    };
+    // The switch is far beyond the 2 units searched.
+    let mut arm = pins(&axis, -100_000);
+    let (io, _keys, transcript) = console(true);
+    let e = app::run_with(
+        &a,
+        Hooks {
+            arm: Some(&mut arm),
+            console: Some(io),
+            stop: None,
+        },
+    )
+    .unwrap_err();
+    let t = transcript.text();
+    assert!(e.to_string().contains("homing"), "{e}");
+    assert!(
+        t.contains("state=failed") && t.contains("error=\"homing the arm: home switch not found"),
+        "the console says why: {t}"
+    );
+    assert_eq!(
+        axis.lock().unwrap().enabled_level,
+        Some(sc.enable_active_low),
+        "driver disabled after the failed homing"
+    );
+    assert!(!out.join("recording/manifest.json").exists(), "no recording left");
+    // The next run is not refused (stopped at once by its stop flag: nothing to commit).
+    let mut arm = pins(&Shared::default(), -10);
+    let (io, _keys, transcript) = console(true);
+    let report = app::run_with(
+        &a,
+        Hooks {
+            arm: Some(&mut arm),
+            console: Some(io),
+            stop: Some(Arc::new(std::sync::atomic::AtomicBool::new(true))),
+        },
+    )
+    .unwrap_or_else(|e| panic!("refused: {e}\n{}", transcript.text()));
+    assert_eq!(report.outcome, Outcome::Aborted { next: 0 });
+}
+
 #[test]
 fn session_gpio_stepper_full_and_replay_gives_the_same_material() {
     let tmp = tempfile::tempdir().unwrap();
@@ -338,8 +407,9 @@ fn session_gpio_stepper_full_and_replay_gives_the_same_material() {
     let last = (positions[6] * sc.steps_per_unit).round() as i64;
     let home = (sc.home_position * sc.steps_per_unit).round() as i64;
     assert_eq!(a.steps - home_phys, last - home, "pulses={}", a.pulses);
-    // stop() is not called on a completed session; the driver stays enabled (active low).
-    assert_eq!(a.enabled_level, Some(!sc.enable_active_low));
+    // Issue 11 item 4: a completed session parks the arm: the driver is disabled (active
+    // low: high), not left energised.
+    assert_eq!(a.enabled_level, Some(sc.enable_active_low));
     assert_outputs(&out);
     let t1 = Instant::now();
     let replayed = replay_material(&out.join("recording"), &tmp.path().join("replay"));

@@ -762,4 +762,103 @@ mod tests {
         let text = read_until("\r\n");
         assert!(text.starts_with("event=state state=homing"), "{text:?}");
     }
+
+    /// Issue 11 item 8: bytes typed into the tty before the session opened it (a stale
+    /// `abort`, a fragment `rt`) never act.
+    #[cfg(feature = "serial")]
+    #[test]
+    fn stale_input_waiting_in_the_tty_is_discarded_at_open() {
+        use serialport::{SerialPort, TTYPort};
+        let (mut master, slave) = TTYPort::pair().unwrap();
+        master.set_timeout(Duration::from_millis(20)).unwrap();
+        // The slave stays open (as a getty would hold it): input waits in its buffer.
+        let mut raw = slave;
+        raw.set_timeout(Duration::from_millis(20)).unwrap();
+        master.write_all(b"abort\rrt\r").unwrap();
+        std::thread::sleep(Duration::from_millis(100));
+        let (reader, writer) = open_tty(&raw.name().unwrap(), 115_200).unwrap();
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut c = Console::new(
+            reader,
+            writer,
+            stop,
+            ManualClock::new(),
+            ConsoleConfig {
+                autostart: true,
+                crlf: true,
+            },
+        )
+        .unwrap();
+        std::thread::sleep(Duration::from_millis(200));
+        assert_eq!(c.checkpoint(), Control::Continue, "a stale abort acted");
+        master.write_all(b"status\r").unwrap();
+        let mut got = Vec::new();
+        let mut buf = [0u8; 256];
+        for _ in 0..100 {
+            if let Ok(n) = master.read(&mut buf) {
+                got.extend_from_slice(&buf[..n]);
+            }
+            if String::from_utf8_lossy(&got).contains("event=status") {
+                break;
+            }
+        }
+        let text = String::from_utf8_lossy(&got);
+        assert!(text.contains("event=status"), "{text}");
+        assert!(!text.contains("command=abort"), "{text}");
+        assert!(!text.contains("unknown command"), "{text}");
+    }
+
+    /// Issue 11 items 3 and 9: `state=failed` carries the reason; after `resume` at a
+    /// checkpoint between positions no stale `state=fitting` is shown; the abort line says
+    /// `state=aborted`.
+    #[test]
+    fn failed_has_its_reason_resume_after_fitting_and_abort_show_no_stale_state() {
+        let (mut c, _tx, out, _, _) = console(ConsoleConfig {
+            autostart: true,
+            ..ConsoleConfig::default()
+        });
+        c.event(&Event::Failed("position 3: move to 30: GRBL ALARM:1: hard limit"));
+        let l = out.wait_for("state=failed");
+        assert!(
+            l.ends_with("error=\"position 3: move to 30: GRBL ALARM:1: hard limit\""),
+            "{l}"
+        );
+
+        let (c, tx, out, _, _) = console(ConsoleConfig {
+            autostart: true,
+            ..ConsoleConfig::default()
+        });
+        let (go_tx, go_rx) = mpsc::channel::<()>();
+        let session = std::thread::spawn(move || {
+            let mut c = c;
+            c.event(&Event::State(State::Fitting));
+            go_rx.recv().unwrap();
+            // The checkpoint before the next move.
+            let r = c.checkpoint();
+            c.event(&Event::State(State::Moving));
+            go_rx.recv().unwrap();
+            let r2 = c.checkpoint();
+            (r, r2)
+        });
+        out.wait_for("state=fitting");
+        send(&tx, "pause\n");
+        out.wait_for("ok command=pause");
+        go_tx.send(()).unwrap();
+        out.wait_for("state=paused");
+        send(&tx, "resume\n");
+        out.wait_for("state=moving");
+        let l = out.lines();
+        let p = l.iter().position(|l| l.contains("state=paused")).unwrap();
+        assert!(
+            !l[p..].iter().any(|l| l.contains("state=fitting")),
+            "stale fitting after resume: {l:?}"
+        );
+        send(&tx, "abort\n");
+        out.wait_for("ok command=abort");
+        go_tx.send(()).unwrap();
+        let (r, r2) = session.join().unwrap();
+        assert_eq!((r, r2), (Control::Continue, Control::Abort));
+        let a = out.wait_for("event=abort");
+        assert!(a.starts_with("event=abort state=aborted"), "{a}");
+    }
 }

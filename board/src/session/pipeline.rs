@@ -645,3 +645,20 @@ fn dev(during: &str, source: DeviceError) -> SessionError {
         source,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Issue 11 item 2: a bracket that cannot give the response is refused up front.
+    #[test]
+    fn a_one_exposure_bracket_is_refused_for_recovery_not_for_a_linear_camera() {
+        let recover = ResponsePlan::default_for(8);
+        let e = check_bracket(&recover, &[0.01], 8).unwrap_err();
+        assert!(e.to_string().starts_with("session.exposures_s: 1 distinct"), "{e}");
+        // Repeated exposures are not a bracket either.
+        assert!(check_bracket(&recover, &[0.01, 0.01], 8).is_err());
+        check_bracket(&recover, &[0.01, 0.02, 0.01], 8).unwrap();
+        check_bracket(&ResponsePlan::default_for(16), &[0.01], 16).unwrap();
+    }
+}

@@ -899,6 +899,11 @@ mod tests {
             }
         }
         fn react(&mut self, key: &[u8]) {
+            if key == b"$$" && !self.rules.iter().any(|(k, _)| k == key) {
+                // Bring-up reads the settings; a script that does not care lists none.
+                self.out.extend(b"ok\r\n");
+                return;
+            }
             if let Some((_, replies)) = self.rules.iter_mut().find(|(k, _)| k == key) {
                 // The last reply repeats, so `?` can be polled any number of times.
                 let r = if replies.len() > 1 {
@@ -968,7 +973,8 @@ mod tests {
         let clock = ManualClock::new();
         let arm = GrblArm::open(peer, clock.clone(), fast_cfg()).unwrap();
         assert_eq!(arm.version(), "1.1h");
-        assert_eq!(arm.transport().written, b"?\x18");
+        // `$$` after the banner: the machine space (an empty settings list here).
+        assert_eq!(arm.transport().written, b"?\x18$$\n");
         assert!(clock.elapsed() < Duration::from_millis(100));
     }
 
@@ -1016,7 +1022,7 @@ mod tests {
         let mut arm = GrblArm::open(peer, ManualClock::new(), fast_cfg()).unwrap();
         assert_eq!(arm.move_to(12.5).unwrap(), 12.5);
         let w = String::from_utf8(arm.transport().written.clone()).unwrap();
-        assert_eq!(w, "?\x18G90 G0 X12.500\nG4 P0\n??");
+        assert_eq!(w, "?\x18$$\nG90 G0 X12.500\nG4 P0\n??");
     }
 
     #[test]
@@ -1089,7 +1095,7 @@ mod tests {
         ]);
         let mut arm = GrblArm::open(peer, ManualClock::new(), fast_cfg()).unwrap();
         arm.stop_impl().unwrap();
-        assert_eq!(arm.transport().written, b"?\x18!??\x18");
+        assert_eq!(arm.transport().written, b"?\x18$$\n!??\x18");
     }
 
     #[test]
@@ -1111,7 +1117,7 @@ mod tests {
         // Waited the bounded reply timeout for Hold:0, then reset anyway.
         assert!(clock.elapsed() - t0 >= fast_cfg().reply_timeout);
         let w = arm.transport().written.clone();
-        assert_eq!((w[2], *w.last().unwrap()), (b'!', 0x18));
+        assert_eq!((w[5], *w.last().unwrap()), (b'!', 0x18));
         // ALARM:3 only locks: no reset is pending, status is asked normally.
         assert_eq!(arm.needs_reset, None);
     }
@@ -1131,7 +1137,7 @@ mod tests {
         assert_eq!(
             dump,
             "> [?]\n< <Idle|MPos:0.000,0.000,0.000|FS:0,0>\n> [0x18]\n< Grbl 1.1h ['$' for help]\n\
-             > G90 G0 X2.000\n> G4 P0\n< ok\n< ok\n> [?]\n< <Idle|MPos:0.000,0.000,0.000|FS:0,0>\n"
+             > $$\n< ok\n> G90 G0 X2.000\n> G4 P0\n< ok\n< ok\n> [?]\n< <Idle|MPos:0.000,0.000,0.000|FS:0,0>\n"
         );
     }
 
