@@ -458,10 +458,14 @@ fn open_arm(cfg: &Config, positions: &[f64]) -> Result<Box<dyn Arm>, RigError> {
             Ok(Box::new(arm))
         }
         #[cfg(not(feature = "serial"))]
-        ArmSource::Grbl(tty) => Err(RigError::Unsupported {
-            device: format!("arm grbl:{tty}"),
-            feature: "serial",
-        }),
+        ArmSource::Grbl(tty) => {
+            // Only a GRBL arm knows its machine travel.
+            let _ = positions;
+            Err(RigError::Unsupported {
+                device: format!("arm grbl:{tty}"),
+                feature: "serial",
+            })
+        }
         #[cfg(feature = "gpio")]
         ArmSource::Gpio(g) => {
             let arm = crate::device::open_gpio_arm(&g.lines(), g.stepper_config())
