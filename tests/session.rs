@@ -329,7 +329,10 @@ fn session_gpio_failed_homing_says_why_disables_the_driver_and_leaves_no_recordi
         Some(sc.enable_active_low),
         "driver disabled after the failed homing"
     );
-    assert!(!out.join("recording/manifest.json").exists(), "no recording left");
+    assert!(
+        !out.join("recording/manifest.json").exists(),
+        "no recording left"
+    );
     // The next run is not refused (stopped at once by its stop flag: nothing to commit).
     let mut arm = pins(&Shared::default(), -10);
     let (io, _keys, transcript) = console(true);

@@ -121,6 +121,9 @@ mod tests {
         let a = first.now();
         let b = second.now();
         assert!(b >= a, "{b:?} < {a:?}");
-        assert!(a > Duration::from_millis(5), "origin is boot, not construction");
+        assert!(
+            a > Duration::from_millis(5),
+            "origin is boot, not construction"
+        );
     }
 }

@@ -817,7 +817,9 @@ mod tests {
             autostart: true,
             ..ConsoleConfig::default()
         });
-        c.event(&Event::Failed("position 3: move to 30: GRBL ALARM:1: hard limit"));
+        c.event(&Event::Failed(
+            "position 3: move to 30: GRBL ALARM:1: hard limit",
+        ));
         let l = out.wait_for("state=failed");
         assert!(
             l.ends_with("error=\"position 3: move to 30: GRBL ALARM:1: hard limit\""),

@@ -32,8 +32,8 @@ pub use arm::{
 pub use arm::{open_serial, SerialOpenError, SerialTransport, DEFAULT_BAUD};
 pub use arm::{
     trapezoid_intervals_ns, GpioLines, GrblArm, GrblConfig, GrblError, LineRef, MachineSettings,
-    NoPin, OutsideTravel,
-    ProtocolError, Settle, StepperArm, StepperConfig, StepperError, Trace, MAX_RX_LINE,
+    NoPin, OutsideTravel, ProtocolError, Settle, StepperArm, StepperConfig, StepperError, Trace,
+    MAX_RX_LINE,
 };
 pub use camera::pixfmt;
 #[cfg(feature = "v4l")]

@@ -21,8 +21,8 @@ mod scene;
 pub use error::SessionError;
 pub use observer::{Control, Event, Observer, Quiet, State};
 pub use pipeline::{
-    check_bracket, Journal, NoJournal, Outcome, Pipeline, Plan, ResponsePlan, DEFAULT_LAMBDA, DEFAULT_SAMPLES,
-    MASK_SHADOW_COS,
+    check_bracket, Journal, NoJournal, Outcome, Pipeline, Plan, ResponsePlan, DEFAULT_LAMBDA,
+    DEFAULT_SAMPLES, MASK_SHADOW_COS,
 };
 pub use scene::{
     camera_of, detect_layout, CardRegion, Layout, SceneError, BALLS, LAYOUT_TOLERANCE_PX,

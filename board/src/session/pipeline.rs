@@ -655,7 +655,10 @@ mod tests {
     fn a_one_exposure_bracket_is_refused_for_recovery_not_for_a_linear_camera() {
         let recover = ResponsePlan::default_for(8);
         let e = check_bracket(&recover, &[0.01], 8).unwrap_err();
-        assert!(e.to_string().starts_with("session.exposures_s: 1 distinct"), "{e}");
+        assert!(
+            e.to_string().starts_with("session.exposures_s: 1 distinct"),
+            "{e}"
+        );
         // Repeated exposures are not a bracket either.
         assert!(check_bracket(&recover, &[0.01, 0.01], 8).is_err());
         check_bracket(&recover, &[0.01, 0.02, 0.01], 8).unwrap();

@@ -23,7 +23,7 @@ pub use outputs::{
     write_json, write_outputs, write_response_csv, OutputLayout, REFERENCE_LIGHT, REFERENCE_SIZE,
 };
 pub use recording::{
-    is_empty_recording, light_dir, read_frame, read_manifest, CardHint, CircleHint, FrameRecord, GeometryHints, Header,
-    Intrinsics, Manifest, PositionRecord, RecordingError, RecordingWriter, FORMAT, MANIFEST,
-    VERSION,
+    is_empty_recording, light_dir, read_frame, read_manifest, CardHint, CircleHint, FrameRecord,
+    GeometryHints, Header, Intrinsics, Manifest, PositionRecord, RecordingError, RecordingWriter,
+    FORMAT, MANIFEST, VERSION,
 };

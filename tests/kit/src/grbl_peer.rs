@@ -571,7 +571,10 @@ impl Sim {
                     // after the pull-off the carriage is $27 inside the switch it homed to.
                     Some(rail) => {
                         let (phys, mpos) = if rail.homes_negative {
-                            (-rail.max_travel + rail.pulloff, -rail.max_travel + rail.pulloff)
+                            (
+                                -rail.max_travel + rail.pulloff,
+                                -rail.max_travel + rail.pulloff,
+                            )
                         } else {
                             (-rail.pulloff, -rail.pulloff)
                         };
@@ -878,17 +881,27 @@ mod tests {
         assert_eq!(e.position, 10.0, "the first position past −$27: {e}");
         // What the rig used to do: the positions as machine coordinates.
         arm.home().unwrap();
-        assert!((sim.position() - -1.0).abs() < 1e-9, "pulled off the + switch");
+        assert!(
+            (sim.position() - -1.0).abs() < 1e-9,
+            "pulled off the + switch"
+        );
         for &p in &plan[..2] {
             assert_eq!(arm.move_to(p).unwrap(), p);
         }
         arm.move_to(plan[2]).unwrap();
-        let e = arm.move_to(plan[3]).unwrap_err().downcast::<GrblError>().unwrap();
+        let e = arm
+            .move_to(plan[3])
+            .unwrap_err()
+            .downcast::<GrblError>()
+            .unwrap();
         assert_eq!(*e, GrblError::Alarm(1), "the + switch at MPos 0");
         assert!(sim.position().abs() < 1e-9, "stopped on the switch");
         drop(arm);
         let log = sim.shutdown();
-        assert!(log.lines.iter().any(|l| l == "$$"), "settings read at bring-up");
+        assert!(
+            log.lines.iter().any(|l| l == "$$"),
+            "settings read at bring-up"
+        );
 
         // With a work origin the same plan stays inside: machine −160 … −40.
         let sim = GrblPeer::spawn(PeerConfig::with_switches()).unwrap();
@@ -905,11 +918,22 @@ mod tests {
         arm.home().unwrap();
         for &p in &plan {
             let reported = arm.move_to(p).unwrap();
-            assert!((reported - p).abs() < 1e-9, "work position {reported} vs {p}");
-            assert!((sim.position() - (p - 100.0)).abs() < 1e-9, "machine {}", sim.position());
+            assert!(
+                (reported - p).abs() < 1e-9,
+                "work position {reported} vs {p}"
+            );
+            assert!(
+                (sim.position() - (p - 100.0)).abs() < 1e-9,
+                "machine {}",
+                sim.position()
+            );
         }
         let log = sim.shutdown();
-        assert!(log.lines.iter().any(|l| l == "G10 L2 P1 X-100.000"), "{:?}", log.lines);
+        assert!(
+            log.lines.iter().any(|l| l == "G10 L2 P1 X-100.000"),
+            "{:?}",
+            log.lines
+        );
     }
 
     #[test]
@@ -934,7 +958,11 @@ mod tests {
         arm.home().unwrap();
         assert!((sim.position() - -199.0).abs() < 1e-9, "{}", sim.position());
         // Past the − switch: ALARM:1, and `?` gets no answer until 0x18.
-        let e = arm.move_to(-250.0).unwrap_err().downcast::<GrblError>().unwrap();
+        let e = arm
+            .move_to(-250.0)
+            .unwrap_err()
+            .downcast::<GrblError>()
+            .unwrap();
         assert_eq!(*e, GrblError::Alarm(1));
         assert!((sim.position() - -200.0).abs() < 1e-9);
         arm.home().unwrap(); // soft reset, then $H again

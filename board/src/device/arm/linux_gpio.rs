@@ -26,9 +26,7 @@ use embedded_hal::delay::DelayNs;
 use embedded_hal::digital::{ErrorType, OutputPin};
 use linux_embedded_hal::gpio_cdev::{self, Chip, LineRequestFlags};
 use linux_embedded_hal::{CdevPin, CdevPinError};
-use thread_priority::{
-    RealtimeThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
-};
+use thread_priority::{RealtimeThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy};
 
 use super::lines::{GpioLines, LineRef};
 use super::stepper::{StepperArm, StepperConfig};
@@ -368,7 +366,11 @@ mod tests {
         std::thread::sleep(Duration::from_millis(20)); // a preemption
         let t = Instant::now();
         d.delay_ns(1_000_000);
-        assert!(t.elapsed() >= Duration::from_millis(1), "burst: {:?}", t.elapsed());
+        assert!(
+            t.elapsed() >= Duration::from_millis(1),
+            "burst: {:?}",
+            t.elapsed()
+        );
         assert_eq!(d.resyncs(), 1);
     }
 

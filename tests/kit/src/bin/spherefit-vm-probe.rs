@@ -107,9 +107,8 @@ fn switch(args: &[String]) -> Result<ExitCode, String> {
     let never = args.iter().any(|a| a == "--never");
     let log = PathBuf::from(need(args, "--log")?);
     let tracing = Path::new("/sys/kernel/tracing");
-    let mut out = BufWriter::new(
-        std::fs::File::create(&log).map_err(|e| format!("{}: {e}", log.display()))?,
-    );
+    let mut out =
+        BufWriter::new(std::fs::File::create(&log).map_err(|e| format!("{}: {e}", log.display()))?);
     let pipe = std::fs::File::open(tracing.join("trace_pipe")).map_err(|e| e.to_string())?;
     let (mut count, mut dir_high, mut step_high, mut pressed) = (0i64, false, false, false);
     // Active low: released = pulled up.
@@ -208,13 +207,19 @@ fn analyse(args: &[String]) -> Result<ExitCode, String> {
         }
     }
     if events.is_empty() {
-        return Err(format!("no gpio events for session {session} in {}", log.display()));
+        return Err(format!(
+            "no gpio events for session {session} in {}",
+            log.display()
+        ));
     }
     let mut failed = Vec::new();
     // Item 4: the enable line's last value (active low: high = disabled).
     let last_enable = events.iter().rev().find(|e| e.set && e.gpio == enable);
     let disabled = last_enable.is_some_and(|e| e.value);
-    println!("session={session} enable_last={}", last_enable.map_or("-".into(), |e| u8::from(e.value).to_string()));
+    println!(
+        "session={session} enable_last={}",
+        last_enable.map_or("-".into(), |e| u8::from(e.value).to_string())
+    );
     if !disabled {
         failed.push("the driver was left enabled at the end".to_string());
     }
@@ -234,7 +239,11 @@ fn analyse(args: &[String]) -> Result<ExitCode, String> {
             _ => bursts.push(Burst { edges: vec![t] }),
         }
     }
-    println!("session={session} step_edges={} moves={}", edges.len(), bursts.len());
+    println!(
+        "session={session} step_edges={} moves={}",
+        edges.len(),
+        bursts.len()
+    );
     // Item 10: intervals at cruise (the middle third of bursts of ≥ 60 steps).
     let nominal = 1e6 / cruise_hz;
     let mut dev: Vec<f64> = Vec::new();
@@ -260,23 +269,36 @@ fn analyse(args: &[String]) -> Result<ExitCode, String> {
         );
         if let Some(limit) = arg(args, "--max-stall-us").and_then(|v| v.parse::<f64>().ok()) {
             if jitter.2 > limit {
-                failed.push(format!("a cruise interval was {:.0} µs off (limit {limit:.0})", jitter.2));
+                failed.push(format!(
+                    "a cruise interval was {:.0} µs off (limit {limit:.0})",
+                    jitter.2
+                ));
             }
         }
         if let Some(r) = arg(args, "--min-rate-ratio").and_then(|v| v.parse::<f64>().ok()) {
             if rate / cruise_hz < r {
-                failed.push(format!("cruise ran at {:.2} of the configured rate (limit {r})", rate / cruise_hz));
+                failed.push(format!(
+                    "cruise ran at {:.2} of the configured rate (limit {r})",
+                    rate / cruise_hz
+                ));
             }
         }
     }
     // Item 1: every frame of a live position exposed after its move's last step + settle.
     if let Some(rec) = arg(args, "--recording") {
-        let m = spherefit_board::storage::read_manifest(Path::new(rec)).map_err(|e| e.to_string())?;
-        let first_live: usize = arg(args, "--first-live").and_then(|v| v.parse().ok()).unwrap_or(0);
+        let m =
+            spherefit_board::storage::read_manifest(Path::new(rec)).map_err(|e| e.to_string())?;
+        let first_live: usize = arg(args, "--first-live")
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(0);
         let live = &m.positions[first_live.min(m.positions.len())..];
         // The last `live.len()` bursts are the session's position moves (homing comes first).
         if bursts.len() < live.len() {
-            failed.push(format!("{} moves traced for {} live positions", bursts.len(), live.len()));
+            failed.push(format!(
+                "{} moves traced for {} live positions",
+                bursts.len(),
+                live.len()
+            ));
         } else {
             let moves = &bursts[bursts.len() - live.len()..];
             let mut dropped = BTreeMap::new();
@@ -284,7 +306,9 @@ fn analyse(args: &[String]) -> Result<ExitCode, String> {
                 let k = first_live + j;
                 let end = mv.edges.last().copied().unwrap_or(0) + settle_us;
                 for (i, f) in pos.frames.iter().enumerate() {
-                    let start = f.timestamp_us.saturating_sub((f.exposure_reported_s * 1e6).ceil() as u64);
+                    let start = f
+                        .timestamp_us
+                        .saturating_sub((f.exposure_reported_s * 1e6).ceil() as u64);
                     if start < end {
                         failed.push(format!(
                             "position {k} frame {i}: exposed from {start} µs, {} µs before the arm came to rest",
@@ -295,7 +319,10 @@ fn analyse(args: &[String]) -> Result<ExitCode, String> {
                 // After STREAMON the driver's sequence restarts at 0: the first frame's
                 // sequence is the frames dropped before it.
                 dropped.insert(k, pos.frames.first().map_or(0, |f| f.sequence));
-                let first = pos.frames.first().map_or(0, |f| f.timestamp_us as i64 - end as i64);
+                let first = pos
+                    .frames
+                    .first()
+                    .map_or(0, |f| f.timestamp_us as i64 - end as i64);
                 println!("session={session} position={k} first_frame_after_rest_us={first} first_sequence={}", dropped[&k]);
             }
         }
@@ -327,11 +354,23 @@ mod tests {
 
     #[test]
     fn parses_gpio_and_marker_lines() {
-        let e = parse_event("   spherefit-rig-88  [000] .....    12.345678: gpio_value: 508 set 1").unwrap();
-        assert_eq!(e, GpioEvent { t_us: 12_345_678, gpio: 508, set: true, value: true });
+        let e = parse_event("   spherefit-rig-88  [000] .....    12.345678: gpio_value: 508 set 1")
+            .unwrap();
+        assert_eq!(
+            e,
+            GpioEvent {
+                t_us: 12_345_678,
+                gpio: 508,
+                set: true,
+                value: true
+            }
+        );
         let e = parse_event("sh-1 [001] ..... 3.000001: gpio_value: 511 get 0").unwrap();
         assert!(!e.set && !e.value && e.t_us == 3_000_001);
-        assert_eq!(parse_marker("sh-1 [0] ..... 5.000002: tracing_mark_write: session s2"), Some((5_000_002, "session s2")));
+        assert_eq!(
+            parse_marker("sh-1 [0] ..... 5.000002: tracing_mark_write: session s2"),
+            Some((5_000_002, "session s2"))
+        );
         assert_eq!(parse_event("garbage"), None);
     }
 }
