@@ -569,7 +569,7 @@ impl Fitter {
         let sq_obs = self.sq_obs();
         let relative = |q: f64| {
             if sq_obs > 0.0 {
-                (q / sq_obs).sqrt()
+                libm::sqrt(q / sq_obs)
             } else {
                 0.0
             }
