@@ -26,7 +26,7 @@ mod camera;
 #[cfg(feature = "gpio")]
 pub use arm::{
     open_gpio_arm, request_line, GpioError, GpioStepperArm, OptionalPin, PulseDelay, RealtimeArm,
-    RealtimeStatus, CONSUMER,
+    RealtimeStatus, CONSUMER, MOVE_PRIORITY, RESYNC_NS, SPIN_NS,
 };
 #[cfg(feature = "serial")]
 pub use arm::{open_serial, SerialOpenError, SerialTransport, DEFAULT_BAUD};

@@ -18,7 +18,7 @@ pub use lines::{GpioLines, LineRef};
 #[cfg(feature = "gpio")]
 pub use linux_gpio::{
     open_gpio_arm, request_line, GpioError, GpioStepperArm, OptionalPin, PulseDelay, RealtimeArm,
-    RealtimeStatus, CONSUMER,
+    RealtimeStatus, CONSUMER, MOVE_PRIORITY, RESYNC_NS, SPIN_NS,
 };
 pub use settle::Settle;
 pub use stepper::{trapezoid_intervals_ns, NoPin, StepperArm, StepperConfig, StepperError};
