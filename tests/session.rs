@@ -774,7 +774,8 @@ fn session_pipeline_replay_merges_each_position_and_rerecording_is_lossless() {
     let outcome = p
         .run(&mut cam, &mut arm, &mut NoJournal, &mut Quiet)
         .unwrap();
-    assert_eq!(outcome, Outcome::Completed);
+    // A ramp shows no sphere: every position merged, no material (issue 11 item 7).
+    assert_eq!(outcome, Outcome::NoMaterial);
     assert_eq!(p.processed(), 3);
     // Linear response in full-scale units: radiance = code / max / t.
     for (k, img) in p.hdrs().iter().enumerate() {
@@ -855,7 +856,7 @@ fn session_pipeline_abort_discards_the_position_in_flight_and_resume_completes()
     arm.move_to(plan.positions[0]).unwrap();
     p2.home(&mut arm, &mut Quiet).unwrap();
     let outcome = p2.run(&mut cam, &mut arm, &mut writer, &mut Quiet).unwrap();
-    assert_eq!(outcome, Outcome::Completed);
+    assert_eq!(outcome, Outcome::NoMaterial, "a ramp: no sphere, no material");
     assert_eq!(read_manifest(rig.path()).unwrap().positions.len(), 3);
 
     // Same result as an uninterrupted run.
