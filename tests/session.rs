@@ -856,7 +856,11 @@ fn session_pipeline_abort_discards_the_position_in_flight_and_resume_completes()
     arm.move_to(plan.positions[0]).unwrap();
     p2.home(&mut arm, &mut Quiet).unwrap();
     let outcome = p2.run(&mut cam, &mut arm, &mut writer, &mut Quiet).unwrap();
-    assert_eq!(outcome, Outcome::NoMaterial, "a ramp: no sphere, no material");
+    assert_eq!(
+        outcome,
+        Outcome::NoMaterial,
+        "a ramp: no sphere, no material"
+    );
     assert_eq!(read_manifest(rig.path()).unwrap().positions.len(), 3);
 
     // Same result as an uninterrupted run.

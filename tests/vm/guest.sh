@@ -36,6 +36,8 @@ TR=/sys/kernel/tracing
 echo mono > "$TR/trace_clock"
 echo 8192 > "$TR/buffer_size_kb"
 echo 1 > "$TR/events/gpio/gpio_value/enable"
+# Every buffer the rig dequeues: its stamp and when (frames dropped per move, item 1).
+echo 1 > "$TR/events/v4l2/v4l2_dqbuf/enable"
 : > /tmp/trace.log
 PLAYER=
 player() { # NAME [--never]: a fresh switch player and a session marker
@@ -49,6 +51,11 @@ player_stop() {
   wait "$PLAYER"
   cat /tmp/trace-*.log >> /tmp/trace.log; rm -f /tmp/trace-*.log
 }
+
+# The camera as the rig sees it: frame interval, stamps against the dequeue, levels per
+# exposure (the measurements the frame gate's rules rest on: board/src/device/camera/gate.rs).
+$PROBE camera --device /dev/video0 --width 320 --height 180 --frames 4 --exposure-units 100,200 > "$S/camera.log" 2>&1 \
+  && result "PASS: camera measured: $(tail -1 "$S/camera.log")" || result "FAIL: camera probe: $(tail -3 "$S/camera.log")"
 
 # Item 6: a format or size the driver cannot give is refused, not replaced.
 sed 's/^pixel_format = .*/pixel_format = "MJPG"/' "$S/gpio.toml" > /tmp/mjpg.toml

@@ -28,11 +28,13 @@
 # Builds from Debian packages only (apt); kernel pieces and modules are cached in
 # $SPHEREFIT_VM_CACHE (default ~/.cache/spherefit-vm), scratch in target/vm (git-ignored).
 # Env: SPHEREFIT_VM_RIG=PATH runs another spherefit-rig binary (e.g. an older build, for
-# before/after figures).
+# before/after figures); SPHEREFIT_VM_KEEP_GOING=1 runs every step and reports every check
+# instead of stopping at the guest's first failure (what a before/after comparison needs).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 ROOT=$PWD
 T0=$(date +%s)
+KEEP_GOING=${SPHEREFIT_VM_KEEP_GOING:-0}
 say() { printf '[vm %3ds] %s\n' "$(( $(date +%s) - T0 ))" "$*"; }
 export CARGO_INCREMENTAL=0
 
@@ -138,9 +140,10 @@ cp tests/vm/guest.sh tests/vm/*.toml "$W/share/"
 "$PROBE" grbl-peer --path-file "$W/grbl.pty" --log "$W/share/grbl-peer.log" &
 PEER=$!
 QEMU=
+CAT=
 cleanup() {
-  kill "$PEER" 2>/dev/null || true
-  [ -z "$QEMU" ] || kill "$QEMU" 2>/dev/null || true
+  local p
+  for p in "$PEER" "$QEMU" "$CAT"; do [ -z "$p" ] || kill "$p" 2>/dev/null || true; done
 }
 trap cleanup EXIT
 for _ in $(seq 50); do [ -s "$W/grbl.pty" ] && break; sleep 0.1; done
@@ -157,25 +160,43 @@ qemu-system-x86_64 -accel tcg -m 1024 -smp 2 -nographic -no-reboot \
 QEMU=$!
 exec 3<>"$W/con.in"
 cat "$W/con.out" > "$W/console.log" &
+CAT=$!
 
-# The console script: the guest leaves marker files in share/ at the points where an
-# operator would type.
-wait_for() { # FILE PATTERN SECONDS
-  local i
-  for i in $(seq $(( $3 * 10 ))); do
-    grep -q -- "$2" "$1" 2>/dev/null && return 0
-    kill -0 "$QEMU" 2>/dev/null || return 1
+# The guest's report so far, then exit 1: what fail-fast prints.
+guest_failed() { # WHY
+  echo "FAIL: $1" >&2
+  echo "--- results" >&2; cat "$W/share/results" >&2 2>/dev/null
+  echo "--- guest.log (tail)" >&2; tail -30 "$W/share/guest.log" >&2 2>/dev/null
+  echo "--- console.log (tail)" >&2; tail -10 "$W/console.log" >&2 2>/dev/null
+  echo "--- kernel.log (tail)" >&2; tail -20 "$W/kernel.log" >&2 2>/dev/null
+  exit 1
+}
+# The console script: the guest leaves markers in share/progress where an operator would
+# type. Waiting stops at once when the guest reports a failure (unless KEEP_GOING) or the
+# VM is gone. Prints which of the (FILE PATTERN) pairs matched first.
+first_of() { # SECONDS FILE PATTERN [FILE PATTERN]
+  local t=$1 i j; shift
+  for i in $(seq $(( t * 10 ))); do
+    for j in 1 3; do
+      [ -n "${!j:-}" ] || continue
+      local k=$((j + 1))
+      if grep -q -- "${!k}" "${!j}" 2>/dev/null; then echo "${!k}"; return 0; fi
+    done
+    [ "$KEEP_GOING" = 1 ] || ! grep -q '^FAIL' "$W/share/results" 2>/dev/null || guest_failed "the guest reported a failure"
+    kill -0 "$QEMU" 2>/dev/null || guest_failed "the VM stopped while waiting for '$3' in $2"
     sleep 0.1
   done
-  return 1
+  guest_failed "no '$3' in $2 within $t s"
 }
-wait_for "$W/share/progress" "abort-session-up" 300 || { echo "VM never reached the abort session" >&2; tail -50 "$W/kernel.log" >&2; exit 1; }
-wait_for "$W/console.log" "event=committed" 300 || { echo "no commit in the abort session" >&2; exit 1; }
-printf 'abort\r\n' >&3
-wait_for "$W/share/progress" "stale-window" 120 || { echo "VM never opened the stale-input window" >&2; exit 1; }
+first_of 300 "$W/share/progress" "abort-session-up" >/dev/null
+# Abort once the first position is committed (unless the session ended without one).
+seen=$(first_of 300 "$W/console.log" "event=committed" "$W/share/progress" "stale-window") || exit 1
+[ "$seen" != "event=committed" ] || printf 'abort\r\n' >&3
+first_of 120 "$W/share/progress" "stale-window" >/dev/null
 # Typed while no session runs: the next one must discard it.
 printf 'abort\r\nrt\r\n' >&3
 touch "$W/share/stale-sent"
+first_of 900 "$W/share/progress" "guest-done" >/dev/null
 wait "$QEMU" || true
 QEMU=
 say "VM done"
@@ -187,15 +208,26 @@ check() { if "$@"; then echo "PASS: ${CHECK:-$*}"; else echo "FAIL: ${CHECK:-$*}
 S=$W/share
 cat "$S/results" 2>/dev/null || { echo "FAIL: no results from the guest" >&2; tail -40 "$W/kernel.log" >&2; exit 1; }
 grep -q '^FAIL' "$S/results" && fail=1
-probe() { "$PROBE" analyse --log "$S/trace.log" --base "$(cat "$S/gpio-base")" --step 0 --enable 2 "$@"; }
+# vivid stamps a frame with the time it generated it plus 0.9 frame periods
+# (drivers/media/test-drivers/vivid/vivid-kthread-cap.c, cap_frame_eof_offset); the
+# interval is what the camera probe measured.
+interval_us=$(sed -n 's/^camera summary interval_us=\([0-9]*\).*/\1/p' "$S/camera.log")
+[ -n "$interval_us" ] || { echo "FAIL: no frame interval in camera.log" >&2; exit 1; }
+grep '^camera summary' "$S/camera.log"
+probe() {
+  "$PROBE" analyse --log "$S/trace.log" --base "$(cat "$S/gpio-base")" --step 0 --enable 2 \
+    --stamp-offset-us $(( interval_us * 9 / 10 )) "$@"
+}
 CHECK="item 4: failed homing leaves the driver disabled" check probe --session homing-fails --settle-ms 0 --cruise-steps-per-s 400
 CHECK="items 1, 4, 10: gpio session (CPU hog): frames after rest, driver parked, step timing" \
   check probe --session gpio-abort --settle-ms 200 --cruise-steps-per-s 400 --recording "$S/gpio/recording" \
     --max-stall-us "${SPHEREFIT_VM_MAX_STALL_US:-20000}" --min-rate-ratio 0.9
 CHECK="items 1, 4: resumed gpio session" \
-  check probe --session gpio-resume --settle-ms 200 --cruise-steps-per-s 400 --recording "$S/gpio/recording" \
-    --first-live "$(cat "$S/gpio-committed-before-resume")"
-CHECK="item 8: stale console input did not act" check bash -c "! grep -q 'unknown command: rt' '$S/console.log' && ! sed -n '/stale-window/,\$p' '$S/progress' | grep -q aborted"
+  check probe --session gpio-resume --settle-ms 200 --cruise-steps-per-s 400 --recording "$S/gpio/recording"
+# The console's sessions, one per `event=hello`: homing-fails, gpio-abort, gpio-resume, grbl.
+awk '/event=hello/ { n++ } n == 3' "$S/console.log" > "$W/console-resume.log"
+CHECK="item 8: the stale 'abort' and 'rt' typed between sessions did not act on the resumed one" \
+  check bash -c "grep -q 'state=no-material' '$W/console-resume.log' && ! grep -qE 'state=aborted|unknown command' '$W/console-resume.log'"
 for out in gpio grbl; do
   rm -rf "$W/replay-$out"
   "$SPHEREFIT" replay "$S/$out/recording" --out "$W/replay-$out" > "$W/replay-$out.log" 2>&1 || { echo "FAIL: replay $out"; cat "$W/replay-$out.log"; fail=1; continue; }

@@ -3,7 +3,8 @@
 //!
 //! ```text
 //! device/            Camera, Arm, Frame (this file): what the session sees
-//!   camera/pixfmt    V4L2 pixel formats → grey/RGB samples, the stale-exposure gate (pure)
+//!   camera/pixfmt    V4L2 pixel formats → grey/RGB samples, mean level (pure)
+//!   camera/gate      FrameGate: which frames count for a position and exposure (pure)
 //!   camera/v4l       V4lCamera: V4L2 mmap streaming, manual exposure (feature `v4l`)
 //!   arm/grbl         GrblArm: GRBL 1.1 over any embedded-io transport; open_serial (`serial`)
 //!   arm/stepper      StepperArm: step/dir/enable + home switch over embedded-hal pins
@@ -35,7 +36,7 @@ pub use arm::{
     NoPin, OutsideTravel, ProtocolError, Settle, StepperArm, StepperConfig, StepperError, Trace,
     MAX_RX_LINE,
 };
-pub use camera::pixfmt;
+pub use camera::{gate, pixfmt};
 #[cfg(feature = "v4l")]
 pub use camera::{V4lCamera, V4lConfig, V4lError};
 

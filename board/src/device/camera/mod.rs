@@ -1,5 +1,6 @@
-//! Cameras: the pure pixel-format layer and the V4L2 driver over it.
+//! Cameras: the pure pixel-format layer, the pure frame gate, and the V4L2 driver over them.
 
+pub mod gate;
 pub mod pixfmt;
 #[cfg(feature = "v4l")]
 mod v4l;

@@ -1,6 +1,6 @@
 //! Camera pixel formats converted to the `u16` grey/RGB samples of a
-//! [`spherefit::FrameView`], and the gate that rejects frames taken before a new exposure
-//! took effect. Pure functions on byte buffers: no device, no clock.
+//! [`spherefit::FrameView`], and the frame's mean level (the brightness that
+//! [`crate::device::gate`] compares). Pure functions on byte buffers: no device, no clock.
 //!
 //! Formats (V4L2 fourccs): `YUYV` (4:2:2, BT.601 limited range → 8-bit RGB), `GREY` (8-bit
 //! grey), `RGB3` (8-bit RGB), `Y16 ` (16-bit little-endian grey), 8-bit Bayer `BA81` `GBRG`
@@ -301,131 +301,6 @@ pub fn mean_level(samples: &[u16], step: usize) -> f64 {
     }
 }
 
-/// Why a frame was not accepted for the current exposure.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Stale {
-    /// Its timestamp is before the moment the exposure was changed.
-    BeforeChange,
-    /// Within the configured number of lag frames after the change.
-    Lag,
-    /// Its brightness matches the old exposure better than the new one.
-    OldBrightness,
-}
-
-/// The gate's decision about one frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Verdict {
-    /// Taken with the current exposure.
-    Accept,
-    /// Taken before it took effect.
-    Drop(Stale),
-}
-
-/// Below this fraction of full scale a mean is noise-dominated; above the upper one it is
-/// clipped: the brightness check is skipped outside this range.
-pub const RELIABLE_LEVEL: (f64, f64) = (0.02, 0.90);
-
-/// Exposure ratios closer to 1 than this are not checked by brightness (noise would
-/// decide).
-pub const MIN_CHECKED_RATIO: f64 = 1.25;
-
-#[derive(Debug, Clone, Copy)]
-struct Pending {
-    new_exposure: f64,
-    after_us: u64,
-    lag_left: u32,
-}
-
-/// Rejects frames that were exposed before a new exposure took effect. UVC cameras apply
-/// a control a few frames late and keep delivering frames already in the queue, so three
-/// checks apply after each change: timestamp before the change, a fixed lag, and a
-/// brightness ratio against the last accepted frame.
-#[derive(Debug, Clone)]
-pub struct ExposureGate {
-    lag_frames: u32,
-    pending: Option<Pending>,
-    /// (exposure, mean level) of the last accepted frame.
-    reference: Option<(f64, f64)>,
-}
-
-impl ExposureGate {
-    /// A gate that always drops `lag_frames` frames after a change.
-    pub fn new(lag_frames: u32) -> Self {
-        ExposureGate {
-            lag_frames,
-            pending: None,
-            reference: None,
-        }
-    }
-
-    /// The exposure changed to `new` seconds; frames stamped before `after_us` (camera
-    /// clock, µs) were certainly started earlier. The brightness check compares against the
-    /// last accepted frame, whatever its exposure.
-    pub fn exposure_changed(&mut self, new: f64, after_us: u64) {
-        self.pending = Some(Pending {
-            new_exposure: new,
-            after_us,
-            lag_left: self.lag_frames,
-        });
-    }
-
-    /// Judges a frame with timestamp `ts_us` and mean level `mean` (of `max_code` full
-    /// scale). An accepted frame becomes the brightness reference.
-    pub fn judge(&mut self, ts_us: u64, mean: f64, max_code: f64, exposure: f64) -> Verdict {
-        if let Some(p) = &mut self.pending {
-            if ts_us < p.after_us {
-                return Verdict::Drop(Stale::BeforeChange);
-            }
-            if p.lag_left > 0 {
-                p.lag_left -= 1;
-                return Verdict::Drop(Stale::Lag);
-            }
-            if let Some((ref_exp, ref_mean)) = self.reference {
-                if looks_like_old(ref_exp, ref_mean, p.new_exposure, mean, max_code) {
-                    return Verdict::Drop(Stale::OldBrightness);
-                }
-            }
-        }
-        self.pending = None;
-        self.reference = Some((exposure, mean));
-        Verdict::Accept
-    }
-}
-
-/// Whether a frame stamped `ts_us` (camera clock, µs) was exposed entirely at or after
-/// `not_before_us`: the exposure starts at the stamp for start-of-exposure stamps (`soe`,
-/// V4L2 `TSTAMP_SRC_SOE`), else (end of frame, the V4L2 default) one exposure earlier.
-pub fn exposed_after(ts_us: u64, soe: bool, exposure_s: f64, not_before_us: u64) -> bool {
-    let start = if soe {
-        ts_us
-    } else {
-        ts_us.saturating_sub((exposure_s.max(0.0) * 1e6).ceil() as u64)
-    };
-    start >= not_before_us
-}
-
-/// Whether `mean` is closer (in log ratio) to the reference level than to the level the
-/// new exposure predicts. Skipped (false) when either level is unreliable or the ratio is
-/// too close to 1.
-pub fn looks_like_old(ref_exp: f64, ref_mean: f64, new_exp: f64, mean: f64, max_code: f64) -> bool {
-    let (lo, hi) = (RELIABLE_LEVEL.0 * max_code, RELIABLE_LEVEL.1 * max_code);
-    let ratio = new_exp / ref_exp;
-    if !(ratio.is_finite() && ratio > 0.0) {
-        return false;
-    }
-    if ratio < MIN_CHECKED_RATIO && ratio > 1.0 / MIN_CHECKED_RATIO {
-        return false;
-    }
-    let predicted = ref_mean * ratio;
-    let reliable = |m: f64| m > lo && m < hi;
-    if !reliable(ref_mean) || !reliable(mean) || !reliable(predicted) {
-        return false;
-    }
-    let to_old = (mean / ref_mean).ln().abs();
-    let to_new = (mean / predicted).ln().abs();
-    to_old < to_new
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -559,57 +434,6 @@ mod tests {
             convert(PixelFormat::Bayer8(Cfa::Rggb), &[0; 6], 3, 2, 3, &mut out),
             Err(ConvertError::OddSize)
         );
-    }
-
-    #[test]
-    fn gate_drops_before_change_lag_and_old_brightness() {
-        let mut g = ExposureGate::new(1);
-        // First frame at 10 ms, mean 40 of 255: reference.
-        assert_eq!(g.judge(1_000, 40.0, 255.0, 0.010), Verdict::Accept);
-        g.exposure_changed(0.040, 5_000);
-        assert_eq!(
-            g.judge(4_999, 40.0, 255.0, 0.040),
-            Verdict::Drop(Stale::BeforeChange)
-        );
-        assert_eq!(
-            g.judge(6_000, 40.0, 255.0, 0.040),
-            Verdict::Drop(Stale::Lag)
-        );
-        // Still as bright as at 10 ms: the camera has not applied 40 ms yet.
-        assert_eq!(
-            g.judge(7_000, 42.0, 255.0, 0.040),
-            Verdict::Drop(Stale::OldBrightness)
-        );
-        // Four times brighter (±noise): accepted, and the new reference.
-        assert_eq!(g.judge(8_000, 150.0, 255.0, 0.040), Verdict::Accept);
-        assert_eq!(g.judge(9_000, 151.0, 255.0, 0.040), Verdict::Accept);
-    }
-
-    #[test]
-    fn brightness_check_skips_clipped_dark_and_small_ratios() {
-        // Clipped reference: no judgement possible.
-        assert!(!looks_like_old(0.01, 250.0, 0.04, 250.0, 255.0));
-        // Dark: noise-dominated.
-        assert!(!looks_like_old(0.01, 1.0, 0.04, 1.0, 255.0));
-        // Ratio 1.1: too close to tell.
-        assert!(!looks_like_old(0.01, 100.0, 0.011, 100.0, 255.0));
-        // Decreasing exposure: the old level is 4× the new one.
-        assert!(looks_like_old(0.04, 160.0, 0.01, 150.0, 255.0));
-        assert!(!looks_like_old(0.04, 160.0, 0.01, 41.0, 255.0));
-    }
-
-    #[test]
-    fn frames_exposed_before_the_arm_came_to_rest_are_not_after_it() {
-        // Rest at 10 s. End-of-frame stamps: a 20 ms frame stamped 10.015 s began at 9.995 s.
-        assert!(!exposed_after(10_015_000, false, 0.020, 10_000_000));
-        assert!(exposed_after(10_020_000, false, 0.020, 10_000_000));
-        // Start-of-exposure stamps: the stamp is the start.
-        assert!(exposed_after(10_000_000, true, 0.020, 10_000_000));
-        assert!(!exposed_after(9_999_999, true, 0.020, 10_000_000));
-        // A frame stamped 2.7 s before the last step pulse (the frame): refused.
-        assert!(!exposed_after(7_300_000, false, 0.010, 10_000_000));
-        // No rest time known: nothing to gate on.
-        assert!(exposed_after(5, false, 0.010, 0));
     }
 
     #[test]

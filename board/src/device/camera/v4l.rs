@@ -7,25 +7,19 @@
 //! * Exposure: `V4L2_CID_EXPOSURE_AUTO` = `V4L2_EXPOSURE_MANUAL`, then
 //!   `V4L2_CID_EXPOSURE_ABSOLUTE` in 100 µs units; the value read back is what
 //!   [`Camera::set_exposure`] returns (the driver rounds and clamps).
-//! * Stale frames: the kernel timestamps frames on its monotonic clock, which the board
-//!   cannot read without `unsafe`. Instead the camera remembers the timestamp of the last
-//!   frame it dequeued and the `Instant` it did so; at an exposure change it estimates the
-//!   change time on the camera clock as `last_ts + elapsed`, a lower bound, so every frame
-//!   stamped earlier was certainly started before. [`ExposureGate`] then drops those, a
-//!   fixed `lag_frames`, and frames whose brightness matches the previous exposure better
-//!   than the new one. After `max_stale` drops in a row `capture` fails.
-//!
 //! * Positions: [`Camera::begin_position`] stops streaming (`VIDIOC_STREAMOFF`, which
 //!   removes every buffer from the driver's incoming and outgoing queues, filled or not);
 //!   the next capture queues the buffers again and restarts it (`VIDIOC_STREAMON`). A frame
 //!   is only exposed while the stream is on, so every frame delivered after the call was
 //!   exposed after it: none taken while the arm was moving survives in a queued buffer.
-//!   This costs one stream restart per light position (the mmap buffers are kept). On top
-//!   of that, and for drivers that keep a frame across a restart, every frame is gated on
-//!   its timestamp: when the driver stamps on `CLOCK_MONOTONIC`, a frame whose exposure
-//!   began before the arm's `settled_at` (the start of exposure is the timestamp for
-//!   `TSTAMP_SRC_SOE`, the timestamp minus the exposure for end-of-frame stamps) is
-//!   dropped ([`crate::device::pixfmt::exposed_after`]).
+//!   This costs one stream restart per light position (the mmap buffers are kept).
+//! * Which frames count: every dequeued frame goes through a [`FrameGate`] (the rules, and
+//!   the measurements they rest on, are in [`crate::device::gate`]): its exposure must have
+//!   begun after the arm came to rest (by its `CLOCK_MONOTONIC` stamp, never trusted to be
+//!   later than the dequeue), it must come from a buffer queued after the last exposure
+//!   change (or be proven later by stamps that never ran ahead), then `lag_frames` more are
+//!   dropped, and its level must have followed the exposure change. After `max_stale` drops
+//!   in a row `capture` fails, saying how many each rule dropped.
 //! * Format: the driver may answer `VIDIOC_S_FMT` with another format or size than asked;
 //!   [`V4lCamera::open`] then refuses ([`V4lError::FormatRefused`]) rather than record
 //!   something the config did not ask for.
@@ -35,7 +29,7 @@
 
 use core::fmt;
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use spherefit::FrameView;
 use v4l::buffer::{Flags, Type};
@@ -46,9 +40,8 @@ use v4l::video::Capture;
 use v4l::{Device, FourCC};
 
 use crate::clock::monotonic_now;
-use crate::device::pixfmt::{
-    convert, exposed_after, mean_level, ConvertError, ExposureGate, PixelFormat, Verdict,
-};
+use crate::device::gate::{FrameGate, FrameTime, Stale, Verdict};
+use crate::device::pixfmt::{convert, mean_level, ConvertError, PixelFormat};
 use crate::device::{Camera, CameraInfo, DeviceError, Frame, FrameData};
 
 /// `V4L2_CID_EXPOSURE_AUTO` (`V4L2_CID_CAMERA_CLASS_BASE + 1`).
@@ -127,6 +120,8 @@ pub enum V4lError {
     Stale {
         /// Frames dropped in a row.
         dropped: u32,
+        /// Of those, by rule: before rest, before the change, lag, old level.
+        by_rule: [u32; 4],
     },
     /// The driver gave another pixel format or size than the one asked for.
     FormatRefused {
@@ -155,9 +150,10 @@ impl fmt::Display for V4lError {
             ),
             V4lError::Convert(e) => write!(f, "frame conversion: {e}"),
             V4lError::Frame(e) => write!(f, "converted frame: {e}"),
-            V4lError::Stale { dropped } => write!(
+            V4lError::Stale { dropped, by_rule } => write!(
                 f,
-                "{dropped} frames in a row looked taken before the new exposure or the end of the move; giving up"
+                "{dropped} frames in a row looked taken before the new exposure or the end of the move ({} exposed before the arm came to rest, {} not known after the exposure change, {} lag, {} at the old level); giving up",
+                by_rule[0], by_rule[1], by_rule[2], by_rule[3]
             ),
             V4lError::FormatRefused { path, asked, got } => {
                 let four = |c: &[u8; 4]| String::from_utf8_lossy(c).into_owned();
@@ -199,16 +195,10 @@ pub struct V4lCamera {
     height: u32,
     stride: usize,
     samples: Vec<u16>,
-    gate: ExposureGate,
+    gate: FrameGate,
     exposure_s: f64,
-    /// Camera timestamp (µs) of the last dequeued frame and when it was dequeued.
-    last_frame: Option<(u64, Instant)>,
-    /// The driver stamps frames on `CLOCK_MONOTONIC` (learnt from the first frame).
-    monotonic: bool,
-    /// The arm came to rest at this `CLOCK_MONOTONIC` time (µs): no earlier exposure counts.
-    settled_us: Option<u64>,
-    /// Frames dropped at the current position because exposed before `settled_us`.
-    dropped_before_rest: u32,
+    /// Frames dropped at the current position, by rule (see [`V4lError::Stale`]).
+    dropped: [u32; 4],
 }
 
 impl fmt::Debug for V4lCamera {
@@ -261,7 +251,7 @@ impl V4lCamera {
                 path: cfg.path.clone(),
                 fourcc: fmt.fourcc.repr,
             })?;
-        let lag = cfg.lag_frames;
+        let gate = FrameGate::new(cfg.buffers, cfg.lag_frames);
         Ok(V4lCamera {
             stride: (fmt.stride as usize).max(format.row_bytes(fmt.width as usize)),
             width: fmt.width,
@@ -270,12 +260,9 @@ impl V4lCamera {
             dev,
             stream: None,
             samples: Vec::new(),
-            gate: ExposureGate::new(lag),
+            gate,
             exposure_s: 0.0,
-            last_frame: None,
-            monotonic: false,
-            settled_us: None,
-            dropped_before_rest: 0,
+            dropped: [0; 4],
             cfg,
         })
     }
@@ -314,29 +301,24 @@ impl V4lCamera {
             Value::Integer(v) => v as f64 * EXPOSURE_UNIT_S,
             _ => units as f64 * EXPOSURE_UNIT_S,
         };
-        // The change time on the camera clock: read directly when the driver stamps on
-        // CLOCK_MONOTONIC, else a lower bound (see the module doc).
-        let after_us = match self.last_frame {
-            _ if self.monotonic => monotonic_now().as_micros() as u64,
-            Some((ts, at)) => ts + at.elapsed().as_micros() as u64,
-            None => 0,
-        };
         if (actual - self.exposure_s).abs() > 0.5 * EXPOSURE_UNIT_S {
-            self.gate.exposure_changed(actual, after_us);
+            self.gate
+                .exposure_changed(actual, monotonic_now().as_micros() as u64);
         }
         self.exposure_s = actual;
         Ok(actual)
     }
 
-    /// Frames dropped at the current position because their exposure began before the arm
-    /// came to rest (after the stream restart, normally 0).
-    pub fn dropped_before_rest(&self) -> u32 {
-        self.dropped_before_rest
+    /// Frames dropped at the current position so far, by rule: exposed before the arm came
+    /// to rest, not known after the exposure change, lag, old level.
+    pub fn dropped_at_position(&self) -> [u32; 4] {
+        self.dropped
     }
 
     fn begin_position_impl(&mut self, settled_at: Option<Duration>) -> Result<(), V4lError> {
-        self.settled_us = settled_at.map(|t| t.as_micros() as u64);
-        self.dropped_before_rest = 0;
+        self.gate
+            .begin_position(settled_at.map(|t| t.as_micros() as u64));
+        self.dropped = [0; 4];
         if let Some(stream) = self.stream.as_mut() {
             // STREAMOFF drops every queued and filled buffer; the next `next()` requeues
             // them all and turns the stream back on (the v4l crate tracks that).
@@ -356,59 +338,75 @@ impl V4lCamera {
         );
         let path = self.cfg.path.clone();
         let max_stale = self.cfg.max_stale;
-        let mut dropped = 0;
+        let mut in_a_row = [0u32; 4];
         self.ensure_stream()?;
         loop {
             let Some(stream) = self.stream.as_mut() else {
                 unreachable!("ensure_stream created it");
             };
             let (buf, meta) = stream.next().map_err(io(&path, "dequeue frame"))?;
+            let dequeued_us = monotonic_now().as_micros() as u64;
             let ts_us = meta.timestamp.sec as u64 * 1_000_000 + meta.timestamp.usec as u64;
             let sequence = meta.sequence as u64;
             let flags = meta.flags;
-            self.monotonic = flags & Flags::TIMESTAMP_MASK == Flags::TIMESTAMP_MONOTONIC;
-            let soe = flags & Flags::TSTAMP_SRC_MASK == Flags::TSTAMP_SRC_SOE;
-            if self.monotonic
-                && !exposed_after(ts_us, soe, self.exposure_s, self.settled_us.unwrap_or(0))
-            {
-                // Exposed (at least partly) before the arm came to rest: not this position.
-                self.dropped_before_rest += 1;
-                dropped += 1;
-                if dropped >= max_stale {
-                    return Err(V4lError::Stale { dropped });
-                }
-                continue;
-            }
-            // Some drivers leave bytesused at 0 for fixed-size raw formats.
-            let used = match meta.bytesused as usize {
-                0 => buf.len(),
-                n => n.min(buf.len()),
+            let time = FrameTime {
+                stamp_us: (flags & Flags::TIMESTAMP_MASK == Flags::TIMESTAMP_MONOTONIC)
+                    .then_some(ts_us),
+                soe: flags & Flags::TSTAMP_SRC_MASK == Flags::TSTAMP_SRC_SOE,
+                dequeued_us,
             };
-            let (ch, depth) = convert(format, &buf[..used], w, h, stride, &mut self.samples)
-                .map_err(V4lError::Convert)?;
-            self.last_frame = Some((ts_us, Instant::now()));
-            let max_code = ((1u32 << depth) - 1) as f64;
-            let mean = mean_level(&self.samples, MEAN_STEP);
-            match self.gate.judge(ts_us, mean, max_code, self.exposure_s) {
-                Verdict::Accept => {
-                    let view = FrameView::new_checked(&self.samples, w as u32, h as u32, ch, depth)
-                        .map_err(V4lError::Frame)?;
-                    consume(&Frame {
-                        data: FrameData::Ldr(view),
-                        sequence,
-                        timestamp_us: ts_us,
-                        exposure_s: self.exposure_s,
-                    });
-                    return Ok(());
-                }
-                Verdict::Drop(_) => {
-                    dropped += 1;
-                    if dropped >= max_stale {
-                        return Err(V4lError::Stale { dropped });
+            let verdict = match self.gate.timing(&time, self.exposure_s) {
+                Err(why) => Verdict::Drop(why),
+                Ok(()) => {
+                    // Some drivers leave bytesused at 0 for fixed-size raw formats.
+                    let used = match meta.bytesused as usize {
+                        0 => buf.len(),
+                        n => n.min(buf.len()),
+                    };
+                    let (ch, depth) =
+                        convert(format, &buf[..used], w, h, stride, &mut self.samples)
+                            .map_err(V4lError::Convert)?;
+                    let max_code = ((1u32 << depth) - 1) as f64;
+                    let mean = mean_level(&self.samples, MEAN_STEP);
+                    let v = self.gate.level(mean, max_code, self.exposure_s);
+                    if v == Verdict::Accept {
+                        let view =
+                            FrameView::new_checked(&self.samples, w as u32, h as u32, ch, depth)
+                                .map_err(V4lError::Frame)?;
+                        consume(&Frame {
+                            data: FrameData::Ldr(view),
+                            sequence,
+                            timestamp_us: ts_us,
+                            exposure_s: self.exposure_s,
+                        });
+                        return Ok(());
                     }
+                    v
+                }
+            };
+            if let Verdict::Drop(why) = verdict {
+                let i = rule_index(why);
+                in_a_row[i] += 1;
+                self.dropped[i] += 1;
+                let dropped = in_a_row.iter().sum();
+                if dropped >= max_stale {
+                    return Err(V4lError::Stale {
+                        dropped,
+                        by_rule: in_a_row,
+                    });
                 }
             }
         }
+    }
+}
+
+/// The index of a rule in [`V4lError::Stale::by_rule`].
+fn rule_index(why: Stale) -> usize {
+    match why {
+        Stale::BeforeRest => 0,
+        Stale::BeforeChange => 1,
+        Stale::Lag => 2,
+        Stale::OldBrightness => 3,
     }
 }
 

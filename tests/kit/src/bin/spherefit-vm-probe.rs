@@ -8,13 +8,15 @@
 //! * `grbl-peer` (on the host): the test kit's GRBL peer with switches
 //!   ([`PeerConfig::with_switches`]) on a pty; writes the pty path to `--path-file` and runs
 //!   until killed.
-//! * `analyse` (on the host): from a switch log and a recording, per live position: the
-//!   frames' exposure start against the end of its move + settle (issue 11 item 1), frames
-//!   dropped; the enable line at the end (item 4); step intervals at cruise against the
-//!   configured rate (item 10). Prints `key=value` figures, exits 1 if a check fails.
+//! * `analyse` (on the host): from a switch log (gpio and `v4l2_dqbuf` tracepoints) and a
+//!   recording, per live position: when each recorded frame was generated against the end
+//!   of its move + settle (issue 11 item 1), and the frames the rig dequeued but did not
+//!   record (dropped per move); the enable line at the end (item 4); step intervals at
+//!   cruise against the configured rate (item 10). Prints `key=value` figures, exits 1 if a
+//!   check fails.
+//! * `camera` (in the VM): the raw V4L2 stream, frame by frame (see [`camera`]).
 #![forbid(unsafe_code)]
 
-use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -47,7 +49,8 @@ fn main() -> ExitCode {
         Some("switch") => switch(&args),
         Some("grbl-peer") => grbl_peer(&args),
         Some("analyse") => analyse(&args),
-        _ => Err("usage: spherefit-vm-probe switch|grbl-peer|analyse ...".into()),
+        Some("camera") => camera(&args),
+        _ => Err("usage: spherefit-vm-probe switch|grbl-peer|analyse|camera ...".into()),
     };
     match r {
         Ok(code) => code,
@@ -82,6 +85,44 @@ fn parse_event(line: &str) -> Option<GpioEvent> {
         gpio,
         set,
         value,
+    })
+}
+
+/// One `v4l2_dqbuf` event: when it was dequeued (µs, CLOCK_MONOTONIC), by which task,
+/// the buffer's timestamp (µs) and sequence.
+#[derive(Debug, Clone, PartialEq)]
+struct Dqbuf {
+    t_us: u64,
+    task: String,
+    stamp_us: u64,
+    sequence: u64,
+}
+
+/// `rig-12 [000] ..... 16.272274: v4l2_dqbuf: minor = 0, index = 0, ..., timestamp =
+/// 16416205000, timecode = { ... }, sequence = 0`.
+fn parse_dqbuf(line: &str) -> Option<Dqbuf> {
+    let (head, tail) = line.split_once(": v4l2_dqbuf: ")?;
+    let mut words = head.split_whitespace();
+    let task = words.next()?;
+    let task = task
+        .rsplit_once('-')
+        .map_or(task, |(name, _pid)| name)
+        .to_string();
+    let ts = head.rsplit(' ').next()?;
+    let (s, us) = ts.split_once('.')?;
+    let t_us = s.trim().parse::<u64>().ok()? * 1_000_000 + us.get(..6)?.parse::<u64>().ok()?;
+    let field = |name: &str| -> Option<u64> {
+        let (_, rest) = tail.split_once(&format!(" {name} = "))?;
+        rest.split(|c: char| !c.is_ascii_digit())
+            .next()?
+            .parse()
+            .ok()
+    };
+    Some(Dqbuf {
+        t_us,
+        task,
+        stamp_us: field("timestamp")? / 1000,
+        sequence: field("sequence")?,
     })
 }
 
@@ -193,6 +234,7 @@ fn analyse(args: &[String]) -> Result<ExitCode, String> {
     // The events between the markers `session NAME` and the next `session` marker.
     let mut inside = false;
     let mut events = Vec::new();
+    let mut dqbufs = Vec::new();
     for line in text.lines() {
         if let Some((_, m)) = parse_marker(line) {
             if let Some(name) = m.strip_prefix("session ") {
@@ -203,6 +245,11 @@ fn analyse(args: &[String]) -> Result<ExitCode, String> {
         if inside {
             if let Some(e) = parse_event(line) {
                 events.push(e);
+            } else if let Some(d) = parse_dqbuf(line) {
+                // The rig's own dequeues (the probe's are not in a session).
+                if d.task.starts_with("spherefit-rig") {
+                    dqbufs.push(d);
+                }
             }
         }
     }
@@ -244,12 +291,20 @@ fn analyse(args: &[String]) -> Result<ExitCode, String> {
         edges.len(),
         bursts.len()
     );
-    // Item 10: intervals at cruise (the middle third of bursts of ≥ 60 steps).
+    // Item 10: intervals at cruise, the middle third of every move of ≥ 60 steps whose
+    // median interval is near the cruise rate (homing runs at its own speed).
     let nominal = 1e6 / cruise_hz;
     let mut dev: Vec<f64> = Vec::new();
-    let (mut cruise_steps, mut cruise_time) = (0usize, 0.0f64);
+    let (mut cruise_steps, mut cruise_time, mut cruise_moves) = (0usize, 0.0f64, 0usize);
     for b in bursts.iter().filter(|b| b.edges.len() >= 60) {
         let n = b.edges.len();
+        let mut iv: Vec<f64> = b.edges.windows(2).map(|w| (w[1] - w[0]) as f64).collect();
+        iv.sort_by(f64::total_cmp);
+        let median = iv[iv.len() / 2];
+        if !(0.5 * nominal..=2.0 * nominal).contains(&median) {
+            continue;
+        }
+        cruise_moves += 1;
         let mid = &b.edges[n / 3..2 * n / 3];
         for w in mid.windows(2) {
             let dt = (w[1] - w[0]) as f64;
@@ -261,7 +316,7 @@ fn analyse(args: &[String]) -> Result<ExitCode, String> {
     if let Some(jitter) = jitter_figures(&mut dev) {
         let rate = cruise_steps as f64 / (cruise_time * 1e-6);
         println!(
-            "session={session} cruise_nominal_us={nominal:.0} cruise_rate_ratio={:.3} jitter_p50_us={:.0} jitter_p99_us={:.0} jitter_max_us={:.0}",
+            "session={session} cruise_moves={cruise_moves} cruise_intervals={cruise_steps} cruise_nominal_us={nominal:.0} cruise_rate_ratio={:.3} jitter_p50_us={:.0} jitter_p99_us={:.0} jitter_max_us={:.0}",
             rate / cruise_hz,
             jitter.0,
             jitter.1,
@@ -283,48 +338,88 @@ fn analyse(args: &[String]) -> Result<ExitCode, String> {
                 ));
             }
         }
+    } else if arg(args, "--max-stall-us").is_some() {
+        failed.push("no move at cruise to time".into());
     }
-    // Item 1: every frame of a live position exposed after its move's last step + settle.
+    // Item 1: every recorded frame of a position this session captured was generated after
+    // its move's last step + settle. The driver's stamp is not the time the frame was
+    // taken (vivid stamps the generation time plus `--stamp-offset-us`, 0.9 frame periods;
+    // `spherefit-vm-probe camera` measures the period), so each frame is found by its
+    // stamp among the session's traced dequeues, and its generation time is the stamp less
+    // the offset, and no later than its dequeue. A position's move is the last one that
+    // ended before its first frame was dequeued; positions none of whose frames this
+    // session dequeued were captured by another session.
     if let Some(rec) = arg(args, "--recording") {
+        let offset_us: u64 = num(args, "--stamp-offset-us")?;
         let m =
             spherefit_board::storage::read_manifest(Path::new(rec)).map_err(|e| e.to_string())?;
-        let first_live: usize = arg(args, "--first-live")
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(0);
-        let live = &m.positions[first_live.min(m.positions.len())..];
-        // The last `live.len()` bursts are the session's position moves (homing comes first).
-        if bursts.len() < live.len() {
-            failed.push(format!(
-                "{} moves traced for {} live positions",
-                bursts.len(),
-                live.len()
-            ));
-        } else {
-            let moves = &bursts[bursts.len() - live.len()..];
-            let mut dropped = BTreeMap::new();
-            for (j, (pos, mv)) in live.iter().zip(moves).enumerate() {
-                let k = first_live + j;
-                let end = mv.edges.last().copied().unwrap_or(0) + settle_us;
-                for (i, f) in pos.frames.iter().enumerate() {
-                    let start = f
-                        .timestamp_us
-                        .saturating_sub((f.exposure_reported_s * 1e6).ceil() as u64);
-                    if start < end {
-                        failed.push(format!(
-                            "position {k} frame {i}: exposed from {start} µs, {} µs before the arm came to rest",
-                            end - start
-                        ));
-                    }
-                }
-                // After STREAMON the driver's sequence restarts at 0: the first frame's
-                // sequence is the frames dropped before it.
-                dropped.insert(k, pos.frames.first().map_or(0, |f| f.sequence));
-                let first = pos
-                    .frames
-                    .first()
-                    .map_or(0, |f| f.timestamp_us as i64 - end as i64);
-                println!("session={session} position={k} first_frame_after_rest_us={first} first_sequence={}", dropped[&k]);
+        let mut drops = Vec::new();
+        for (k, pos) in m.positions.iter().enumerate() {
+            let found: Vec<Option<&Dqbuf>> = pos
+                .frames
+                .iter()
+                .map(|f| dqbufs.iter().find(|d| d.stamp_us == f.timestamp_us))
+                .collect();
+            if found.iter().all(Option::is_none) {
+                continue;
             }
+            let Some(Some(first)) = found.first() else {
+                failed.push(format!(
+                    "position {k}: its first frame is not among this session's dequeues"
+                ));
+                continue;
+            };
+            let Some(mv) = bursts
+                .iter()
+                .rev()
+                .find(|b| b.edges.last().is_some_and(|&t| t < first.t_us))
+            else {
+                failed.push(format!("position {k}: no move before its first frame"));
+                continue;
+            };
+            let rest = mv.edges.last().copied().unwrap_or(0) + settle_us;
+            let mut earliest = i64::MAX;
+            let mut last_dq = first.t_us;
+            for (i, (f, d)) in pos.frames.iter().zip(&found).enumerate() {
+                let Some(d) = d else {
+                    failed.push(format!(
+                        "position {k} frame {i}: stamp {} µs not among this session's dequeues",
+                        f.timestamp_us
+                    ));
+                    continue;
+                };
+                let generated = f.timestamp_us.saturating_sub(offset_us).min(d.t_us);
+                earliest = earliest.min(generated as i64 - rest as i64);
+                if generated < rest {
+                    failed.push(format!(
+                        "position {k} frame {i}: generated at {generated} µs, {} µs before the arm came to rest",
+                        rest - generated
+                    ));
+                }
+                last_dq = last_dq.max(d.t_us);
+            }
+            // Dequeued by the rig between rest and the position's last recorded frame, and
+            // not recorded: dropped by the camera's gate.
+            let dequeued = dqbufs
+                .iter()
+                .filter(|d| d.t_us >= rest && d.t_us <= last_dq)
+                .count();
+            let dropped = dequeued.saturating_sub(pos.frames.len());
+            drops.push(dropped);
+            println!(
+                "session={session} position={k} frames={} dequeued={dequeued} dropped={dropped} first_generated_after_rest_us={earliest}",
+                pos.frames.len()
+            );
+        }
+        if drops.is_empty() {
+            failed.push("no recorded position was captured in this session".into());
+        } else {
+            println!(
+                "session={session} positions={} dropped_per_move_mean={:.1} dropped_per_move_max={}",
+                drops.len(),
+                drops.iter().sum::<usize>() as f64 / drops.len() as f64,
+                drops.iter().max().copied().unwrap_or(0)
+            );
         }
     }
     for f in &failed {
@@ -336,6 +431,114 @@ fn analyse(args: &[String]) -> Result<ExitCode, String> {
     } else {
         ExitCode::FAILURE
     })
+}
+
+/// Measures the camera the rig would see (`--device`, YUYV `--width`×`--height`): per
+/// dequeued frame its sequence, V4L2 timestamp, the CLOCK_MONOTONIC time it was dequeued,
+/// the timestamp flags, and its mean level and clipped fraction through the board's own
+/// conversion; with exposure changes and a stream restart (as at a new position) between
+/// runs of `--frames` frames. One `key=value` line per frame or step.
+fn camera(args: &[String]) -> Result<ExitCode, String> {
+    use spherefit_board::clock::monotonic_now;
+    use spherefit_board::device::pixfmt::{convert, mean_level, PixelFormat};
+    use v4l::buffer::{Flags, Type};
+    use v4l::control::{Control, Value};
+    use v4l::io::mmap::Stream;
+    use v4l::io::traits::{CaptureStream, Stream as _};
+    use v4l::video::Capture;
+
+    let path = need(args, "--device")?;
+    let w: u32 = num(args, "--width")?;
+    let h: u32 = num(args, "--height")?;
+    let frames: usize = num(args, "--frames")?;
+    let exposures: Vec<u32> = need(args, "--exposure-units")?
+        .split(',')
+        .map(|v| {
+            v.parse()
+                .map_err(|_| "--exposure-units: not a number".to_string())
+        })
+        .collect::<Result<_, _>>()?;
+    let e = |during: &'static str| move |err: std::io::Error| format!("{path}: {during}: {err}");
+    let dev = v4l::Device::with_path(path).map_err(e("open"))?;
+    let mut fmt = dev.format().map_err(e("get format"))?;
+    fmt.fourcc = v4l::FourCC::new(b"YUYV");
+    fmt.width = w;
+    fmt.height = h;
+    let fmt = dev.set_format(&fmt).map_err(e("set format"))?;
+    let params = dev.params().map_err(e("get params"))?;
+    let interval_us =
+        1e6 * f64::from(params.interval.numerator) / f64::from(params.interval.denominator.max(1));
+    println!(
+        "camera format={} {}x{} interval={}/{} interval_us={interval_us:.0}",
+        fmt.fourcc, fmt.width, fmt.height, params.interval.numerator, params.interval.denominator
+    );
+    // How far the stamps run ahead of (positive) or behind the dequeue.
+    let mut ahead = Vec::new();
+    let set = |units: u32| -> Result<(), String> {
+        dev.set_control(Control {
+            id: 0x009a_0901,
+            value: Value::Integer(1),
+        })
+        .map_err(e("manual exposure"))?;
+        dev.set_control(Control {
+            id: 0x009a_0902,
+            value: Value::Integer(i64::from(units)),
+        })
+        .map_err(e("exposure"))
+    };
+    let mut stream = Stream::with_buffers(&dev, Type::VideoCapture, 4).map_err(e("mmap"))?;
+    let mut samples = Vec::new();
+    let us = |d: Duration| d.as_micros() as u64;
+    for (run, &units) in exposures.iter().enumerate() {
+        if run > 0 && run % 2 == 0 {
+            // A new position: STREAMOFF, a stand-in for the move, then the rest time.
+            stream.stop().map_err(e("streamoff"))?;
+            std::thread::sleep(Duration::from_millis(300));
+            println!("camera step=restart rest_us={}", us(monotonic_now()));
+        }
+        set(units)?;
+        println!(
+            "camera step=exposure units={units} at_us={}",
+            us(monotonic_now())
+        );
+        for _ in 0..frames {
+            let (buf, meta) = stream.next().map_err(e("dequeue"))?;
+            let dq = us(monotonic_now());
+            let ts = meta.timestamp.sec as u64 * 1_000_000 + meta.timestamp.usec as u64;
+            let mono = meta.flags & Flags::TIMESTAMP_MASK == Flags::TIMESTAMP_MONOTONIC;
+            let soe = meta.flags & Flags::TSTAMP_SRC_MASK == Flags::TSTAMP_SRC_SOE;
+            let stride = (fmt.stride as usize).max(w as usize * 2);
+            let (_, depth) = convert(
+                PixelFormat::Yuyv,
+                buf,
+                w as usize,
+                h as usize,
+                stride,
+                &mut samples,
+            )
+            .map_err(|err| err.to_string())?;
+            let max = (1u32 << depth) - 1;
+            let clipped = samples.iter().filter(|&&v| u32::from(v) >= max).count();
+            ahead.push(ts as i64 - dq as i64);
+            println!(
+                "camera frame seq={} ts_us={ts} dq_us={dq} dq_minus_ts_us={} mono={} soe={} units={units} mean={:.1} clipped={:.3}",
+                meta.sequence,
+                dq as i64 - ts as i64,
+                u8::from(mono),
+                u8::from(soe),
+                mean_level(&samples, 7),
+                clipped as f64 / samples.len().max(1) as f64
+            );
+        }
+    }
+    stream.stop().map_err(e("streamoff"))?;
+    println!(
+        "camera summary interval_us={interval_us:.0} frames={} stamp_ahead_of_dequeue_us_min={} stamp_ahead_of_dequeue_us_max={}",
+        ahead.len(),
+        ahead.iter().min().copied().unwrap_or(0),
+        ahead.iter().max().copied().unwrap_or(0)
+    );
+    Ok(ExitCode::SUCCESS)
 }
 
 /// Median, 99th percentile and maximum of `v` (sorted in place).
@@ -372,5 +575,15 @@ mod tests {
             Some((5_000_002, "session s2"))
         );
         assert_eq!(parse_event("garbage"), None);
+        let d = parse_dqbuf(" spherefit-rig-134     [001] .....    16.272274: v4l2_dqbuf: minor = 0, index = 0, type = VIDEO_CAPTURE, bytesused = 230400, flags = MAPPED|TIMESTAMP_UNKNOWN|TIMESTAMP_MONOTONIC, field = NONE, timestamp = 16416205000, timecode = { type = 0x0, flags = , frames = 0, seconds = 0, minutes = 0, hours = 0, userbits = { 0 0 0 0 } }, sequence = 7").unwrap();
+        assert_eq!(
+            d,
+            Dqbuf {
+                t_us: 16_272_274,
+                task: "spherefit-rig".into(),
+                stamp_us: 16_416_205,
+                sequence: 7
+            }
+        );
     }
 }
