@@ -77,14 +77,16 @@ player_stop
 cat /tmp/nohome.err
 if [ -e /tmp/gpio/recording/manifest.json ]; then result "FAIL: item 5: failed homing left a recording"; else result "PASS: item 5: no recording after a failed homing"; fi
 
-# Items 1, 4, 8, 10: the GPIO session under a CPU hog, aborted after the first commit.
+# Items 1, 4, 8, 10: the GPIO session under a CPU hog (one spinning shell per vCPU, through
+# both sessions), aborted after the first commit, then resumed. The resumed session's four
+# cruise moves are where item 10's step timing is measured (the aborted one has only homing
+# and the first, short move).
 (while :; do :; done) & HOG1=$!
 (while :; do :; done) & HOG2=$!
 player gpio-abort
 note abort-session-up
 $RIG --config "$S/gpio.toml"; expect "abort ends cleanly (exit 0)" 0 $?
 player_stop
-kill $HOG1 $HOG2
 grep -o '"reported"' /tmp/gpio/recording/manifest.json | wc -l > "$S/gpio-committed-before-resume"
 note stale-window
 while [ ! -e "$S/stale-sent" ]; do sleep 0.2; done
@@ -93,6 +95,7 @@ note resume-session-up
 player gpio-resume
 $RIG --config "$S/gpio.toml" --resume; rc=$?
 player_stop
+kill $HOG1 $HOG2
 note "resume exit $rc"
 expect "item 7: resumed session ends no-material (exit 3)" 3 $rc
 

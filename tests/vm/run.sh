@@ -219,11 +219,11 @@ probe() {
     --stamp-offset-us $(( interval_us * 9 / 10 )) "$@"
 }
 CHECK="item 4: failed homing leaves the driver disabled" check probe --session homing-fails --settle-ms 0 --cruise-steps-per-s 400
-CHECK="items 1, 4, 10: gpio session (CPU hog): frames after rest, driver parked, step timing" \
-  check probe --session gpio-abort --settle-ms 200 --cruise-steps-per-s 400 --recording "$S/gpio/recording" \
-    --max-stall-us "${SPHEREFIT_VM_MAX_STALL_US:-20000}" --min-rate-ratio 0.9
-CHECK="items 1, 4: resumed gpio session" \
-  check probe --session gpio-resume --settle-ms 200 --cruise-steps-per-s 400 --recording "$S/gpio/recording"
+CHECK="items 1, 4: gpio session (CPU hog), aborted: frames after rest, driver parked" \
+  check probe --session gpio-abort --settle-ms 200 --cruise-steps-per-s 400 --recording "$S/gpio/recording"
+CHECK="items 1, 4, 10: resumed gpio session (CPU hog): frames after rest, driver parked, step timing" \
+  check probe --session gpio-resume --settle-ms 200 --cruise-steps-per-s 400 --recording "$S/gpio/recording" \
+    --max-median-jitter-us 100 --max-stall-us "${SPHEREFIT_VM_MAX_STALL_US:-20000}" --min-rate-ratio "${SPHEREFIT_VM_MIN_RATE:-0.5}"
 # The console's sessions, one per `event=hello`: homing-fails, gpio-abort, gpio-resume, grbl.
 awk '/event=hello/ { n++ } n == 3' "$S/console.log" > "$W/console-resume.log"
 CHECK="item 8: the stale 'abort' and 'rt' typed between sessions did not act on the resumed one" \

@@ -330,6 +330,15 @@ fn analyse(args: &[String]) -> Result<ExitCode, String> {
                 ));
             }
         }
+        if let Some(limit) = arg(args, "--max-median-jitter-us").and_then(|v| v.parse::<f64>().ok())
+        {
+            if jitter.0 > limit {
+                failed.push(format!(
+                    "the median cruise interval was {:.0} µs off (limit {limit:.0})",
+                    jitter.0
+                ));
+            }
+        }
         if let Some(r) = arg(args, "--min-rate-ratio").and_then(|v| v.parse::<f64>().ok()) {
             if rate / cruise_hz < r {
                 failed.push(format!(
