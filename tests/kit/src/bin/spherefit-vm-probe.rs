@@ -291,19 +291,21 @@ fn analyse(args: &[String]) -> Result<ExitCode, String> {
         edges.len(),
         bursts.len()
     );
-    // Item 10: intervals at cruise, the middle third of every move of ≥ 60 steps whose
-    // median interval is near the cruise rate (homing runs at its own speed).
+    // Item 10: intervals at cruise, the middle third of every move of ≥ 60 steps after the
+    // session's homing (its first `--homing-moves` bursts, default 1: homing runs at its own
+    // speed). Every such move counts, however slow it ran.
     let nominal = 1e6 / cruise_hz;
+    let homing_moves: usize = arg(args, "--homing-moves").map_or(Ok(1), |v| {
+        v.parse().map_err(|e| format!("--homing-moves {v}: {e}"))
+    })?;
     let mut dev: Vec<f64> = Vec::new();
     let (mut cruise_steps, mut cruise_time, mut cruise_moves) = (0usize, 0.0f64, 0usize);
-    for b in bursts.iter().filter(|b| b.edges.len() >= 60) {
+    for b in bursts
+        .iter()
+        .skip(homing_moves)
+        .filter(|b| b.edges.len() >= 60)
+    {
         let n = b.edges.len();
-        let mut iv: Vec<f64> = b.edges.windows(2).map(|w| (w[1] - w[0]) as f64).collect();
-        iv.sort_by(f64::total_cmp);
-        let median = iv[iv.len() / 2];
-        if !(0.5 * nominal..=2.0 * nominal).contains(&median) {
-            continue;
-        }
         cruise_moves += 1;
         let mid = &b.edges[n / 3..2 * n / 3];
         for w in mid.windows(2) {
