@@ -39,18 +39,17 @@ KEEP_GOING=${SPHEREFIT_VM_KEEP_GOING:-0}
 say() { printf '[vm %3ds] %s\n' "$(( $(date +%s) - T0 ))" "$*"; }
 export CARGO_INCREMENTAL=0
 
-# --- packages ---------------------------------------------------------------------------
-need_pkgs=()
-command -v qemu-system-x86_64 >/dev/null || need_pkgs+=(qemu-system-x86)
-[ -x /bin/busybox ] || need_pkgs+=(busybox-static)
-command -v depmod >/dev/null || need_pkgs+=(kmod)
-command -v cpio >/dev/null || need_pkgs+=(cpio)
-dpkg-query -W -f='${Status}' linux-headers-amd64 2>/dev/null | grep -q 'ok installed' || need_pkgs+=(linux-headers-amd64)
-ls /usr/src/linux-source-6.1.tar.xz >/dev/null 2>&1 || need_pkgs+=(linux-source-6.1)
-if [ ${#need_pkgs[@]} -gt 0 ]; then
-  say "apt-get install ${need_pkgs[*]}"
-  apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${need_pkgs[@]}" >/dev/null
+# --- packages (.ci/setup installs them) ---------------------------------------------------
+missing=
+command -v qemu-system-x86_64 >/dev/null || missing="$missing qemu-system-x86"
+[ -x /bin/busybox ] || missing="$missing busybox-static"
+command -v depmod >/dev/null || missing="$missing kmod"
+command -v cpio >/dev/null || missing="$missing cpio"
+dpkg-query -W -f='${Status}' linux-headers-amd64 2>/dev/null | grep -q 'ok installed' || missing="$missing linux-headers-amd64"
+ls /usr/src/linux-source-6.1.tar.xz >/dev/null 2>&1 || missing="$missing linux-source-6.1"
+if [ -n "$missing" ]; then
+  say "missing:$missing; running .ci/setup"
+  bash .ci/setup
 fi
 KVER=$(dpkg-query -W -f='${Depends}' linux-headers-amd64 | sed -n 's/.*linux-headers-\([0-9][^ ,]*-amd64\).*/\1/p')
 [ -n "$KVER" ] || { echo "cannot tell the kernel version from linux-headers-amd64" >&2; exit 1; }
