@@ -228,8 +228,8 @@ CHECK="items 1, 4: resumed gpio session (CPU hog): frames after rest, driver par
 # rate or better (the issue's old rig: half the rate, 100 ms stalls). Under TCG the guest's
 # clock is the host's, and a spinning vCPU competes for the host's CPUs: a host busy with
 # other work shows as guest stalls the rig cannot prevent. On a 2-core host at load 6-10
-# (SCHED_FIFO in the guest) four runs gave cruise at 0.61-0.86 of the rate, median 8-1529 µs
-# off, worst stall 5.5-13 ms. So the limits fail the test only with SPHEREFIT_VM_TIMING=1 (a
+# (SCHED_FIFO in the guest) six runs of the same build gave cruise at 0.40-0.86 of the rate,
+# median 8-3934 µs off, worst stall 5.5-15 ms (without the guest hog: median 13 µs off). So the limits fail the test only with SPHEREFIT_VM_TIMING=1 (a
 # host with CPUs to spare); otherwise a breach is a warning and the figures are the record.
 if probe --session gpio-resume --settle-ms 200 --cruise-steps-per-s 400 \
   --max-median-jitter-us 1250 --max-stall-us 20000 --min-rate-ratio 0.6 > "$W/timing.log" 2>&1; then
