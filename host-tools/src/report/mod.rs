@@ -9,4 +9,4 @@ mod images;
 pub mod page;
 mod plots;
 
-pub use compare::{compare, Comparison, LightMatch, MaterialMatch, Params};
+pub use compare::{compare, Comparison, LightMatch, MaterialMatch, Params, MIN_COVERAGE};
