@@ -933,7 +933,8 @@ fn session_pipeline_replay_merges_each_position_and_rerecording_is_lossless() {
     let outcome = p3
         .run(&mut cam, &mut arm, &mut NoJournal, &mut Quiet)
         .unwrap();
-    assert_eq!(outcome, Outcome::Completed);
+    // A ramp shows no sphere: every position merged, no material (issue 11 item 7).
+    assert_eq!(outcome, Outcome::NoMaterial);
     assert_eq!(p3.hdrs(), p.hdrs());
     for k in 0..3 {
         let name = format!("hdr/light-{k:02}.exr");
