@@ -24,7 +24,7 @@ pub use outputs::{
     OutputLayout, REFERENCE_LIGHT, REFERENCE_SIZE,
 };
 pub use recording::{
-    light_dir, read_frame, read_manifest, CardHint, CircleHint, FrameRecord, GeometryHints, Header,
-    Intrinsics, Manifest, PositionRecord, RecordingError, RecordingWriter, FORMAT, MANIFEST,
-    VERSION,
+    is_empty_recording, light_dir, read_frame, read_manifest, CardHint, CircleHint, FrameRecord,
+    GeometryHints, Header, Intrinsics, Manifest, PositionRecord, RecordingError, RecordingWriter,
+    FORMAT, MANIFEST, VERSION,
 };
