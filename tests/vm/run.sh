@@ -17,8 +17,8 @@
 #   motion    - homing on the simulated switch; a failed homing leaves the driver disabled
 #               (item 4) and no recording that refuses the next run (item 5); the driver is
 #               disabled at the end of every session (item 4); step timing under a CPU hog
-#               (item 10: figures printed; the limits fail the test only with
-#               SPHEREFIT_VM_TIMING=1, see the check); GRBL over a UART
+#               (item 10: figures printed; the limits fail the test unless
+#               SPHEREFIT_VM_TIMING=0, see the check); GRBL over a UART
 #               with switches, hard limits and a work origin (item 11)
 #   console   - state=failed carries the reason (item 3); abort, then stale `abort` input
 #               typed before the next run opens the tty is discarded (item 8); --resume
@@ -229,15 +229,18 @@ CHECK="items 1, 4: resumed gpio session (CPU hog): frames after rest, driver par
 # clock is the host's, and a spinning vCPU competes for the host's CPUs: a host busy with
 # other work shows as guest stalls the rig cannot prevent. On a 2-core host at load 6-10
 # (SCHED_FIFO in the guest) six runs of the same build gave cruise at 0.40-0.86 of the rate,
-# median 8-3934 µs off, worst stall 5.5-15 ms (without the guest hog: median 13 µs off). So the limits fail the test only with SPHEREFIT_VM_TIMING=1 (a
-# host with CPUs to spare); otherwise a breach is a warning and the figures are the record.
+# median 8-3934 µs off, worst stall 5.5-15 ms (without the guest hog: median 13 µs off). On
+# the same host with nothing else running (as CI runs it), two runs gave cruise at 0.985 and
+# 0.975 of the rate, median 2 µs off, worst stall 1.8 and 1.5 ms: the limits hold with a wide
+# margin. So they fail the test by default; SPHEREFIT_VM_TIMING=0 (a host busy with other
+# work) makes a breach a warning, and the figures are the record.
 if probe --session gpio-resume --settle-ms 200 --cruise-steps-per-s 400 \
   --max-median-jitter-us 1250 --max-stall-us 20000 --min-rate-ratio 0.6 > "$W/timing.log" 2>&1; then
   echo "PASS: item 10: step timing under the CPU hog within the limits"
-elif [ "${SPHEREFIT_VM_TIMING:-0}" = 1 ]; then
+elif [ "${SPHEREFIT_VM_TIMING:-1}" = 1 ]; then
   echo "FAIL: item 10: step timing under the CPU hog"; fail=1
 else
-  echo "WARN: item 10: step timing under the CPU hog outside the limits (host-dependent; SPHEREFIT_VM_TIMING=1 makes it fail)"
+  echo "WARN: item 10: step timing under the CPU hog outside the limits (SPHEREFIT_VM_TIMING=0: a warning on a busy host)"
 fi
 grep -E 'cruise_|FAIL' "$W/timing.log" || true
 # The console's sessions, one per `event=hello`: homing-fails, gpio-abort, gpio-resume, grbl.
