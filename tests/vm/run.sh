@@ -224,8 +224,11 @@ CHECK="items 1, 4: gpio session (CPU hog), aborted: frames after rest, driver pa
 CHECK="items 1, 4: resumed gpio session (CPU hog): frames after rest, driver parked" \
   check probe --session gpio-resume --settle-ms 200 --cruise-steps-per-s 400 --recording "$S/gpio/recording"
 # Item 10, step timing at cruise in the resumed session's four moves under the hog: a stall
-# under 20 ms, the median interval within half an interval, cruise at 0.6 of the configured
-# rate or better (the issue's old rig: half the rate, 100 ms stalls). Under TCG the guest's
+# under 20 ms, the median |interval − nominal| at most 150 µs, cruise at 0.6 of the
+# configured rate or better (the issue's old rig: half the rate, 100 ms stalls). The median
+# is what tells the fix from a plain relative `thread::sleep` without SCHED_FIFO (the old
+# stepping): on an idle host that mutation ran at 0.749 of the rate, worst stall 8.7 ms, inside
+# the other two limits, but its median interval was 588 µs off, against 2 µs for the fix. Under TCG the guest's
 # clock is the host's, and a spinning vCPU competes for the host's CPUs: a host busy with
 # other work shows as guest stalls the rig cannot prevent. On a 2-core host at load 6-10
 # (SCHED_FIFO in the guest) six runs of the same build gave cruise at 0.40-0.86 of the rate,
@@ -235,7 +238,7 @@ CHECK="items 1, 4: resumed gpio session (CPU hog): frames after rest, driver par
 # margin. So they fail the test by default; SPHEREFIT_VM_TIMING=0 (a host busy with other
 # work) makes a breach a warning, and the figures are the record.
 if probe --session gpio-resume --settle-ms 200 --cruise-steps-per-s 400 \
-  --max-median-jitter-us 1250 --max-stall-us 20000 --min-rate-ratio 0.6 > "$W/timing.log" 2>&1; then
+  --max-median-jitter-us 150 --max-stall-us 20000 --min-rate-ratio 0.6 > "$W/timing.log" 2>&1; then
   echo "PASS: item 10: step timing under the CPU hog within the limits"
 elif [ "${SPHEREFIT_VM_TIMING:-1}" = 1 ]; then
   echo "FAIL: item 10: step timing under the CPU hog"; fail=1
