@@ -44,6 +44,28 @@ fn draw_err<E: std::fmt::Display>(e: E) -> anyhow::Error {
 }
 
 /// A range padded by `pad` of its length (or by 1 when it is empty).
+/// Draws a chart's legend as every chart here has it: `position`, labels at `size` px, on a
+/// translucent white box with the bold grid's border.
+fn legend<'a, DB, CT>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    position: SeriesLabelPosition,
+    size: u32,
+) -> anyhow::Result<()>
+where
+    DB: DrawingBackend + 'a,
+    DB::ErrorType: 'static,
+    CT: CoordTranslate,
+{
+    chart
+        .configure_series_labels()
+        .position(position)
+        .label_font((FONT, size))
+        .background_style(WHITE.mix(0.9))
+        .border_style(GRID_BOLD)
+        .draw()
+        .map_err(draw_err)
+}
+
 fn padded(lo: f64, hi: f64, pad: f64) -> Range<f64> {
     let d = if hi > lo { (hi - lo) * pad } else { 1.0 };
     (lo - d)..(hi + d)
@@ -126,14 +148,7 @@ pub fn response(rows: &[(f64, [f64; 3])]) -> anyhow::Result<String> {
                     PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(width))
                 });
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .label_font((FONT, 13))
-            .background_style(WHITE.mix(0.9))
-            .border_style(GRID_BOLD)
-            .draw()
-            .map_err(draw_err)?;
+        legend(&mut chart, SeriesLabelPosition::LowerRight, 13)?;
         root.present().map_err(draw_err)?;
     }
     Ok(svg)
@@ -230,14 +245,7 @@ pub fn convergence(updates: &[Update<'_>]) -> anyhow::Result<String> {
                 .draw_series(pts.iter().map(|&p| Circle::new(p, 3, colour.filled())))
                 .map_err(draw_err)?;
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .label_font((FONT, 12))
-            .background_style(WHITE.mix(0.9))
-            .border_style(GRID_BOLD)
-            .draw()
-            .map_err(draw_err)?;
+        legend(&mut chart, SeriesLabelPosition::UpperRight, 12)?;
         root.present().map_err(draw_err)?;
     }
     Ok(svg)
@@ -366,14 +374,7 @@ pub fn per_light(
                     });
             }
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .label_font((FONT, 12))
-            .background_style(WHITE.mix(0.9))
-            .border_style(GRID_BOLD)
-            .draw()
-            .map_err(draw_err)?;
+        legend(&mut chart, SeriesLabelPosition::UpperRight, 12)?;
         root.present().map_err(draw_err)?;
     }
     Ok(svg)
