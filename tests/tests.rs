@@ -14,3 +14,4 @@ mod report;
 mod session;
 mod synth;
 mod util;
+mod virtual_rig;

@@ -9,21 +9,19 @@
 //!
 //! Shading uses [`ward`], the renderer's own Ward BRDF, never the core's.
 //!
-//! [`render`] builds everything in memory (tests and other stages use it directly);
+//! The scene and the renderer live in the board crate ([`spherefit_board::synth`]), where
+//! the virtual rig's synthetic camera renders with the same code; they are re-exported
+//! here. [`render`] builds everything in memory (tests and other stages use it directly);
 //! [`write()`] puts it on disk: the recording through the board's
 //! [`RecordingWriter`], and the truth in
 //! `DIR/truth/`. Same scene and seed ⇒ the same frame bytes.
 
-mod render;
-mod scene;
-mod texture;
-pub mod ward;
-
-pub use render::{
-    expose, frame_seed, label, light_truth, render, CardTruth, LightTruth, Outline, Pinhole,
-    Rendered, Response, SphereTruth, Truth, LIT_COS,
+pub use spherefit_board::synth::ward;
+pub use spherefit_board::synth::{
+    expose, frame_seed, label, light_at, light_truth, recording_header, render, CardTruth,
+    LightTruth, Outline, Pinhole, Rendered, Response, SphereTruth, Stage, Truth, LIT_COS,
 };
-pub use scene::{
+pub use spherefit_board::synth::{
     BallSpec, CameraSpec, CardSpec, ExposureSpec, LightSpec, NoiseSpec, Preset, ResponseSpec,
     Scene, TargetSpec, TextureKind, TextureSpec, WardSpec,
 };
@@ -32,45 +30,15 @@ use std::path::Path;
 
 use anyhow::Context;
 use serde_json::json;
-use spherefit_board::device::{CameraInfo, Frame, FrameData};
+use spherefit_board::device::{Frame, FrameData};
 use spherefit_board::storage::imageio::{self, LdrImage};
-use spherefit_board::storage::{CardHint, GeometryHints, Header, Intrinsics, RecordingWriter};
+use spherefit_board::storage::RecordingWriter;
 
 /// Writes the recording (manifest + frames) into `dir` and the truth into `dir/truth/`.
 /// Refuses a directory that already holds a recording.
 pub fn write(scene: &Scene, r: &Rendered, dir: &Path) -> anyhow::Result<()> {
     let t = &r.truth;
-    let (w, h) = (scene.camera.width, scene.camera.height);
-    let header = Header {
-        camera: CameraInfo {
-            pixel_format: "synthetic".into(),
-            width: w,
-            height: h,
-            channels: 3,
-            bit_depth: 8,
-        },
-        intrinsics: Some(Intrinsics {
-            fx: t.camera.fx,
-            fy: t.camera.fy,
-            cx: t.camera.cx,
-            cy: t.camera.cy,
-            dist: t.camera.dist,
-        }),
-        geometry: GeometryHints {
-            target_radius_mm: Some(scene.target.radius_mm),
-            ball_radius_mm: scene.balls.first().map(|b| b.radius_mm),
-            card: Some(CardHint {
-                center: t.card.centre_mm,
-                normal: t.card.normal,
-                size: t.card.size_mm,
-                albedo: t.card.albedo,
-            }),
-            target_circle: None,
-            ball_circles: Vec::new(),
-        },
-        exposures_s: scene.exposure_times(),
-        arm_units: "deg".into(),
-    };
+    let header = recording_header(scene, scene.exposure_times());
     let mut writer = RecordingWriter::create(dir, header)?;
     write_truth(scene, r, &dir.join("truth"))?;
 

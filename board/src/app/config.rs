@@ -1,9 +1,11 @@
 //! The rig's TOML configuration (`spherefit-rig --config FILE`).
 //!
-//! Sections: `[camera]` (`device = "/dev/video0"` or `replay = "DIR"`), `[arm]` (`grbl =
-//! "/dev/ttyUSB0"` with baud/axis/units/feed/home, or an `[arm.gpio]` table of step/dir/
-//! enable/home lines), `[console]`, `[session]` (positions, exposures, settle time, output
-//! directory), optional `[geometry]` ([`GeometryHints`]) and `[intrinsics]`.
+//! Sections: `[camera]` (`device = "/dev/video0"`, `replay = "DIR"` or `synth =
+//! "stripes"|"marble"|"FILE.toml"`), `[arm]` (`grbl = "/dev/ttyUSB0"` with
+//! baud/axis/units/feed/home, an `[arm.gpio]` table of step/dir/enable/home lines, or an
+//! `[arm.virtual]` table: the simulated arm), `[console]`, `[session]` (positions,
+//! exposures, settle time, output directory), optional `[geometry]` ([`GeometryHints`]) and
+//! `[intrinsics]`.
 //!
 //! Guarantees: unknown keys are errors (`deny_unknown_fields` everywhere), syntax and type
 //! errors carry the file, line and column, and [`Config::validate`] (run by
@@ -18,7 +20,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use crate::device::{GpioLines, LineRef, StepperConfig};
+use crate::device::{GpioLines, LineRef, StepperConfig, VirtualArmConfig};
 use crate::protocol::gcode::Axis;
 use crate::storage::{GeometryHints, Intrinsics};
 
@@ -53,6 +55,10 @@ pub struct CameraConfig {
     /// A recording directory to replay instead of a device.
     #[serde(default)]
     pub replay: Option<PathBuf>,
+    /// The virtual rig's synthetic camera instead of a device: `stripes`, `marble` or a
+    /// scene file (docs/synth.md); needs the virtual arm (`[arm.virtual]`).
+    #[serde(default)]
+    pub synth: Option<String>,
     /// V4L2 fourcc to request (`YUYV`, `GREY`, `RGB3`, `Y16 `, `BA81`, `RG16`, ...).
     #[serde(default)]
     pub pixel_format: Option<String>,
@@ -84,16 +90,19 @@ pub enum CameraSource<'a> {
     Device(&'a Path),
     /// A recording.
     Replay(&'a Path),
+    /// The synthetic scene of the virtual rig (a preset name or a scene file).
+    Synth(&'a str),
 }
 
 impl CameraConfig {
     /// The one source given (checked by [`Config::validate`]).
     pub fn source(&self) -> CameraSource<'_> {
-        match (&self.device, &self.replay) {
-            (Some(d), _) => CameraSource::Device(d),
-            (None, Some(r)) => CameraSource::Replay(r),
+        match (&self.device, &self.replay, &self.synth) {
+            (Some(d), _, _) => CameraSource::Device(d),
+            (None, Some(r), _) => CameraSource::Replay(r),
+            (None, None, Some(s)) => CameraSource::Synth(s),
             // validate() guarantees one is set.
-            (None, None) => CameraSource::Device(Path::new("/dev/video0")),
+            (None, None, None) => CameraSource::Device(Path::new("/dev/video0")),
         }
     }
 }
@@ -159,6 +168,9 @@ pub struct ArmConfig {
     /// A step/dir driver on GPIO lines instead of GRBL.
     #[serde(default)]
     pub gpio: Option<GpioArmConfig>,
+    /// The virtual rig's simulated arm instead of hardware (`[arm.virtual]`).
+    #[serde(default, rename = "virtual")]
+    pub virtual_arm: Option<VirtualArmSection>,
 }
 
 /// Which arm driver, once validated.
@@ -168,15 +180,116 @@ pub enum ArmSource<'a> {
     Grbl(&'a str),
     /// Step/dir over GPIO.
     Gpio(&'a GpioArmConfig),
+    /// The simulated arm.
+    Virtual(&'a VirtualArmSection),
 }
 
 impl ArmConfig {
     /// The one driver given (checked by [`Config::validate`]).
     pub fn source(&self) -> ArmSource<'_> {
-        match (&self.grbl, &self.gpio) {
-            (Some(p), _) => ArmSource::Grbl(p),
-            (None, Some(g)) => ArmSource::Gpio(g),
-            (None, None) => ArmSource::Grbl("/dev/ttyUSB0"),
+        match (&self.grbl, &self.gpio, &self.virtual_arm) {
+            (Some(p), _, _) => ArmSource::Grbl(p),
+            (None, Some(g), _) => ArmSource::Gpio(g),
+            (None, None, Some(v)) => ArmSource::Virtual(v),
+            (None, None, None) => ArmSource::Grbl("/dev/ttyUSB0"),
+        }
+    }
+}
+
+/// `[arm.virtual]`: the simulated arm ([`crate::device::VirtualArm`]); every key has a
+/// default ([`VirtualArmConfig::default`]), `[arm] home` decides whether it homes.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VirtualArmSection {
+    /// Cruise speed, units/s.
+    #[serde(default = "VirtualArmSection::default_speed")]
+    pub speed: f64,
+    /// Acceleration, units/s².
+    #[serde(default = "VirtualArmSection::default_accel")]
+    pub accel: f64,
+    /// Homing seek speed, units/s.
+    #[serde(default = "VirtualArmSection::default_home_speed")]
+    pub home_speed: f64,
+    /// Travel `[low, high]`, units; the home switch is at the low end.
+    #[serde(default = "VirtualArmSection::default_travel")]
+    pub travel: [f64; 2],
+    /// Pull-off from the switch after homing, units.
+    #[serde(default = "VirtualArmSection::default_pulloff")]
+    pub pulloff: f64,
+    /// Where the arm stands when switched on, units.
+    #[serde(default = "VirtualArmSection::default_power_up")]
+    pub power_up: f64,
+    /// How long the light swings after a move, milliseconds (`[session] settle_ms` at
+    /// least this long captures it at rest).
+    #[serde(default = "VirtualArmSection::default_settle_ms")]
+    pub settle_ms: u64,
+    /// Swing amplitude at the end of a move, units.
+    #[serde(default = "VirtualArmSection::default_vibration")]
+    pub vibration: f64,
+    /// Swing frequency, Hz.
+    #[serde(default = "VirtualArmSection::default_vibration_hz")]
+    pub vibration_hz: f64,
+}
+
+impl Default for VirtualArmSection {
+    fn default() -> Self {
+        let d = VirtualArmConfig::default();
+        VirtualArmSection {
+            speed: d.speed,
+            accel: d.accel,
+            home_speed: d.home_speed,
+            travel: [d.travel.0, d.travel.1],
+            pulloff: d.pulloff,
+            power_up: d.power_up,
+            settle_ms: d.settle.as_millis() as u64,
+            vibration: d.vibration,
+            vibration_hz: d.vibration_hz,
+        }
+    }
+}
+
+impl VirtualArmSection {
+    fn default_speed() -> f64 {
+        Self::default().speed
+    }
+    fn default_accel() -> f64 {
+        Self::default().accel
+    }
+    fn default_home_speed() -> f64 {
+        Self::default().home_speed
+    }
+    fn default_travel() -> [f64; 2] {
+        Self::default().travel
+    }
+    fn default_pulloff() -> f64 {
+        Self::default().pulloff
+    }
+    fn default_power_up() -> f64 {
+        Self::default().power_up
+    }
+    fn default_settle_ms() -> u64 {
+        Self::default().settle_ms
+    }
+    fn default_vibration() -> f64 {
+        Self::default().vibration
+    }
+    fn default_vibration_hz() -> f64 {
+        Self::default().vibration_hz
+    }
+
+    /// The simulated arm's parameters; `home` is `[arm] home`.
+    pub fn arm_config(&self, home: bool) -> VirtualArmConfig {
+        VirtualArmConfig {
+            speed: self.speed,
+            accel: self.accel,
+            home_speed: self.home_speed,
+            travel: (self.travel[0], self.travel[1]),
+            pulloff: self.pulloff,
+            power_up: self.power_up,
+            home,
+            settle: std::time::Duration::from_millis(self.settle_ms),
+            vibration: self.vibration,
+            vibration_hz: self.vibration_hz,
         }
     }
 }
@@ -298,9 +411,9 @@ pub struct SessionConfig {
 /// Device overrides from the command line (see [`Config::apply_overrides`]).
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct Overrides {
-    /// `--camera /dev/video0` or `--camera replay:DIR`.
+    /// `--camera /dev/video0`, `--camera replay:DIR` or `--camera synth:SCENE`.
     pub camera: Option<String>,
-    /// `--arm grbl:TTY`.
+    /// `--arm grbl:TTY` or `--arm virtual`.
     pub arm: Option<String>,
     /// `--console TTY`.
     pub console: Option<String>,
@@ -365,6 +478,21 @@ impl fmt::Display for ConfigError {
 
 impl std::error::Error for ConfigError {}
 
+/// The dotted name of a `[arm.virtual]` field [`VirtualArmConfig::check`] names.
+fn virtual_field(field: &str) -> &'static str {
+    match field {
+        "speed" => "arm.virtual.speed",
+        "accel" => "arm.virtual.accel",
+        "home_speed" => "arm.virtual.home_speed",
+        "travel" => "arm.virtual.travel",
+        "pulloff" => "arm.virtual.pulloff",
+        "power_up" => "arm.virtual.power_up",
+        "vibration" => "arm.virtual.vibration",
+        "vibration_hz" => "arm.virtual.vibration_hz",
+        _ => "arm.virtual",
+    }
+}
+
 /// 1-based line and column of byte `offset` in `text`.
 fn line_col(text: &str, offset: usize) -> (usize, usize) {
     let before = &text[..offset.min(text.len())];
@@ -406,10 +534,11 @@ impl Config {
         Ok(cfg)
     }
 
-    /// Applies the command-line device overrides (`--camera /dev/video0|replay:DIR`,
-    /// `--arm grbl:TTY`, `--console TTY`, `--out DIR`), then re-validates. An override
-    /// replaces the whole choice (a `--camera replay:DIR` drops `device`, `--arm grbl:TTY`
-    /// drops `[arm.gpio]`).
+    /// Applies the command-line device overrides (`--camera
+    /// /dev/video0|replay:DIR|synth:SCENE`, `--arm grbl:TTY|virtual`, `--console TTY`, `--out
+    /// DIR`), then re-validates. An override replaces the whole choice (a `--camera
+    /// replay:DIR` drops `device`, `--arm grbl:TTY` drops `[arm.gpio]`); `--arm virtual`
+    /// keeps the file's `[arm.virtual]` table if it has one.
     pub fn apply_overrides(&mut self, o: &Overrides) -> Result<(), ConfigError> {
         let invalid = |field, reason| ConfigError::Invalid {
             path: PathBuf::from("<command line>"),
@@ -417,28 +546,44 @@ impl Config {
             reason,
         };
         if let Some(c) = &o.camera {
+            let cam = &mut self.camera;
             if let Some(dir) = c.strip_prefix("replay:") {
                 if dir.is_empty() {
                     return Err(invalid("--camera", "replay: needs a directory"));
                 }
-                self.camera.replay = Some(dir.into());
-                self.camera.device = None;
+                (cam.device, cam.replay, cam.synth) = (None, Some(dir.into()), None);
+            } else if let Some(scene) = c.strip_prefix("synth:") {
+                if scene.is_empty() {
+                    return Err(invalid(
+                        "--camera",
+                        "synth: needs a scene (stripes, marble or FILE.toml)",
+                    ));
+                }
+                (cam.device, cam.replay, cam.synth) = (None, None, Some(scene.into()));
             } else if c.is_empty() {
-                return Err(invalid("--camera", "give a device path or replay:DIR"));
+                return Err(invalid(
+                    "--camera",
+                    "give a device path, replay:DIR or synth:SCENE",
+                ));
             } else {
-                self.camera.device = Some(c.into());
-                self.camera.replay = None;
+                (cam.device, cam.replay, cam.synth) = (Some(c.into()), None, None);
             }
         }
         if let Some(a) = &o.arm {
-            let Some(tty) = a.strip_prefix("grbl:").filter(|t| !t.is_empty()) else {
-                return Err(invalid(
-                    "--arm",
-                    "expected grbl:TTY (e.g. grbl:/dev/ttyUSB0)",
-                ));
-            };
-            self.arm.grbl = Some(tty.to_string());
-            self.arm.gpio = None;
+            if a == "virtual" {
+                let keep = self.arm.virtual_arm.take().unwrap_or_default();
+                (self.arm.grbl, self.arm.gpio) = (None, None);
+                self.arm.virtual_arm = Some(keep);
+            } else {
+                let Some(tty) = a.strip_prefix("grbl:").filter(|t| !t.is_empty()) else {
+                    return Err(invalid(
+                        "--arm",
+                        "expected grbl:TTY (e.g. grbl:/dev/ttyUSB0) or virtual",
+                    ));
+                };
+                self.arm.grbl = Some(tty.to_string());
+                (self.arm.gpio, self.arm.virtual_arm) = (None, None);
+            }
         }
         if let Some(t) = &o.console {
             let keep = self.console.take();
@@ -458,8 +603,12 @@ impl Config {
     /// Checks the choices the types cannot express; returns the offending field.
     pub fn validate(&self) -> Result<(), (&'static str, &'static str)> {
         let c = &self.camera;
-        if c.device.is_some() == c.replay.is_some() {
-            return Err(("camera", "give exactly one of `device` or `replay`"));
+        let sources = [c.device.is_some(), c.replay.is_some(), c.synth.is_some()];
+        if sources.iter().filter(|&&s| s).count() != 1 {
+            return Err((
+                "camera",
+                "give exactly one of `device`, `replay` or `synth`",
+            ));
         }
         if c.buffers < 2 {
             return Err(("camera.buffers", "at least 2 buffers are needed to stream"));
@@ -473,8 +622,32 @@ impl Config {
             }
         }
         let a = &self.arm;
-        if a.grbl.is_some() == a.gpio.is_some() {
-            return Err(("arm", "give exactly one of `grbl` or an [arm.gpio] table"));
+        let drivers = [a.grbl.is_some(), a.gpio.is_some(), a.virtual_arm.is_some()];
+        if drivers.iter().filter(|&&d| d).count() != 1 {
+            return Err((
+                "arm",
+                "give exactly one of `grbl`, an [arm.gpio] or an [arm.virtual] table",
+            ));
+        }
+        if let Some(v) = &a.virtual_arm {
+            v.arm_config(a.home)
+                .check()
+                .map_err(|(field, reason)| (virtual_field(field), reason))?;
+        }
+        if c.synth.is_some() {
+            // The synthetic scene's light is the virtual arm's, on an arc in degrees.
+            if a.virtual_arm.is_none() {
+                return Err((
+                    "camera.synth",
+                    "the synthetic camera needs the virtual arm ([arm.virtual] or --arm virtual)",
+                ));
+            }
+            if a.units != Units::Deg {
+                return Err((
+                    "arm.units",
+                    "the synthetic scene's arm is rotary: units must be \"deg\"",
+                ));
+            }
         }
         if a.baud == 0 {
             return Err(("arm.baud", "must be positive"));
@@ -671,8 +844,59 @@ out = "out"
             .unwrap_err();
         assert_eq!(
             e.to_string(),
-            "<command line>: --arm: expected grbl:TTY (e.g. grbl:/dev/ttyUSB0)"
+            "<command line>: --arm: expected grbl:TTY (e.g. grbl:/dev/ttyUSB0) or virtual"
         );
+    }
+
+    #[test]
+    fn the_virtual_rig_config_and_overrides() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let v = Config::load(&dir.join("rig-virtual.toml")).unwrap();
+        assert_eq!(v.camera.source(), CameraSource::Synth("stripes"));
+        let ArmSource::Virtual(a) = v.arm.source() else {
+            panic!("rig-virtual.toml has no [arm.virtual]");
+        };
+        assert_eq!(a.arm_config(v.arm.home), VirtualArmConfig::default());
+        // --camera synth:... --arm virtual on the GRBL example.
+        let mut c = Config::load(&dir.join("rig-pi.toml")).unwrap();
+        c.apply_overrides(&Overrides {
+            camera: Some("synth:marble".into()),
+            arm: Some("virtual".into()),
+            ..Overrides::default()
+        })
+        .unwrap();
+        assert_eq!(c.camera.source(), CameraSource::Synth("marble"));
+        assert_eq!(
+            c.arm.source(),
+            ArmSource::Virtual(&VirtualArmSection::default())
+        );
+        // The synthetic camera without the virtual arm, an empty scene, a bad table value.
+        let mut g = Config::load(&dir.join("rig-pi.toml")).unwrap();
+        let e = g
+            .apply_overrides(&Overrides {
+                camera: Some("synth:stripes".into()),
+                ..Overrides::default()
+            })
+            .unwrap_err();
+        assert!(e.to_string().contains("camera.synth"), "{e}");
+        let e = g
+            .apply_overrides(&Overrides {
+                camera: Some("synth:".into()),
+                ..Overrides::default()
+            })
+            .unwrap_err();
+        assert!(e.to_string().contains("synth: needs a scene"), "{e}");
+        let text = MINIMAL.replace(
+            "grbl = \"/dev/ttyUSB0\"",
+            "[arm.virtual]\ntravel = [10.0, -10.0]",
+        );
+        let e = parse(&text).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "test.toml: arm.virtual.travel: must be [low, high] with low < high"
+        );
+        let text = MINIMAL.replace("grbl = \"/dev/ttyUSB0\"", "[arm.virtual]\nspeeed = 1.0");
+        assert!(matches!(parse(&text), Err(ConfigError::Syntax { .. })));
     }
 
     #[test]

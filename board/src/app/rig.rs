@@ -2,8 +2,8 @@
 //! share.
 //!
 //! [`run`] loads the TOML config (`--config FILE`), applies the command-line device
-//! overrides, opens the camera (V4L2 or `replay:DIR`), the arm (GRBL over serial or the GPIO
-//! stepper) and the console (the configured tty, or stdin/stdout with autostart when there is
+//! overrides, opens the camera (V4L2, `replay:DIR` or the virtual rig's `synth:SCENE`), the
+//! arm (GRBL over serial, the GPIO stepper or the virtual arm) and the console (the configured tty, or stdin/stdout with autostart when there is
 //! none), then runs the one session [`Pipeline`] with a [`RecordingWriter`] journal into
 //! `OUT/recording` and the results into `OUT`.
 //!
@@ -41,7 +41,7 @@ use super::console::{Console, ConsoleConfig};
 use super::error::{Mismatch, OneLine, RigError};
 use super::notify::{Notifier, Watchdog};
 use crate::clock::StdClock;
-use crate::device::{Arm, Camera, Settle};
+use crate::device::{Arm, Camera, LightTrack, Settle};
 use crate::session::{
     check_bracket, Control, Event, NoJournal, Observer, Outcome, Pipeline, Plan, Quiet,
     ResponsePlan, SessionError, State,
@@ -69,11 +69,14 @@ pub struct RigArgs {
     /// The TOML config (see board/rig-pi.toml, board/rig-gpio.toml).
     #[arg(long, value_name = "FILE")]
     pub config: PathBuf,
-    /// Camera override: a V4L2 device (/dev/videoN) or replay:DIR (a recording).
-    #[arg(long, value_name = "/dev/videoN|replay:DIR")]
+    /// Camera override: a V4L2 device (/dev/videoN), replay:DIR (a recording) or
+    /// synth:stripes|synth:marble|synth:FILE.toml (the virtual rig's synthetic scene; needs
+    /// --arm virtual).
+    #[arg(long, value_name = "/dev/videoN|replay:DIR|synth:SCENE")]
     pub camera: Option<String>,
-    /// Arm override: a GRBL controller on a serial port, grbl:TTY.
-    #[arg(long, value_name = "grbl:TTY")]
+    /// Arm override: a GRBL controller on a serial port, grbl:TTY, or the simulated arm,
+    /// virtual.
+    #[arg(long, value_name = "grbl:TTY|virtual")]
     pub arm: Option<String>,
     /// Console override: the tty for status lines and commands.
     #[arg(long, value_name = "TTY")]
@@ -185,13 +188,16 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
     let out = cfg.session.out.clone();
     let rec_dir = out.join(RECORDING_DIR);
 
-    // Camera, and the header and plan that go with it.
+    // Camera, and the header and plan that go with it. The track is where a virtual arm's
+    // light is: the virtual arm moves it, the synthetic camera renders it; no other device
+    // touches it.
+    let track = LightTrack::new();
     let OpenedCamera {
         mut camera,
         header,
         positions,
         exposures_s,
-    } = open_camera(&cfg)?;
+    } = open_camera(&cfg, &track)?;
     // The bracket must be able to give the camera's response: checked now, before the arm
     // homes or moves (a one-exposure bracket on an 8-bit camera used to fail only after
     // homing, a move and a capture).
@@ -211,7 +217,9 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
     let mut owned_arm: Option<Box<dyn Arm>> = None;
     let live_arm: &mut dyn Arm = match hooks.arm {
         Some(a) => a,
-        None => owned_arm.insert(open_arm(&cfg, &positions)?).as_mut(),
+        None => owned_arm
+            .insert(open_arm(&cfg, &positions, &track)?)
+            .as_mut(),
     };
     let settle = Duration::from_millis(cfg.session.settle_ms);
     let mut arm = Settle::new(live_arm, settle, StdClock::new());
@@ -377,9 +385,25 @@ struct OpenedCamera {
 /// Opens the configured camera. This is the one place the rig tells a recording from a
 /// device, as [`open_arm`] tells GRBL from GPIO: a V4L2 camera gets the config's header and
 /// plan; a replay camera can only serve what its recording holds, so it brings the
-/// recording's. From here on the pipeline sees a [`Camera`].
-fn open_camera(cfg: &Config) -> Result<OpenedCamera, RigError> {
+/// recording's; the synthetic camera brings its scene's header (camera, intrinsics,
+/// geometry) with the config's plan, and renders the light on `track`. From here on the
+/// pipeline sees a [`Camera`].
+fn open_camera(cfg: &Config, track: &LightTrack) -> Result<OpenedCamera, RigError> {
     match cfg.camera.source() {
+        CameraSource::Synth(name) => {
+            use crate::synth::{recording_header, Scene, SynthCamera};
+            let what = || format!("camera synth:{name}");
+            let scene = Scene::named(name).map_err(|e| device(what(), e))?;
+            let cam = SynthCamera::new(scene, track.clone(), StdClock::new())
+                .map_err(|e| device(what(), e))?;
+            let exposures_s = cfg.session.exposures_s.clone();
+            Ok(OpenedCamera {
+                header: recording_header(cam.scene(), exposures_s.clone()),
+                camera: Box::new(cam),
+                positions: cfg.session.positions.clone(),
+                exposures_s,
+            })
+        }
         CameraSource::Replay(dir) => {
             let manifest = read_manifest(dir).map_err(|e| device("replay camera".into(), e))?;
             if manifest.positions.is_empty() {
@@ -437,9 +461,20 @@ fn open_camera(cfg: &Config) -> Result<OpenedCamera, RigError> {
 }
 
 /// Opens the configured arm; a GRBL arm also checks that `positions` stay inside the
-/// machine's travel (read by `$$`) before anything moves.
-fn open_arm(cfg: &Config, positions: &[f64]) -> Result<Box<dyn Arm>, RigError> {
+/// machine's travel (read by `$$`) before anything moves, the virtual arm inside its
+/// `[arm.virtual] travel`; the virtual arm carries the light of `track`.
+fn open_arm(cfg: &Config, positions: &[f64], track: &LightTrack) -> Result<Box<dyn Arm>, RigError> {
     match cfg.arm.source() {
+        ArmSource::Virtual(v) => {
+            let arm = crate::device::VirtualArm::new(
+                v.arm_config(cfg.arm.home),
+                StdClock::new(),
+                track.clone(),
+            );
+            arm.check_plan(positions)
+                .map_err(|e| device("arm: virtual: session.positions".into(), e))?;
+            Ok(Box::new(arm))
+        }
         #[cfg(feature = "serial")]
         ArmSource::Grbl(tty) => {
             use crate::device::{open_serial, GrblArm, GrblConfig};

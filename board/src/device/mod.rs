@@ -10,12 +10,14 @@
 //!   arm/stepper      StepperArm: step/dir/enable + home switch over embedded-hal pins
 //!   arm/linux_gpio   the stepper's pins on Linux GPIO character devices (feature `gpio`)
 //!   arm/settle       Settle: any arm, waiting a fixed time after each move (vibration)
+//!   arm/virtual_arm  VirtualArm: the virtual rig's simulated arm, and the LightTrack a
+//!                    synthetic camera (crate::synth) reads the light's position from
 //! ```
 //!
 //! Drivers import only this room, [`crate::protocol`] and [`crate::clock`]: never the
 //! session, the storage or the app (a driver takes its own parameters, not the config).
-//! Replay devices (a recording as a camera and an arm) are in [`crate::storage`]; the session
-//! never asks which it has.
+//! Replay devices (a recording as a camera and an arm) are in [`crate::storage`], the
+//! synthetic camera in [`crate::synth`]; the session never asks which it has.
 //!
 //! Who owns what: the camera owns its frame buffers and *lends* each accepted frame to the
 //! closure given to [`Camera::capture`] (like smoltcp's `Device` tokens); the consumer folds
@@ -36,6 +38,7 @@ pub use arm::{
     NoPin, OutsideTravel, ProtocolError, Settle, StepperArm, StepperConfig, StepperError, Trace,
     MAX_RX_LINE,
 };
+pub use arm::{LightTrack, VirtualArm, VirtualArmConfig, VirtualArmError};
 pub use camera::{gate, pixfmt};
 #[cfg(feature = "v4l")]
 pub use camera::{V4lCamera, V4lConfig, V4lError};

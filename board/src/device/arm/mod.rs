@@ -1,5 +1,6 @@
 //! Light arms: GRBL over a byte transport, and a step/dir stepper over embedded-hal pins
-//! (with its Linux GPIO pins behind feature `gpio`).
+//! (with its Linux GPIO pins behind feature `gpio`), and the simulated arm of the virtual
+//! rig.
 
 mod grbl;
 mod lines;
@@ -7,6 +8,7 @@ mod lines;
 mod linux_gpio;
 mod settle;
 mod stepper;
+mod virtual_arm;
 
 #[cfg(feature = "serial")]
 pub use grbl::{open_serial, SerialOpenError, SerialTransport, DEFAULT_BAUD};
@@ -22,3 +24,4 @@ pub use linux_gpio::{
 };
 pub use settle::Settle;
 pub use stepper::{trapezoid_intervals_ns, NoPin, StepperArm, StepperConfig, StepperError};
+pub use virtual_arm::{LightTrack, VirtualArm, VirtualArmConfig, VirtualArmError};

@@ -14,10 +14,10 @@
 //! exposure `X = radiance × seconds`. Pixel (i, j) has its centre at (i + 0.5, j + 0.5);
 //! its ray is `((u − cx)/fx, −(v − cy)/fy, −1)` (image rows grow downward, y grows up).
 
+use crate::storage::imageio::LdrImage;
 use spherefit::rng::XorShift64;
 use spherefit::ward::Ward;
 use spherefit::HdrImage;
-use spherefit_board::storage::imageio::LdrImage;
 
 use super::scene::{cross, dot, ResponseSpec, Scene};
 use super::texture::{normalize, weights};
@@ -144,7 +144,8 @@ pub struct CardTruth {
 /// One light position's truth.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LightTruth {
-    /// Arm angle commanded (and reported: the synthetic arm is exact), degrees.
+    /// Arm angle the light stands at (for `spherefit synth`: commanded and reported, the
+    /// synthetic arm is exact), degrees.
     pub commanded_deg: f64,
     /// Light position, mm.
     pub position_mm: [f64; 3],
@@ -207,7 +208,8 @@ pub struct Response {
 }
 
 impl Response {
-    fn of(r: &ResponseSpec) -> Response {
+    /// The response `r` describes.
+    pub fn of(r: &ResponseSpec) -> Response {
         Response {
             ln_mid: r.ln_mid,
             width: r.width,
@@ -301,174 +303,234 @@ pub const LIT_COS: f64 = 0.05;
 /// Sub-samples per side on outline pixels.
 const SS: usize = 4;
 
-/// Renders `scene` with sensor-noise seed `seed`. The scene must have passed
-/// [`Scene::validate`] (scene files and presets do).
-pub fn render(scene: &Scene, seed: u64) -> Rendered {
-    let cam = Pinhole::of(scene);
-    let (w, h) = (scene.camera.width, scene.camera.height);
-    let npx = w as usize * h as usize;
+/// The scene cast once: every pixel's surface (centre ray, and the 4×4 sub-samples of
+/// outline pixels), the shaders, and the truth that does not depend on the light. A light
+/// position is then one [`Stage::radiance`] away: [`render`] shades the scene's own
+/// positions; the synthetic camera ([`super::SynthCamera`]) shades wherever the arm is.
+pub struct Stage {
+    width: u32,
+    height: u32,
+    /// Objects: index 0 target, 1 card, 2.. balls, each with its label.
+    shapes: Vec<(u8, Shape)>,
+    /// Per pixel, what its centre ray hits.
+    surf: Vec<Option<Surface>>,
+    /// Mixed outline pixels and their sub-samples.
+    mixed_px: Vec<(usize, Vec<Option<Surface>>)>,
+    target_brdf: [WardBrdf; 2],
+    ball_brdf: Vec<WardBrdf>,
+    card_brdf: WardBrdf,
+    /// Stray-light irradiance (`light.ambient`).
+    ambient: [f64; 3],
+    /// Background radiance (`light.background`).
+    background: [f64; 3],
+    cam: Pinhole,
+    card: CardTruth,
+    labels: Vec<u8>,
+    mixed: Vec<bool>,
+    weight_scale: [f64; 2],
+    materials: [Ward; 2],
+    weights_px: Vec<[f32; 2]>,
+}
 
-    // Objects: index 0 target, 1 card, 2.. balls (label = index + 1 for target and card).
-    let card = card_truth(scene, &cam);
-    let mut shapes = vec![
-        (
-            label::TARGET,
-            Shape::Sphere {
-                c: scene.target.centre_mm,
-                r: scene.target.radius_mm,
-            },
-        ),
-        (
-            label::CARD,
-            Shape::Card {
-                c: card.centre_mm,
-                n: card.normal,
-                right: normalize(cross(card.up, card.normal)),
-                up: card.up,
-                h: card.size_mm / 2.0,
-            },
-        ),
-    ];
-    for (k, b) in scene.balls.iter().enumerate() {
-        shapes.push((
-            label::BALL0 + k as u8,
-            Shape::Sphere {
-                c: b.centre_mm,
-                r: b.radius_mm,
-            },
-        ));
+impl core::fmt::Debug for Stage {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Stage")
+            .field("width", &self.width)
+            .field("height", &self.height)
+            .field("mixed_pixels", &self.mixed_px.len())
+            .finish_non_exhaustive()
     }
+}
 
-    let c_t = scene.target.centre_mm;
-    let r_t = scene.target.radius_mm;
-    let cast = |u: f64, v: f64| -> Option<Surface> {
-        let d = cam.ray(u, v);
-        let mut best: Option<(f64, u8, [f64; 3])> = None;
-        for (lab, s) in &shapes {
-            if let Some((t, n)) = s.hit([0.0; 3], d, 0.0) {
-                if best.is_none_or(|b| t < b.0) {
-                    best = Some((t, *lab, n));
+impl Stage {
+    /// Casts `scene`'s primary rays. The scene must have passed [`Scene::validate`] (scene
+    /// files and presets do).
+    pub fn new(scene: &Scene) -> Stage {
+        let cam = Pinhole::of(scene);
+        let (w, h) = (scene.camera.width, scene.camera.height);
+        let npx = w as usize * h as usize;
+
+        // Objects: index 0 target, 1 card, 2.. balls (label = index + 1 for target and card).
+        let card = card_truth(scene, &cam);
+        let mut shapes = vec![
+            (
+                label::TARGET,
+                Shape::Sphere {
+                    c: scene.target.centre_mm,
+                    r: scene.target.radius_mm,
+                },
+            ),
+            (
+                label::CARD,
+                Shape::Card {
+                    c: card.centre_mm,
+                    n: card.normal,
+                    right: normalize(cross(card.up, card.normal)),
+                    up: card.up,
+                    h: card.size_mm / 2.0,
+                },
+            ),
+        ];
+        for (k, b) in scene.balls.iter().enumerate() {
+            shapes.push((
+                label::BALL0 + k as u8,
+                Shape::Sphere {
+                    c: b.centre_mm,
+                    r: b.radius_mm,
+                },
+            ));
+        }
+
+        let c_t = scene.target.centre_mm;
+        let r_t = scene.target.radius_mm;
+        let cast = |u: f64, v: f64| -> Option<Surface> {
+            let d = cam.ray(u, v);
+            let mut best: Option<(f64, u8, [f64; 3])> = None;
+            for (lab, s) in &shapes {
+                if let Some((t, n)) = s.hit([0.0; 3], d, 0.0) {
+                    if best.is_none_or(|b| t < b.0) {
+                        best = Some((t, *lab, n));
+                    }
+                }
+            }
+            best.map(|(t, label, n)| {
+                let x = scale(d, t);
+                let gamma = if label == label::TARGET {
+                    weights(&scene.target.texture, scale(sub(x, c_t), 1.0 / r_t))
+                } else {
+                    [0.0; 2]
+                };
+                Surface { label, x, n, gamma }
+            })
+        };
+        let label_of = |s: &Option<Surface>| s.as_ref().map_or(label::BACKGROUND, |s| s.label);
+
+        // Primary rays through the pixel centres, once.
+        let mut surf: Vec<Option<Surface>> = Vec::with_capacity(npx);
+        for j in 0..h {
+            for i in 0..w {
+                surf.push(cast(i as f64 + 0.5, j as f64 + 0.5));
+            }
+        }
+        let labels: Vec<u8> = surf.iter().map(label_of).collect();
+
+        // Outline pixels: a pixel beside one of another label is cast again with SS×SS
+        // sub-samples; if they do not all hit the pixel centre's object it is *mixed*, and its
+        // radiance is their mean (a sensor integrates over the pixel), so outlines are
+        // anti-aliased. Every other pixel is its centre sample, the model later stages assume.
+        let mut mixed_px: Vec<(usize, Vec<Option<Surface>>)> = Vec::new();
+        let mut mixed = vec![false; npx];
+        for j in 0..h as i64 {
+            for i in 0..w as i64 {
+                let idx = j as usize * w as usize + i as usize;
+                let lab = labels[idx];
+                let edge = (-1..=1).any(|dj: i64| {
+                    (-1..=1).any(|di: i64| {
+                        let (x, y) = (i + di, j + dj);
+                        x >= 0
+                            && y >= 0
+                            && x < w as i64
+                            && y < h as i64
+                            && labels[y as usize * w as usize + x as usize] != lab
+                    })
+                });
+                if !edge {
+                    continue;
+                }
+                let subs: Vec<Option<Surface>> = (0..SS * SS)
+                    .map(|q| {
+                        cast(
+                            i as f64 + ((q % SS) as f64 + 0.5) / SS as f64,
+                            j as f64 + ((q / SS) as f64 + 0.5) / SS as f64,
+                        )
+                    })
+                    .collect();
+                if subs.iter().any(|s| label_of(s) != lab) {
+                    mixed[idx] = true;
+                    mixed_px.push((idx, subs));
                 }
             }
         }
-        best.map(|(t, label, n)| {
-            let x = scale(d, t);
-            let gamma = if label == label::TARGET {
-                weights(&scene.target.texture, scale(sub(x, c_t), 1.0 / r_t))
-            } else {
-                [0.0; 2]
-            };
-            Surface { label, x, n, gamma }
-        })
-    };
-    let label_of = |s: &Option<Surface>| s.as_ref().map_or(label::BACKGROUND, |s| s.label);
 
-    // Primary rays through the pixel centres, once.
-    let mut surf: Vec<Option<Surface>> = Vec::with_capacity(npx);
-    for j in 0..h {
-        for i in 0..w {
-            surf.push(cast(i as f64 + 0.5, j as f64 + 0.5));
-        }
-    }
-    let labels: Vec<u8> = surf.iter().map(label_of).collect();
-
-    // Outline pixels: a pixel beside one of another label is cast again with SS×SS
-    // sub-samples; if they do not all hit the pixel centre's object it is *mixed*, and its
-    // radiance is their mean (a sensor integrates over the pixel), so outlines are
-    // anti-aliased. Every other pixel is its centre sample, the model later stages assume.
-    let mut mixed_px: Vec<(usize, Vec<Option<Surface>>)> = Vec::new();
-    let mut mixed = vec![false; npx];
-    for j in 0..h as i64 {
-        for i in 0..w as i64 {
-            let idx = j as usize * w as usize + i as usize;
-            let lab = labels[idx];
-            let edge = (-1..=1).any(|dj: i64| {
-                (-1..=1).any(|di: i64| {
-                    let (x, y) = (i + di, j + dj);
-                    x >= 0
-                        && y >= 0
-                        && x < w as i64
-                        && y < h as i64
-                        && labels[y as usize * w as usize + x as usize] != lab
-                })
-            });
-            if !edge {
-                continue;
-            }
-            let subs: Vec<Option<Surface>> = (0..SS * SS)
-                .map(|q| {
-                    cast(
-                        i as f64 + ((q % SS) as f64 + 0.5) / SS as f64,
-                        j as f64 + ((q / SS) as f64 + 0.5) / SS as f64,
-                    )
-                })
-                .collect();
-            if subs.iter().any(|s| label_of(s) != lab) {
-                mixed[idx] = true;
-                mixed_px.push((idx, subs));
-            }
-        }
-    }
-
-    // Weights under the convention: divide by each material's 99.5th percentile over the
-    // target's whole (not mixed) pixels.
-    let raw: Vec<[f64; 2]> = surf
-        .iter()
-        .map(|s| s.as_ref().map_or([0.0; 2], |s| s.gamma))
-        .collect();
-    let mut weight_scale = [1.0; 2];
-    for (m, ws) in weight_scale.iter_mut().enumerate() {
-        let mut v: Vec<f64> = (0..npx)
-            .filter(|&i| labels[i] == label::TARGET && !mixed[i])
-            .map(|i| raw[i][m])
+        // Weights under the convention: divide by each material's 99.5th percentile over the
+        // target's whole (not mixed) pixels.
+        let raw: Vec<[f64; 2]> = surf
+            .iter()
+            .map(|s| s.as_ref().map_or([0.0; 2], |s| s.gamma))
             .collect();
-        if let Some(p) = percentile(&mut v, 0.995) {
-            if p > 0.0 {
-                *ws = p;
+        let mut weight_scale = [1.0; 2];
+        for (m, ws) in weight_scale.iter_mut().enumerate() {
+            let mut v: Vec<f64> = (0..npx)
+                .filter(|&i| labels[i] == label::TARGET && !mixed[i])
+                .map(|i| raw[i][m])
+                .collect();
+            if let Some(p) = percentile(&mut v, 0.995) {
+                if p > 0.0 {
+                    *ws = p;
+                }
             }
         }
-    }
-    let raw_materials: [Ward; 2] = scene.target.materials.map(Ward::from);
-    let materials: [Ward; 2] = core::array::from_fn(|m| {
-        let s = weight_scale[m];
-        let w = raw_materials[m];
-        Ward {
-            rho_d: w.rho_d.map(|x| x * s),
-            rho_s: w.rho_s.map(|x| x * s),
-            beta: w.beta,
-        }
-    });
-    let weights_px: Vec<[f32; 2]> = raw
-        .iter()
-        .map(|g| {
-            [
-                (g[0] / weight_scale[0]) as f32,
-                (g[1] / weight_scale[1]) as f32,
-            ]
-        })
-        .collect();
+        let raw_materials: [Ward; 2] = scene.target.materials.map(Ward::from);
+        let materials: [Ward; 2] = core::array::from_fn(|m| {
+            let s = weight_scale[m];
+            let w = raw_materials[m];
+            Ward {
+                rho_d: w.rho_d.map(|x| x * s),
+                rho_s: w.rho_s.map(|x| x * s),
+                beta: w.beta,
+            }
+        });
+        let weights_px: Vec<[f32; 2]> = raw
+            .iter()
+            .map(|g| {
+                [
+                    (g[0] / weight_scale[0]) as f32,
+                    (g[1] / weight_scale[1]) as f32,
+                ]
+            })
+            .collect();
 
-    let lights = light_truth(scene);
-    // The renderer's own BRDF evaluation (`super::ward`), from the same parameters.
-    let shader = |w: &Ward| WardBrdf {
-        rho_d: w.rho_d,
-        rho_s: w.rho_s,
-        alpha: w.beta,
-    };
-    let target_brdf: [WardBrdf; 2] = raw_materials.map(|w| shader(&w));
-    let ball_brdf: Vec<WardBrdf> = scene
-        .balls
-        .iter()
-        .map(|b| shader(&Ward::from(b.material)))
-        .collect();
-    let card_brdf = WardBrdf {
-        rho_d: [card.albedo; 3],
-        rho_s: [0.0; 3],
-        alpha: 1.0,
-    };
-    // Stray light: (ρd + ρs)/π · ambient, whatever the light.
-    let a = scene.light.ambient;
-    let ambient = |s: &Surface| -> [f64; 3] {
+        // The renderer's own BRDF evaluation (`super::ward`), from the same parameters.
+        let shader = |w: &Ward| WardBrdf {
+            rho_d: w.rho_d,
+            rho_s: w.rho_s,
+            alpha: w.beta,
+        };
+        let target_brdf: [WardBrdf; 2] = raw_materials.map(|w| shader(&w));
+        let ball_brdf: Vec<WardBrdf> = scene
+            .balls
+            .iter()
+            .map(|b| shader(&Ward::from(b.material)))
+            .collect();
+        let card_brdf = WardBrdf {
+            rho_d: [card.albedo; 3],
+            rho_s: [0.0; 3],
+            alpha: 1.0,
+        };
+        Stage {
+            width: w,
+            height: h,
+            shapes,
+            surf,
+            mixed_px,
+            target_brdf,
+            ball_brdf,
+            card_brdf,
+            ambient: scene.light.ambient,
+            background: scene.light.background,
+            cam,
+            card,
+            labels,
+            mixed,
+            weight_scale,
+            materials,
+            weights_px,
+        }
+    }
+
+    /// Stray light: (ρd + ρs)/π · ambient, whatever the light.
+    fn ambient(&self, s: &Surface) -> [f64; 3] {
+        let a = self.ambient;
         if a == [0.0; 3] {
             return [0.0; 3];
         }
@@ -477,27 +539,29 @@ pub fn render(scene: &Scene, seed: u64) -> Rendered {
         core::array::from_fn(|c| {
             let k = match s.label {
                 label::TARGET => {
-                    s.gamma[0] * refl(&target_brdf[0], c) + s.gamma[1] * refl(&target_brdf[1], c)
+                    s.gamma[0] * refl(&self.target_brdf[0], c)
+                        + s.gamma[1] * refl(&self.target_brdf[1], c)
                 }
-                label::CARD => refl(&card_brdf, c),
-                k => refl(&ball_brdf[(k - label::BALL0) as usize], c),
+                label::CARD => refl(&self.card_brdf, c),
+                k => refl(&self.ball_brdf[(k - label::BALL0) as usize], c),
             };
             k * a[c]
         })
-    };
-    // Radiance of one surface sample, and whether another object shadows it.
-    let shade = |s: &Surface, light: &LightTruth| -> ([f64; 3], bool) {
+    }
+
+    /// Radiance of one surface sample, and whether another object shadows it.
+    fn shade(&self, s: &Surface, light: &LightTruth) -> ([f64; 3], bool) {
         let to_l = sub(light.position_mm, s.x);
         let r2 = dot(to_l, to_l);
         let dist = libm::sqrt(r2);
         let l = scale(to_l, 1.0 / dist);
         let v = normalize(scale(s.x, -1.0));
-        let amb = ambient(s);
+        let amb = self.ambient(s);
         // Not lit or not seen: the ambient term only.
         if !(dot(s.n, l) > 0.0 && dot(s.n, v) > 0.0) {
             return (amb, false);
         }
-        let blocked = shapes.iter().any(|(lab, sh)| {
+        let blocked = self.shapes.iter().any(|(lab, sh)| {
             *lab != s.label && sh.hit(s.x, l, 1e-6).is_some_and(|(t, _)| t < dist)
         });
         if blocked {
@@ -506,50 +570,39 @@ pub fn render(scene: &Scene, seed: u64) -> Rendered {
         let e = light.intensity.map(|i| i / r2);
         let px = match s.label {
             label::TARGET => {
-                let a = target_brdf[0].radiance(s.n, l, v, e);
-                let b = target_brdf[1].radiance(s.n, l, v, e);
+                let a = self.target_brdf[0].radiance(s.n, l, v, e);
+                let b = self.target_brdf[1].radiance(s.n, l, v, e);
                 core::array::from_fn(|c| s.gamma[0] * a[c] + s.gamma[1] * b[c])
             }
-            label::CARD => card_brdf.radiance(s.n, l, v, e),
-            k => ball_brdf[(k - label::BALL0) as usize].radiance(s.n, l, v, e),
+            label::CARD => self.card_brdf.radiance(s.n, l, v, e),
+            k => self.ball_brdf[(k - label::BALL0) as usize].radiance(s.n, l, v, e),
         };
         (core::array::from_fn(|c| px[c] + amb[c]), false)
-    };
+    }
 
-    // How many positions light each truth pixel with n·l > LIT_COS (the fit issue's "lit").
-    let lit: Vec<u8> = surf
-        .iter()
-        .enumerate()
-        .map(|(i, s)| match s {
-            Some(s) if s.label == label::TARGET && !mixed[i] => lights
-                .iter()
-                .filter(|l| dot(s.n, normalize(sub(l.position_mm, s.x))) > LIT_COS)
-                .count()
-                .min(255) as u8,
-            _ => 0,
-        })
-        .collect();
-
-    let mut cast_shadowed = 0;
-    let mut radiance = Vec::with_capacity(lights.len());
-    for light in &lights {
-        let bg = scene.light.background.map(|x| x as f32);
-        let mut rgb: Vec<[f32; 3]> = surf
+    /// The noiseless radiance under `light` (valid everywhere), and the number of object
+    /// pixels in a cast shadow.
+    pub fn radiance(&self, light: &LightTruth) -> (HdrImage, usize) {
+        let npx = self.width as usize * self.height as usize;
+        let mut cast_shadowed = 0;
+        let bg = self.background.map(|x| x as f32);
+        let mut rgb: Vec<[f32; 3]> = self
+            .surf
             .iter()
             .map(|s| {
                 s.as_ref().map_or(bg, |s| {
-                    let (px, blocked) = shade(s, light);
+                    let (px, blocked) = self.shade(s, light);
                     cast_shadowed += blocked as usize;
                     px.map(|x| x as f32)
                 })
             })
             .collect();
-        for (idx, subs) in &mixed_px {
+        for (idx, subs) in &self.mixed_px {
             let mut acc = [0.0f64; 3];
             for s in subs {
                 let px = match s {
-                    Some(s) => shade(s, light).0,
-                    None => scene.light.background,
+                    Some(s) => self.shade(s, light).0,
+                    None => self.background,
                 };
                 for c in 0..3 {
                     acc[c] += px[c];
@@ -557,9 +610,44 @@ pub fn render(scene: &Scene, seed: u64) -> Rendered {
             }
             rgb[*idx] = acc.map(|x| (x / subs.len() as f64) as f32);
         }
-        radiance.push(
-            HdrImage::from_parts(w, h, rgb, vec![true; npx]).expect("sizes agree by construction"),
-        );
+        let img = HdrImage::from_parts(self.width, self.height, rgb, vec![true; npx])
+            .expect("sizes agree by construction");
+        (img, cast_shadowed)
+    }
+
+    /// How many of `lights` light each truth pixel with n·l > [`LIT_COS`] (0 elsewhere).
+    fn lit(&self, lights: &[LightTruth]) -> Vec<u8> {
+        self.surf
+            .iter()
+            .enumerate()
+            .map(|(i, s)| match s {
+                Some(s) if s.label == label::TARGET && !self.mixed[i] => lights
+                    .iter()
+                    .filter(|l| dot(s.n, normalize(sub(l.position_mm, s.x))) > LIT_COS)
+                    .count()
+                    .min(255)
+                    as u8,
+                _ => 0,
+            })
+            .collect()
+    }
+}
+
+/// Renders `scene` with sensor-noise seed `seed`: the scene's own light positions, each
+/// exposed through its bracket. The scene must have passed [`Scene::validate`] (scene
+/// files and presets do).
+pub fn render(scene: &Scene, seed: u64) -> Rendered {
+    let stage = Stage::new(scene);
+    let lights = light_truth(scene);
+    // How many positions light each truth pixel with n·l > LIT_COS (the fit issue's "lit").
+    let lit = stage.lit(&lights);
+
+    let mut cast_shadowed = 0;
+    let mut radiance = Vec::with_capacity(lights.len());
+    for light in &lights {
+        let (img, shadowed) = stage.radiance(light);
+        cast_shadowed += shadowed;
+        radiance.push(img);
     }
 
     let response = Response::of(&scene.response);
@@ -576,12 +664,22 @@ pub fn render(scene: &Scene, seed: u64) -> Rendered {
         })
         .collect();
 
+    let cam = stage.cam;
     let sphere = |c: [f64; 3], r: f64| SphereTruth {
         centre_mm: c,
         radius_mm: r,
         outline: outline(&cam, c, r),
         centre_projection_px: cam.project(c),
     };
+    let Stage {
+        card,
+        labels,
+        mixed,
+        weight_scale,
+        materials,
+        weights_px,
+        ..
+    } = stage;
     let truth = Truth {
         camera: cam,
         materials,
@@ -590,7 +688,7 @@ pub fn render(scene: &Scene, seed: u64) -> Rendered {
         mixed,
         lit,
         weight_scale,
-        target: sphere(c_t, r_t),
+        target: sphere(scene.target.centre_mm, scene.target.radius_mm),
         balls: scene
             .balls
             .iter()
@@ -656,43 +754,50 @@ pub fn frame_seed(seed: u64, k: usize, j: usize) -> u64 {
     z ^ (z >> 31)
 }
 
-/// The light positions of `scene`.
+/// The light positions of `scene`: [`light_at`] each of its arm angles, in capture order.
 pub fn light_truth(scene: &Scene) -> Vec<LightTruth> {
-    let l = &scene.light;
-    let pivot = l.pivot_mm.unwrap_or(scene.target.centre_mm);
-    let e = l.elevation_deg.to_radians();
     scene
         .commanded_deg()
         .into_iter()
-        .map(|deg| {
-            let th = deg.to_radians();
-            let p = add(
-                pivot,
-                scale(
-                    [
-                        libm::sin(th) * libm::cos(e),
-                        libm::sin(e),
-                        libm::cos(th) * libm::cos(e),
-                    ],
-                    l.radius_mm,
-                ),
-            );
-            let d = sub(p, scene.target.centre_mm);
-            let dist = libm::sqrt(dot(d, d));
-            LightTruth {
-                commanded_deg: deg,
-                position_mm: p,
-                direction: scale(d, 1.0 / dist),
-                distance_mm: dist,
-                intensity: l.intensity,
-                highlights_px: scene
-                    .balls
-                    .iter()
-                    .map(|b| Pinhole::of(scene).project(mirror_point(b.centre_mm, b.radius_mm, p)))
-                    .collect(),
-            }
-        })
+        .map(|deg| light_at(scene, deg))
         .collect()
+}
+
+/// The light when the arm stands at `deg` degrees: the arm geometry of
+/// [`super::LightSpec`], an arc of radius `light.radius_mm` about `light.pivot_mm` (default
+/// the target's centre) at elevation `e = light.elevation_deg`, the angle θ = `deg` the
+/// azimuth from the camera direction (+z) toward +x:
+/// position = pivot + R·(sin θ cos e, sin e, cos θ cos e).
+pub fn light_at(scene: &Scene, deg: f64) -> LightTruth {
+    let l = &scene.light;
+    let pivot = l.pivot_mm.unwrap_or(scene.target.centre_mm);
+    let e = l.elevation_deg.to_radians();
+    let th = deg.to_radians();
+    let p = add(
+        pivot,
+        scale(
+            [
+                libm::sin(th) * libm::cos(e),
+                libm::sin(e),
+                libm::cos(th) * libm::cos(e),
+            ],
+            l.radius_mm,
+        ),
+    );
+    let d = sub(p, scene.target.centre_mm);
+    let dist = libm::sqrt(dot(d, d));
+    LightTruth {
+        commanded_deg: deg,
+        position_mm: p,
+        direction: scale(d, 1.0 / dist),
+        distance_mm: dist,
+        intensity: l.intensity,
+        highlights_px: scene
+            .balls
+            .iter()
+            .map(|b| Pinhole::of(scene).project(mirror_point(b.centre_mm, b.radius_mm, p)))
+            .collect(),
+    }
 }
 
 /// The point of the sphere (c, r) whose normal bisects the directions to `light` and to

@@ -1,0 +1,197 @@
+//! The virtual rig (issue 14 item 1): `spherefit-rig --config board/rig-virtual.toml
+//! --camera synth:SCENE --arm virtual` runs the whole session with no hardware, through
+//! `app::run_with` (what the binary runs):
+//!
+//! * at the scene's own arm angles and bracket it records `spherefit synth`'s frames, byte
+//!   for byte (the arm geometry maps each plan position to the scene's light);
+//! * `spherefit replay` of its recording gives the rig's `material.json`, `weights.exr` and
+//!   `fit-history.json` byte for byte, and so does the replay of `spherefit synth`'s;
+//! * bad choices fail before anything moves, naming the field or file.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use spherefit_board::app::{self, ConsoleIo, Hooks, OneLine, RigArgs};
+use spherefit_board::session::Outcome;
+use spherefit_board::storage::read_manifest;
+use spherefit_testkit::transcript::{Keys, Transcript};
+
+use crate::util;
+
+/// The fit's outputs that must come out bit-identical from the same frames.
+const FIT_OUTPUTS: [&str; 3] = ["material.json", "weights.exr", "fit-history.json"];
+
+/// The stripes preset at 480×360: small enough for a quick session, large enough for the
+/// layout (target, balls, card) to be found.
+const SCENE: &str = "preset = \"stripes\"\n[camera]\nwidth = 480\nheight = 360\n";
+
+fn board_file(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../board")
+        .join(name)
+}
+
+fn args(config: &Path, camera: &str, out: &Path) -> RigArgs {
+    RigArgs {
+        config: config.to_path_buf(),
+        camera: Some(camera.to_string()),
+        arm: Some("virtual".into()),
+        console: None,
+        out: Some(out.to_path_buf()),
+        resume: false,
+    }
+}
+
+fn hooks() -> (Hooks<'static>, Transcript) {
+    let (keys, _tx) = Keys::new();
+    let out = Transcript::default();
+    let io = ConsoleIo {
+        input: Box::new(keys),
+        output: Box::new(out.clone()),
+        autostart: true,
+    };
+    let h = Hooks {
+        console: Some(io),
+        ..Hooks::default()
+    };
+    (h, out)
+}
+
+#[track_caller]
+fn assert_same_fit(a: &Path, b: &Path, what: &str) {
+    for name in FIT_OUTPUTS {
+        let (x, y) = (a.join(name), b.join(name));
+        let read = |p: &Path| std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        assert!(
+            read(&x) == read(&y),
+            "{what}: {} and {} differ",
+            x.display(),
+            y.display()
+        );
+    }
+}
+
+#[test]
+fn virtual_rig_records_synths_frames_and_replays_to_the_same_material() {
+    // `spherefit synth --scene DIR/scene.toml --out DIR/rec`.
+    let (tmp, src) = util::synth(SCENE, &[]);
+    let scene = tmp.join("scene.toml");
+
+    let out = tmp.path().join("rig");
+    let (h, transcript) = hooks();
+    let t0 = Instant::now();
+    let report = app::run_with(
+        &args(
+            &board_file("rig-virtual.toml"),
+            &format!("synth:{}", scene.display()),
+            &out,
+        ),
+        h,
+    )
+    .unwrap_or_else(|e| panic!("{}\n{}", OneLine(&e), transcript.text()));
+    let rig_s = t0.elapsed().as_secs_f64();
+    assert_eq!(report.outcome, Outcome::Completed, "{}", transcript.text());
+    assert_eq!((report.committed, report.planned), (7, 7));
+    let t = transcript.text();
+    for state in ["homing", "moving", "capturing", "fitting", "done"] {
+        assert!(
+            t.contains(&format!("state={state}")),
+            "no state={state} in\n{t}"
+        );
+    }
+
+    // The same frames as `spherefit synth`, file for file, at the same arm angles.
+    let (rig, syn) = (
+        read_manifest(&out.join("recording")).unwrap(),
+        read_manifest(&src).unwrap(),
+    );
+    assert_eq!(rig.header.camera, syn.header.camera);
+    assert_eq!(rig.header.intrinsics, syn.header.intrinsics);
+    assert_eq!(rig.header.geometry, syn.header.geometry);
+    assert_eq!(rig.header.exposures_s, syn.header.exposures_s);
+    assert_eq!(rig.positions.len(), syn.positions.len());
+    let mut frames = 0;
+    for (k, (a, b)) in rig.positions.iter().zip(&syn.positions).enumerate() {
+        assert_eq!((a.commanded, a.reported), (b.commanded, b.reported), "{k}");
+        assert_eq!(a.frames.len(), b.frames.len());
+        for (fa, fb) in a.frames.iter().zip(&b.frames) {
+            let read = |dir: &Path, f: &str| std::fs::read(dir.join(f)).unwrap();
+            assert!(
+                read(&out.join("recording"), &fa.file) == read(&src, &fb.file),
+                "position {k}: {} differs from synth's {}",
+                fa.file,
+                fb.file
+            );
+            assert_eq!(fa.exposure_reported_s, fb.exposure_reported_s);
+            frames += 1;
+        }
+    }
+    assert_eq!(frames, 35);
+
+    // Its recording replays to its own material, and synth's recording to the same.
+    let t1 = Instant::now();
+    let replayed = tmp.path().join("replay");
+    util::replay(&out.join("recording"), &replayed, &[]);
+    let replay_s = t1.elapsed().as_secs_f64();
+    assert_same_fit(
+        &replayed,
+        &out,
+        "spherefit replay of the virtual rig's recording",
+    );
+    let from_synth = tmp.path().join("replay-synth");
+    util::replay(&src, &from_synth, &[]);
+    assert_same_fit(&from_synth, &out, "spherefit replay of synth's recording");
+    println!("virtual rig: session {rig_s:.1} s, spherefit replay {replay_s:.1} s");
+}
+
+#[test]
+fn virtual_rig_refuses_bad_choices_before_anything_moves() {
+    let tmp = util::Dir::new();
+    let scene = tmp.write("scene.toml", SCENE);
+    let run = |config: &Path, camera: &str, arm: Option<&str>| {
+        let out = tmp.path().join("out");
+        let mut a = args(config, camera, &out);
+        a.arm = arm.map(Into::into);
+        let (h, _) = hooks();
+        let e = app::run_with(&a, h).expect_err("must fail");
+        assert!(
+            !out.join("recording").exists(),
+            "a refused run left a recording"
+        );
+        OneLine(&e).to_string()
+    };
+    let cfg = board_file("rig-virtual.toml");
+    // A scene that does not exist: the file is named.
+    let e = run(&cfg, "synth:/nonexistent/scene.toml", Some("virtual"));
+    assert!(
+        e.contains("/nonexistent/scene.toml") && e.contains("not `stripes`, `marble`"),
+        "{e}"
+    );
+    // A scene file with a bad value: file, field and line.
+    let bad = tmp.write("bad.toml", "[camera]\nwidth = 0\n");
+    let e = run(&cfg, &format!("synth:{}", bad.display()), Some("virtual"));
+    assert!(
+        e.contains("bad.toml") && e.contains("width") && e.contains("line 2"),
+        "{e}"
+    );
+    // The synthetic camera with a GRBL arm: its light is the virtual arm's.
+    let e = run(&cfg, "synth:stripes", Some("grbl:/dev/null"));
+    assert!(e.contains("camera.synth"), "{e}");
+    // A plan outside the virtual arm's travel, refused before homing.
+    let wide = tmp.path().join("wide.toml");
+    let text = std::fs::read_to_string(&cfg).unwrap().replace(
+        "positions = [-60.0, -40.0, -20.0, 0.0, 20.0, 40.0, 60.0]",
+        "positions = [-60.0, 0.0, 95.0]",
+    );
+    assert!(text.contains("95.0"));
+    std::fs::write(&wide, text).unwrap();
+    let e = run(
+        &wide,
+        &format!("synth:{}", scene.display()),
+        Some("virtual"),
+    );
+    assert!(
+        e.contains("session.positions") && e.contains("95") && e.contains("travel"),
+        "{e}"
+    );
+}
