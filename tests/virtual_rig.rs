@@ -6,6 +6,8 @@
 //!   for byte (the arm geometry maps each plan position to the scene's light);
 //! * `spherefit replay` of its recording gives the rig's `material.json`, `weights.exr` and
 //!   `fit-history.json` byte for byte, and so does the replay of `spherefit synth`'s;
+//! * `abort` mid-session and `--resume` complete the same frames and the same material (the
+//!   camera's noise follows the position, not the run);
 //! * bad choices fail before anything moves, naming the field or file.
 
 use std::path::{Path, PathBuf};
@@ -43,18 +45,55 @@ fn args(config: &Path, camera: &str, out: &Path) -> RigArgs {
 }
 
 fn hooks() -> (Hooks<'static>, Transcript) {
-    let (keys, _tx) = Keys::new();
+    let (io, _keys, out) = console();
+    (hooks_of(io), out)
+}
+
+/// A console that starts at once, the sender of its keys, and its transcript.
+fn console() -> (ConsoleIo, std::sync::mpsc::Sender<Vec<u8>>, Transcript) {
+    let (keys, tx) = Keys::new();
     let out = Transcript::default();
     let io = ConsoleIo {
         input: Box::new(keys),
         output: Box::new(out.clone()),
         autostart: true,
     };
-    let h = Hooks {
+    (io, tx, out)
+}
+
+fn hooks_of(io: ConsoleIo) -> Hooks<'static> {
+    Hooks {
         console: Some(io),
         ..Hooks::default()
-    };
-    (h, out)
+    }
+}
+
+/// Panics unless every frame file of recording `a` equals the same frame of `b`.
+#[track_caller]
+fn assert_same_frames(a: &Path, b: &Path) -> usize {
+    let (ma, mb) = (read_manifest(a).unwrap(), read_manifest(b).unwrap());
+    assert_eq!(ma.positions.len(), mb.positions.len());
+    let mut frames = 0;
+    for (k, (pa, pb)) in ma.positions.iter().zip(&mb.positions).enumerate() {
+        assert_eq!(
+            (pa.commanded, pa.reported),
+            (pb.commanded, pb.reported),
+            "{k}"
+        );
+        assert_eq!(pa.frames.len(), pb.frames.len());
+        for (fa, fb) in pa.frames.iter().zip(&pb.frames) {
+            let read = |dir: &Path, f: &str| std::fs::read(dir.join(f)).unwrap();
+            assert!(
+                read(a, &fa.file) == read(b, &fb.file),
+                "position {k}: {} differs from {}",
+                a.join(&fa.file).display(),
+                b.join(&fb.file).display()
+            );
+            assert_eq!(fa.exposure_reported_s, fb.exposure_reported_s);
+            frames += 1;
+        }
+    }
+    frames
 }
 
 #[track_caller]
@@ -109,24 +148,7 @@ fn virtual_rig_records_synths_frames_and_replays_to_the_same_material() {
     assert_eq!(rig.header.intrinsics, syn.header.intrinsics);
     assert_eq!(rig.header.geometry, syn.header.geometry);
     assert_eq!(rig.header.exposures_s, syn.header.exposures_s);
-    assert_eq!(rig.positions.len(), syn.positions.len());
-    let mut frames = 0;
-    for (k, (a, b)) in rig.positions.iter().zip(&syn.positions).enumerate() {
-        assert_eq!((a.commanded, a.reported), (b.commanded, b.reported), "{k}");
-        assert_eq!(a.frames.len(), b.frames.len());
-        for (fa, fb) in a.frames.iter().zip(&b.frames) {
-            let read = |dir: &Path, f: &str| std::fs::read(dir.join(f)).unwrap();
-            assert!(
-                read(&out.join("recording"), &fa.file) == read(&src, &fb.file),
-                "position {k}: {} differs from synth's {}",
-                fa.file,
-                fb.file
-            );
-            assert_eq!(fa.exposure_reported_s, fb.exposure_reported_s);
-            frames += 1;
-        }
-    }
-    assert_eq!(frames, 35);
+    assert_eq!(assert_same_frames(&out.join("recording"), &src), 35);
 
     // Its recording replays to its own material, and synth's recording to the same.
     let t1 = Instant::now();
@@ -193,5 +215,41 @@ fn virtual_rig_refuses_bad_choices_before_anything_moves() {
     assert!(
         e.contains("session.positions") && e.contains("95") && e.contains("travel"),
         "{e}"
+    );
+}
+
+#[test]
+fn virtual_rig_abort_then_resume_gives_the_same_frames_and_material() {
+    let (tmp, src) = util::synth(SCENE, &[]);
+    let camera = format!("synth:{}", tmp.join("scene.toml").display());
+    let cfg = board_file("rig-virtual.toml");
+    let out = tmp.join("rig");
+    let (io, keys, transcript) = console();
+    let first = std::thread::scope(|s| {
+        let a = args(&cfg, &camera, &out);
+        let run = s.spawn(move || app::run_with(&a, hooks_of(io)));
+        transcript.wait_for("event=committed state=committing light=3/7");
+        keys.send(b"abort\n".to_vec()).unwrap();
+        run.join().unwrap()
+    })
+    .unwrap_or_else(|e| panic!("{}", OneLine(&e)));
+    let Outcome::Aborted { next } = first.outcome else {
+        panic!("not aborted: {:?}\n{}", first.outcome, transcript.text());
+    };
+    assert!((3..7).contains(&next), "next={next}");
+    let mut a = args(&cfg, &camera, &out);
+    a.resume = true;
+    let (h, transcript) = hooks();
+    let second = app::run_with(&a, h).unwrap_or_else(|e| panic!("{}", OneLine(&e)));
+    assert_eq!(second.outcome, Outcome::Completed, "{}", transcript.text());
+    assert_eq!((second.resumed_from, second.committed), (next, 7));
+    // Frames and material as if never interrupted: synth's frames, synth's material.
+    assert_eq!(assert_same_frames(&out.join("recording"), &src), 35);
+    let from_synth = tmp.join("replay-synth");
+    util::replay(&src, &from_synth, &[]);
+    assert_same_fit(
+        &from_synth,
+        &out,
+        "the resumed virtual rig against synth's replay",
     );
 }

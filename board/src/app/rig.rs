@@ -66,7 +66,7 @@ pub const RECORDING_DIR: &str = "recording";
                   every committed position; run again with --resume to finish the session."
 )]
 pub struct RigArgs {
-    /// The TOML config (see board/rig-pi.toml, board/rig-gpio.toml).
+    /// The TOML config (see board/rig-pi.toml, board/rig-gpio.toml, board/rig-virtual.toml).
     #[arg(long, value_name = "FILE")]
     pub config: PathBuf,
     /// Camera override: a V4L2 device (/dev/videoN), replay:DIR (a recording) or
