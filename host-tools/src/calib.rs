@@ -35,8 +35,7 @@ pub struct Calibration {
 
 /// Reads a YAML or JSON calibration file (by content: JSON starts with `{`).
 pub fn read(path: &Path) -> Result<Calibration> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("{}: cannot read", path.display()))?;
+    let text = crate::input::read_text(path)?;
     parse(&text).with_context(|| format!("{}", path.display()))
 }
 
@@ -116,6 +115,15 @@ fn intrinsics(k: &Mat, d: &Mat) -> Result<Intrinsics> {
         bail!("camera_matrix: must be 3x3, is {}x{}", k.rows, k.cols);
     }
     let m = &k.data;
+    if let Some(i) = m.iter().position(|v| !v.is_finite()) {
+        bail!("camera_matrix: data[{i}] = {} is not a finite number", m[i]);
+    }
+    if let Some(i) = d.data.iter().position(|v| !v.is_finite()) {
+        bail!(
+            "distortion_coefficients: data[{i}] = {} is not a finite number",
+            d.data[i]
+        );
+    }
     if m[1].abs() > 1e-9 * m[0].abs() || m[3] != 0.0 || m[6] != 0.0 || m[7] != 0.0 || m[8] != 1.0 {
         bail!("camera_matrix: expected [fx 0 cx; 0 fy cy; 0 0 1] (no skew)");
     }
@@ -169,7 +177,7 @@ fn json_mat(v: &serde_json::Value, keys: &[&str]) -> Result<Mat> {
                 .ok_or_else(|| anyhow!("{key}: data[{i}] is not a number"))
         })
         .collect::<Result<Vec<_>>>()?;
-    if data.len() != rows * cols {
+    if Some(data.len()) != rows.checked_mul(cols) {
         bail!("{key}: {} values for {rows}x{cols}", data.len());
     }
     Ok(Mat { rows, cols, data })
@@ -257,7 +265,7 @@ fn yaml_mat(text: &str, keys: &[&str]) -> Result<Mat> {
     let rows = rows.ok_or_else(|| anyhow!("{key}: missing `rows`"))?;
     let cols = cols.ok_or_else(|| anyhow!("{key}: missing `cols`"))?;
     let data = data.ok_or_else(|| anyhow!("{key}: missing `data`"))?;
-    if data.len() != rows * cols {
+    if Some(data.len()) != rows.checked_mul(cols) {
         bail!("{key}: {} values for {rows}x{cols}", data.len());
     }
     Ok(Mat { rows, cols, data })

@@ -7,6 +7,7 @@ pub mod calib;
 pub mod cli;
 pub mod cmd;
 pub mod export;
+pub mod input;
 pub mod photometric;
 pub mod render;
 pub mod report;

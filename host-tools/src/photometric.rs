@@ -72,8 +72,7 @@ pub struct PhotometricSet {
 }
 
 fn read_rows(path: &Path) -> Result<Vec<[f64; 3]>> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("{}: cannot read", path.display()))?;
+    let text = crate::input::read_text(path)?;
     let mut rows = Vec::new();
     for (ln, line) in text.lines().enumerate() {
         let line = line.trim();
@@ -116,14 +115,22 @@ fn read_rows(path: &Path) -> Result<Vec<[f64; 3]>> {
 /// file and line.
 pub fn load(dir: &Path) -> Result<PhotometricSet> {
     let names_path = dir.join("filenames.txt");
-    let names = std::fs::read_to_string(&names_path)
-        .with_context(|| format!("{}: cannot read", names_path.display()))?;
-    let files: Vec<PathBuf> = names
-        .lines()
-        .map(str::trim)
-        .filter(|l| !l.is_empty())
-        .map(|l| dir.join(l))
-        .collect();
+    let names = crate::input::read_text(&names_path)?;
+    // Every entry names a file inside the set: relative, no `..`, no symlinked directory
+    // on the way; each file once.
+    let mut files: Vec<PathBuf> = Vec::new();
+    for (ln, l) in names.lines().enumerate() {
+        let l = l.trim();
+        if l.is_empty() {
+            continue;
+        }
+        let p = spherefit_board::storage::input::resolve_inside(dir, l)
+            .map_err(|e| anyhow!("{}:{}: {e}", names_path.display(), ln + 1))?;
+        if files.contains(&p) {
+            bail!("{}:{}: `{l}` is listed twice", names_path.display(), ln + 1);
+        }
+        files.push(p);
+    }
     if files.is_empty() {
         bail!("{}: lists no images", names_path.display());
     }

@@ -76,7 +76,7 @@ impl CaptureResult {
 }
 
 fn read_json(path: &Path) -> anyhow::Result<Value> {
-    let text = std::fs::read_to_string(path).with_context(|| path.display().to_string())?;
+    let text = crate::input::read_text(path)?;
     serde_json::from_str(&text).with_context(|| path.display().to_string())
 }
 

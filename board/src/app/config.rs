@@ -320,6 +320,22 @@ pub enum ConfigError {
         /// What went wrong.
         kind: std::io::ErrorKind,
     },
+    /// Not a regular text file of a sane size (a FIFO, a directory, too large, not UTF-8).
+    Unreadable {
+        /// File.
+        path: PathBuf,
+        /// What it is instead.
+        reason: String,
+    },
+    /// A geometry hint no rig can have (a zero card normal, a negative radius).
+    Hint {
+        /// File.
+        path: PathBuf,
+        /// Dotted field name (`geometry.card.normal`).
+        field: String,
+        /// Why.
+        reason: String,
+    },
     /// TOML syntax, unknown key, or wrong type.
     Syntax {
         /// File.
@@ -348,6 +364,14 @@ impl fmt::Display for ConfigError {
             ConfigError::Io { path, kind } => {
                 write!(f, "{}: cannot read config: {kind}", path.display())
             }
+            ConfigError::Unreadable { path, reason } => {
+                write!(f, "{}: config {reason}", path.display())
+            }
+            ConfigError::Hint {
+                path,
+                field,
+                reason,
+            } => write!(f, "{}: {field}: {reason}", path.display()),
             ConfigError::Syntax {
                 path,
                 line,
@@ -379,9 +403,15 @@ fn line_col(text: &str, offset: usize) -> (usize, usize) {
 impl Config {
     /// Reads and validates a config file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
-            path: path.to_path_buf(),
-            kind: e.kind(),
+        let text = crate::storage::input::read_text(path).map_err(|e| match e {
+            crate::storage::input::InputError::Io(e) => ConfigError::Io {
+                path: path.to_path_buf(),
+                kind: e.kind(),
+            },
+            e => ConfigError::Unreadable {
+                path: path.to_path_buf(),
+                reason: e.to_string(),
+            },
         })?;
         Self::from_toml(&text, path)
     }
@@ -401,6 +431,13 @@ impl Config {
             .map_err(|(field, reason)| ConfigError::Invalid {
                 path: path.to_path_buf(),
                 field,
+                reason,
+            })?;
+        cfg.geometry
+            .check()
+            .map_err(|(field, reason)| ConfigError::Hint {
+                path: path.to_path_buf(),
+                field: format!("geometry.{field}"),
                 reason,
             })?;
         Ok(cfg)
@@ -515,8 +552,24 @@ impl Config {
         if s.exposures_s.is_empty() {
             return Err(("session.exposures_s", "at least one exposure"));
         }
-        if s.exposures_s.iter().any(|e| !(e.is_finite() && *e > 0.0)) {
-            return Err(("session.exposures_s", "exposures must be positive seconds"));
+        if s.exposures_s.iter().any(|e| {
+            !(e.is_finite()
+                && (crate::storage::MIN_EXPOSURE_S..=crate::storage::MAX_EXPOSURE_S).contains(e))
+        }) {
+            return Err((
+                "session.exposures_s",
+                "exposures must be seconds from 1e-7 to 3600",
+            ));
+        }
+        if s.positions
+            .iter()
+            .enumerate()
+            .any(|(k, p)| s.positions[..k].contains(p))
+        {
+            return Err((
+                "session.positions",
+                "a position is listed twice (each light position is recorded once)",
+            ));
         }
         Ok(())
     }

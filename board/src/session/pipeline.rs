@@ -218,9 +218,21 @@ pub struct Pipeline {
 }
 
 impl Pipeline {
-    /// A pipeline for frames described by `header`, writing results under `out`.
+    /// A pipeline for frames described by `header`, writing results under `out`. A
+    /// directory holding a recording (`manifest.json`) is refused as `out` (the outputs
+    /// would land on the recording's own files); what an earlier run left in `out` under
+    /// the output names is removed ([`crate::storage::remove_stale_outputs`]), so every
+    /// output present after this run is this run's.
     pub fn new(header: Header, plan: Plan, out: &Path) -> Result<Self, SessionError> {
         plan.check(header.camera.bit_depth)?;
+        if out.join(crate::storage::MANIFEST).exists() {
+            return Err(SessionError::Output(imageio::ImageIoError::invalid(
+                out,
+                "holds a recording (manifest.json): outputs are never written into a recording; choose another output directory",
+                None,
+            )));
+        }
+        crate::storage::remove_stale_outputs(out, &[])?;
         let hdr_dir = out.join("hdr");
         std::fs::create_dir_all(&hdr_dir).map_err(|source| SessionError::CreateDir {
             path: hdr_dir.clone(),

@@ -153,14 +153,57 @@ impl From<exr::error::Error> for WriteError {
     }
 }
 
-/// Reads an 8- or 16-bit PNG (grey, grey+alpha, RGB, RGBA or palette).
+/// An input file that could not be opened as one (`storage::input`): the OS's refusal is
+/// an I/O error, a FIFO or an oversized file an invalid input.
+fn input_err(path: &Path, e: super::input::InputError) -> ImageIoError {
+    match e {
+        super::input::InputError::Io(e) => ImageIoError::io(path, "cannot open", e),
+        e => ImageIoError::invalid(path, e.to_string(), None),
+    }
+}
+
+/// Reads an 8- or 16-bit PNG (grey, grey+alpha, RGB, RGBA or palette). Only a regular
+/// file of at most [`super::input::MAX_IMAGE_FILE_BYTES`] is read, and the size in its
+/// header is checked against the image limits ([`super::input::check_image_size`]) before
+/// any pixel memory is reserved: a "decompression bomb" is an error naming the file.
 pub fn read_png(path: &Path) -> Result<LdrImage, ImageIoError> {
-    let file = File::open(path).map_err(|e| ImageIoError::io(path, "cannot open", e))?;
-    let mut decoder = png::Decoder::new(BufReader::new(file));
+    use super::input;
+    let file =
+        input::open_regular(path, input::MAX_IMAGE_FILE_BYTES).map_err(|e| input_err(path, e))?;
+    let mut decoder = png::Decoder::new_with_limits(
+        BufReader::new(file.bounded()),
+        png::Limits {
+            bytes: input::IMAGE_MEMORY_BUDGET as usize,
+        },
+    );
     decoder.set_transformations(png::Transformations::EXPAND);
     let mut reader = decoder
         .read_info()
         .map_err(|e| png_read_err(path, "PNG header", e))?;
+    {
+        let h = reader.info();
+        let (ct, depth) = reader.output_color_type();
+        let kept_channels = if ct.samples() >= 3 { 3 } else { 1 };
+        let bytes = if depth == png::BitDepth::Sixteen {
+            2
+        } else {
+            1
+        };
+        // The decoder's output buffer, computed without overflow (output_buffer_size
+        // multiplies in usize).
+        let line = (h.width as u64)
+            .checked_mul(ct.samples() as u64 * bytes)
+            .and_then(|l| l.checked_add(1));
+        let decode = line.and_then(|l| l.checked_mul(h.height as u64));
+        input::check_image_size(
+            h.width as u64,
+            h.height as u64,
+            kept_channels,
+            2,
+            decode.unwrap_or(u64::MAX),
+        )
+        .map_err(|what| ImageIoError::invalid(path, format!("PNG header: {what}"), None))?;
+    }
     let mut buf = vec![0u8; reader.output_buffer_size()];
     let info = reader
         .next_frame(&mut buf)
@@ -335,9 +378,36 @@ pub fn write_exr_channels(
 /// Width, height and named f32 planes of an EXR layer.
 pub type ExrChannels = (u32, u32, Vec<(String, Vec<f32>)>);
 
-/// Reads every f32 (or f16, widened) channel of the first layer of an EXR file.
+/// Reads every f32 (or f16, widened) channel of the first layer of an EXR file. Only a
+/// regular file of at most [`super::input::MAX_IMAGE_FILE_BYTES`] is read, and the size of
+/// every layer in the header is checked against the image limits before any pixel is
+/// decoded.
 pub fn read_exr_channels(path: &Path) -> Result<ExrChannels, ImageIoError> {
+    use super::input;
     use exr::prelude::*;
+    use std::io::{Seek, SeekFrom};
+    let exr_err = |e: exr::error::Error| match e {
+        exr::error::Error::Io(e) => ImageIoError::io(path, "cannot read", e),
+        exr::error::Error::NotSupported(_) => {
+            ImageIoError::new(ErrorKind::Unsupported, path, "EXR", Some(Box::new(e)))
+        }
+        e => ImageIoError::invalid(path, "EXR", Some(Box::new(e))),
+    };
+    let input =
+        input::open_regular(path, input::MAX_IMAGE_FILE_BYTES).map_err(|e| input_err(path, e))?;
+    let mut file = input.file;
+    {
+        let meta = exr::meta::MetaData::read_from_buffered(BufReader::new(&file), false)
+            .map_err(exr_err)?;
+        for header in &meta.headers {
+            let size = header.layer_size;
+            let channels = header.channels.list.len() as u64;
+            input::check_image_size(size.0 as u64, size.1 as u64, channels.max(1), 4, 0)
+                .map_err(|what| ImageIoError::invalid(path, format!("EXR header: {what}"), None))?;
+        }
+    }
+    file.seek(SeekFrom::Start(0))
+        .map_err(|e| ImageIoError::io(path, "cannot read", e))?;
     let image = read()
         .no_deep_data()
         .largest_resolution_level()
@@ -345,14 +415,8 @@ pub fn read_exr_channels(path: &Path) -> Result<ExrChannels, ImageIoError> {
         .first_valid_layer()
         .all_attributes()
         .non_parallel()
-        .from_file(path)
-        .map_err(|e| match e {
-            exr::error::Error::Io(e) => ImageIoError::io(path, "cannot read", e),
-            exr::error::Error::NotSupported(_) => {
-                ImageIoError::new(ErrorKind::Unsupported, path, "EXR", Some(Box::new(e)))
-            }
-            e => ImageIoError::invalid(path, "EXR", Some(Box::new(e))),
-        })?;
+        .from_buffered(BufReader::new(file))
+        .map_err(exr_err)?;
     let size = image.layer_data.size;
     let channels = image
         .layer_data
@@ -396,7 +460,9 @@ pub fn write_hdr_exr(path: &Path, img: &HdrImage) -> Result<(), ImageIoError> {
 }
 
 /// Reads an EXR written by [`write_hdr_exr`]. A file without a `valid` channel counts as
-/// valid wherever all three channels are finite.
+/// valid wherever all three channels are finite. A pixel marked valid must hold a radiance:
+/// finite, not negative and not subnormal in R, G and B; anything else is an error naming
+/// the pixel and the channel, never a sample the fit would take as measured.
 pub fn read_hdr_exr(path: &Path) -> Result<HdrImage, ImageIoError> {
     let (w, h, channels) = read_exr_channels(path)?;
     let find = |name: &str| channels.iter().find(|(n, _)| n == name).map(|(_, v)| v);
@@ -412,13 +478,48 @@ pub fn read_hdr_exr(path: &Path) -> Result<HdrImage, ImageIoError> {
     };
     let valid_ch = find("valid");
     let n = w as usize * h as usize;
+    for (name, v) in [("R", r), ("G", g), ("B", b)]
+        .into_iter()
+        .chain(valid_ch.map(|v| ("valid", v)))
+    {
+        if v.len() != n {
+            return Err(ImageIoError::invalid(
+                path,
+                format!("EXR channel {name} holds {} values for {w}x{h}", v.len()),
+                None,
+            ));
+        }
+    }
     let mut rgb = Vec::with_capacity(n);
     let mut valid = Vec::with_capacity(n);
     for i in 0..n {
         let px = [r[i], g[i], b[i]];
         let ok = match valid_ch {
-            Some(v) => v[i] > 0.5,
-            None => px.iter().all(|x| x.is_finite()),
+            Some(v) => {
+                let marked = v[i] > 0.5;
+                if marked {
+                    if let Some(c) = px
+                        .iter()
+                        .position(|x| !x.is_finite() || *x < 0.0 || x.is_subnormal())
+                    {
+                        return Err(ImageIoError::invalid(
+                            path,
+                            format!(
+                                "pixel ({}, {}) is marked valid but its {} sample is {} (not a radiance: NaN, infinite, negative or subnormal)",
+                                i % w as usize,
+                                i / w as usize,
+                                ["R", "G", "B"][c],
+                                px[c]
+                            ),
+                            None,
+                        ));
+                    }
+                }
+                marked
+            }
+            None => px
+                .iter()
+                .all(|x| x.is_finite() && *x >= 0.0 && !x.is_subnormal()),
         };
         rgb.push(if ok { px } else { [0.0; 3] });
         valid.push(ok);

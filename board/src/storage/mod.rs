@@ -6,6 +6,8 @@
 //!           replay     ReplayCamera, ReplayArm: a recording as a Camera and an Arm, each
 //!                      standing alone
 //!           imageio    PNG (8/16-bit) and EXR files, atomic writes
+//!           input      every input file: regular files only, bounded reads, image size
+//!                      limits, paths kept inside their directory
 //!           outputs    material.json, weights, reference spheres, restored, residuals
 //! ```
 //!
@@ -14,17 +16,18 @@
 
 mod error;
 pub mod imageio;
+pub mod input;
 mod outputs;
 mod recording;
 pub mod replay;
 
 pub use error::ErrorKind;
 pub use outputs::{
-    write_fit_history, write_json, write_outputs, write_response_csv, FitUpdate, FitUpdateKind,
-    OutputLayout, REFERENCE_LIGHT, REFERENCE_SIZE,
+    remove_stale_outputs, write_fit_history, write_json, write_outputs, write_response_csv,
+    FitUpdate, FitUpdateKind, OutputLayout, OUTPUT_FILES, REFERENCE_LIGHT, REFERENCE_SIZE,
 };
 pub use recording::{
-    is_empty_recording, light_dir, read_frame, read_manifest, CardHint, CircleHint, FrameRecord,
-    GeometryHints, Header, Intrinsics, Manifest, PositionRecord, RecordingError, RecordingWriter,
-    FORMAT, MANIFEST, VERSION,
+    is_empty_recording, light_dir, read_frame, read_hdr, read_manifest, CardHint, CircleHint,
+    FrameRecord, GeometryHints, Header, Intrinsics, Manifest, PositionRecord, RecordingError,
+    RecordingWriter, FORMAT, MANIFEST, MAX_EXPOSURE_S, MIN_EXPOSURE_S, VERSION,
 };

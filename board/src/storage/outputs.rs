@@ -83,6 +83,57 @@ pub struct OutputLayout<'a> {
     pub card: Option<([f64; 3], [f64; 3])>,
 }
 
+/// The files a run writes into its output directory, by name (and `light-NN` / `material-M`
+/// pattern inside the sub-directories): what [`remove_stale_outputs`] removes.
+pub const OUTPUT_FILES: [&str; 9] = [
+    "material.json",
+    "scene.json",
+    "weights.exr",
+    "weights.png",
+    "residuals.json",
+    "fit-history.json",
+    "lights.json",
+    "layout-max.exr",
+    "response.csv",
+];
+
+/// Sub-directories of the output directory and the name prefix of the files a run writes
+/// in them.
+const OUTPUT_DIRS: [(&str, &str); 4] = [
+    ("reference-spheres", "material-"),
+    ("restored", "light-"),
+    ("masks", "light-"),
+    ("hdr", "light-"),
+];
+
+/// Removes what an earlier run left in `dir` under the names a run writes ([`OUTPUT_FILES`],
+/// `reference-spheres/material-*`, `restored/light-*`, `masks/light-*`, `hdr/light-*`, and
+/// `extra`), so that after this run every output present is this run's: a run that makes
+/// no material (or fails) leaves no `material.json` that looks current. Other files are
+/// not touched; a missing `dir` is fine.
+pub fn remove_stale_outputs(dir: &Path, extra: &[&str]) -> Result<()> {
+    let remove = |p: &Path| match std::fs::symlink_metadata(p) {
+        Ok(m) if !m.is_dir() => std::fs::remove_file(p)
+            .map_err(|e| ImageIoError::io(p, "cannot remove the stale output", e)),
+        _ => Ok(()),
+    };
+    for name in OUTPUT_FILES.iter().chain(extra) {
+        remove(&dir.join(name))?;
+    }
+    for (sub, prefix) in OUTPUT_DIRS {
+        let d = dir.join(sub);
+        let Ok(entries) = std::fs::read_dir(&d) else {
+            continue;
+        };
+        for e in entries.flatten() {
+            if e.file_name().to_string_lossy().starts_with(prefix) {
+                remove(&e.path())?;
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Writes every output file of the fit into `dir` (created if missing).
 pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> Result<()> {
     let est = fitter.estimate().ok_or_else(|| {

@@ -321,8 +321,10 @@ impl Problem {
 /// fields. Errors name the file, and the line/column or the field.
 pub fn read_manifest(dir: &Path) -> Result<Manifest, RecordingError> {
     let path = dir.join(MANIFEST);
-    let text =
-        fs::read_to_string(&path).map_err(|e| RecordingError::io(&path, "cannot read", e))?;
+    let text = super::input::read_text(&path).map_err(|e| match e {
+        super::input::InputError::Io(e) => RecordingError::io(&path, "cannot read", e),
+        e => RecordingError::new(ErrorKind::Invalid, &path, e.to_string()),
+    })?;
     let m: Manifest = serde_json::from_str(&text).map_err(|e| {
         let kind = if e.is_io() {
             ErrorKind::Io
@@ -343,24 +345,90 @@ pub fn read_manifest(dir: &Path) -> Result<Manifest, RecordingError> {
     Ok(m)
 }
 
-fn validate(m: &Manifest) -> Result<(), Problem> {
-    if m.format != FORMAT {
+/// Shortest exposure time a manifest may hold, seconds (100 ns: faster than any shutter).
+pub const MIN_EXPOSURE_S: f64 = 1e-7;
+/// Longest exposure time a manifest may hold, seconds.
+pub const MAX_EXPOSURE_S: f64 = 3600.0;
+
+/// `t` as an exposure time: finite, within [`MIN_EXPOSURE_S`]..=[`MAX_EXPOSURE_S`].
+fn check_exposure(field: impl FnOnce() -> String, t: f64) -> Result<(), Problem> {
+    if t.is_finite() && (MIN_EXPOSURE_S..=MAX_EXPOSURE_S).contains(&t) {
+        return Ok(());
+    }
+    Err(Problem::invalid(
+        field(),
+        format!("{t} is not an exposure time (seconds, {MIN_EXPOSURE_S} to {MAX_EXPOSURE_S})"),
+    ))
+}
+
+/// A finite number (`positive`: also > 0, and not subnormal).
+fn check_number(field: &str, v: f64, positive: bool) -> Result<(), Problem> {
+    if !v.is_finite() {
         return Err(Problem::invalid(
-            "format",
-            format!("{:?}, expected {FORMAT:?}", m.format),
+            field,
+            format!("{v} is not a finite number"),
         ));
     }
-    if m.version != VERSION {
-        return Err(Problem {
-            kind: ErrorKind::Unsupported,
-            field: "version".into(),
-            what: format!(
-                "{} not supported (this build reads version {VERSION})",
-                m.version
-            ),
-        });
+    if positive && !(v > 0.0 && v.is_normal()) {
+        return Err(Problem::invalid(field, format!("{v} must be > 0")));
     }
-    let c = &m.header.camera;
+    Ok(())
+}
+
+fn check_circle(field: &str, c: &CircleHint) -> Result<(), Problem> {
+    check_number(&format!("{field}.cx"), c.cx, false)?;
+    check_number(&format!("{field}.cy"), c.cy, false)?;
+    check_number(&format!("{field}.r"), c.r, true)
+}
+
+impl GeometryHints {
+    /// Whether every hint is physically possible: radii, card size and circle radii > 0,
+    /// the card's normal a direction (not zero), its albedo in (0, 1], everything finite.
+    /// `Err((field, why))`, the field relative to the hints (`card.normal`).
+    pub fn check(&self) -> Result<(), (String, String)> {
+        let to = |p: Problem| (p.field, p.what);
+        if let Some(r) = self.target_radius_mm {
+            check_number("target_radius_mm", r, true).map_err(to)?;
+        }
+        if let Some(r) = self.ball_radius_mm {
+            check_number("ball_radius_mm", r, true).map_err(to)?;
+        }
+        if let Some(card) = &self.card {
+            for (i, v) in card.center.iter().enumerate() {
+                check_number(&format!("card.center[{i}]"), *v, false).map_err(to)?;
+            }
+            for (i, v) in card.normal.iter().enumerate() {
+                check_number(&format!("card.normal[{i}]"), *v, false).map_err(to)?;
+            }
+            let norm = card.normal.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if !(norm > 1e-6) {
+                return Err((
+                    "card.normal".into(),
+                    format!("{:?} has length {norm}: not a direction", card.normal),
+                ));
+            }
+            check_number("card.size", card.size, true).map_err(to)?;
+            if !(card.albedo > 0.0 && card.albedo <= 1.0) {
+                return Err((
+                    "card.albedo".into(),
+                    format!("{} is not an albedo (0 < albedo <= 1)", card.albedo),
+                ));
+            }
+        }
+        if let Some(t) = &self.target_circle {
+            check_circle("target_circle", t).map_err(to)?;
+        }
+        for (i, b) in self.ball_circles.iter().enumerate() {
+            check_circle(&format!("ball_circles[{i}]"), b).map_err(to)?;
+        }
+        Ok(())
+    }
+}
+
+/// The header's physical values: what no real rig can have is refused with the field named
+/// (a negative focal length, a zero card normal), never fitted into nonsense.
+fn validate_header(h: &Header) -> Result<(), Problem> {
+    let c = &h.camera;
     if c.width == 0 || c.height == 0 {
         return Err(Problem::invalid(
             if c.width == 0 {
@@ -383,33 +451,119 @@ fn validate(m: &Manifest) -> Result<(), Problem> {
             format!("{} (only 1..=16)", c.bit_depth),
         ));
     }
-    for (i, t) in m.header.exposures_s.iter().enumerate() {
-        if !(t.is_finite() && *t > 0.0) {
-            return Err(Problem::invalid(
-                format!("exposures_s[{i}]"),
-                format!("{t} is not a positive time"),
-            ));
+    super::input::check_image_size(c.width as u64, c.height as u64, c.channels as u64, 2, 0)
+        .map_err(|e| Problem::invalid("camera.width", e))?;
+    if h.exposures_s.is_empty() {
+        return Err(Problem::invalid("exposures_s", "no exposure planned"));
+    }
+    for (i, t) in h.exposures_s.iter().enumerate() {
+        check_exposure(|| format!("exposures_s[{i}]"), *t)?;
+    }
+    if let Some(k) = &h.intrinsics {
+        check_number("intrinsics.fx", k.fx, true)?;
+        check_number("intrinsics.fy", k.fy, true)?;
+        check_number("intrinsics.cx", k.cx, false)?;
+        check_number("intrinsics.cy", k.cy, false)?;
+        for (i, d) in k.dist.iter().enumerate() {
+            check_number(&format!("intrinsics.dist[{i}]"), *d, false)?;
         }
     }
+    h.geometry
+        .check()
+        .map_err(|(field, what)| Problem::invalid(format!("geometry.{field}"), what))?;
+    if h.arm_units != "deg" && h.arm_units != "mm" {
+        return Err(Problem::invalid(
+            "arm_units",
+            format!("{:?} (only \"deg\" or \"mm\")", h.arm_units),
+        ));
+    }
+    Ok(())
+}
+
+fn validate(m: &Manifest) -> Result<(), Problem> {
+    if m.format != FORMAT {
+        return Err(Problem::invalid(
+            "format",
+            format!("{:?}, expected {FORMAT:?}", m.format),
+        ));
+    }
+    if m.version != VERSION {
+        return Err(Problem {
+            kind: ErrorKind::Unsupported,
+            field: "version".into(),
+            what: format!(
+                "{} not supported (this build reads version {VERSION})",
+                m.version
+            ),
+        });
+    }
+    validate_header(&m.header)?;
     for (k, p) in m.positions.iter().enumerate() {
+        check_number(&format!("positions[{k}].commanded"), p.commanded, false)?;
+        check_number(&format!("positions[{k}].reported"), p.reported, false)?;
+        // Two lights at one arm position are one light counted twice: a recording that
+        // holds them is damaged (or every position identical: the arm never moved).
+        if let Some(j) = m.positions[..k]
+            .iter()
+            .position(|q| q.commanded == p.commanded)
+        {
+            return Err(Problem::invalid(
+                format!("positions[{k}].commanded"),
+                format!(
+                    "{} repeats positions[{j}]: each light position is recorded once",
+                    p.commanded
+                ),
+            ));
+        }
         if p.frames.is_empty() && p.hdr.is_none() {
             return Err(Problem::invalid(
                 format!("positions[{k}]"),
                 "neither frames nor hdr",
             ));
         }
+        if !p.frames.is_empty() && p.hdr.is_some() {
+            return Err(Problem::invalid(
+                format!("positions[{k}]"),
+                "both frames and hdr",
+            ));
+        }
+        // A position's frames live in its own directory: a frame file of another
+        // position (or outside frames/) would be another light's data under this one.
+        let own = format!("frames/{}/", light_dir(k));
         for (j, f) in p.frames.iter().enumerate() {
-            if !(f.exposure_reported_s.is_finite() && f.exposure_reported_s > 0.0) {
+            let field = || format!("positions[{k}].frames[{j}]");
+            check_exposure(
+                || format!("{}.exposure_requested_s", field()),
+                f.exposure_requested_s,
+            )?;
+            check_exposure(
+                || format!("{}.exposure_reported_s", field()),
+                f.exposure_reported_s,
+            )?;
+            check_relative(&f.file)
+                .map_err(|e| Problem::invalid(format!("{}.file", field()), e))?;
+            if !f.file.starts_with(&own) || f.file[own.len()..].contains('/') {
                 return Err(Problem::invalid(
-                    format!("positions[{k}].frames[{j}].exposure_reported_s"),
-                    format!("{} is not a positive time", f.exposure_reported_s),
+                    format!("{}.file", field()),
+                    format!("{:?} is not in this position's directory {own}", f.file),
                 ));
             }
-            check_relative(&f.file)
-                .map_err(|e| Problem::invalid(format!("positions[{k}].frames[{j}].file"), e))?;
+            if let Some(i) = p.frames[..j].iter().position(|g| g.file == f.file) {
+                return Err(Problem::invalid(
+                    format!("{}.file", field()),
+                    format!("{:?} is also frames[{i}]", f.file),
+                ));
+            }
         }
         if let Some(h) = &p.hdr {
             check_relative(h).map_err(|e| Problem::invalid(format!("positions[{k}].hdr"), e))?;
+            let own = format!("hdr/{}.exr", light_dir(k));
+            if *h != own {
+                return Err(Problem::invalid(
+                    format!("positions[{k}].hdr"),
+                    format!("{h:?}: position {k}'s merged HDR is {own}"),
+                ));
+            }
         }
     }
     Ok(())
@@ -429,13 +583,20 @@ fn check_relative(file: &str) -> Result<(), String> {
     Ok(())
 }
 
+/// `dir/file` for a file the manifest names, refusing a symlinked directory on the way
+/// (the manifest was validated, so `file` is relative and plain).
+fn recorded_path(dir: &Path, file: &str) -> Result<PathBuf, RecordingError> {
+    super::input::resolve_inside(dir, file)
+        .map_err(|e| RecordingError::new(ErrorKind::Invalid, &dir.join(MANIFEST), e))
+}
+
 /// Reads one recorded frame file and checks it against the manifest's camera.
 pub fn read_frame(
     dir: &Path,
     header: &Header,
     rec: &FrameRecord,
 ) -> Result<LdrImage, RecordingError> {
-    let path = dir.join(&rec.file);
+    let path = recorded_path(dir, &rec.file)?;
     let mut img = imageio::read_png(&path)?;
     let c = &header.camera;
     if img.width != c.width || img.height != c.height || img.channels != c.channels {
@@ -448,9 +609,58 @@ pub fn read_frame(
             ),
         ));
     }
-    // 10/12-bit sensors are stored in 16-bit PNGs; the manifest says how many bits count.
-    if c.bit_depth < img.bit_depth {
-        img.bit_depth = c.bit_depth;
+    // Up to 8 bits per sample are stored in 8-bit PNGs, 9 to 16 (10/12-bit sensors) in
+    // 16-bit ones; the manifest says how many bits count. Any other container is a frame
+    // of another recording, and a sample above the manifest's range is not this camera's.
+    let container = if c.bit_depth <= 8 { 8 } else { 16 };
+    if img.bit_depth != container {
+        return Err(RecordingError::new(
+            ErrorKind::Invalid,
+            &path,
+            format!(
+                "{}-bit PNG, but the manifest camera's {}-bit samples are stored in {container}-bit PNGs",
+                img.bit_depth, c.bit_depth
+            ),
+        ));
+    }
+    img.bit_depth = c.bit_depth;
+    let top = (1u32 << c.bit_depth) - 1;
+    if let Some(i) = img.data.iter().position(|&v| v as u32 > top) {
+        let px = i / c.channels as usize;
+        return Err(RecordingError::new(
+            ErrorKind::Invalid,
+            &path,
+            format!(
+                "sample {} at pixel ({}, {}) exceeds the manifest's bit_depth {} (max {top})",
+                img.data[i],
+                px % c.width as usize,
+                px / c.width as usize,
+                c.bit_depth
+            ),
+        ));
+    }
+    Ok(img)
+}
+
+/// Reads one recorded merged-HDR image and checks its size against the manifest's camera
+/// (and, through [`imageio::read_hdr_exr`], that every valid sample is a radiance).
+pub fn read_hdr(
+    dir: &Path,
+    header: &Header,
+    file: &str,
+) -> Result<spherefit::HdrImage, RecordingError> {
+    let path = recorded_path(dir, file)?;
+    let img = imageio::read_hdr_exr(&path)?;
+    let c = &header.camera;
+    if img.width != c.width || img.height != c.height {
+        return Err(RecordingError::new(
+            ErrorKind::Invalid,
+            &path,
+            format!(
+                "merged HDR is {}x{}, manifest camera is {}x{}",
+                img.width, img.height, c.width, c.height
+            ),
+        ));
     }
     Ok(img)
 }

@@ -16,7 +16,6 @@ use std::sync::Arc;
 
 use super::recording::{self, Manifest, PositionRecord, RecordingError};
 use crate::device::{Arm, Camera, CameraInfo, DeviceError, Frame, FrameData};
-use crate::storage::imageio;
 
 /// Why a replay device refused a request: the session asked for something the recording
 /// does not hold, or asked out of order.
@@ -238,7 +237,7 @@ impl Camera for ReplayCamera {
         self.sequence += 1;
         let rec = &self.manifest.positions[k];
         if let Some(h) = &rec.hdr {
-            let img = imageio::read_hdr_exr(&self.dir.join(h))?;
+            let img = recording::read_hdr(&self.dir, &self.manifest.header, h)?;
             consume(&Frame {
                 data: FrameData::Hdr(&img),
                 sequence: self.sequence,

@@ -42,7 +42,8 @@ pub struct Args {
     /// Output EXR (channels R, G, B: relative radiance, 0 where invalid; `valid`: 1 or 0).
     /// The response is written next to it as `<stem>.response.csv` (code,g_r,g_g,g_b, with g
     /// the natural log of relative exposure) and `<stem>.response.png` (a plot of g against
-    /// the code: R, G, B curves, grid lines one unit of ln exposure apart).
+    /// the code: R, G, B curves, grid lines one unit of ln exposure apart). Any of the three
+    /// naming an input (an image or the times file) is refused before anything is written.
     #[arg(long, value_name = "OUT.exr")]
     pub out: PathBuf,
     /// Pixels of exactly this colour (8-bit: 0..255; 16-bit: 0..65535) in any exposure are
@@ -61,7 +62,8 @@ pub struct Args {
     /// 1/16 of the range. Required for 16-bit input, whose response is not recovered.
     #[arg(long)]
     pub linear: bool,
-    /// The bracket: 8- or 16-bit PNGs of one static scene, all the same size, any order.
+    /// The bracket: 8- or 16-bit PNGs of one static scene, all the same size, any order;
+    /// each file name once (times are matched by name).
     #[arg(required = true, value_name = "IMAGE")]
     pub images: Vec<PathBuf>,
 }
@@ -161,15 +163,41 @@ pub fn run(args: &Args) -> Result<()> {
 
 /// The whole job; see the module doc.
 pub fn merge(args: &Args) -> Result<HdrSummary> {
-    let text = std::fs::read_to_string(&args.times)
-        .with_context(|| format!("reading {}", args.times.display()))?;
+    // Nothing is written onto an input: the EXR and the two response files are checked
+    // against every image and the times file before anything is read or written.
+    let stem = args.out.with_extension("");
+    let response_csv = PathBuf::from(format!("{}.response.csv", stem.display()));
+    let response_png = PathBuf::from(format!("{}.response.png", stem.display()));
+    let inputs: Vec<&Path> = std::iter::once(args.times.as_path())
+        .chain(args.images.iter().map(PathBuf::as_path))
+        .collect();
+    crate::input::refuse_overwriting_inputs(
+        [
+            ("--out", args.out.as_path()),
+            ("--out (its response CSV)", response_csv.as_path()),
+            ("--out (its response plot)", response_png.as_path()),
+        ],
+        &inputs,
+    )?;
+    let text = crate::input::read_text(&args.times)?;
     let times: HashMap<String, f64> = parse_times(&args.times, &text)?.into_iter().collect();
     let mut bracket: Vec<(PathBuf, f64)> = Vec::with_capacity(args.images.len());
+    // Images are matched to times by file name: two images of one name would both get
+    // that name's time, so they are refused.
+    let mut names: HashMap<String, &Path> = HashMap::new();
     for img in &args.images {
         let name = img
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
+        if let Some(prev) = names.insert(name.clone(), img) {
+            bail!(
+                "{}: has the same file name as {}; images are matched to {} by name, so each name may appear once",
+                img.display(),
+                prev.display(),
+                args.times.display()
+            );
+        }
         let t = times.get(&name).copied().ok_or_else(|| {
             anyhow!(
                 "{}: no exposure time for `{name}` in {}",
@@ -247,9 +275,6 @@ pub fn merge(args: &Args) -> Result<HdrSummary> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     imageio::write_hdr_exr(&args.out, &image)?;
-    let stem = args.out.with_extension("");
-    let response_csv = PathBuf::from(format!("{}.response.csv", stem.display()));
-    let response_png = PathBuf::from(format!("{}.response.png", stem.display()));
     write_response_csv(&response_csv, &response)?;
     write_response_plot(&response_png, &response)?;
     Ok(HdrSummary {

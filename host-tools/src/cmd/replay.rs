@@ -19,7 +19,8 @@ use spherefit_board::storage::Intrinsics;
 pub struct Args {
     /// Recording directory (with manifest.json), as the rig or `spherefit synth` wrote it.
     pub recording: PathBuf,
-    /// Output directory (created; existing files of the same names are replaced).
+    /// Output directory (created; outputs an earlier run left there are removed first, so
+    /// every output present afterwards is this run's; a recording directory is refused).
     #[arg(long)]
     pub out: PathBuf,
     /// Camera response: `recover` (Debevec–Malik from the first bracket), `linear`, or

@@ -269,8 +269,11 @@ impl Mesh {
     /// ignored. Without `vn`, smooth normals are computed (welded by position, so UV seams
     /// do not show as shading seams). Errors name the file and, where it is known, the line.
     pub fn load_obj(path: &Path) -> Result<Mesh, MeshError> {
-        let text = std::fs::read_to_string(path).map_err(|e| MeshError {
-            io: Some(e),
+        let text = spherefit_board::storage::input::read_text(path).map_err(|e| MeshError {
+            io: Some(match e {
+                spherefit_board::storage::input::InputError::Io(e) => e,
+                e => std::io::Error::new(std::io::ErrorKind::InvalidInput, e.to_string()),
+            }),
             ..MeshError::new(MeshErrorKind::Unreadable).at(path, None)
         })?;
         // tobj reports no line numbers and does unchecked index arithmetic on some bad

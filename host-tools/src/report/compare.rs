@@ -89,7 +89,7 @@ impl Coverage {
 pub const MIN_COVERAGE: f64 = 0.95;
 
 fn json(path: &Path) -> anyhow::Result<Value> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
+    let text = crate::input::read_text(path)?;
     serde_json::from_str(&text).with_context(|| format!("{}", path.display()))
 }
 

@@ -259,7 +259,7 @@ struct HistoryEntry {
 }
 
 fn read_json(path: &Path) -> anyhow::Result<Value> {
-    let text = std::fs::read_to_string(path).with_context(|| path.display().to_string())?;
+    let text = crate::input::read_text(path)?;
     serde_json::from_str(&text).with_context(|| path.display().to_string())
 }
 
@@ -375,7 +375,7 @@ impl Inputs {
 
 /// `code,g_r,g_g,g_b` lines.
 fn read_response(path: &Path) -> anyhow::Result<Vec<(f64, [f64; 3])>> {
-    let text = std::fs::read_to_string(path).with_context(|| path.display().to_string())?;
+    let text = crate::input::read_text(path)?;
     let mut rows = Vec::new();
     for (n, line) in text.lines().enumerate().skip(1) {
         if line.trim().is_empty() {
