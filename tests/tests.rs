@@ -2,6 +2,7 @@
 //! Topic modules below; shared helpers in `util.rs`.
 mod accuracy;
 mod brdf;
+mod corpus;
 mod demo;
 mod export;
 mod fit;
