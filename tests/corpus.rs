@@ -80,10 +80,19 @@ struct Verdict {
     inputs_changed: Vec<PathBuf>,
     outcome_wrong: Option<String>,
     elapsed: Duration,
+    /// Exit status and the message's last line, for the per-case listing.
+    said: String,
 }
 
+/// The `spherefit` under test: this build's, or `SPHEREFIT_CORPUS_BIN` (to see how another
+/// build, e.g. the one before a fix, fares on the same corpus).
+fn tool_bin() -> PathBuf {
+    std::env::var_os("SPHEREFIT_CORPUS_BIN").map_or_else(spherefit_bin, PathBuf::from)
+}
+
+/// `spherefit-rig` next to the `spherefit` under test, if it was built.
 fn rig_bin() -> Option<PathBuf> {
-    let p = spherefit_bin().with_file_name("spherefit-rig");
+    let p = tool_bin().with_file_name("spherefit-rig");
     p.exists().then_some(p)
 }
 
@@ -177,7 +186,7 @@ fn run_case(case: &Case, root: &Path, logs: &Path) -> Verdict {
     let args = expand(&case.args, case);
     let t0 = Instant::now();
     let (code, signal, stdout, stderr, hung) = match case.tool {
-        Tool::Spherefit => run_bounded(&spherefit_bin(), &args, &case.dir, &logs.join(&case.name)),
+        Tool::Spherefit => run_bounded(&tool_bin(), &args, &case.dir, &logs.join(&case.name)),
         Tool::Rig => match rig_bin() {
             Some(bin) => run_bounded(&bin, &args, &case.dir, &logs.join(&case.name)),
             None => run_rig_in_process(&args),
@@ -209,6 +218,15 @@ fn run_case(case: &Case, root: &Path, logs: &Path) -> Verdict {
             v.wrote_outside.push(p.clone());
         }
     }
+    v.said = format!(
+        "exit {code:?}{}: {}",
+        signal.map_or(String::new(), |s| format!(" signal {s}")),
+        stderr
+            .lines()
+            .rfind(|l| !l.trim().is_empty())
+            .or_else(|| stdout.lines().rfind(|l| !l.trim().is_empty()))
+            .unwrap_or("")
+    );
     let said = || format!("exit {code:?} signal {signal:?}\nstdout: {stdout}\nstderr: {stderr}");
     v.outcome_wrong = match (&case.expect, code) {
         (_, None) => Some(format!("no exit status; {}", said())),
@@ -335,6 +353,12 @@ fn issue15_damaged_input_corpus_every_case_a_clear_error_or_a_defined_result() {
                 v.inputs_changed,
                 v.outcome_wrong.as_deref().unwrap_or("outcome as expected")
             ));
+        }
+    }
+    // SPHEREFIT_CORPUS_VERBOSE=1: every case and what it said.
+    if std::env::var_os("SPHEREFIT_CORPUS_VERBOSE").is_some() {
+        for (i, v) in &results {
+            println!("{:<55} {}", cases[*i].name, v.said);
         }
     }
     let mut total = [0usize; 7];

@@ -170,8 +170,15 @@ pub fn read_png(path: &Path) -> Result<LdrImage, ImageIoError> {
     use super::input;
     let file =
         input::open_regular(path, input::MAX_IMAGE_FILE_BYTES).map_err(|e| input_err(path, e))?;
+    decode_png(BufReader::new(file.bounded()), path)
+}
+
+/// [`read_png`] on any reader (`path` only names the source in errors): the same checks,
+/// for a PNG already in memory (the fuzz targets).
+pub fn decode_png(r: impl std::io::Read, path: &Path) -> Result<LdrImage, ImageIoError> {
+    use super::input;
     let mut decoder = png::Decoder::new_with_limits(
-        BufReader::new(file.bounded()),
+        r,
         png::Limits {
             bytes: input::IMAGE_MEMORY_BUDGET as usize,
         },
@@ -384,8 +391,19 @@ pub type ExrChannels = (u32, u32, Vec<(String, Vec<f32>)>);
 /// decoded.
 pub fn read_exr_channels(path: &Path) -> Result<ExrChannels, ImageIoError> {
     use super::input;
+    let input =
+        input::open_regular(path, input::MAX_IMAGE_FILE_BYTES).map_err(|e| input_err(path, e))?;
+    decode_exr_channels(BufReader::new(input.file), path)
+}
+
+/// [`read_exr_channels`] on any seekable reader (`path` only names the source in errors).
+pub fn decode_exr_channels(
+    mut file: impl std::io::Read + std::io::Seek,
+    path: &Path,
+) -> Result<ExrChannels, ImageIoError> {
+    use super::input;
     use exr::prelude::*;
-    use std::io::{Seek, SeekFrom};
+    use std::io::SeekFrom;
     let exr_err = |e: exr::error::Error| match e {
         exr::error::Error::Io(e) => ImageIoError::io(path, "cannot read", e),
         exr::error::Error::NotSupported(_) => {
@@ -393,12 +411,8 @@ pub fn read_exr_channels(path: &Path) -> Result<ExrChannels, ImageIoError> {
         }
         e => ImageIoError::invalid(path, "EXR", Some(Box::new(e))),
     };
-    let input =
-        input::open_regular(path, input::MAX_IMAGE_FILE_BYTES).map_err(|e| input_err(path, e))?;
-    let mut file = input.file;
     {
-        let meta = exr::meta::MetaData::read_from_buffered(BufReader::new(&file), false)
-            .map_err(exr_err)?;
+        let meta = exr::meta::MetaData::read_from_buffered(&mut file, false).map_err(exr_err)?;
         for header in &meta.headers {
             let size = header.layer_size;
             let channels = header.channels.list.len() as u64;
@@ -415,7 +429,7 @@ pub fn read_exr_channels(path: &Path) -> Result<ExrChannels, ImageIoError> {
         .first_valid_layer()
         .all_attributes()
         .non_parallel()
-        .from_buffered(BufReader::new(file))
+        .from_buffered(file)
         .map_err(exr_err)?;
     let size = image.layer_data.size;
     let channels = image
@@ -464,7 +478,18 @@ pub fn write_hdr_exr(path: &Path, img: &HdrImage) -> Result<(), ImageIoError> {
 /// finite, not negative and not subnormal in R, G and B; anything else is an error naming
 /// the pixel and the channel, never a sample the fit would take as measured.
 pub fn read_hdr_exr(path: &Path) -> Result<HdrImage, ImageIoError> {
-    let (w, h, channels) = read_exr_channels(path)?;
+    hdr_from_channels(path, read_exr_channels(path)?)
+}
+
+/// [`read_hdr_exr`] on any seekable reader (`path` only names the source in errors).
+pub fn decode_hdr_exr(
+    r: impl std::io::Read + std::io::Seek,
+    path: &Path,
+) -> Result<HdrImage, ImageIoError> {
+    hdr_from_channels(path, decode_exr_channels(r, path)?)
+}
+
+fn hdr_from_channels(path: &Path, (w, h, channels): ExrChannels) -> Result<HdrImage, ImageIoError> {
     let find = |name: &str| channels.iter().find(|(n, _)| n == name).map(|(_, v)| v);
     let (r, g, b) = match (find("R"), find("G"), find("B")) {
         (Some(r), Some(g), Some(b)) => (r, g, b),
@@ -567,6 +592,51 @@ mod tests {
         let p = dir.path().join("x.exr");
         write_hdr_exr(&p, &img).unwrap();
         assert_eq!(read_hdr_exr(&p).unwrap(), img);
+    }
+
+    /// Issue 15: a "decompression bomb" is refused from its header, before any pixel memory
+    /// is reserved; a pixel marked valid must hold a radiance.
+    #[test]
+    fn huge_headers_and_nan_marked_valid_are_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("bomb.png");
+        for (w, h) in [(40000, 30000), (100000, 100000), (u32::MAX, u32::MAX)] {
+            std::fs::write(&p, spherefit_testkit::corpus::png_claiming(w, h, 8, 2)).unwrap();
+            let e = read_png(&p).unwrap_err();
+            assert_eq!(e.kind(), ErrorKind::Invalid, "{e}");
+            assert!(
+                e.to_string()
+                    .starts_with(&format!("{}: PNG header", p.display())),
+                "{e}"
+            );
+        }
+        let x = dir.path().join("nan.exr");
+        let mut g = vec![0.5f32; 4];
+        g[1] = f32::NAN;
+        let ones = vec![1.0f32; 4];
+        write_exr_channels(
+            &x,
+            2,
+            2,
+            &[("R", &ones), ("G", &g), ("B", &ones), ("valid", &ones)],
+        )
+        .unwrap();
+        let e = read_hdr_exr(&x).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("pixel (1, 0) is marked valid but its G sample is NaN"),
+            "{e}"
+        );
+        // Marked invalid, the same sample is no error: it is not used.
+        let valid = [1.0, 0.0, 1.0, 1.0];
+        write_exr_channels(
+            &x,
+            2,
+            2,
+            &[("R", &ones), ("G", &g), ("B", &ones), ("valid", &valid)],
+        )
+        .unwrap();
+        assert_eq!(read_hdr_exr(&x).unwrap().valid, [true, false, true, true]);
     }
 
     #[test]

@@ -325,7 +325,13 @@ pub fn read_manifest(dir: &Path) -> Result<Manifest, RecordingError> {
         super::input::InputError::Io(e) => RecordingError::io(&path, "cannot read", e),
         e => RecordingError::new(ErrorKind::Invalid, &path, e.to_string()),
     })?;
-    let m: Manifest = serde_json::from_str(&text).map_err(|e| {
+    parse_manifest(&text, &path)
+}
+
+/// Parses and validates a manifest's text (`path` names it in errors): what
+/// [`read_manifest`] does after reading the file.
+pub fn parse_manifest(text: &str, path: &Path) -> Result<Manifest, RecordingError> {
+    let m: Manifest = serde_json::from_str(text).map_err(|e| {
         let kind = if e.is_io() {
             ErrorKind::Io
         } else {
@@ -334,14 +340,14 @@ pub fn read_manifest(dir: &Path) -> Result<Manifest, RecordingError> {
         let at = (e.line() > 0).then(|| (e.line(), e.column()));
         RecordingError(Box::new(Repr::Own {
             kind,
-            path: path.clone(),
+            path: path.to_path_buf(),
             field: None,
             at,
             what: "not a valid manifest".into(),
             source: Some(Box::new(e)),
         }))
     })?;
-    validate(&m).map_err(|p| p.at(&path))?;
+    validate(&m).map_err(|p| p.at(path))?;
     Ok(m)
 }
 
@@ -960,6 +966,96 @@ mod tests {
         w.write_frame(&frame(&data, 0.01, 3), 0.01).unwrap();
         assert_eq!(w.commit_position(20.0).unwrap(), 2);
         assert!(dir.path().join("frames/light-00/exp-00.png").exists());
+    }
+
+    /// Issue 15: values no rig can record and recordings that contradict themselves are
+    /// refused with the field named, never replayed into a different material.
+    #[test]
+    fn impossible_values_and_inconsistent_recordings_name_the_field() {
+        let dir = tempfile::tempdir().unwrap();
+        let data: Vec<u16> = (0..24).map(|i| i * 10).collect();
+        let mut w = RecordingWriter::create(dir.path(), header()).unwrap();
+        for (k, at) in [0.0, 10.0].into_iter().enumerate() {
+            w.begin_position(at).unwrap();
+            w.write_frame(&frame(&data, 0.01, k as u64), 0.01).unwrap();
+            w.commit_position(at).unwrap();
+        }
+        let path = dir.path().join(MANIFEST);
+        let good: serde_json::Value =
+            serde_json::from_str(&fs::read_to_string(&path).unwrap()).unwrap();
+        let edits: [(&str, fn(&mut serde_json::Value)); 7] = [
+            ("positions[1].commanded", |v| {
+                v["positions"][1]["commanded"] = 0.0.into()
+            }),
+            ("positions[1].frames[0].file", |v| {
+                v["positions"][1]["frames"][0]["file"] = "frames/light-00/exp-00.png".into()
+            }),
+            ("positions[0].frames[0].exposure_reported_s", |v| {
+                v["positions"][0]["frames"][0]["exposure_reported_s"] = 5e-324.into()
+            }),
+            (
+                "intrinsics.fx",
+                |v| {
+                    v["header"]["intrinsics"] =
+                        serde_json::json!({"fx": -1.0, "fy": 1.0, "cx": 0.0, "cy": 0.0})
+                },
+            ),
+            ("geometry.card.normal", |v| {
+                v["header"]["geometry"]["card"] =
+                    serde_json::json!({"center": [0, 0, -1], "normal": [0, 0, 0], "size": 1})
+            }),
+            ("camera.width", |v| {
+                v["header"]["camera"]["width"] = u32::MAX.into();
+                v["header"]["camera"]["height"] = u32::MAX.into();
+            }),
+            ("positions[0].hdr", |v| {
+                v["positions"][0]["frames"] = serde_json::json!([]);
+                v["positions"][0]["hdr"] = "hdr/light-01.exr".into();
+            }),
+        ];
+        for (field, edit) in edits {
+            let mut v = good.clone();
+            edit(&mut v);
+            fs::write(&path, v.to_string()).unwrap();
+            let e = read_manifest(dir.path()).unwrap_err();
+            assert_eq!(e.field(), Some(field), "{e}");
+            assert_eq!(e.kind(), ErrorKind::Invalid, "{e}");
+        }
+        fs::write(&path, good.to_string()).unwrap();
+        let m = read_manifest(dir.path()).unwrap();
+        // A 16-bit frame in an 8-bit recording, a sample above a 12-bit range.
+        let f = dir.path().join(&m.positions[0].frames[0].file);
+        let img = LdrImage {
+            width: 4,
+            height: 2,
+            channels: 3,
+            bit_depth: 16,
+            data: vec![4096; 24],
+        };
+        imageio::write_png(&f, &img).unwrap();
+        let e = read_frame(dir.path(), &m.header, &m.positions[0].frames[0]).unwrap_err();
+        assert!(e.to_string().contains("16-bit PNG"), "{e}");
+        let mut h12 = m.header.clone();
+        h12.camera.bit_depth = 12;
+        let e = read_frame(dir.path(), &h12, &m.positions[0].frames[0]).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("exceeds the manifest's bit_depth 12"),
+            "{e}"
+        );
+        h12.camera.bit_depth = 13;
+        assert_eq!(
+            read_frame(dir.path(), &h12, &m.positions[0].frames[0])
+                .unwrap()
+                .bit_depth,
+            13
+        );
+        // A merged HDR of another size than the header.
+        let hdr = spherefit::HdrImage::new(2, 2);
+        fs::create_dir_all(dir.path().join("hdr")).unwrap();
+        imageio::write_hdr_exr(&dir.path().join("hdr/light-00.exr"), &hdr).unwrap();
+        let e = read_hdr(dir.path(), &m.header, "hdr/light-00.exr").unwrap_err();
+        assert!(e.to_string().contains("merged HDR is 2x2"), "{e}");
     }
 
     #[test]

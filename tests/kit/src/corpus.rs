@@ -272,6 +272,7 @@ fn bracket(dir: &Path) {
 /// A photometric set (DiLiGenT layout) of three 16-bit grey 16×16 images of a lit disc.
 fn photometric(dir: &Path) {
     let (w, h) = (16u32, 16u32);
+    std::fs::create_dir_all(dir).unwrap();
     let dirs = [[0.0, 0.0, 1.0], [0.6, 0.0, 0.8], [0.0, 0.6, 0.8]];
     let mut names = String::new();
     for (k, l) in dirs.iter().enumerate() {
