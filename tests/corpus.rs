@@ -288,7 +288,10 @@ fn snapshot_top(root: &Path, out: &mut BTreeMap<PathBuf, Entry>) {
 #[test]
 fn issue15_damaged_input_corpus_every_case_a_clear_error_or_a_defined_result() {
     let tmp = Dir::new();
-    let root = tmp.join("corpus");
+    // SPHEREFIT_CORPUS_KEEP=DIR: generate (and run) the corpus in DIR and leave it there,
+    // to look at the cases or seed the fuzz targets with them.
+    let root =
+        std::env::var_os("SPHEREFIT_CORPUS_KEEP").map_or_else(|| tmp.join("corpus"), PathBuf::from);
     let t0 = Instant::now();
     let cases = corpus::generate(&root);
     let generated = t0.elapsed();

@@ -114,7 +114,7 @@ pub fn parse_times(path: &Path, text: &str) -> Result<Vec<(String, f64)>> {
         let name = name.trim();
         let t = parse_seconds(secs).ok_or_else(|| {
             anyhow!(
-                "{}: exposure time `{secs}` is not a positive number of seconds",
+                "{}: exposure time `{secs}` is not a number of seconds from 1e-7 to 3600",
                 at()
             )
         })?;
@@ -129,13 +129,16 @@ pub fn parse_times(path: &Path, text: &str) -> Result<Vec<(String, f64)>> {
     Ok(out)
 }
 
-/// A decimal or `a/b`, finite and > 0.
+/// A decimal or `a/b`: an exposure time, finite and within the recording's range
+/// ([`spherefit_board::storage::MIN_EXPOSURE_S`] to `MAX_EXPOSURE_S`: 5e-324 s is no
+/// exposure, and would make every radiance infinite).
 fn parse_seconds(s: &str) -> Option<f64> {
+    use spherefit_board::storage::{MAX_EXPOSURE_S, MIN_EXPOSURE_S};
     let v = match s.split_once('/') {
         Some((a, b)) => a.parse::<f64>().ok()? / b.parse::<f64>().ok()?,
         None => s.parse::<f64>().ok()?,
     };
-    (v.is_finite() && v > 0.0).then_some(v)
+    (v.is_finite() && (MIN_EXPOSURE_S..=MAX_EXPOSURE_S).contains(&v)).then_some(v)
 }
 
 /// Runs `spherefit hdr` and prints a one-line summary.
@@ -432,6 +435,8 @@ mod tests {
             .to_string();
         assert!(e.contains("t.txt:2") && e.contains("line 1"), "{e}");
         let e = parse_times(p, "a.png -1\n").unwrap_err().to_string();
+        assert!(e.contains("t.txt:1"), "{e}");
+        let e = parse_times(p, "a.png 5e-324\n").unwrap_err().to_string();
         assert!(e.contains("t.txt:1"), "{e}");
         assert!(parse_times(p, "lonely\n").is_err());
     }

@@ -1339,7 +1339,7 @@ pub fn generate(root: &Path) -> Vec<Case> {
         ok(&["linear response"], &[], &["m.exr"]),
         |i, _| bracket(i),
     );
-    let times_cases: [(&str, &str, &[&str]); 12] = [
+    let times_cases: [(&str, &str, &[&str]); 13] = [
         (
             "missing-time",
             "b0.png 0.25\nb1.png 1\n",
@@ -1382,6 +1382,11 @@ pub fn generate(root: &Path) -> Vec<Case> {
         (
             "huge-exponent",
             "b0.png 1e999\nb1.png 1\nb2.png 4\n",
+            &["times.txt:1"],
+        ),
+        (
+            "denormal",
+            "b0.png 5e-324\nb1.png 1\nb2.png 4\n",
             &["times.txt:1"],
         ),
     ];
@@ -1678,10 +1683,12 @@ pub fn generate(root: &Path) -> Vec<Case> {
     }
     b.add(
         "photometric",
-        "valid-no-sphere-found-or-fit",
+        "valid-but-too-small-for-a-sphere",
         s,
         fit_args,
-        Expect::Err(Vec::new()),
+        // Valid files, but a 16x16 disc is below what sphere detection looks for: the
+        // defined result is that error, naming the set.
+        err(&["set", "no sphere found"]),
         |i, _| pm(i),
     );
     b.add(
