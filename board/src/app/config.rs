@@ -682,7 +682,33 @@ out = "out"
         let e = parse(&neg).unwrap_err();
         assert_eq!(
             e.to_string(),
-            "test.toml: session.exposures_s: exposures must be positive seconds"
+            "test.toml: session.exposures_s: exposures must be seconds from 1e-7 to 3600"
+        );
+        // Issue 15: an exposure no shutter makes, a light position listed twice, a card
+        // normal that is no direction.
+        let tiny = MINIMAL.replace("[0.01]", "[5e-324]");
+        assert!(matches!(
+            parse(&tiny),
+            Err(ConfigError::Invalid {
+                field: "session.exposures_s",
+                ..
+            })
+        ));
+        let twice = MINIMAL.replace("[0.0, 30.0]", "[0.0, 30.0, 0.0]");
+        assert!(matches!(
+            parse(&twice),
+            Err(ConfigError::Invalid {
+                field: "session.positions",
+                ..
+            })
+        ));
+        let card = format!(
+            "{MINIMAL}[geometry]\ncard = {{ center = [0.0, 0.0, -1.0], normal = [0.0, 0.0, 0.0], size = 1.0 }}\n"
+        );
+        let e = parse(&card).unwrap_err();
+        assert!(
+            matches!(&e, ConfigError::Hint { field, .. } if field == "geometry.card.normal"),
+            "{e}"
         );
         let e = Config::load(Path::new("/nonexistent/rig.toml")).unwrap_err();
         assert!(matches!(e, ConfigError::Io { .. }));
