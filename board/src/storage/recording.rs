@@ -407,7 +407,7 @@ impl GeometryHints {
                 check_number(&format!("card.normal[{i}]"), *v, false).map_err(to)?;
             }
             let norm = card.normal.iter().map(|v| v * v).sum::<f64>().sqrt();
-            if !(norm > 1e-6) {
+            if norm.is_nan() || norm <= 1e-6 {
                 return Err((
                     "card.normal".into(),
                     format!("{:?} has length {norm}: not a direction", card.normal),
@@ -983,7 +983,8 @@ mod tests {
         let path = dir.path().join(MANIFEST);
         let good: serde_json::Value =
             serde_json::from_str(&fs::read_to_string(&path).unwrap()).unwrap();
-        let edits: [(&str, fn(&mut serde_json::Value)); 7] = [
+        type Edit = fn(&mut serde_json::Value);
+        let edits: [(&str, Edit); 7] = [
             ("positions[1].commanded", |v| {
                 v["positions"][1]["commanded"] = 0.0.into()
             }),

@@ -356,6 +356,11 @@ impl Builder {
     }
 }
 
+/// A damage done to a manifest, as JSON.
+type JsonEdit = Box<dyn Fn(&mut serde_json::Value)>;
+/// A damage done to a text file.
+type TextEdit = Box<dyn Fn(String) -> String>;
+
 /// Edits a recording's manifest text.
 fn edit_manifest(rec: &Path, f: impl FnOnce(&str) -> String) {
     let p = rec.join("manifest.json");
@@ -468,7 +473,7 @@ pub fn generate(root: &Path) -> Vec<Case> {
             },
         );
     }
-    let json_cases: Vec<(&str, Box<dyn Fn(&mut serde_json::Value)>, Vec<&str>)> = vec![
+    let json_cases: Vec<(&str, JsonEdit, Vec<&str>)> = vec![
         (
             "format",
             Box::new(|v| v["format"] = "other".into()),
@@ -1800,7 +1805,7 @@ pub fn generate(root: &Path) -> Vec<Case> {
         err(&["spherefit-corpus-tty"]),
         |i, o| rig_in(i, o, &|t| t),
     );
-    let rig_cases: Vec<(&str, Box<dyn Fn(String) -> String>, Vec<&str>)> = vec![
+    let rig_cases: Vec<(&str, TextEdit, Vec<&str>)> = vec![
         (
             "syntax",
             Box::new(|t| t.replace("[arm]", "[arm")),
