@@ -543,7 +543,7 @@ impl Scene {
 
     /// Reads a scene file.
     pub fn from_toml_file(path: &Path) -> Result<Scene, String> {
-        let text = spherefit_board::storage::input::read_text(path)
+        let text = crate::storage::input::read_text(path)
             .map_err(|e| format!("{}: {e}", path.display()))?;
         Scene::from_toml_str(&text, &path.display().to_string())
     }
