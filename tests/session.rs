@@ -654,23 +654,8 @@ fn session_errors_name_the_device_or_file() {
         "{e:?}"
     );
     assert!(e.to_string().contains("absent.toml"), "{e}");
-    // --resume with nothing to resume names the recording directory.
     let src = tmp.path().join("src");
     source_recording(&src);
-    let a = args(
-        "rig-pi.toml",
-        &src,
-        Some("/dev/nonexistent-tty"),
-        tmp.path(),
-        true,
-    );
-    let e = app::run(&a).unwrap_err();
-    assert!(matches!(e, RigError::NothingToResume { .. }), "{e:?}");
-    let line = OneLine(&e).to_string();
-    assert!(
-        line.starts_with("--resume:") && line.contains("recording"),
-        "{line}"
-    );
     // A bad arm port names the port.
     let a = args(
         "rig-pi.toml",

@@ -46,11 +46,6 @@ pub enum RigError {
         /// The recording directory.
         dir: PathBuf,
     },
-    /// `--resume` without a recording to resume.
-    NothingToResume {
-        /// The recording directory looked in.
-        dir: PathBuf,
-    },
     /// `--resume` of a recording this config did not make.
     NotResumable {
         /// The recording directory.
@@ -128,9 +123,6 @@ impl fmt::Display for RigError {
                 "{}: a recording already exists here; use --resume to continue it or choose another --out",
                 dir.display()
             ),
-            RigError::NothingToResume { dir } => {
-                write!(f, "--resume: {}: no recording to resume", dir.display())
-            }
             RigError::NotResumable { dir, why } => {
                 write!(f, "--resume: {}: ", dir.display())?;
                 match why {
@@ -174,7 +166,6 @@ impl std::error::Error for RigError {
             RigError::EmptyRecording { .. }
             | RigError::Unsupported { .. }
             | RigError::RecordingExists { .. }
-            | RigError::NothingToResume { .. }
             | RigError::NotResumable { .. } => None,
         }
     }
@@ -228,12 +219,11 @@ mod tests {
         };
         assert_eq!(e.to_string(), "console /dev/ttyGS0");
         assert_eq!(OneLine(&e).to_string(), "console /dev/ttyGS0: no such tty");
-        let e = RigError::NothingToResume {
+        let e = RigError::RecordingExists {
             dir: "/tmp/s/recording".into(),
         };
-        assert_eq!(
-            OneLine(&e).to_string(),
-            "--resume: /tmp/s/recording: no recording to resume"
-        );
+        assert!(OneLine(&e)
+            .to_string()
+            .starts_with("/tmp/s/recording: a recording already exists here"));
     }
 }

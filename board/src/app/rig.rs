@@ -47,7 +47,7 @@ use crate::session::{
     ResponsePlan, SessionError, State,
 };
 use crate::storage::replay::{self, ReplayCamera};
-use crate::storage::{is_empty_recording, read_manifest, Header, RecordingWriter};
+use crate::storage::{is_empty_recording, read_manifest, Header, RecordingWriter, MANIFEST};
 
 /// The recording's directory under the output directory.
 pub const RECORDING_DIR: &str = "recording";
@@ -199,28 +199,53 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
     check_bracket(&response, &exposures_s, header.camera.bit_depth)?;
     // Fail early on the recording directory, before any device is touched. An empty
     // recording (a run that failed or stopped before its first commit) counts as absent.
-    let manifest_path = rec_dir.join("manifest.json");
-    if args.resume && !manifest_path.is_file() {
-        return Err(RigError::NothingToResume { dir: rec_dir });
-    }
-    if !args.resume && manifest_path.exists() && !is_empty_recording(&rec_dir) {
+    // `--resume` reopens a recording with a committed position; every other state a crash
+    // can leave (no OUT, no OUT/recording, no manifest yet: killed before the first
+    // manifest rename, or a manifest with no position) holds nothing committed, so the
+    // session starts from the first position, as a plain run would.
+    let manifest_path = rec_dir.join(MANIFEST);
+    let has_commits = manifest_path.exists() && !is_empty_recording(&rec_dir);
+    if !args.resume && has_commits {
         return Err(RigError::RecordingExists { dir: rec_dir });
     }
+    let resuming = args.resume && has_commits;
+    let report = |outcome, committed, resumed_from| Report {
+        outcome,
+        committed,
+        planned: positions.len(),
+        resumed_from,
+        recording: rec_dir.clone(),
+        out: out.clone(),
+    };
+    let stopped = |next| report(Outcome::Aborted { next }, next, 0);
+    let stop_raised = || stop.load(Ordering::SeqCst);
+    if stop_raised() {
+        return Ok(stopped(0));
+    }
 
-    // The arm, settling after each move.
+    // The arm, settling after each move; every wait of it ends on the stop flag.
     let mut owned_arm: Option<Box<dyn Arm>> = None;
     let live_arm: &mut dyn Arm = match hooks.arm {
         Some(a) => a,
-        None => owned_arm.insert(open_arm(&cfg, &positions)?).as_mut(),
+        None => match open_arm(&cfg, &positions, &stop) {
+            Ok(a) => owned_arm.insert(a).as_mut(),
+            // SIGTERM during bring-up: nothing moved, nothing recorded.
+            Err(_) if stop_raised() => return Ok(stopped(0)),
+            Err(e) => return Err(e),
+        },
     };
+    live_arm.interrupt_on(stop.clone());
     let settle = Duration::from_millis(cfg.session.settle_ms);
     let mut arm = Settle::new(live_arm, settle, StdClock::new());
 
     // The console.
     let mut console = open_console(&cfg, hooks.console, stop.clone())?;
+    if args.resume && !resuming {
+        console.event(&Event::Warning(
+            "--resume: nothing committed to resume; starting from the first position",
+        ));
+    }
 
-    // Home, tell systemd we are up, wait for `start` (unless autostart). The recording is
-    // only touched once the arm is homed: a failed homing leaves nothing behind.
     let notifier = Notifier::from_env();
     let plan = Plan {
         positions: positions.clone(),
@@ -229,50 +254,111 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
         fit: spherefit::fit::FitConfig::default(),
     };
     let mut pipeline = Pipeline::new(header.clone(), plan, &out)?;
-    if let Err(e) = pipeline.home(&mut arm, &mut console) {
-        return Err(failed(&mut console, &mut arm, e.into()));
-    }
 
-    // The recording: new, or the interrupted one reopened.
-    let opened = if args.resume {
-        RecordingWriter::resume(&rec_dir)
+    // `--resume`: the committed prefix first, through the same pipeline steps on the
+    // recording's own devices (no live device moves), stopping at once on the stop flag;
+    // only then is the live arm homed.
+    let mut reopened = None;
+    if resuming {
+        let w = match RecordingWriter::resume(&rec_dir)
             .map_err(|source| RigError::Recording {
                 resume: true,
                 source,
             })
             .and_then(|w| check_resumable(&w, &header, &positions).map(|()| w))
-    } else {
-        RecordingWriter::create(&rec_dir, header.clone()).map_err(|source| RigError::Recording {
-            resume: false,
-            source,
-        })
+        {
+            Ok(w) => w,
+            Err(e) => return Err(failed(&mut console, &mut arm, e)),
+        };
+        let committed = w.manifest().positions.len();
+        console.event(&Event::Warning(
+            "resuming: replaying the committed positions from the recording",
+        ));
+        let (mut pcam, mut parm, _) =
+            replay::from_manifest(&rec_dir, Arc::new(w.manifest().clone()));
+        let replayed = pipeline
+            .home(&mut parm, &mut Quiet)
+            .and_then(|()| {
+                pipeline.run_to(
+                    committed,
+                    &mut pcam,
+                    &mut parm,
+                    &mut NoJournal,
+                    &mut StopOnly(&stop),
+                )
+            })
+            .map_err(|source| RigError::Replay {
+                dir: rec_dir.clone(),
+                source,
+            });
+        match replayed {
+            Ok(Outcome::Aborted { .. }) => {
+                // The live arm has not moved: nothing to stop, the driver is left safe.
+                console.event(&Event::State(State::Aborted));
+                let _ = arm.park();
+                return Ok(report(
+                    Outcome::Aborted { next: committed },
+                    committed,
+                    committed,
+                ));
+            }
+            Ok(_) => {}
+            Err(e) => return Err(failed(&mut console, &mut arm, e)),
+        }
+        reopened = Some(w);
+    }
+
+    // Home (never once the stop flag is up), then the recording. The recording is only
+    // created once the arm is homed: a failed homing leaves nothing behind.
+    let resumed_from = reopened
+        .as_ref()
+        .map_or(0, |w| w.manifest().positions.len());
+    if stop_raised() {
+        console.event(&Event::State(State::Aborted));
+        let _ = arm.park();
+        return Ok(report(
+            Outcome::Aborted { next: resumed_from },
+            resumed_from,
+            resumed_from,
+        ));
+    }
+    match pipeline.home(&mut arm, &mut console) {
+        Ok(()) => {}
+        Err(e) if e.is_interrupted() => {
+            // SIGTERM mid-homing: the arm is stopped where it is.
+            let _ = console.checkpoint();
+            let stopped = arm.stop();
+            console.event(&Event::State(State::Aborted));
+            let _ = arm.park();
+            if let Err(source) = stopped {
+                let e = RigError::Session(SessionError::Device {
+                    during: "stopping the arm on abort".into(),
+                    source,
+                });
+                return Err(failed(&mut console, &mut arm, e));
+            }
+            return Ok(report(
+                Outcome::Aborted { next: resumed_from },
+                resumed_from,
+                resumed_from,
+            ));
+        }
+        Err(e) => return Err(failed(&mut console, &mut arm, e.into())),
+    }
+    let opened = match reopened {
+        Some(w) => Ok(w),
+        None => RecordingWriter::create(&rec_dir, header.clone()).map_err(|source| {
+            RigError::Recording {
+                resume: false,
+                source,
+            }
+        }),
     };
     let mut writer = match opened {
         Ok(w) => w,
         Err(e) => return Err(failed(&mut console, &mut arm, e)),
     };
     let committed = writer.manifest().positions.len();
-
-    if committed > 0 {
-        // The committed prefix: the same pipeline steps, on the recording's own devices.
-        console.event(&Event::Warning(
-            "resuming: replaying the committed positions from the recording",
-        ));
-        let (mut pcam, mut parm, _) =
-            replay::from_manifest(&rec_dir, Arc::new(writer.manifest().clone()));
-        let replayed = pipeline
-            .home(&mut parm, &mut Quiet)
-            .and_then(|()| {
-                pipeline.run_to(committed, &mut pcam, &mut parm, &mut NoJournal, &mut Quiet)
-            })
-            .map_err(|source| RigError::Replay {
-                dir: rec_dir.clone(),
-                source,
-            });
-        if let Err(e) = replayed {
-            return Err(failed(&mut console, &mut arm, e));
-        }
-    }
 
     // Without a notify socket these are no-ops; a lost message only delays systemd.
     let _ = notifier.ready();
@@ -313,24 +399,39 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
         });
         return Err(failed(&mut observer, &mut arm, e));
     }
-    Ok(Report {
+    Ok(report(
         outcome,
-        committed: writer.manifest().positions.len(),
-        planned: positions.len(),
-        resumed_from: committed,
-        recording: rec_dir,
-        out,
-    })
+        writer.manifest().positions.len(),
+        committed,
+    ))
 }
 
 /// The session stopped on `e`: the console shows `state=failed` with the reason, the arm is
-/// parked (a stepper driver de-energised), and `e` is handed back for the exit status.
+/// stopped (GRBL: feed hold, then soft reset; bounded waits, so a dead controller costs a
+/// few seconds at most) and parked (a stepper driver de-energised), and `e` is handed back
+/// for the exit status.
 fn failed(observer: &mut dyn Observer, arm: &mut dyn Arm, e: RigError) -> RigError {
     let reason = OneLine(&e).to_string();
     observer.event(&Event::Failed(&reason));
     // The session's own error is the one to report.
+    let _ = arm.stop();
     let _ = arm.park();
     e
+}
+
+/// The replay phase's observer: shows nothing, and stops at the next checkpoint once the
+/// stop flag is raised.
+struct StopOnly<'a>(&'a AtomicBool);
+
+impl Observer for StopOnly<'_> {
+    fn event(&mut self, _: &Event<'_>) {}
+    fn checkpoint(&mut self) -> Control {
+        if self.0.load(Ordering::SeqCst) {
+            Control::Abort
+        } else {
+            Control::Continue
+        }
+    }
 }
 
 /// A recording can be resumed by this config only if it was made with the same camera,
@@ -438,7 +539,11 @@ fn open_camera(cfg: &Config) -> Result<OpenedCamera, RigError> {
 
 /// Opens the configured arm; a GRBL arm also checks that `positions` stay inside the
 /// machine's travel (read by `$$`) before anything moves.
-fn open_arm(cfg: &Config, positions: &[f64]) -> Result<Box<dyn Arm>, RigError> {
+fn open_arm(
+    cfg: &Config,
+    positions: &[f64],
+    stop: &Arc<AtomicBool>,
+) -> Result<Box<dyn Arm>, RigError> {
     match cfg.arm.source() {
         #[cfg(feature = "serial")]
         ArmSource::Grbl(tty) => {
@@ -451,7 +556,7 @@ fn open_arm(cfg: &Config, positions: &[f64]) -> Result<Box<dyn Arm>, RigError> {
                 work_origin: cfg.arm.work_origin,
                 ..GrblConfig::default()
             };
-            let arm = GrblArm::open(port, StdClock::new(), g)
+            let arm = GrblArm::open_interruptible(port, StdClock::new(), g, Some(stop.clone()))
                 .map_err(|e| device(format!("arm: GRBL on {tty}"), e))?;
             arm.check_plan(positions)
                 .map_err(|e| device(format!("arm: GRBL on {tty}: session.positions"), e))?;
@@ -460,7 +565,7 @@ fn open_arm(cfg: &Config, positions: &[f64]) -> Result<Box<dyn Arm>, RigError> {
         #[cfg(not(feature = "serial"))]
         ArmSource::Grbl(tty) => {
             // Only a GRBL arm knows its machine travel.
-            let _ = positions;
+            let _ = (positions, stop);
             Err(RigError::Unsupported {
                 device: format!("arm grbl:{tty}"),
                 feature: "serial",

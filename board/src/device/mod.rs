@@ -40,12 +40,32 @@ pub use camera::{gate, pixfmt};
 #[cfg(feature = "v4l")]
 pub use camera::{V4lCamera, V4lConfig, V4lError};
 
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
 use std::time::Duration;
 
 use spherefit::{FrameView, HdrImage};
 
 /// Boxed error type the session carries from any device.
 pub type DeviceError = Box<dyn std::error::Error + Send + Sync + 'static>;
+
+/// A device gave up a wait because its interrupt flag was raised ([`Arm::interrupt_on`]:
+/// SIGTERM/SIGINT on the rig). Not a failure: the session stops the arm as on `abort`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Interrupted;
+
+impl std::fmt::Display for Interrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("interrupted by a stop request")
+    }
+}
+
+impl std::error::Error for Interrupted {}
+
+/// Whether a device error is an [`Interrupted`] (the stop flag), not a failure.
+pub fn is_interrupted(e: &DeviceError) -> bool {
+    e.is::<Interrupted>()
+}
 
 /// What a camera delivers and how.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -139,6 +159,12 @@ pub trait Arm {
     fn park(&mut self) -> Result<(), DeviceError> {
         Ok(())
     }
+    /// From now on, any wait of this arm (a move, homing) ends soon after `flag` is raised,
+    /// with [`Interrupted`]; [`Arm::stop`] still runs its own (bounded) waits. Arms whose
+    /// calls are short and bounded anyway (the stepper's moves, replay) ignore it.
+    fn interrupt_on(&mut self, flag: Arc<AtomicBool>) {
+        let _ = flag;
+    }
 }
 
 impl<A: Arm + ?Sized> Arm for &mut A {
@@ -156,5 +182,8 @@ impl<A: Arm + ?Sized> Arm for &mut A {
     }
     fn park(&mut self) -> Result<(), DeviceError> {
         (**self).park()
+    }
+    fn interrupt_on(&mut self, flag: Arc<AtomicBool>) {
+        (**self).interrupt_on(flag)
     }
 }

@@ -76,6 +76,14 @@ pub enum SessionError {
     Internal(&'static str),
 }
 
+impl SessionError {
+    /// A device wait ended by the stop flag ([`crate::device::Interrupted`]): a stop
+    /// request, not a failure.
+    pub fn is_interrupted(&self) -> bool {
+        matches!(self, SessionError::Device { source, .. } if crate::device::is_interrupted(source))
+    }
+}
+
 impl fmt::Display for SessionError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {

@@ -28,7 +28,7 @@ use spherefit::lights::Light;
 use spherefit::response::Response;
 use spherefit::HdrImage;
 
-use crate::device::{Arm, Camera, DeviceError, Frame, FrameData};
+use crate::device::{is_interrupted, Arm, Camera, DeviceError, Frame, FrameData};
 use crate::session::{detect_layout, Control, Event, Layout, Observer, SessionError, State};
 use crate::storage::imageio;
 use crate::storage::{
@@ -318,9 +318,15 @@ impl Pipeline {
             let commanded = self.plan.positions[k];
             observer.event(&Event::State(State::Moving));
             observer.event(&Event::Position { k, n, commanded });
-            let reported = arm
-                .move_to(commanded)
-                .map_err(|e| dev(&format!("position {k}: move to {commanded}"), e))?;
+            let reported = match arm.move_to(commanded) {
+                Ok(r) => r,
+                // The stop flag ended the move's wait: stop as at a checkpoint.
+                Err(e) if is_interrupted(&e) => {
+                    let _ = observer.checkpoint();
+                    return self.abort(k, arm, journal, observer);
+                }
+                Err(e) => return Err(dev(&format!("position {k}: move to {commanded}"), e)),
+            };
             camera
                 .begin_position(k, commanded, arm.settled_at())
                 .map_err(|e| dev(&format!("position {k}: camera at {commanded}"), e))?;
@@ -384,13 +390,24 @@ impl Pipeline {
         if observer.checkpoint() == Control::Continue {
             return Ok(None);
         }
+        self.abort(k, arm, journal, observer).map(Some)
+    }
+
+    /// Stops the arm, drops the position in flight: the session ends before position `k`.
+    fn abort(
+        &mut self,
+        k: usize,
+        arm: &mut dyn Arm,
+        journal: &mut dyn Journal,
+        observer: &mut dyn Observer,
+    ) -> Result<Outcome, SessionError> {
         let stopped = arm.stop();
         journal.discard_position()?;
         self.merger.discard();
         self.pending_hdr = None;
         observer.event(&Event::State(State::Aborted));
         stopped.map_err(|e| dev("stopping the arm on abort", e))?;
-        Ok(Some(Outcome::Aborted { next: k }))
+        Ok(Outcome::Aborted { next: k })
     }
 
     /// Folds one accepted frame into the position's accumulators.

@@ -9,9 +9,13 @@
 //! ```
 //!
 //! Guarantees: append-only. A light position counts only once all its frames are on disk
-//! (each fsynced) and the manifest that lists it has been fsynced under a temporary name and
-//! renamed over `manifest.json` (then the directory is fsynced). A crash therefore loses at
-//! most the position in flight; its stray frame files are ignored by readers and removed by
+//! (each fsynced under a temporary name and renamed into place), every directory whose
+//! entries the commit relies on is fsynced (`frames/light-NN/`, `frames/`, `hdr/` and the
+//! recording directory itself, and at creation the directory holding it), and only then is
+//! the manifest that lists it fsynced under a temporary name and renamed over
+//! `manifest.json` (then the directory is fsynced again). So a committed manifest never
+//! names a frame whose directory entry may still be lost in a power cut, on any file
+//! system. A crash therefore loses at most the position in flight; its stray frame files are ignored by readers and removed by
 //! [`RecordingWriter::resume`]. [`RecordingWriter::create`] refuses a directory that
 //! already holds a manifest: recorded data is never overwritten.
 
@@ -477,6 +481,10 @@ impl RecordingWriter {
     /// started over.
     pub fn create(dir: &Path, header: Header) -> Result<Self, RecordingError> {
         fs::create_dir_all(dir).map_err(|e| RecordingError::io(dir, "cannot create", e))?;
+        // The recording's own entry in its parent must survive a power cut.
+        if let Some(parent) = dir.parent().filter(|p| !p.as_os_str().is_empty()) {
+            sync_dir(parent)?;
+        }
         let path = dir.join(MANIFEST);
         if path.exists() && is_empty_recording(dir) {
             let stray = dir.join("frames");
@@ -610,6 +618,16 @@ impl RecordingWriter {
             )
         })?;
         p.reported = reported;
+        // Every directory entry the manifest will name, durable before the manifest is.
+        let k = self.manifest.positions.len();
+        if !p.frames.is_empty() {
+            sync_dir(&self.dir.join("frames").join(light_dir(k)))?;
+            sync_dir(&self.dir.join("frames"))?;
+        }
+        if p.hdr.is_some() {
+            sync_dir(&self.dir.join("hdr"))?;
+        }
+        sync_dir(&self.dir)?;
         self.manifest.positions.push(p);
         if let Err(e) = self.write_manifest() {
             // Not committed: keep the in-memory manifest equal to the one on disk.
@@ -644,10 +662,16 @@ impl RecordingWriter {
             Ok(w.write_all(b"\n")?)
         })?;
         // The rename is durable only once the directory entry is.
-        File::open(&self.dir)
-            .and_then(|d| d.sync_all())
-            .map_err(|e| RecordingError::io(&self.dir, "cannot sync the directory", e))
+        sync_dir(&self.dir)
     }
+}
+
+/// fsyncs a directory, so the entries made in it (renames, new files and directories)
+/// survive a power cut.
+fn sync_dir(dir: &Path) -> Result<(), RecordingError> {
+    File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(|e| RecordingError::io(dir, "cannot sync the directory", e))
 }
 
 /// `light-NN` for position index `k`.

@@ -18,6 +18,13 @@
 //!   the arm remembers that and [`Arm::home`] soft-resets before unlocking or homing.
 //! * [`Arm::stop`] sends feed hold `!`, waits (bounded) for the hold to complete, then soft
 //!   reset 0x18 and waits for the banner.
+//! * Every wait is bounded, and a silent controller is found within
+//!   [`GrblConfig::reply_timeout`] even mid-move: while a move (or `$H`) runs, `?` is polled
+//!   every [`GrblConfig::poll_interval`] and each must be answered in time; only a controller
+//!   that keeps answering may take the whole [`GrblConfig::motion_timeout`].
+//! * An interrupt flag ([`Arm::interrupt_on`], raised by SIGTERM/SIGINT on the rig) ends any
+//!   wait within about a millisecond (a poll interval at most) with
+//!   [`crate::device::Interrupted`]; only [`Arm::stop`]'s own bounded waits ignore it.
 //! * Machine space: bring-up reads `$$` ([`GrblArm::machine`]). With homing on (`$22=1`)
 //!   GRBL 1.1 sets machine coordinates at `$H` so that the travel is `−$130 … 0` whichever
 //!   way it homes (`$23`): the switch is at MPos 0 when homing towards + (the default), at
@@ -33,12 +40,14 @@
 //! [`Duration`]s on the injected clock.
 
 use core::fmt;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Duration;
 
 use embedded_io::{Read, ReadReady, Write};
 
 use crate::clock::Clock;
-use crate::device::{Arm, DeviceError};
+use crate::device::{Arm, DeviceError, Interrupted};
 use crate::protocol::gcode::{
     alarm_meaning, error_meaning, parse_line, Axis, CharCounter, Coords, FlowError, Line,
     MachineState, ParseError, Realtime, Response, StatusReport,
@@ -135,6 +144,9 @@ pub enum GrblError {
     Protocol(ProtocolError),
     /// The transport failed.
     Io(embedded_io::ErrorKind),
+    /// The interrupt flag was raised ([`Arm::interrupt_on`]): the wait was given up so the
+    /// caller can stop the arm.
+    Interrupted,
 }
 
 impl fmt::Display for GrblError {
@@ -151,6 +163,7 @@ impl fmt::Display for GrblError {
             GrblError::Error(n) => write!(f, "GRBL error:{n}: {}", error_meaning(*n)),
             GrblError::Protocol(p) => write!(f, "GRBL protocol: {p}"),
             GrblError::Io(k) => write!(f, "GRBL transport I/O error: {k:?}"),
+            GrblError::Interrupted => f.write_str("GRBL: wait interrupted by a stop request"),
         }
     }
 }
@@ -251,6 +264,10 @@ pub struct GrblArm<T, C> {
     version: String,
     messages: Vec<String>,
     machine: MachineSettings,
+    /// Raised (SIGTERM): every wait ends with [`GrblError::Interrupted`].
+    interrupt: Option<Arc<AtomicBool>>,
+    /// Inside [`Arm::stop`]: its waits are not interrupted (stopping is what was asked).
+    stopping: bool,
 }
 
 impl<T, C> fmt::Debug for GrblArm<T, C> {
@@ -271,6 +288,18 @@ where
     /// Brings the controller to a known state (see the module doc) and returns the arm.
     /// Does not home or unlock: that is [`Arm::home`].
     pub fn open(io: T, clock: C, cfg: GrblConfig) -> Result<Self, GrblError> {
+        Self::open_interruptible(io, clock, cfg, None)
+    }
+
+    /// [`GrblArm::open`] whose bring-up waits already end when `interrupt` is raised
+    /// ([`GrblError::Interrupted`]); the flag stays set for every later wait
+    /// ([`Arm::interrupt_on`]).
+    pub fn open_interruptible(
+        io: T,
+        clock: C,
+        cfg: GrblConfig,
+        interrupt: Option<Arc<AtomicBool>>,
+    ) -> Result<Self, GrblError> {
         let mut arm = GrblArm {
             io,
             clock,
@@ -282,6 +311,8 @@ where
             version: String::new(),
             messages: Vec::new(),
             machine: MachineSettings::default(),
+            interrupt,
+            stopping: false,
         };
         arm.bring_up()?;
         arm.read_settings()?;
@@ -482,7 +513,69 @@ where
                 });
             }
             let p = self.cfg.poll_interval;
-            self.clock.sleep(p);
+            self.pause(p)?;
+        }
+    }
+
+    /// `Err(Interrupted)` once the interrupt flag is up (never inside [`Arm::stop`]).
+    fn check_interrupt(&self) -> Result<(), GrblError> {
+        match &self.interrupt {
+            Some(f) if !self.stopping && f.load(Ordering::SeqCst) => Err(GrblError::Interrupted),
+            _ => Ok(()),
+        }
+    }
+
+    /// Waits for the acknowledgement of a line whose `ok` only comes once motion has
+    /// finished (`G4 P0` after a move, `$H`): polls `?` every poll interval meanwhile, so a
+    /// controller that stops answering is found within one reply timeout, not at the end of
+    /// the motion timeout.
+    fn wait_ack_while_moving(&mut self, waiting_for: &'static str) -> Result<(), GrblError> {
+        let start = self.clock.now();
+        let limit = self.cfg.motion_timeout;
+        loop {
+            self.write_realtime(Realtime::Status)?;
+            let t = self.cfg.reply_timeout;
+            // `Some(ack)` for the line's own `ok`/`error:N`, `None` for a status report:
+            // the controller is alive and still busy.
+            let got = self.wait_for(
+                "a status report (`?`) while the arm moves: the controller went silent",
+                t,
+                |r| match r {
+                    Response::Ok => Step::Done(Some(None)),
+                    Response::Error(n) => Step::Done(Some(Some(*n))),
+                    Response::Status(_) => Step::Done(None),
+                    Response::Alarm(n) => Step::Fail(GrblError::Alarm(*n)),
+                    _ => Step::Continue,
+                },
+            )?;
+            if let Some(ack) = got {
+                self.flow.on_ack()?;
+                return match ack {
+                    None => Ok(()),
+                    Some(n) => Err(GrblError::Error(n)),
+                };
+            }
+            if self.clock.now() - start >= limit {
+                return Err(GrblError::Timeout {
+                    waiting_for,
+                    after_ms: limit.as_millis() as u64,
+                });
+            }
+            let p = self.cfg.poll_interval;
+            self.pause(p)?;
+        }
+    }
+
+    /// Sleeps `d` on the clock in steps of at most 10 ms, giving up on an interrupt.
+    fn pause(&mut self, d: Duration) -> Result<(), GrblError> {
+        let end = self.clock.now() + d;
+        loop {
+            self.check_interrupt()?;
+            let now = self.clock.now();
+            if now >= end {
+                return Ok(());
+            }
+            self.clock.sleep((end - now).min(Duration::from_millis(10)));
         }
     }
 
@@ -533,6 +626,7 @@ where
                 self.rx.extend_from_slice(&buf[..n]);
                 continue;
             }
+            self.check_interrupt()?;
             if self.clock.now() >= deadline {
                 return Ok(None);
             }
@@ -611,8 +705,8 @@ where
         }
         let s = self.status()?;
         if self.cfg.home {
-            let t = self.cfg.motion_timeout;
-            self.command(Line::Home, t)?;
+            self.send_line(Line::Home)?;
+            self.wait_ack_while_moving("`ok` after the homing cycle (`$H`)")?;
         } else if s.state == MachineState::Alarm {
             let t = self.cfg.reply_timeout;
             self.command(Line::Unlock, t)?;
@@ -648,21 +742,32 @@ where
         })?;
         self.send_line(Line::SyncDwell)?;
         let t = self.cfg.reply_timeout;
-        let first = self.wait_ack(t);
-        if let Err(GrblError::Alarm(n)) = first {
-            return Err(GrblError::Alarm(n));
+        match self.wait_ack(t) {
+            Ok(()) => {}
+            // The move was refused: the dwell is still acknowledged (at once, nothing is
+            // queued); a controller that said nothing in time is not waited for again.
+            Err(e @ GrblError::Error(_)) => {
+                let _ = self.wait_ack(t);
+                return Err(e);
+            }
+            Err(e) => return Err(e),
         }
-        // The dwell's `ok` arrives once the planner is empty: allow the whole move.
-        let t = self.cfg.motion_timeout;
-        let second = self.wait_ack(t);
-        first?;
-        second?;
+        // The dwell's `ok` arrives once the planner is empty: allow the whole move, as long
+        // as the controller keeps answering `?`.
+        self.wait_ack_while_moving("`ok` after the move (`G4 P0`)")?;
         let t = self.cfg.motion_timeout;
         let s = self.poll_until("`Idle` after the move", t, |s| s == MachineState::Idle)?;
         self.position_of(&s)
     }
 
     fn stop_impl(&mut self) -> Result<(), GrblError> {
+        self.stopping = true;
+        let r = self.stop_inner();
+        self.stopping = false;
+        r
+    }
+
+    fn stop_inner(&mut self) -> Result<(), GrblError> {
         self.write_realtime(Realtime::FeedHold)?;
         if self.needs_reset.is_none() {
             // Resetting after the hold completed keeps the position; a timeout here is not
@@ -682,13 +787,25 @@ where
     C: Clock,
 {
     fn home(&mut self) -> Result<(), DeviceError> {
-        Ok(self.home_impl()?)
+        self.home_impl().map_err(boxed)
     }
     fn move_to(&mut self, position: f64) -> Result<f64, DeviceError> {
-        Ok(self.move_impl(position)?)
+        self.move_impl(position).map_err(boxed)
     }
     fn stop(&mut self) -> Result<(), DeviceError> {
-        Ok(self.stop_impl()?)
+        self.stop_impl().map_err(boxed)
+    }
+    fn interrupt_on(&mut self, flag: Arc<AtomicBool>) {
+        self.interrupt = Some(flag);
+    }
+}
+
+/// A driver error for the session; an interruption becomes the shared [`Interrupted`], which
+/// the session treats as a stop request rather than a failure.
+fn boxed(e: GrblError) -> DeviceError {
+    match e {
+        GrblError::Interrupted => Box::new(Interrupted),
+        e => Box::new(e),
     }
 }
 
@@ -1022,7 +1139,8 @@ mod tests {
         let mut arm = GrblArm::open(peer, ManualClock::new(), fast_cfg()).unwrap();
         assert_eq!(arm.move_to(12.5).unwrap(), 12.5);
         let w = String::from_utf8(arm.transport().written.clone()).unwrap();
-        assert_eq!(w, "?\x18$$\nG90 G0 X12.500\nG4 P0\n??");
+        // The first `?` after the dwell is the liveness probe while waiting for its `ok`.
+        assert_eq!(w, "?\x18$$\nG90 G0 X12.500\nG4 P0\n???");
     }
 
     #[test]
@@ -1043,7 +1161,12 @@ mod tests {
     #[test]
     fn alarm_during_motion_then_home_resets_and_unlocks() {
         let peer = Scripted::new(&[
-            (b"?", &[IDLE, "<Alarm|MPos:3.000,0.000,0.000|FS:0,0>", IDLE]),
+            // The second `?` (the liveness probe mid-move) meets the critical alarm: GRBL
+            // answers nothing.
+            (
+                b"?",
+                &[IDLE, "", "<Alarm|MPos:3.000,0.000,0.000|FS:0,0>", IDLE],
+            ),
             (
                 &[0x18],
                 &[
@@ -1063,7 +1186,8 @@ mod tests {
         assert_eq!(arm.move_impl(0.0).unwrap_err(), GrblError::Alarm(1));
         arm.home_impl().unwrap();
         let w = String::from_utf8(arm.transport().written.clone()).unwrap();
-        assert!(w.ends_with("G4 P0\n\x18?$X\nG21\n?"), "{w:?}");
+        // The `?` after the dwell is the liveness probe (ignored by GRBL in a critical alarm).
+        assert!(w.ends_with("G4 P0\n?\x18?$X\nG21\n?"), "{w:?}");
         assert!(arm.messages().iter().any(|m| m == "Reset to continue"));
     }
 
@@ -1137,8 +1261,98 @@ mod tests {
         assert_eq!(
             dump,
             "> [?]\n< <Idle|MPos:0.000,0.000,0.000|FS:0,0>\n> [0x18]\n< Grbl 1.1h ['$' for help]\n\
-             > $$\n< ok\n> G90 G0 X2.000\n> G4 P0\n< ok\n< ok\n> [?]\n< <Idle|MPos:0.000,0.000,0.000|FS:0,0>\n"
+             > $$\n< ok\n> G90 G0 X2.000\n> G4 P0\n< ok\n< ok\n> [?]\n> [?]\n< <Idle|MPos:0.000,0.000,0.000|FS:0,0>\n"
         );
+    }
+
+    /// Issue 15: a controller that goes silent mid-move is found within one reply timeout
+    /// (it used to be the whole 120 s motion timeout, after "timed out after 1000 ms").
+    #[test]
+    fn controller_silent_mid_move_fails_within_the_reply_timeout() {
+        const RUN: &str = "<Run|MPos:1.000,0.000,0.000|FS:500,0>";
+        // Silent after acknowledging the move: no `ok` for the dwell, no status reports.
+        let peer = Scripted::new(&[
+            (b"?", &[IDLE, ""]),
+            (&[0x18], &[BANNER]),
+            (b"G90 G0 X10.000", &["ok"]),
+        ]);
+        let clock = ManualClock::new();
+        let cfg = GrblConfig::default();
+        let mut arm = GrblArm::open(peer, clock.clone(), cfg.clone()).unwrap();
+        let t0 = clock.elapsed();
+        let e = arm.move_impl(10.0).unwrap_err();
+        let took = clock.elapsed() - t0;
+        assert!(
+            matches!(e, GrblError::Timeout { waiting_for, after_ms: 1000 } if waiting_for.contains("went silent")),
+            "{e:?}"
+        );
+        assert!(took <= cfg.reply_timeout + cfg.poll_interval, "{took:?}");
+        // Silent from the move line on: the move's own `ok` times out, and nothing more is
+        // waited for.
+        let peer = Scripted::new(&[(b"?", &[IDLE]), (&[0x18], &[BANNER])]);
+        let clock = ManualClock::new();
+        let mut arm = GrblArm::open(peer, clock.clone(), cfg.clone()).unwrap();
+        let t0 = clock.elapsed();
+        let e = arm.move_impl(10.0).unwrap_err();
+        assert_eq!(
+            e,
+            GrblError::Timeout {
+                waiting_for: "`ok` from the controller",
+                after_ms: 1000
+            }
+        );
+        assert!(clock.elapsed() - t0 <= cfg.reply_timeout + Duration::from_millis(2));
+        // A controller that keeps answering `?` may take the whole motion timeout.
+        let peer = Scripted::new(&[
+            (b"?", &[IDLE, RUN]),
+            (&[0x18], &[BANNER]),
+            (b"G90 G0 X10.000", &["ok"]),
+        ]);
+        let clock = ManualClock::new();
+        let mut arm = GrblArm::open(peer, clock.clone(), fast_cfg()).unwrap();
+        let t0 = clock.elapsed();
+        let e = arm.move_impl(10.0).unwrap_err();
+        assert!(
+            matches!(e, GrblError::Timeout { waiting_for, .. } if waiting_for.contains("G4 P0")),
+            "{e:?}"
+        );
+        assert!(clock.elapsed() - t0 >= fast_cfg().motion_timeout);
+    }
+
+    #[test]
+    fn interrupt_ends_a_move_wait_at_once_and_stop_still_runs() {
+        const RUN: &str = "<Run|MPos:1.000,0.000,0.000|FS:500,0>";
+        let peer = Scripted::new(&[
+            (
+                b"?",
+                &[IDLE, RUN, RUN, "<Hold:0|MPos:1.000,0.000,0.000|FS:0,0>"],
+            ),
+            (&[0x18], &[BANNER]),
+            (b"G90 G0 X10.000", &["ok"]),
+        ]);
+        let clock = ManualClock::new();
+        let flag = Arc::new(AtomicBool::new(false));
+        let mut arm =
+            GrblArm::open_interruptible(peer, clock.clone(), fast_cfg(), Some(flag.clone()))
+                .unwrap();
+        flag.store(true, Ordering::SeqCst);
+        let t0 = clock.elapsed();
+        let e = Arm::move_to(&mut arm, 10.0).unwrap_err();
+        assert!(crate::device::is_interrupted(&e), "{e}");
+        assert!(
+            clock.elapsed() - t0 <= fast_cfg().poll_interval,
+            "{:?}",
+            clock.elapsed() - t0
+        );
+        // Stopping is what the interrupt asks for: its waits are not interrupted.
+        Arm::stop(&mut arm).unwrap();
+        let w = arm.transport().written.clone();
+        assert_eq!(w.last(), Some(&0x18), "soft reset sent");
+        assert!(w.contains(&b'!'), "feed hold sent");
+        // Homing is interrupted the same way.
+        assert!(crate::device::is_interrupted(
+            &Arm::home(&mut arm).unwrap_err()
+        ));
     }
 
     #[test]

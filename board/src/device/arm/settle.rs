@@ -59,6 +59,9 @@ impl<A: Arm, C: Clock> Arm for Settle<A, C> {
     fn park(&mut self) -> Result<(), DeviceError> {
         self.arm.park()
     }
+    fn interrupt_on(&mut self, flag: std::sync::Arc<std::sync::atomic::AtomicBool>) {
+        self.arm.interrupt_on(flag)
+    }
 }
 
 #[cfg(test)]
