@@ -55,6 +55,9 @@ pub struct PeerConfig {
     pub hard_limit_at: Option<f64>,
     /// Never answer anything (a dead or wrongly-wired controller).
     pub silent: bool,
+    /// Go silent (as [`GrblPeer::set_silent`]) right after acknowledging the N-th move
+    /// line (1-based): a controller that dies mid-move. The motion itself goes on.
+    pub silent_after_moves: Option<usize>,
     /// How long `$H` takes.
     pub home_time: Duration,
     /// The axis it moves.
@@ -106,6 +109,7 @@ impl Default for PeerConfig {
             soft_limits: None,
             hard_limit_at: None,
             silent: false,
+            silent_after_moves: None,
             home_time: Duration::from_millis(100),
             axis: Axis::X,
             machine: None,
@@ -148,6 +152,7 @@ pub struct GrblPeer {
     stop: Arc<AtomicBool>,
     log: Arc<Mutex<PeerLog>>,
     position: Arc<Mutex<f64>>,
+    mute: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
     // Held open so the master never sees a hang-up between the test's opens.
     _slave: TTYPort,
@@ -173,6 +178,12 @@ impl GrblPeer {
     /// Current simulated machine position of the axis.
     pub fn position(&self) -> f64 {
         self.position.lock().map(|p| *p).unwrap_or(f64::NAN)
+    }
+    /// Silences the controller from now on (`true`: it hears everything and answers
+    /// nothing, not even `?`) or brings it back (`false`, as after a power cycle of a
+    /// loose cable: it answers again, its state is as it was).
+    pub fn set_silent(&self, silent: bool) {
+        self.mute.store(silent, Ordering::SeqCst);
     }
     /// Stops the simulator and returns the final log.
     pub fn shutdown(mut self) -> PeerLog {
@@ -206,12 +217,15 @@ impl GrblPeer {
         let stop = Arc::new(AtomicBool::new(false));
         let log = Arc::new(Mutex::new(PeerLog::default()));
         let position = Arc::new(Mutex::new(0.0));
+        let mute = Arc::new(AtomicBool::new(false));
         let thread = {
             let (stop, log, position) = (stop.clone(), log.clone(), position.clone());
+            let mute = mute.clone();
             std::thread::Builder::new()
                 .name("grbl-peer".into())
                 .spawn(move || {
                     let mut sim = Sim::new(cfg, log, position);
+                    sim.mute = mute;
                     sim.run(&mut master, &stop);
                 })?
         };
@@ -220,6 +234,7 @@ impl GrblPeer {
             stop,
             log,
             position,
+            mute,
             thread: Some(thread),
             _slave: slave,
         })
@@ -271,6 +286,10 @@ struct Sim {
     rail_offset: f64,
     /// G54 work origin of the axis (MPos of work 0).
     wco: f64,
+    /// Answers nothing while set ([`GrblPeer::set_silent`]).
+    mute: Arc<AtomicBool>,
+    /// Move lines acknowledged so far.
+    moves_acked: usize,
 }
 
 impl Sim {
@@ -293,6 +312,8 @@ impl Sim {
             shared_pos,
             rail_offset,
             wco: 0.0,
+            mute: Arc::new(AtomicBool::new(false)),
+            moves_acked: 0,
         }
     }
 
@@ -303,7 +324,7 @@ impl Sim {
     }
 
     fn say(&mut self, s: &str) {
-        if !self.cfg.silent {
+        if !self.cfg.silent && !self.mute.load(Ordering::SeqCst) {
             self.out.extend_from_slice(s.as_bytes());
             self.out.extend_from_slice(EOL.as_bytes());
         }
@@ -704,6 +725,12 @@ impl Sim {
             }
             self.with_log(|l| l.moves.push(t));
             self.queue.push_back(machine);
+            self.ack("ok");
+            self.moves_acked += 1;
+            if self.cfg.silent_after_moves == Some(self.moves_acked) {
+                self.mute.store(true, Ordering::SeqCst);
+            }
+            return;
         }
         self.ack("ok");
     }
