@@ -754,6 +754,7 @@ fn session_resume_refuses_another_camera_bracket_or_positions() {
                 arm: Some(&mut arm),
                 console: Some(io),
                 stop: None,
+                wrap_camera: None,
             },
         )
         .unwrap_err();
@@ -798,6 +799,7 @@ fn session_sigterm_stops_the_arm_and_keeps_the_committed_positions() {
                     arm: None,
                     console: Some(io),
                     stop: Some(stop.clone()),
+                    wrap_camera: None,
                 },
             )
         });

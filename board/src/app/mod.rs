@@ -27,5 +27,6 @@ pub use console::{Console, ConsoleConfig, COMMANDS, MAX_COMMAND_LINE, MAX_ECHO, 
 pub use error::{Cause, Mismatch, OneLine, RigError};
 pub use notify::{Notifier, Watchdog};
 pub use rig::{
-    load_config, register_sigterm, run, run_with, ConsoleIo, Hooks, Report, RigArgs, RECORDING_DIR,
+    load_config, register_sigterm, run, run_with, CameraWrapper, ConsoleIo, Hooks, Report, RigArgs,
+    RECORDING_DIR,
 };

@@ -126,13 +126,20 @@ pub struct Hooks<'a> {
     pub console: Option<ConsoleIo>,
     /// The stop flag (SIGTERM); a fresh one if `None`.
     pub stop: Option<Arc<AtomicBool>>,
+    /// Wraps the camera the config opens (a tracer, a fault injector: middleware, as
+    /// smoltcp's `phy` wrappers); `None` uses it as it is.
+    pub wrap_camera: Option<CameraWrapper<'a>>,
 }
+
+/// What [`Hooks::wrap_camera`] holds: the opened camera in, the one the session uses out.
+pub type CameraWrapper<'a> = Box<dyn FnOnce(Box<dyn Camera>) -> Box<dyn Camera> + 'a>;
 
 impl fmt::Debug for Hooks<'_> {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("Hooks")
             .field("arm", &self.arm.is_some())
             .field("console", &self.console)
+            .field("wrap_camera", &self.wrap_camera.is_some())
             .finish_non_exhaustive()
     }
 }
@@ -192,6 +199,9 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
         positions,
         exposures_s,
     } = open_camera(&cfg)?;
+    if let Some(wrap) = hooks.wrap_camera {
+        camera = wrap(camera);
+    }
     // The bracket must be able to give the camera's response: checked now, before the arm
     // homes or moves (a one-exposure bracket on an 8-bit camera used to fail only after
     // homing, a move and a capture).

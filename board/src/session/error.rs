@@ -72,8 +72,50 @@ pub enum SessionError {
         /// What the fit refused.
         source: FitError,
     },
+    /// The camera delivered a frame the recording must not keep (another size, channel
+    /// count or bit depth than the header's, an exposure that is not a positive time, no
+    /// image data): refused before it is written, so a committed manifest stays readable.
+    BadFrame {
+        /// Position index.
+        k: usize,
+        /// What is wrong with it.
+        problem: FrameProblem,
+    },
     /// An internal invariant broke: a bug, not bad input.
     Internal(&'static str),
+}
+
+/// What is wrong with a frame from the camera ([`SessionError::BadFrame`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
+pub enum FrameProblem {
+    /// Width, height, channels and bit depth of the frame, which differ from the header's.
+    Size {
+        /// What the frame is: width, height, channels, bits.
+        got: (u32, u32, u8, u8),
+        /// What the header says.
+        want: (u32, u32, u8, u8),
+    },
+    /// The reported exposure, seconds: not finite, or not > 0.
+    Exposure(f64),
+    /// Every sample is 0 (an empty buffer: the camera delivered no image data).
+    AllZero,
+}
+
+impl fmt::Display for FrameProblem {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            FrameProblem::Size { got, want } => write!(
+                f,
+                "frame is {}x{}x{} at {} bits, the camera's header says {}x{}x{} at {} bits",
+                got.0, got.1, got.2, got.3, want.0, want.1, want.2, want.3
+            ),
+            FrameProblem::Exposure(t) => {
+                write!(f, "reported exposure {t} s is not a positive time")
+            }
+            FrameProblem::AllZero => f.write_str("every sample is 0 (no image data)"),
+        }
+    }
 }
 
 impl SessionError {
@@ -105,6 +147,9 @@ impl fmt::Display for SessionError {
             SessionError::NoFrames { k } => write!(f, "position {k}: no frames were accepted"),
             SessionError::Light { k, .. } => write!(f, "position {k}: light calibration"),
             SessionError::Fit { k, .. } => write!(f, "position {k}: fit"),
+            SessionError::BadFrame { k, problem } => {
+                write!(f, "position {k}: the camera delivered a bad frame: {problem}")
+            }
             SessionError::Internal(what) => write!(f, "internal error: {what}"),
         }
     }
@@ -123,6 +168,7 @@ impl std::error::Error for SessionError {
             SessionError::EmptyPlan(_)
             | SessionError::BracketTooShort { .. }
             | SessionError::NoFrames { .. }
+            | SessionError::BadFrame { .. }
             | SessionError::Internal(_) => None,
         }
     }

@@ -18,7 +18,7 @@ mod observer;
 mod pipeline;
 mod scene;
 
-pub use error::SessionError;
+pub use error::{FrameProblem, SessionError};
 pub use observer::{Control, Event, Observer, Quiet, State};
 pub use pipeline::{
     check_bracket, Journal, NoJournal, Outcome, Pipeline, Plan, ResponsePlan, DEFAULT_LAMBDA,

@@ -29,7 +29,9 @@ use spherefit::response::Response;
 use spherefit::HdrImage;
 
 use crate::device::{is_interrupted, Arm, Camera, DeviceError, Frame, FrameData};
-use crate::session::{detect_layout, Control, Event, Layout, Observer, SessionError, State};
+use crate::session::{
+    detect_layout, Control, Event, FrameProblem, Layout, Observer, SessionError, State,
+};
 use crate::storage::imageio;
 use crate::storage::{
     light_dir, write_fit_history, write_response_csv, FitUpdate, FitUpdateKind, Header,
@@ -176,6 +178,27 @@ impl Journal for NoJournal {
     fn discard_position(&mut self) -> Result<(), SessionError> {
         Ok(())
     }
+}
+
+/// Refuses a frame the recording must not keep (see [`SessionError::BadFrame`]), before it
+/// is written or merged.
+fn check_frame(header: &Header, k: usize, frame: &Frame<'_>) -> Result<(), SessionError> {
+    let bad = |problem| Err(SessionError::BadFrame { k, problem });
+    if !(frame.exposure_s.is_finite() && frame.exposure_s > 0.0) {
+        return bad(FrameProblem::Exposure(frame.exposure_s));
+    }
+    if let FrameData::Ldr(v) = frame.data {
+        let c = &header.camera;
+        let got = (v.width(), v.height(), v.channels(), v.bit_depth());
+        let want = (c.width, c.height, c.channels, c.bit_depth);
+        if (got.0, got.1, got.2) != (want.0, want.1, want.2) || got.3 > want.3.max(8) {
+            return bad(FrameProblem::Size { got, want });
+        }
+        if v.samples().iter().all(|&s| s == 0) {
+            return bad(FrameProblem::AllZero);
+        }
+    }
+    Ok(())
 }
 
 /// How a run ended.
@@ -344,8 +367,8 @@ impl Pipeline {
                 let mut result: Result<f64, SessionError> = Ok(0.0);
                 camera
                     .capture(&mut |frame| {
-                        result = journal
-                            .write_frame(frame, t)
+                        result = check_frame(&self.header, k, frame)
+                            .and_then(|()| journal.write_frame(frame, t))
                             .and_then(|()| self.fold(k, frame))
                             .map(|()| frame.exposure_s);
                     })

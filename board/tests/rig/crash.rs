@@ -4,9 +4,11 @@
 //! Kill points:
 //! * the N-th `fsync` and the N-th `rename` of the run (every commit-protocol step: each
 //!   frame's fsync and rename, each directory fsync, the manifest's fsync and rename, the
-//!   outputs'), injected by `strace -f -e inject=SYSCALL:signal=KILL:when=N`: the process
-//!   dies on entering that call, before it runs, as in a power cut just before it. The hook
-//!   is outside the binary (CI checks the release binary holds no test support);
+//!   outputs'), by the test kit's LD_PRELOAD shim `tests/kit/shim/crashpoint.c` (built here
+//!   with `cc`): the process gets SIGKILL on entering that call, before it runs, as in a
+//!   power cut just before it. The hook is outside the binary (CI checks the release binary
+//!   holds no test support). (`strace -e inject=…:signal=KILL` does the same, but ptrace stops the
+//!   rig at every syscall, and with `--seccomp-bpf` strace 6.1 drops the signal.)
 //! * random moments of the run (SIGKILL after a delay drawn from a seeded xorshift over the
 //!   uninterrupted run's duration).
 //!
@@ -21,13 +23,17 @@
 //! moments. `tests/crash/campaign.sh` runs the long campaign and prints the figures.
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
 use spherefit_board::storage::Manifest;
 
 use super::*;
+
+/// Image size of the campaign's source recording.
+const CRASH_W: u32 = 320;
+const CRASH_H: u32 = 240;
 
 /// What kills the rig.
 #[derive(Debug, Clone, Copy)]
@@ -47,10 +53,6 @@ impl std::fmt::Display for Kill {
     }
 }
 
-/// The renames the commit protocol makes (`std::fs::rename` is `rename(2)` on x86-64
-/// glibc; the others are listed so another libc is counted too).
-const RENAMES: &str = "rename,renameat,renameat2";
-
 /// The uninterrupted run.
 struct Baseline {
     manifest: Manifest,
@@ -61,49 +63,30 @@ struct Baseline {
     took: Duration,
 }
 
-fn strace() -> Command {
-    let mut c = Command::new("strace");
-    // Only the traced calls stop the process (seccomp-bpf): the rest runs at full speed.
-    c.args(["-f", "-qq", "--seccomp-bpf"]);
-    c
-}
-
-/// Calls of each traced syscall in an `strace -f -o` log, per thread; the injection
-/// counts per thread, so every call of a syscall must come from one thread.
-fn count_calls(log: &str, name: &str) -> usize {
-    let mut per_tid: BTreeMap<&str, usize> = BTreeMap::new();
-    for line in log.lines() {
-        let mut it = line.split_whitespace();
-        let (Some(tid), Some(call)) = (it.next(), it.next()) else {
-            continue;
-        };
-        let syscall = call.split('(').next().unwrap_or("");
-        let wanted = if name == "rename" {
-            RENAMES.split(',').any(|r| r == syscall)
-        } else {
-            syscall == name
-        };
-        if wanted {
-            *per_tid.entry(tid).or_default() += 1;
-        }
-    }
+/// Builds the crashpoint shim into `dir`.
+fn build_shim(dir: &Path) -> PathBuf {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/kit/shim/crashpoint.c");
+    let lib = dir.join("libcrashpoint.so");
+    let o = Command::new("cc")
+        .args(["-shared", "-fPIC", "-O2", "-o"])
+        .arg(&lib)
+        .arg(&src)
+        .arg("-ldl")
+        .output()
+        .expect("cc (the C compiler cargo links with) is needed to build the crashpoint shim");
     assert!(
-        per_tid.len() <= 1,
-        "{name} is called from several threads {per_tid:?}: strace's per-thread count cannot name the N-th call of the run"
+        o.status.success(),
+        "cc {}: {}",
+        src.display(),
+        String::from_utf8_lossy(&o.stderr)
     );
-    per_tid.values().sum()
+    lib
 }
 
-fn baseline(dir: &Path, rig: &Rig) -> Baseline {
-    let trace = dir.join("baseline.strace");
-    let mut c = strace();
-    c.arg("-o")
-        .arg(&trace)
-        .arg("-e")
-        .arg(format!("trace=fsync,{RENAMES}"))
-        .arg("--")
-        .arg(rig_bin());
-    rig.args(&mut c, false);
+fn baseline(dir: &Path, rig: &Rig, shim: &Path) -> Baseline {
+    let log = dir.join("baseline.calls");
+    let mut c = rig.command(false);
+    c.env("LD_PRELOAD", shim).env("SPHEREFIT_CRASH_LOG", &log);
     let t0 = Instant::now();
     let mut child = rig.spawn(c, "baseline");
     let status = wait(
@@ -117,17 +100,24 @@ fn baseline(dir: &Path, rig: &Rig) -> Baseline {
         "uninterrupted run: {status}\n{}",
         rig.log("baseline")
     );
-    let log = std::fs::read_to_string(&trace).unwrap();
+    let calls = std::fs::read(&log).unwrap();
     let rec = rig.out.join("recording");
     let c = committed(&rec).unwrap();
     let manifest = c.manifest.expect("the uninterrupted run wrote no manifest");
     assert_eq!(manifest.positions.len(), 7);
+    let count = |k: u8| calls.iter().filter(|&&b| b == k).count();
+    let (fsyncs, renames) = (count(b'f'), count(b'r'));
+    // Each position: its frames' fsyncs and renames, and the commit's.
+    assert!(
+        fsyncs >= 7 * 6 && renames >= 7 * 6,
+        "{fsyncs} fsync, {renames} rename: the shim saw too few"
+    );
     Baseline {
         frames: c.frames,
         manifest,
         material: std::fs::read(rig.out.join("material.json")).unwrap(),
-        fsyncs: count_calls(&log, "fsync"),
-        renames: count_calls(&log, "rename"),
+        fsyncs,
+        renames,
         took,
     }
 }
@@ -140,19 +130,13 @@ struct Trial {
 }
 
 /// Kills a run at `kill`, checks what is on disk, resumes, checks the result.
-fn trial(base: &Baseline, rig: &Rig, name: &str, kill: Kill) -> Result<Trial, String> {
+fn trial(base: &Baseline, rig: &Rig, shim: &Path, name: &str, kill: Kill) -> Result<Trial, String> {
     let _ = std::fs::remove_dir_all(&rig.out);
     let (status, finished) = match kill {
         Kill::Syscall(call, n) => {
-            let set = if call == "rename" { RENAMES } else { call };
-            let mut c = strace();
-            c.args(["-o", "/dev/null", "-e"])
-                .arg(format!("trace={set}"))
-                .arg("-e")
-                .arg(format!("inject={set}:signal=KILL:when={n}"))
-                .arg("--")
-                .arg(rig_bin());
-            rig.args(&mut c, false);
+            let mut c = rig.command(false);
+            c.env("LD_PRELOAD", shim)
+                .env("SPHEREFIT_CRASH_AT", format!("{}:{n}", &call[..1]));
             let mut child = rig.spawn(c, name);
             let s = wait(&mut child, Duration::from_secs(300), name);
             (s, s.success())
@@ -276,18 +260,13 @@ fn xorshift(state: &mut u64) -> u64 {
 
 #[test]
 fn crash_campaign_sigkill_at_every_commit_step_and_at_random_then_resume() {
-    let strace_ok = Command::new("strace")
-        .arg("-V")
-        .output()
-        .is_ok_and(|o| o.status.success());
-    assert!(
-        strace_ok,
-        "strace is not installed (.ci/setup installs it): the crash campaign injects its kills with it and cannot run without"
-    );
     let t0 = Instant::now();
     let tmp = tempfile::tempdir().unwrap();
+    let shim = build_shim(tmp.path());
     let src = tmp.path().join("src");
-    source_recording(&src);
+    // Smaller than the other tests' (the campaign runs the session ~1.5 times per trial);
+    // still large enough that the layout is found and a material is fitted.
+    source_recording_sized(&src, CRASH_W, CRASH_H);
     let sim = peer();
     let rig = Rig {
         config: config(tmp.path()),
@@ -296,7 +275,7 @@ fn crash_campaign_sigkill_at_every_commit_step_and_at_random_then_resume() {
         out: tmp.path().join("run").join("out"),
     };
     std::fs::create_dir_all(tmp.path().join("run")).unwrap();
-    let base = baseline(tmp.path(), &rig);
+    let base = baseline(tmp.path(), &rig, &shim);
 
     let setting = std::env::var("SPHEREFIT_CRASH_TRIALS").unwrap_or_default();
     let mut kills = Vec::new();
@@ -335,7 +314,7 @@ fn crash_campaign_sigkill_at_every_commit_step_and_at_random_then_resume() {
     let mut results = Vec::new();
     let mut failures = Vec::new();
     for (i, &kill) in kills.iter().enumerate() {
-        match trial(&base, &rig, &format!("trial-{i:03}"), kill) {
+        match trial(&base, &rig, &shim, &format!("trial-{i:03}"), kill) {
             Ok(t) => results.push(t),
             Err(e) => failures.push(e),
         }

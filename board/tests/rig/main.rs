@@ -5,11 +5,13 @@
 //!
 //! * [`crash`]: the crash campaign (issue 15 item 3): the rig killed with SIGKILL at random
 //!   moments and at the N-th `fsync`/`rename` of the commit protocol (injected from outside
-//!   by `strace -e inject=…:signal=KILL`, so nothing of the hook is in the binary), then
+//!   by an LD_PRELOAD shim, so nothing of the hook is in the binary), then
 //!   `--resume`d; nothing committed may be lost or changed, and the final `material.json`
 //!   must be the uninterrupted run's, byte for byte.
 //! * [`faults`]: the device seams (issue 15 items 1 and 4): a controller that goes silent
-//!   mid-move, SIGTERM during each wait and during the replay phase of `--resume`.
+//!   mid-move, SIGTERM during each wait and during the replay phase of `--resume`, and the
+//!   fault table (the test kit's fault wrappers on the GRBL link and the camera, a full
+//!   disk), each case ending in a safe stop and a `--resume` that completes.
 
 mod crash;
 mod faults;
@@ -35,7 +37,12 @@ fn rig_bin() -> &'static str {
 
 /// The synthetic stripes recording: 7 positions × 5 exposures, W×H.
 fn source_recording(dir: &Path) {
-    let scene = Scene::preset(Preset::Stripes).with_size(W, H);
+    source_recording_sized(dir, W, H);
+}
+
+/// The stripes recording at another size.
+fn source_recording_sized(dir: &Path, w: u32, h: u32) {
+    let scene = Scene::preset(Preset::Stripes).with_size(w, h);
     let r = render(&scene, scene.seed);
     write(&scene, &r, dir).unwrap();
 }

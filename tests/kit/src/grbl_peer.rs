@@ -16,6 +16,9 @@
 //!   [`PeerConfig::hard_limit_at`] → `ALARM:1`; both followed by `[MSG:Reset to continue]`
 //!   and silence (even to `?`) until 0x18, after which the machine is alarm-locked;
 //! * G-code while locked → `error:9`; unknown lines → `error:20`;
+//! * silence: never a word ([`PeerConfig::silent`]), from the N-th acknowledged move on
+//!   ([`PeerConfig::silent_after_moves`]: a controller dying mid-move), or on demand
+//!   ([`GrblPeer::set_silent`], which also brings it back);
 //! * an RX-buffer check: more than 128 unacknowledged line bytes sets [`PeerLog::overflow`];
 //! * machine space ([`PeerConfig::machine`], [`Machine`]), as GRBL 1.1 has it: the carriage
 //!   sits somewhere on a rail whose ends are limit switches; power-up calls that spot MPos 0;

@@ -6,6 +6,7 @@
 //! never link it (checked with `nm -C` on the release binaries).
 #![forbid(unsafe_code)]
 
+pub mod faults;
 pub mod grbl_peer;
 pub mod recording;
 pub mod synthetic;

@@ -532,28 +532,47 @@ where
     fn wait_ack_while_moving(&mut self, waiting_for: &'static str) -> Result<(), GrblError> {
         let start = self.clock.now();
         let limit = self.cfg.motion_timeout;
+        // GRBL acknowledges the line as soon as the machine is idle; idle for a whole reply
+        // timeout without it means the `ok` was lost on the way.
+        let mut idle_since = None;
         loop {
             self.write_realtime(Realtime::Status)?;
             let t = self.cfg.reply_timeout;
-            // `Some(ack)` for the line's own `ok`/`error:N`, `None` for a status report:
-            // the controller is alive and still busy.
-            let got = self.wait_for(
+            // The line's own `ok`/`error:N`, or a status report: alive and still busy.
+            enum Heard {
+                Ack(Option<u8>),
+                State(MachineState),
+            }
+            let heard = self.wait_for(
                 "a status report (`?`) while the arm moves: the controller went silent",
                 t,
                 |r| match r {
-                    Response::Ok => Step::Done(Some(None)),
-                    Response::Error(n) => Step::Done(Some(Some(*n))),
-                    Response::Status(_) => Step::Done(None),
+                    Response::Ok => Step::Done(Heard::Ack(None)),
+                    Response::Error(n) => Step::Done(Heard::Ack(Some(*n))),
+                    Response::Status(s) => Step::Done(Heard::State(s.state)),
                     Response::Alarm(n) => Step::Fail(GrblError::Alarm(*n)),
                     _ => Step::Continue,
                 },
             )?;
-            if let Some(ack) = got {
-                self.flow.on_ack()?;
-                return match ack {
-                    None => Ok(()),
-                    Some(n) => Err(GrblError::Error(n)),
-                };
+            match heard {
+                Heard::Ack(ack) => {
+                    self.flow.on_ack()?;
+                    return match ack {
+                        None => Ok(()),
+                        Some(n) => Err(GrblError::Error(n)),
+                    };
+                }
+                Heard::State(MachineState::Idle) => {
+                    let now = self.clock.now();
+                    if now - *idle_since.get_or_insert(now) >= self.cfg.reply_timeout {
+                        return Err(GrblError::Timeout {
+                            waiting_for:
+                                "an `ok` that never came: the controller is Idle, the reply was lost",
+                            after_ms: self.cfg.reply_timeout.as_millis() as u64,
+                        });
+                    }
+                }
+                Heard::State(_) => idle_since = None,
             }
             if self.clock.now() - start >= limit {
                 return Err(GrblError::Timeout {
