@@ -315,8 +315,19 @@ fn crash_campaign_sigkill_at_every_commit_step_and_at_random_then_resume() {
     let mut failures = Vec::new();
     for (i, &kill) in kills.iter().enumerate() {
         match trial(&base, &rig, &shim, &format!("trial-{i:03}"), kill) {
-            Ok(t) => results.push(t),
-            Err(e) => failures.push(e),
+            Ok(t) => {
+                let at = t
+                    .committed_at_kill
+                    .map_or("finished first".to_string(), |n| format!("{n} committed"));
+                println!(
+                    "trial-{i:03} {kill}: {at}; resumed: same manifest, frames, material.json"
+                );
+                results.push(t)
+            }
+            Err(e) => {
+                println!("trial-{i:03} {kill}: FAILED: {e}");
+                failures.push(e)
+            }
         }
     }
 
