@@ -333,6 +333,7 @@ fn session_gpio_failed_homing_says_why_disables_the_driver_and_leaves_no_recordi
             arm: Some(&mut arm),
             console: Some(io),
             stop: None,
+            ..Hooks::default()
         },
     )
     .unwrap_err();
@@ -360,6 +361,7 @@ fn session_gpio_failed_homing_says_why_disables_the_driver_and_leaves_no_recordi
             arm: Some(&mut arm),
             console: Some(io),
             stop: Some(Arc::new(std::sync::atomic::AtomicBool::new(true))),
+            ..Hooks::default()
         },
     )
     .unwrap_or_else(|e| panic!("refused: {e}\n{}", transcript.text()));
@@ -404,6 +406,7 @@ fn session_gpio_stepper_full_and_replay_gives_the_same_material() {
             arm: Some(&mut arm),
             console: Some(io),
             stop: None,
+            ..Hooks::default()
         },
     )
     .unwrap();

@@ -419,14 +419,29 @@ fn run_case(fault: Fault, src: &Path, cfg: &Path, out: &Path, disk: Option<&Path
     let after = &rt[before_rt.min(rt.len())..];
     let hold = after.iter().rposition(|&b| b == b'!');
     let reset = after.iter().rposition(|&b| b == 0x18);
-    let p1 = sim.position();
-    std::thread::sleep(Duration::from_millis(100));
-    let still = (sim.position() - p1).abs() < 1e-9;
+    // At rest: the position unchanged over 100 ms, within 3 s of the end of the run (a
+    // controller the stop cannot reach ends the one move in flight on its own: the rig
+    // never queues more than a move and its dwell).
+    let t_end = Instant::now();
+    let still = loop {
+        let p1 = sim.position();
+        std::thread::sleep(Duration::from_millis(100));
+        if (sim.position() - p1).abs() < 1e-9 {
+            break true;
+        }
+        if t_end.elapsed() > Duration::from_secs(3) {
+            break false;
+        }
+    };
+    let rest_after = t_end.elapsed().saturating_sub(Duration::from_millis(100));
     let arm_stopped = matches!((hold, reset), (Some(h), Some(r)) if r > h) && still;
     let arm_state = if arm_stopped {
         "feed hold, soft reset; at rest".to_string()
     } else if still {
-        "stop did not reach the controller (link down); at rest".to_string()
+        format!(
+            "stop could not reach the controller (link down): it ended the move in flight on its own, at rest {} ms after the rig's exit",
+            rest_after.as_millis()
+        )
     } else {
         "STILL MOVING".to_string()
     };
@@ -530,7 +545,8 @@ impl Drop for Tmpfs {
 fn faults_table_every_device_seam_ends_in_a_safe_stop_and_resumes() {
     let tmp = tempfile::tempdir().unwrap();
     let src = tmp.path().join("src");
-    source_recording(&src);
+    // The crash campaign's smaller recording: 12 cases, each a session and a resume.
+    source_recording_sized(&src, 320, 240);
     let cfg = config(tmp.path());
     // The disk-full cases need a small file system of their own. Mounting needs root (CI
     // runs as root); without it this test fails and says why: it never passes silently.
