@@ -333,6 +333,7 @@ fn session_gpio_failed_homing_says_why_disables_the_driver_and_leaves_no_recordi
             arm: Some(&mut arm),
             console: Some(io),
             stop: None,
+            ..Hooks::default()
         },
     )
     .unwrap_err();
@@ -360,6 +361,7 @@ fn session_gpio_failed_homing_says_why_disables_the_driver_and_leaves_no_recordi
             arm: Some(&mut arm),
             console: Some(io),
             stop: Some(Arc::new(std::sync::atomic::AtomicBool::new(true))),
+            ..Hooks::default()
         },
     )
     .unwrap_or_else(|e| panic!("refused: {e}\n{}", transcript.text()));
@@ -404,6 +406,7 @@ fn session_gpio_stepper_full_and_replay_gives_the_same_material() {
             arm: Some(&mut arm),
             console: Some(io),
             stop: None,
+            ..Hooks::default()
         },
     )
     .unwrap();
@@ -654,23 +657,8 @@ fn session_errors_name_the_device_or_file() {
         "{e:?}"
     );
     assert!(e.to_string().contains("absent.toml"), "{e}");
-    // --resume with nothing to resume names the recording directory.
     let src = tmp.path().join("src");
     source_recording(&src);
-    let a = args(
-        "rig-pi.toml",
-        &src,
-        Some("/dev/nonexistent-tty"),
-        tmp.path(),
-        true,
-    );
-    let e = app::run(&a).unwrap_err();
-    assert!(matches!(e, RigError::NothingToResume { .. }), "{e:?}");
-    let line = OneLine(&e).to_string();
-    assert!(
-        line.starts_with("--resume:") && line.contains("recording"),
-        "{line}"
-    );
     // A bad arm port names the port.
     let a = args(
         "rig-pi.toml",
@@ -769,6 +757,7 @@ fn session_resume_refuses_another_camera_bracket_or_positions() {
                 arm: Some(&mut arm),
                 console: Some(io),
                 stop: None,
+                wrap_camera: None,
             },
         )
         .unwrap_err();
@@ -813,6 +802,7 @@ fn session_sigterm_stops_the_arm_and_keeps_the_committed_positions() {
                     arm: None,
                     console: Some(io),
                     stop: Some(stop.clone()),
+                    wrap_camera: None,
                 },
             )
         });

@@ -28,8 +28,10 @@ use spherefit::lights::Light;
 use spherefit::response::Response;
 use spherefit::HdrImage;
 
-use crate::device::{Arm, Camera, DeviceError, Frame, FrameData};
-use crate::session::{detect_layout, Control, Event, Layout, Observer, SessionError, State};
+use crate::device::{is_interrupted, Arm, Camera, DeviceError, Frame, FrameData};
+use crate::session::{
+    detect_layout, Control, Event, FrameProblem, Layout, Observer, SessionError, State,
+};
 use crate::storage::imageio;
 use crate::storage::{
     light_dir, write_fit_history, write_response_csv, FitUpdate, FitUpdateKind, Header,
@@ -176,6 +178,27 @@ impl Journal for NoJournal {
     fn discard_position(&mut self) -> Result<(), SessionError> {
         Ok(())
     }
+}
+
+/// Refuses a frame the recording must not keep (see [`SessionError::BadFrame`]), before it
+/// is written or merged.
+fn check_frame(header: &Header, k: usize, frame: &Frame<'_>) -> Result<(), SessionError> {
+    let bad = |problem| Err(SessionError::BadFrame { k, problem });
+    if !(frame.exposure_s.is_finite() && frame.exposure_s > 0.0) {
+        return bad(FrameProblem::Exposure(frame.exposure_s));
+    }
+    if let FrameData::Ldr(v) = frame.data {
+        let c = &header.camera;
+        let got = (v.width(), v.height(), v.channels(), v.bit_depth());
+        let want = (c.width, c.height, c.channels, c.bit_depth);
+        if (got.0, got.1, got.2) != (want.0, want.1, want.2) || got.3 > want.3.max(8) {
+            return bad(FrameProblem::Size { got, want });
+        }
+        if v.samples().iter().all(|&s| s == 0) {
+            return bad(FrameProblem::AllZero);
+        }
+    }
+    Ok(())
 }
 
 /// How a run ended.
@@ -330,9 +353,15 @@ impl Pipeline {
             let commanded = self.plan.positions[k];
             observer.event(&Event::State(State::Moving));
             observer.event(&Event::Position { k, n, commanded });
-            let reported = arm
-                .move_to(commanded)
-                .map_err(|e| dev(&format!("position {k}: move to {commanded}"), e))?;
+            let reported = match arm.move_to(commanded) {
+                Ok(r) => r,
+                // The stop flag ended the move's wait: stop as at a checkpoint.
+                Err(e) if is_interrupted(&e) => {
+                    let _ = observer.checkpoint();
+                    return self.abort(k, arm, journal, observer);
+                }
+                Err(e) => return Err(dev(&format!("position {k}: move to {commanded}"), e)),
+            };
             camera
                 .begin_position(k, commanded, arm.settled_at())
                 .map_err(|e| dev(&format!("position {k}: camera at {commanded}"), e))?;
@@ -350,8 +379,8 @@ impl Pipeline {
                 let mut result: Result<f64, SessionError> = Ok(0.0);
                 camera
                     .capture(&mut |frame| {
-                        result = journal
-                            .write_frame(frame, t)
+                        result = check_frame(&self.header, k, frame)
+                            .and_then(|()| journal.write_frame(frame, t))
                             .and_then(|()| self.fold(k, frame))
                             .map(|()| frame.exposure_s);
                     })
@@ -396,13 +425,24 @@ impl Pipeline {
         if observer.checkpoint() == Control::Continue {
             return Ok(None);
         }
+        self.abort(k, arm, journal, observer).map(Some)
+    }
+
+    /// Stops the arm, drops the position in flight: the session ends before position `k`.
+    fn abort(
+        &mut self,
+        k: usize,
+        arm: &mut dyn Arm,
+        journal: &mut dyn Journal,
+        observer: &mut dyn Observer,
+    ) -> Result<Outcome, SessionError> {
         let stopped = arm.stop();
         journal.discard_position()?;
         self.merger.discard();
         self.pending_hdr = None;
         observer.event(&Event::State(State::Aborted));
         stopped.map_err(|e| dev("stopping the arm on abort", e))?;
-        Ok(Some(Outcome::Aborted { next: k }))
+        Ok(Outcome::Aborted { next: k })
     }
 
     /// Folds one accepted frame into the position's accumulators.

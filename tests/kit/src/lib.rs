@@ -7,6 +7,7 @@
 #![forbid(unsafe_code)]
 
 pub mod corpus;
+pub mod faults;
 pub mod grbl_peer;
 pub mod recording;
 pub mod synthetic;
