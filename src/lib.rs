@@ -29,6 +29,7 @@ pub mod kmeans;
 pub mod lights;
 pub mod linalg;
 pub mod lm;
+pub mod par;
 pub mod response;
 pub mod rng;
 pub mod ward;

@@ -50,6 +50,25 @@ pub trait Residuals {
         self.for_each(x, &mut |r, _| s += r * r);
         s
     }
+    /// The normal equations at `x` computed by the problem itself (e.g. from per-block
+    /// partial sums, or in closed form per group of residuals), or `None` (the default) to
+    /// have the solver accumulate them from [`for_each`](Residuals::for_each). Must equal
+    /// what `for_each` implies up to rounding.
+    fn normal_equations(&self, _x: &[f64]) -> Option<NormalEquations> {
+        None
+    }
+}
+
+/// `JᵀJ` (n × n, row-major, both triangles), `Jᵀr` (n) and the cost `Σ r²` at one point,
+/// as a problem may hand them to the solver ([`Residuals::normal_equations`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NormalEquations {
+    /// `JᵀJ`, row-major.
+    pub jtj: Vec<f64>,
+    /// `Jᵀr`.
+    pub jtr: Vec<f64>,
+    /// `Σ r²`.
+    pub cost: f64,
 }
 
 /// Solver settings. The tolerances have MINPACK's meaning.
@@ -158,6 +177,17 @@ struct Normal {
 
 fn accumulate(problem: &dyn Residuals, x: &[f64]) -> Normal {
     let n = problem.params();
+    if let Some(ne) = problem.normal_equations(x) {
+        let jtj = DMatrix::<f64>::from_row_slice(n, n, &ne.jtj);
+        let jtr = DVector::<f64>::from_vec(ne.jtr);
+        let finite = ne.cost.is_finite() && jtj.iter().all(|v| v.is_finite());
+        return Normal {
+            jtj,
+            jtr,
+            cost: ne.cost,
+            finite,
+        };
+    }
     let mut jtj = DMatrix::<f64>::zeros(n, n);
     let mut jtr = DVector::<f64>::zeros(n);
     let mut cost = 0.0;

@@ -8,7 +8,8 @@
 
 use super::weights::{nnls_small, point_penalty, solve_spd};
 use super::{Fitter, Model, MAX_MATERIALS};
-use crate::lm::{minimize, Residuals};
+use crate::lm::{minimize, NormalEquations, Residuals};
+use crate::par;
 use crate::ward::{Geometry, RadianceGrad, Ward};
 use alloc::vec;
 use alloc::vec::Vec;
@@ -173,13 +174,13 @@ struct ProjectedProblem<'a> {
 }
 
 impl ProjectedProblem<'_> {
-    /// Visits each point with its usable samples: `f(point, samples)`.
-    fn per_point(&self, mats: &[Ward], f: &mut PointVisitor<'_>) {
+    /// Visits each point of `range` with its usable samples: `f(point, samples)`.
+    fn per_point(&self, range: core::ops::Range<usize>, f: &mut PointVisitor<'_>) {
         let ft = self.inner.fitter;
         let n = ft.points.len();
         let mut buf = Vec::with_capacity(ft.lights.len());
-        let _ = mats;
-        for (i, p) in ft.points.iter().enumerate() {
+        for i in range {
+            let p = &ft.points[i];
             buf.clear();
             for (l, light) in ft.lights.iter().enumerate() {
                 if !ft.valid[l * n + i] {
@@ -193,6 +194,187 @@ impl ProjectedProblem<'_> {
                 f(i, &buf);
             }
         }
+    }
+
+    /// The normal equations of the points in `range`: `JᵀJ` (upper triangle, nf × nf),
+    /// `Jᵀr` and the cost. Per point, with `B` its fixed-γ rows (3 nonzeros per active
+    /// material and row), `A_S` its active columns, `C = A_Sᵀ B`, `D = G_S⁻¹ C`: the
+    /// projected rows `J = B − A_S D` give `JᵀJ = BᵀB − CᵀD` and `Jᵀr = Bᵀr − Dᵀ A_Sᵀ r`
+    /// (the same sums as row by row, with the dense outer products done once per point).
+    fn block_normal(&self, mats: &[Ward], range: core::ops::Range<usize>) -> NormalEquations {
+        let k = mats.len();
+        let nf = self.inner.free.len();
+        let mut slot = [usize::MAX; 7 * MAX_MATERIALS];
+        for (j, &i) in self.inner.free.iter().enumerate() {
+            slot[i] = j;
+        }
+        let lambert = self.inner.fitter.config.model == Model::Lambert;
+        let mut out = NormalEquations {
+            jtj: vec![0.0; nf * nf],
+            jtr: vec![0.0; nf],
+            cost: 0.0,
+        };
+        let mut rgs: Vec<[RadianceGrad; MAX_MATERIALS]> = Vec::new();
+        let mut btb = vec![0.0f64; nf * nf];
+        let mut btr = vec![0.0f64; nf];
+        let mut cmat = vec![0.0f64; MAX_MATERIALS * nf];
+        let mut dmat = vec![0.0f64; MAX_MATERIALS * nf];
+        self.per_point(range, &mut |_i, samples| {
+            rgs.clear();
+            let mut gm = [[0.0f64; MAX_MATERIALS]; MAX_MATERIALS];
+            let mut h = [0.0f64; MAX_MATERIALS];
+            let mut oo = 0.0;
+            for (g, irr, o) in samples {
+                let mut r = [RadianceGrad {
+                    value: [0.0; 3],
+                    d_rho_d: [0.0; 3],
+                    d_rho_s: [0.0; 3],
+                    d_beta: [0.0; 3],
+                }; MAX_MATERIALS];
+                for (m, mat) in mats.iter().enumerate() {
+                    r[m] = mat.radiance_grad(g, *irr);
+                    if lambert {
+                        r[m].d_rho_s = [0.0; 3];
+                        r[m].d_beta = [0.0; 3];
+                    }
+                }
+                for c in 0..3 {
+                    oo += (o[c] as f64) * (o[c] as f64);
+                    for m in 0..k {
+                        h[m] += r[m].value[c] * o[c] as f64;
+                        for q in 0..k {
+                            gm[m][q] += r[m].value[c] * r[q].value[c];
+                        }
+                    }
+                }
+                rgs.push(r);
+            }
+            let pen = point_penalty(self.penalty, oo, (3 * samples.len()) as f64);
+            let gamma = nnls_small(&gm, &h, k, pen);
+            let act: heapless::Vec<usize, MAX_MATERIALS> =
+                (0..k).filter(|&m| gamma[m] > 0.0).collect();
+            let s = act.len();
+            btb.iter_mut().for_each(|v| *v = 0.0);
+            btr.iter_mut().for_each(|v| *v = 0.0);
+            cmat[..s * nf].iter_mut().for_each(|v| *v = 0.0);
+            let mut ar = [0.0f64; MAX_MATERIALS];
+            for (si, (_, _, o)) in samples.iter().enumerate() {
+                let r = &rgs[si];
+                for c in 0..3 {
+                    // The sparse fixed-γ row: (slot, value) of the active materials.
+                    let mut nz: heapless::Vec<(usize, f64), { 3 * MAX_MATERIALS }> =
+                        heapless::Vec::new();
+                    let mut pred = 0.0;
+                    for m in 0..k {
+                        pred += gamma[m] * r[m].value[c];
+                    }
+                    for &m in &act {
+                        let w = gamma[m];
+                        for (pi, d) in [
+                            (m * 7 + c, r[m].d_rho_d[c]),
+                            (m * 7 + 3 + c, r[m].d_rho_s[c]),
+                            (m * 7 + 6, r[m].d_beta[c]),
+                        ] {
+                            let j = slot[pi];
+                            let v = w * d;
+                            if j != usize::MAX && v != 0.0 {
+                                let _ = nz.push((j, v));
+                            }
+                        }
+                    }
+                    let res = pred - o[c] as f64;
+                    out.cost += res * res;
+                    for (a, &(j, bj)) in nz.iter().enumerate() {
+                        btr[j] += bj * res;
+                        for &(j2, b2) in &nz[a..] {
+                            let (lo, hi) = if j <= j2 { (j, j2) } else { (j2, j) };
+                            btb[lo * nf + hi] += bj * b2;
+                        }
+                    }
+                    for (ai, &m) in act.iter().enumerate() {
+                        let av = r[m].value[c];
+                        ar[ai] += av * res;
+                        for &(j, bj) in &nz {
+                            cmat[ai * nf + j] += av * bj;
+                        }
+                    }
+                }
+            }
+            dmat[..s * nf].iter_mut().for_each(|v| *v = 0.0);
+            if s > 0 {
+                let mut gs = [[0.0f64; MAX_MATERIALS]; MAX_MATERIALS];
+                for (a, &m) in act.iter().enumerate() {
+                    for (b, &q) in act.iter().enumerate() {
+                        gs[a][b] = gm[m][q];
+                    }
+                }
+                for j in 0..nf {
+                    let mut rhs = [0.0f64; MAX_MATERIALS];
+                    for a in 0..s {
+                        rhs[a] = cmat[a * nf + j];
+                    }
+                    let mut gcopy = gs;
+                    if let Some(sol) = solve_spd(&mut gcopy, &rhs, s) {
+                        for a in 0..s {
+                            dmat[a * nf + j] = sol[a];
+                        }
+                    }
+                }
+            }
+            for j in 0..nf {
+                let mut v = btr[j];
+                for a in 0..s {
+                    v -= dmat[a * nf + j] * ar[a];
+                }
+                out.jtr[j] += v;
+                for j2 in j..nf {
+                    let mut v = btb[j * nf + j2];
+                    for a in 0..s {
+                        v -= cmat[a * nf + j] * dmat[a * nf + j2];
+                    }
+                    out.jtj[j * nf + j2] += v;
+                }
+            }
+        });
+        out
+    }
+
+    /// The projected cost of the points in `range` (as [`Residuals::cost`]).
+    fn block_cost(&self, mats: &[Ward], range: core::ops::Range<usize>) -> f64 {
+        let k = mats.len();
+        let mut total = 0.0;
+        self.per_point(range, &mut |_i, samples| {
+            let mut gm = [[0.0f64; MAX_MATERIALS]; MAX_MATERIALS];
+            let mut h = [0.0f64; MAX_MATERIALS];
+            let mut oo = 0.0;
+            for (g, irr, o) in samples {
+                let mut a = [[0.0f64; 3]; MAX_MATERIALS];
+                for (m, mat) in mats.iter().enumerate() {
+                    a[m] = mat.radiance(g, *irr);
+                }
+                for c in 0..3 {
+                    oo += (o[c] as f64) * (o[c] as f64);
+                    for m in 0..k {
+                        h[m] += a[m][c] * o[c] as f64;
+                        for q in 0..k {
+                            gm[m][q] += a[m][c] * a[q][c];
+                        }
+                    }
+                }
+            }
+            let pen = point_penalty(self.penalty, oo, (3 * samples.len()) as f64);
+            let gamma = nnls_small(&gm, &h, k, pen);
+            // ‖Aγ − I‖² = γᵀGγ − 2hᵀγ + IᵀI.
+            let mut q = oo;
+            for m in 0..k {
+                q -= 2.0 * h[m] * gamma[m];
+                for p in 0..k {
+                    q += gamma[m] * gm[m][p] * gamma[p];
+                }
+            }
+            total += q.max(0.0);
+        });
+        total
     }
 }
 
@@ -213,7 +395,7 @@ impl Residuals for ProjectedProblem<'_> {
         let mut rgs: Vec<[RadianceGrad; MAX_MATERIALS]> = Vec::new();
         let mut brow = vec![0.0f64; nf];
         let mut jrow = vec![0.0f64; nf];
-        self.per_point(&mats, &mut |_i, samples| {
+        self.per_point(0..self.inner.fitter.points.len(), &mut |_i, samples| {
             rgs.clear();
             let mut gm = [[0.0f64; MAX_MATERIALS]; MAX_MATERIALS];
             let mut h = [0.0f64; MAX_MATERIALS];
@@ -312,40 +494,41 @@ impl Residuals for ProjectedProblem<'_> {
 
     fn cost(&self, x: &[f64]) -> f64 {
         let mats = self.inner.full(x);
-        let k = mats.len();
-        let mut total = 0.0;
-        self.per_point(&mats, &mut |_i, samples| {
-            let mut gm = [[0.0f64; MAX_MATERIALS]; MAX_MATERIALS];
-            let mut h = [0.0f64; MAX_MATERIALS];
-            let mut oo = 0.0;
-            for (g, irr, o) in samples {
-                let mut a = [[0.0f64; 3]; MAX_MATERIALS];
-                for (m, mat) in mats.iter().enumerate() {
-                    a[m] = mat.radiance(g, *irr);
-                }
-                for c in 0..3 {
-                    oo += (o[c] as f64) * (o[c] as f64);
-                    for m in 0..k {
-                        h[m] += a[m][c] * o[c] as f64;
-                        for q in 0..k {
-                            gm[m][q] += a[m][c] * a[q][c];
-                        }
-                    }
-                }
-            }
-            let pen = point_penalty(self.penalty, oo, (3 * samples.len()) as f64);
-            let gamma = nnls_small(&gm, &h, k, pen);
-            // ‖Aγ − I‖² = γᵀGγ − 2hᵀγ + IᵀI.
-            let mut q = oo;
-            for m in 0..k {
-                q -= 2.0 * h[m] * gamma[m];
-                for p in 0..k {
-                    q += gamma[m] * gm[m][p] * gamma[p];
-                }
-            }
-            total += q.max(0.0);
+        let n = self.inner.fitter.points.len();
+        par::map(par::blocks(n), |b| {
+            self.block_cost(&mats, par::block_range(b, n))
+        })
+        .into_iter()
+        .sum()
+    }
+
+    fn normal_equations(&self, x: &[f64]) -> Option<NormalEquations> {
+        let mats = self.inner.full(x);
+        let n = self.inner.fitter.points.len();
+        let nf = self.inner.free.len();
+        let parts = par::map(par::blocks(n), |b| {
+            self.block_normal(&mats, par::block_range(b, n))
         });
-        total
+        let mut out = NormalEquations {
+            jtj: vec![0.0; nf * nf],
+            jtr: vec![0.0; nf],
+            cost: 0.0,
+        };
+        for p in parts {
+            out.cost += p.cost;
+            for (o, v) in out.jtr.iter_mut().zip(&p.jtr) {
+                *o += v;
+            }
+            for (o, v) in out.jtj.iter_mut().zip(&p.jtj) {
+                *o += v;
+            }
+        }
+        for j in 0..nf {
+            for j2 in 0..j {
+                out.jtj[j * nf + j2] = out.jtj[j2 * nf + j];
+            }
+        }
+        Some(out)
     }
 }
 
@@ -478,6 +661,61 @@ mod tests {
         let mut out = Vec::new();
         p.for_each(x, &mut |r, g| out.push((r, g.to_vec())));
         out
+    }
+
+    /// The closed-form per-point normal equations against the row-by-row sums of
+    /// `for_each`, away from the truth (nonzero residuals, both materials active).
+    #[test]
+    fn block_normal_equations_match_the_rows() {
+        let (fitter, truth) = problem();
+        let mut base = pack(&truth);
+        for (j, v) in base.iter_mut().enumerate() {
+            *v *= 1.0 + 0.03 * ((j % 5) as f64 - 2.0);
+        }
+        let free: Vec<usize> = (0..base.len()).collect();
+        let weights = vec![0.0; fitter.points().len() * truth.len()];
+        let p = ProjectedProblem {
+            inner: BrdfProblem {
+                fitter: &fitter,
+                weights: &weights,
+                base: &base,
+                free: &free,
+            },
+            penalty: 0.0,
+        };
+        let nf = free.len();
+        let (mut jtj, mut jtr, mut cost) = (vec![0.0; nf * nf], vec![0.0; nf], 0.0);
+        p.for_each(&base, &mut |r, g| {
+            cost += r * r;
+            for a in 0..nf {
+                jtr[a] += g[a] * r;
+                for b in 0..nf {
+                    jtj[a * nf + b] += g[a] * g[b];
+                }
+            }
+        });
+        let ne = p.normal_equations(&base).unwrap();
+        let scale = jtj.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let worst = jtj
+            .iter()
+            .zip(&ne.jtj)
+            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        assert!(worst <= 1e-10 * scale, "JtJ {worst:e} of {scale:e}");
+        let gscale = jtr.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let gworst = jtr
+            .iter()
+            .zip(&ne.jtr)
+            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        assert!(
+            gscale > 0.0 && gworst <= 1e-8 * gscale,
+            "Jtr {gworst:e} of {gscale:e}"
+        );
+        assert!(
+            (cost - ne.cost).abs() <= 1e-12 * cost,
+            "{cost} vs {}",
+            ne.cost
+        );
+        assert!((p.cost(&base) - cost).abs() <= 1e-10 * cost);
     }
 
     #[test]

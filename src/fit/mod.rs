@@ -69,12 +69,16 @@
 
 mod brdf;
 mod init;
+mod select;
 mod weights;
+
+pub use select::{max_energy, MaterialScore, SelectOptions, Selection};
 
 pub use crate::geometry::{LightSource, SurfacePoint, LIT_COS_MIN};
 use crate::lm::LmOptions;
 
 use crate::linalg::dot;
+use crate::par;
 use crate::ward::{Geometry, Ward};
 use alloc::vec;
 use alloc::vec::Vec;
@@ -138,6 +142,12 @@ pub struct FitConfig {
     /// parameters fitted from `cap · lights · 3` samples, so a few thousand points constrain
     /// them as well as all of them would, at a fraction of the cost.
     pub brdf_points: usize,
+    /// K from the data: when set, a caller that fits in one batch at the end (`spherefit
+    /// fit`, the session pipeline's final update) first runs
+    /// [`Fitter::select_materials`] with these options and then fits the chosen K;
+    /// `materials` is then only the K of the incremental updates before that. The fitter
+    /// itself never reads it.
+    pub select: Option<SelectOptions>,
 }
 
 impl Default for FitConfig {
@@ -159,6 +169,7 @@ impl Default for FitConfig {
             support_penalty: 2.0,
             projected: true,
             brdf_points: 8192,
+            select: Some(SelectOptions::DEFAULT),
         }
     }
 }
@@ -611,17 +622,19 @@ impl Fitter {
 
     /// Σ obs² over the usable samples.
     fn sq_obs(&self) -> f64 {
-        let mut oo = 0.0;
-        self.for_usable(&mut |_, _, _, o| {
-            for &x in o {
-                oo += (x as f64) * (x as f64);
-            }
-        });
-        oo
+        self.block_sums(&|range| {
+            let mut oo = 0.0;
+            self.for_usable_in(range, &mut |_, _, _, o| {
+                for &x in o {
+                    oo += (x as f64) * (x as f64);
+                }
+            });
+            [oo, 0.0]
+        })[0]
     }
 
-    /// Calls `f(point, light, geometry, irradiance, obs)` for every usable sample, light
-    /// outer, point inner (the storage order).
+    /// Calls `f(point, geometry, irradiance, obs)` for every usable sample, light outer,
+    /// point inner (the storage order).
     fn for_usable(&self, f: &mut SampleVisitor<'_>) {
         let n = self.points.len();
         for (l, light) in self.lights.iter().enumerate() {
@@ -636,22 +649,56 @@ impl Fitter {
         }
     }
 
+    /// Calls `f(point, geometry, irradiance, obs)` for every usable sample of the points in
+    /// `range`, point outer, light inner.
+    fn for_usable_in(&self, range: core::ops::Range<usize>, f: &mut SampleVisitor<'_>) {
+        let n = self.points.len();
+        for i in range {
+            let p = &self.points[i];
+            for (l, light) in self.lights.iter().enumerate() {
+                if !self.valid[l * n + i] {
+                    continue;
+                }
+                if let Some((g, irr)) = light.at(p) {
+                    f(i, &g, irr, &self.obs[l * n + i]);
+                }
+            }
+        }
+    }
+
+    /// Two sums over the points, computed per [`par`] block and added in block order
+    /// (the same bits on any number of threads).
+    fn block_sums(&self, f: &(dyn Fn(core::ops::Range<usize>) -> [f64; 2] + Sync)) -> [f64; 2] {
+        let n = self.points.len();
+        par::map(par::blocks(n), |b| f(par::block_range(b, n)))
+            .into_iter()
+            .fold([0.0; 2], |a, v| [a[0] + v[0], a[1] + v[1]])
+    }
+
     /// Objective (1).
     pub fn objective_of(&self, e: &Estimate) -> f64 {
         self.objective(&e.materials, &e.weights)
     }
 
     fn objective(&self, materials: &[Ward], weights: &[f64]) -> f64 {
+        self.residual_and_obs(materials, weights)[0]
+    }
+
+    /// [Σ residual², Σ obs²] over the usable samples.
+    fn residual_and_obs(&self, materials: &[Ward], weights: &[f64]) -> [f64; 2] {
         let k = materials.len();
-        let mut q = 0.0;
-        self.for_usable(&mut |i, g, irr, o| {
-            let pred = predict_with(materials, &weights[i * k..(i + 1) * k], g, irr);
-            for c in 0..3 {
-                let d = pred[c] - o[c] as f64;
-                q += d * d;
-            }
-        });
-        q
+        self.block_sums(&|range| {
+            let (mut q, mut oo) = (0.0, 0.0);
+            self.for_usable_in(range, &mut |i, g, irr, o| {
+                let pred = predict_with(materials, &weights[i * k..(i + 1) * k], g, irr);
+                for c in 0..3 {
+                    let d = pred[c] - o[c] as f64;
+                    q += d * d;
+                    oo += (o[c] as f64) * (o[c] as f64);
+                }
+            });
+            [q, oo]
+        })
     }
 
     /// `support_penalty · σ̂²_rel` (module doc): σ̂²_rel = Σ residual² / Σ obs², the
@@ -662,16 +709,7 @@ impl Fitter {
         if self.config.support_penalty <= 0.0 || k < 2 {
             return 0.0;
         }
-        let mut q = 0.0;
-        let mut oo = 0.0;
-        self.for_usable(&mut |i, g, irr, o| {
-            let pred = predict_with(materials, &weights[i * k..(i + 1) * k], g, irr);
-            for c in 0..3 {
-                let d = pred[c] - o[c] as f64;
-                q += d * d;
-                oo += (o[c] as f64) * (o[c] as f64);
-            }
-        });
+        let [q, oo] = self.residual_and_obs(materials, weights);
         if oo > 0.0 {
             self.config.support_penalty * q / oo
         } else {

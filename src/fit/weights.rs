@@ -7,6 +7,7 @@
 
 use super::{Fitter, MAX_MATERIALS};
 use crate::linalg::{cholesky_in_place, cholesky_solve_in_place, dot};
+use crate::par;
 use crate::ward::Ward;
 use alloc::vec;
 use alloc::vec::Vec;
@@ -23,45 +24,48 @@ impl Fitter {
     pub(super) fn solve_weights_with(&self, materials: &[Ward], weights: &mut [f64], penalty: f64) {
         let k = materials.len();
         let n = self.points.len();
-        // Per point: the upper triangle of G (K(K+1)/2) then h (K), packed.
+        // Per point: the upper triangle of G (K(K+1)/2), h (K), Σ obs², sample count.
         let tri = k * (k + 1) / 2;
         let stride = tri + k + 2;
-        let mut acc = vec![0.0f64; n * stride];
-        self.for_usable(&mut |i, g, irr, o| {
-            let mut a = [[0.0f64; 3]; MAX_MATERIALS];
-            for (m, w) in materials.iter().enumerate() {
-                a[m] = w.radiance(g, irr);
-            }
-            let row = &mut acc[i * stride..(i + 1) * stride];
-            let mut t = 0;
-            for m in 0..k {
-                for q in m..k {
-                    row[t] += dot(a[m], a[q]);
-                    t += 1;
+        par::fill(&mut weights[..n * k], k, n, |range, out| {
+            let start = range.start;
+            let mut acc = vec![0.0f64; range.len() * stride];
+            self.for_usable_in(range.clone(), &mut |i, g, irr, o| {
+                let mut a = [[0.0f64; 3]; MAX_MATERIALS];
+                for (m, w) in materials.iter().enumerate() {
+                    a[m] = w.radiance(g, irr);
                 }
-                row[tri + m] +=
-                    a[m][0] * o[0] as f64 + a[m][1] * o[1] as f64 + a[m][2] * o[2] as f64;
+                let row = &mut acc[(i - start) * stride..(i - start + 1) * stride];
+                let mut t = 0;
+                for m in 0..k {
+                    for q in m..k {
+                        row[t] += dot(a[m], a[q]);
+                        t += 1;
+                    }
+                    row[tri + m] +=
+                        a[m][0] * o[0] as f64 + a[m][1] * o[1] as f64 + a[m][2] * o[2] as f64;
+                }
+                row[tri + k] += o.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>();
+                row[tri + k + 1] += 3.0;
+            });
+            for i in 0..range.len() {
+                let row = &acc[i * stride..(i + 1) * stride];
+                let mut gm = [[0.0f64; MAX_MATERIALS]; MAX_MATERIALS];
+                let mut h = [0.0f64; MAX_MATERIALS];
+                let mut t = 0;
+                for m in 0..k {
+                    for q in m..k {
+                        gm[m][q] = row[t];
+                        gm[q][m] = row[t];
+                        t += 1;
+                    }
+                    h[m] = row[tri + m];
+                }
+                let pen = point_penalty(penalty, row[tri + k], row[tri + k + 1]);
+                let w = nnls_small(&gm, &h, k, pen);
+                out[i * k..(i + 1) * k].copy_from_slice(&w[..k]);
             }
-            row[tri + k] += o.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>();
-            row[tri + k + 1] += 3.0;
         });
-        for i in 0..n {
-            let row = &acc[i * stride..(i + 1) * stride];
-            let mut gm = [[0.0f64; MAX_MATERIALS]; MAX_MATERIALS];
-            let mut h = [0.0f64; MAX_MATERIALS];
-            let mut t = 0;
-            for m in 0..k {
-                for q in m..k {
-                    gm[m][q] = row[t];
-                    gm[q][m] = row[t];
-                    t += 1;
-                }
-                h[m] = row[tri + m];
-            }
-            let pen = point_penalty(penalty, row[tri + k], row[tri + k + 1]);
-            let w = nnls_small(&gm, &h, k, pen);
-            weights[i * k..(i + 1) * k].copy_from_slice(&w[..k]);
-        }
     }
 }
 

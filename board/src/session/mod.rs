@@ -17,6 +17,7 @@ mod error;
 mod observer;
 mod pipeline;
 mod scene;
+mod select;
 
 pub use error::SessionError;
 pub use observer::{Control, Event, Observer, Quiet, State};
@@ -28,3 +29,4 @@ pub use scene::{
     camera_of, detect_layout, CardRegion, Layout, SceneError, BALLS, LAYOUT_TOLERANCE_PX,
     LIMB_MARGIN_PX,
 };
+pub use select::{describe_selection, selection_json};

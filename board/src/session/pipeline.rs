@@ -22,7 +22,8 @@
 
 use std::path::{Path, PathBuf};
 
-use spherefit::fit::{Estimate, FitConfig, Fitter};
+use super::select::selection_json;
+use spherefit::fit::{Estimate, FitConfig, Fitter, Selection};
 use spherefit::hdr::BracketMerger;
 use spherefit::lights::Light;
 use spherefit::response::Response;
@@ -215,6 +216,8 @@ pub struct Pipeline {
     fitter: Option<(Fitter, Vec<u32>)>,
     /// What each processed position did to the fit (`fit-history.json`).
     history: Vec<FitUpdate>,
+    /// `--materials auto`'s choice after the last position (`materials-selection.json`).
+    selection: Option<Selection>,
 }
 
 impl Pipeline {
@@ -248,6 +251,7 @@ impl Pipeline {
             lights: Vec::new(),
             fitter: None,
             history: Vec::new(),
+            selection: None,
         })
     }
 
@@ -507,6 +511,7 @@ impl Pipeline {
             self.layout = Some(layout);
             self.add_light(k, true, observer)?;
         }
+        let selected = k + 1 == n && self.select_materials(k)?;
         if let Some(e) = self.estimate() {
             observer.event(&Event::Fit {
                 k,
@@ -516,7 +521,7 @@ impl Pipeline {
             });
             let update = FitUpdate {
                 light: k,
-                kind: if rebuild {
+                kind: if rebuild || selected {
                     FitUpdateKind::Batch
                 } else {
                     FitUpdateKind::Incremental
@@ -530,6 +535,38 @@ impl Pipeline {
             self.history.push(update);
         }
         Ok(())
+    }
+
+    /// After the last position, with [`FitConfig::select`] set: K chosen by held-out-light
+    /// error over every light ([`Fitter::select_materials`]), then, if it differs from the
+    /// K fitted so far, one batch fit with it. The energy bound applies only in gray-card
+    /// units (every light's intensity known). Returns whether a selection ran.
+    fn select_materials(&mut self, k: usize) -> Result<bool, SessionError> {
+        let Some((fitter, _)) = &mut self.fitter else {
+            return Ok(false);
+        };
+        let Some(mut opts) = fitter.config().select else {
+            return Ok(false);
+        };
+        if fitter.lights().len() < opts.folds {
+            return Ok(false);
+        }
+        if self.lights.iter().any(|l| l.intensity.is_none()) {
+            opts.energy_max = f64::INFINITY;
+        }
+        let sel = fitter
+            .select_materials(&opts)
+            .map_err(|source| SessionError::Fit { k, source })?;
+        if sel.chosen != fitter.config().materials {
+            let mut f = fitter
+                .with_materials(sel.chosen)
+                .map_err(|source| SessionError::Fit { k, source })?;
+            f.refit()
+                .map_err(|source| SessionError::Fit { k, source })?;
+            *fitter = f;
+        }
+        self.selection = Some(sel);
+        Ok(true)
     }
 
     /// The held-out error of light `k` before it is fitted: the current estimate (from
@@ -582,6 +619,12 @@ impl Pipeline {
     /// The current estimate, once the fit has started.
     pub fn estimate(&self) -> Option<&Estimate> {
         self.fitter.as_ref().and_then(|(f, _)| f.estimate())
+    }
+
+    /// `--materials auto`'s choice, once made after the last position
+    /// ([`FitConfig::select`]).
+    pub fn selection(&self) -> Option<&Selection> {
+        self.selection.as_ref()
     }
 
     /// The fit and its points' pixel indices, once started.
@@ -676,6 +719,12 @@ impl Pipeline {
             },
         )?;
         write_fit_history(&self.out.join("fit-history.json"), &self.history)?;
+        if let Some(sel) = &self.selection {
+            crate::storage::write_json(
+                &self.out.join("materials-selection.json"),
+                &selection_json(sel),
+            )?;
+        }
         Ok(())
     }
 

@@ -78,6 +78,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         response: "auto".into(),
         lambda: spherefit_board::session::DEFAULT_LAMBDA,
         calib: None,
+        materials: crate::cmd::fit::MaterialsArg::Auto,
     })?;
     let cmp = crate::report::compare(&recording.join("truth"), &result)?;
     println!("\nrecovered vs truth ({}):\n{cmp}", args.scene);

@@ -10,9 +10,12 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Context};
+use anyhow::Context;
 use clap::ValueEnum;
-use spherefit::fit::{holdout_relative_rmse, FitConfig, Fitter, LightSource, Model, SurfacePoint};
+use spherefit::fit::{
+    holdout_relative_rmse, FitConfig, Fitter, LightSource, Model, SurfacePoint, MAX_MATERIALS,
+};
+use spherefit_board::session::{describe_selection, selection_json};
 use spherefit_board::storage::{write_outputs, FitUpdate, FitUpdateKind, OutputLayout};
 
 use crate::photometric;
@@ -35,6 +38,39 @@ pub enum Holdout {
     Odd,
 }
 
+/// `--materials`: a fixed K, or `auto` (K chosen by held-out-light error).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MaterialsArg {
+    /// K chosen from the data ([`Fitter::select_materials`]).
+    Auto,
+    /// This K.
+    Fixed(usize),
+}
+
+impl std::str::FromStr for MaterialsArg {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s == "auto" {
+            return Ok(MaterialsArg::Auto);
+        }
+        match s.parse::<usize>() {
+            Ok(k) if (1..=MAX_MATERIALS).contains(&k) => Ok(MaterialsArg::Fixed(k)),
+            _ => Err(format!(
+                "`{s}` is neither `auto` nor a number of materials in 1..={MAX_MATERIALS}"
+            )),
+        }
+    }
+}
+
+impl std::fmt::Display for MaterialsArg {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            MaterialsArg::Auto => write!(f, "auto"),
+            MaterialsArg::Fixed(k) => write!(f, "{k}"),
+        }
+    }
+}
+
 /// Arguments of `spherefit fit`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -46,9 +82,13 @@ pub struct Args {
     /// reference-spheres/, restored/, residuals.json, fit-history.json (the one batch update).
     #[arg(long)]
     pub out: PathBuf,
-    /// Number of materials K.
-    #[arg(long, default_value_t = 2)]
-    pub materials: usize,
+    /// Number of materials K (1..=8), or `auto`: K in 1..=4 chosen by held-out-light
+    /// error over 3 folds of the fitted lights, each fold fitted exactly as the final fit;
+    /// a larger K must lower it by more than 5% and keep every material inside the energy
+    /// bound (rho_d + rho_s <= 1 per channel). The scores are printed and written to
+    /// materials-selection.json.
+    #[arg(long, default_value_t = MaterialsArg::Auto)]
+    pub materials: MaterialsArg,
     /// Reflectance model.
     #[arg(long, value_enum, default_value_t = ModelArg::Ward)]
     pub model: ModelArg,
@@ -77,18 +117,19 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             });
         }
     }
-    if args.materials == 0 {
-        bail!("--materials must be at least 1");
-    }
     let config = FitConfig {
-        materials: args.materials,
+        materials: match args.materials {
+            MaterialsArg::Fixed(k) => k,
+            MaterialsArg::Auto => 1,
+        },
+        select: match args.materials {
+            MaterialsArg::Fixed(_) => None,
+            MaterialsArg::Auto => FitConfig::default().select,
+        },
         model: match args.model {
             ModelArg::Ward => Model::Ward,
             ModelArg::Lambert => Model::Lambert,
         },
-        // Every pixel in the BRDF step: the held-out figures of the photometric sets were
-        // measured that way (a single batch fit, where the subset saves little).
-        brdf_points: 0,
         ..FitConfig::default()
     };
     let mut fitter = Fitter::new(config, points).context("setting up the fit")?;
@@ -116,10 +157,24 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                 .with_context(|| format!("light {} ({})", j + 1, set.files[j].display()))?;
         }
     }
+    let (mut fitter, selection) = match fitter.config().select {
+        None => (fitter, None),
+        Some(opts) => {
+            let sel = fitter
+                .select_materials(&opts)
+                .context("choosing the number of materials (--materials auto)")?;
+            print!("{}", describe_selection(&sel));
+            (fitter.with_materials(sel.chosen)?, Some(sel))
+        }
+    };
     let est = fitter.refit().context("fitting")?;
     println!(
-        "fit: {} lights, objective {:.6e}, {} alternations",
-        est.lights, est.objective, est.iterations
+        "fit: K={}, {} lights, objective {:.6e}, {} alternations, {} LM steps",
+        est.materials.len(),
+        est.lights,
+        est.objective,
+        est.iterations,
+        est.lm_iterations
     );
     let obs_refs: Vec<&[[f32; 3]]> = held_obs.iter().map(|o| o.as_slice()).collect();
     let valid_refs: Vec<&[bool]> = held_valid.iter().map(|v| v.as_slice()).collect();
@@ -182,6 +237,12 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         &args.out.join("lights.json"),
         &serde_json::json!({ "lights": lights }),
     )?;
+    if let Some(sel) = &selection {
+        spherefit_board::storage::write_json(
+            &args.out.join("materials-selection.json"),
+            &selection_json(sel),
+        )?;
+    }
     println!("outputs in {}", args.out.display());
     Ok(())
 }

@@ -36,6 +36,14 @@ pub struct Args {
     /// `image_width`/`image_height` than the recording's is refused.
     #[arg(long, value_name = "FILE")]
     pub calib: Option<PathBuf>,
+    /// Number of materials K (1..=8), or `auto`: the incremental updates fit K = 2 and,
+    /// after the last position, K in 1..=4 is chosen by held-out-light error over 3 folds
+    /// of the lights (each fold fitted as the final fit; a larger K must lower it by more
+    /// than 5%, and, when the gray card gives the light intensities, keep rho_d + rho_s <= 1
+    /// per channel), then fitted once more if it differs. The scores are printed and
+    /// written to materials-selection.json. The rig always uses `auto`.
+    #[arg(long, default_value_t = crate::cmd::fit::MaterialsArg::Auto)]
+    pub materials: crate::cmd::fit::MaterialsArg,
 }
 
 /// Prints each estimate as a `key=value` line on stdout (the sequence the rig's console
@@ -159,7 +167,14 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         )?,
         positions,
         exposures_s,
-        fit: spherefit::fit::FitConfig::default(),
+        fit: match args.materials {
+            crate::cmd::fit::MaterialsArg::Auto => spherefit::fit::FitConfig::default(),
+            crate::cmd::fit::MaterialsArg::Fixed(k) => spherefit::fit::FitConfig {
+                materials: k,
+                select: None,
+                ..spherefit::fit::FitConfig::default()
+            },
+        },
     };
     let frames = (plan.positions.len() * plan.exposures_s.len()) as u64;
     let mut pipeline = Pipeline::new(header, plan, &args.out)
@@ -178,6 +193,9 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         args.recording.display(),
         args.out.display()
     );
+    if let Some(sel) = pipeline.selection() {
+        print!("{}", spherefit_board::session::describe_selection(sel));
+    }
     if !material {
         println!("no material was made: the layout (sphere, balls) was never found, so nothing was fitted");
     }
