@@ -227,6 +227,49 @@ fn same_input_same_bits() {
     assert_eq!(a.materials, b.materials);
 }
 
+/// The per-point passes run on rayon's pool (the core's `parallel` feature, which this
+/// crate enables): 1 thread and 3 threads give the same bits, on a scene of many blocks
+/// (`spherefit::par::BLOCK` points each), incrementally and in one batch.
+#[test]
+fn one_thread_or_three_same_bits() {
+    let sc = scene(6, 48, 5);
+    assert!(
+        sc.points.len() > 4 * spherefit::par::BLOCK,
+        "{} points",
+        sc.points.len()
+    );
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            assert_eq!(rayon::current_num_threads(), threads);
+            let valid = vec![true; sc.points.len()];
+            let mut inc = Fitter::new(FitConfig::default(), sc.points.clone()).unwrap();
+            let mut batch = Fitter::new(FitConfig::default(), sc.points.clone()).unwrap();
+            for (l, o) in sc.lights.iter().zip(&sc.obs) {
+                inc.add_light(*l, o, &valid).unwrap();
+                batch.push_light(*l, o, &valid).unwrap();
+            }
+            batch.refit().unwrap();
+            [inc, batch].map(|f| f.estimate().unwrap().clone())
+        })
+    };
+    let (a, b) = (run(1), run(3));
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!(x.objective.to_bits(), y.objective.to_bits());
+        assert_eq!(x.weights.len(), y.weights.len());
+        assert!(x
+            .weights
+            .iter()
+            .zip(&y.weights)
+            .all(|(p, q)| p.to_bits() == q.to_bits()));
+        assert_eq!(x.materials, y.materials);
+        assert_eq!(x.convergence, y.convergence);
+    }
+}
+
 // ---------------------------------------------------------------- DiLiGenT ball
 
 /// Every `DILIGENT_STRIDE`-th mask pixel (row-major order) is used, to keep the test fast.
@@ -379,9 +422,11 @@ fn diligent_ball_holdout_odd_true_normals() {
 /// model): the held-out relative RMSE it writes to `residuals.json`, and the stdout line.
 #[test]
 fn diligent_ball_cli_default_options_holdout_odd() {
-    /// Measured 0.1097 with the defaults of this commit (K = 2, Ward, all 15.8k pixels of
-    /// the found circle); the bound is 10% above, under Lambert's 0.135 on true normals.
-    const TOL_CLI_HOLDOUT: f64 = 0.121;
+    /// Measured 0.0840 with the defaults of this commit (`--materials auto`, which picks
+    /// K = 1 on this one-material ball; Ward; the 8192-point BRDF subset of the 15.8k pixels
+    /// of the found circle); the bound is issue 12's target (was 0.121 with the old default
+    /// K = 2, whose held-out error was 0.1097).
+    const TOL_CLI_HOLDOUT: f64 = 0.085;
     let dir = util::Dir::new();
     let out = dir.join("out");
     let o = util::spherefit(["fit", "--photometric"])
@@ -401,6 +446,14 @@ fn diligent_ball_cli_default_options_holdout_odd() {
         "{o}"
     );
     assert!(h <= TOL_CLI_HOLDOUT, "held-out relative RMSE {h}");
+    // K from the data: one material, and the choice explained on stdout and on file.
+    let mat = util::read_json(&out.join("material.json"));
+    assert_eq!(mat["materials"].as_array().map(Vec::len), Some(1), "{mat}");
+    let sel = util::read_json(&out.join("materials-selection.json"));
+    assert_eq!(sel["chosen"].as_u64(), Some(1), "{sel}");
+    assert!(o.stdout.contains("materials auto: chose K=1"), "{o}");
+    let k1 = sel["candidates"][0]["holdout_relative_rmse"].as_f64();
+    assert!(k1.is_some_and(|v| v > 0.0 && v < 0.1), "{sel}");
     for f in [
         "material.json",
         "weights.exr",

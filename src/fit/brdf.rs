@@ -34,12 +34,14 @@ impl Fitter {
     }
 
     /// Runs LM over the `free` entries of the 7K parameter vector; returns (materials,
-    /// LM steps, cost).
+    /// LM steps, cost). `penalty`: the projected step's support penalty, `None` for the
+    /// current [`Fitter::penalty_value`].
     pub(super) fn fit_brdf(
         &self,
         materials: &[Ward],
         weights: &[f64],
         free: &[usize],
+        penalty: Option<f64>,
     ) -> (Vec<Ward>, u32, f64) {
         let base = pack(materials);
         let problem = BrdfProblem {
@@ -52,7 +54,7 @@ impl Fitter {
         let r = if self.config.projected {
             let pp = ProjectedProblem {
                 inner: problem,
-                penalty: self.penalty_value(materials, weights),
+                penalty: penalty.unwrap_or_else(|| self.penalty_value(materials, weights)),
             };
             minimize(&pp, &x0, &self.config.lm)
         } else {

@@ -133,7 +133,7 @@ impl Fitter {
             let free: Vec<usize> = (0..k)
                 .flat_map(|m| (3..7).map(move |j| m * 7 + j))
                 .collect();
-            let (m, it, _) = self.fit_brdf(&materials, &weights, &free);
+            let (m, it, _) = self.fit_brdf(&materials, &weights, &free, None);
             materials = m;
             lm_steps += it;
         }

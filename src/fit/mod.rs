@@ -48,12 +48,27 @@
 //!   stride in the caller's order), then every point's weights are solved with those BRDFs
 //!   (step (b), σ̂²_rel from the subset) and the scale convention applies over all points.
 //!
+//! - **Polish** ([`FitConfig::polish`]): with K ≥ 2 and the support penalty on, each
+//!   update ends with variable projection on objective (1) itself (plain NNLS weights) from
+//!   the alternation's estimate, kept if it lowers (1); the delivered weights are then plain
+//!   NNLS. It counts as one more alternation in [`Estimate::iterations`] and
+//!   [`Estimate::convergence`].
+//! - **K from the data** ([`Fitter::select_materials`], `select.rs`): held-out-light error
+//!   over folds of the stored lights, each fold fitted as the delivered fit, with an energy
+//!   bound on the materials; callers that fit in one batch at the end use it when
+//!   [`FitConfig::select`] is set.
+//! - **Blocks** (`crate::par`): the per-point passes (the LM's normal equations and cost in
+//!   closed form per point, the weight solves, the objective) run over fixed blocks of
+//!   points, on a thread pool with the `parallel` feature, and are summed in block order.
+//!
 //! Why these choices, with the measurements behind them (plain vs projected alternation,
 //! relative vs absolute noise in the penalty, the marble weight noise floor, the subset's
 //! cost): `docs/fit.md`.
 //!
 //! Guarantees:
-//! - Deterministic: same input ⇒ same bits (fixed seeds, fixed loop orders, no hashing).
+//! - Deterministic: same input ⇒ same bits (fixed seeds, fixed loop orders, no hashing),
+//!   with 1 or N threads and with or without the `parallel` feature (block boundaries depend
+//!   only on the number of points).
 //! - Memory: 12 + 1 bytes per stored sample (f32 RGB, a valid flag) plus O(points · K); no
 //!   per-sample Jacobian is ever stored (rows are produced pixel by pixel).
 //! - Bounds: ρd, ρs ≥ 0, β ∈ [[`FitConfig::beta_min`], [`FitConfig::beta_max`]], γ ≥ 0.
@@ -148,6 +163,12 @@ pub struct FitConfig {
     /// `materials` is then only the K of the incremental updates before that. The fitter
     /// itself never reads it.
     pub select: Option<SelectOptions>,
+    /// End every update with a polish: variable projection on objective (1) itself (plain
+    /// NNLS weights, no support penalty) from the alternation's estimate, kept if it lowers
+    /// (1); the delivered weights are then plain NNLS (every point's, with the subset).
+    /// The support penalty still steers the alternation (which materials a pixel uses
+    /// while the BRDFs move); the polish makes the answer the minimum of (1) near it.
+    pub polish: bool,
 }
 
 impl Default for FitConfig {
@@ -170,6 +191,7 @@ impl Default for FitConfig {
             projected: true,
             brdf_points: 8192,
             select: Some(SelectOptions::DEFAULT),
+            polish: true,
         }
     }
 }
@@ -539,7 +561,11 @@ impl Fitter {
         let mut weights = vec![0.0; n * k];
         // The support penalty's σ̂²_rel from the subset's own residuals (the full set's
         // weights are not known yet).
-        let penalty = sub.penalty_value(&materials, &se.weights);
+        let penalty = if self.polishes() {
+            0.0
+        } else {
+            sub.penalty_value(&materials, &se.weights)
+        };
         self.solve_weights_with(&materials, &mut weights, penalty);
         normalise_scale(&mut materials, &mut weights, &self.valid_points(), k);
         Ok(Estimate {
@@ -593,7 +619,7 @@ impl Fitter {
             let free: Vec<usize> = (0..k * self.params_per_material())
                 .map(|i| self.full_index(i))
                 .collect();
-            let r = self.fit_brdf(&materials, &weights, &free);
+            let r = self.fit_brdf(&materials, &weights, &free, None);
             lm_iterations += r.1;
             if r.2 <= objective {
                 materials = r.0;
@@ -608,6 +634,26 @@ impl Fitter {
                 break;
             }
         }
+        if self.polishes() {
+            // Polish: objective (1) itself, jointly over (α, γ) by variable projection with
+            // plain NNLS weights (no support penalty), from the alternation's estimate.
+            let free: Vec<usize> = (0..k * self.params_per_material())
+                .map(|i| self.full_index(i))
+                .collect();
+            let (m, it, _) = self.fit_brdf(&materials, &weights, &free, Some(0.0));
+            lm_iterations += it;
+            let mut w = weights.clone();
+            self.solve_weights_with(&m, &mut w, 0.0);
+            let q = self.objective(&m, &w);
+            // Plain weights with the alternation's BRDFs, for the comparison.
+            self.solve_weights_with(&materials, &mut weights, 0.0);
+            if q <= self.objective(&materials, &weights) {
+                (materials, weights) = (m, w);
+            }
+            // The polish counts as one more alternation (one value in `convergence`).
+            iterations += 1;
+            convergence.push(relative(self.objective(&materials, &weights)));
+        }
         normalise_scale(&mut materials, &mut weights, &valid_pts, k);
         Ok(Estimate {
             objective: self.objective(&materials, &weights),
@@ -618,6 +664,15 @@ impl Fitter {
             lights: self.lights.len(),
             convergence,
         })
+    }
+
+    /// Whether updates end with the polish ([`FitConfig::polish`]; only where the support
+    /// penalty made the weights differ from objective (1)'s).
+    fn polishes(&self) -> bool {
+        self.config.polish
+            && self.config.projected
+            && self.config.support_penalty > 0.0
+            && self.config.materials > 1
     }
 
     /// Σ obs² over the usable samples.

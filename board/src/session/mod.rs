@@ -7,6 +7,7 @@
 //!           observer   State, Event, Observer, Control: what the session says, how it is
 //!                      steered (console, progress bar, signals)
 //!           scene      Layout: target, balls and gray card from the running maximum
+//!           select     how `--materials auto` reports its choice (materials-selection.json)
 //!           error      SessionError: why a session stopped
 //! ```
 //!

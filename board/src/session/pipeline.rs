@@ -538,9 +538,10 @@ impl Pipeline {
     }
 
     /// After the last position, with [`FitConfig::select`] set: K chosen by held-out-light
-    /// error over every light ([`Fitter::select_materials`]), then, if it differs from the
-    /// K fitted so far, one batch fit with it. The energy bound applies only in gray-card
-    /// units (every light's intensity known). Returns whether a selection ran.
+    /// error over every light ([`Fitter::select_materials`]), then one batch fit from
+    /// scratch with it (the procedure the folds were scored on). The energy bound applies
+    /// only in gray-card units (every light's intensity known). Returns whether a selection
+    /// ran.
     fn select_materials(&mut self, k: usize) -> Result<bool, SessionError> {
         let Some((fitter, _)) = &mut self.fitter else {
             return Ok(false);
@@ -557,14 +558,14 @@ impl Pipeline {
         let sel = fitter
             .select_materials(&opts)
             .map_err(|source| SessionError::Fit { k, source })?;
-        if sel.chosen != fitter.config().materials {
-            let mut f = fitter
-                .with_materials(sel.chosen)
-                .map_err(|source| SessionError::Fit { k, source })?;
-            f.refit()
-                .map_err(|source| SessionError::Fit { k, source })?;
-            *fitter = f;
-        }
+        // The delivered fit is the procedure the folds were scored on: one batch fit from
+        // scratch with the chosen K (not the incremental estimate, even for the same K).
+        let mut f = fitter
+            .with_materials(sel.chosen)
+            .map_err(|source| SessionError::Fit { k, source })?;
+        f.refit()
+            .map_err(|source| SessionError::Fit { k, source })?;
+        *fitter = f;
         self.selection = Some(sel);
         Ok(true)
     }

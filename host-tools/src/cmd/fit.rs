@@ -85,8 +85,8 @@ pub struct Args {
     /// Number of materials K (1..=8), or `auto`: K in 1..=4 chosen by held-out-light
     /// error over 3 folds of the fitted lights, each fold fitted exactly as the final fit;
     /// a larger K must lower it by more than 5% and keep every material inside the energy
-    /// bound (rho_d + rho_s <= 1 per channel). The scores are printed and written to
-    /// materials-selection.json.
+    /// bound (rho_d + rho_s <= 1 per channel), and the sweep stops at the first K that does
+    /// not. The scores are printed and written to materials-selection.json.
     #[arg(long, default_value_t = MaterialsArg::Auto)]
     pub materials: MaterialsArg,
     /// Reflectance model.

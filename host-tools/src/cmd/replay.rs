@@ -40,8 +40,9 @@ pub struct Args {
     /// after the last position, K in 1..=4 is chosen by held-out-light error over 3 folds
     /// of the lights (each fold fitted as the final fit; a larger K must lower it by more
     /// than 5%, and, when the gray card gives the light intensities, keep rho_d + rho_s <= 1
-    /// per channel), then fitted once more if it differs. The scores are printed and
-    /// written to materials-selection.json. The rig always uses `auto`.
+    /// per channel; the sweep stops at the first K that does not), then fitted once more
+    /// from scratch on every light. The scores are printed and written to
+    /// materials-selection.json. The rig always uses `auto`.
     #[arg(long, default_value_t = crate::cmd::fit::MaterialsArg::Auto)]
     pub materials: crate::cmd::fit::MaterialsArg,
 }
