@@ -1,7 +1,8 @@
 //! Benchmark: time for `spherefit::fit` to converge on a synthetic problem of about 20k
 //! points × 40 point lights (two Ward materials, striped weights, 0.5 % noise: the test-kit's
-//! `SphereScene`, the generator `tests/fit.rs` uses), printed as
-//! `rust_seconds=... objective=... alternations=... lm_steps=...`.
+//! `SphereScene`, the generator `tests/fit.rs` uses), with `FitConfig::polish` (the minimum
+//! of objective (1)), printed as `rust_seconds=... objective=... alternations=...
+//! lm_steps=...`; then the default configuration's time and objective.
 //!
 //! `cargo bench --bench fit_vs_scipy -- --dump FILE` also writes the problem for
 //! `benches/fit_vs_scipy.py`, which fits the same objective with scipy's `least_squares`
@@ -68,15 +69,24 @@ fn main() {
         }
     }
     let valid = vec![true; points.len()];
-    let t0 = Instant::now();
-    let mut fitter = Fitter::new(FitConfig::default(), points.clone()).expect("fitter");
-    for (l, o) in lights.iter().zip(&obs) {
-        fitter.push_light(*l, o, &valid).expect("light");
-    }
-    let e = fitter.refit().expect("fit").clone();
-    let secs = t0.elapsed().as_secs_f64();
+    // The polish (variable projection on objective (1) itself after the alternation) is
+    // what reaches (1)'s minimum; the default configuration keeps the support penalty's
+    // weights (docs/fit.md, "The polish") and is printed after it.
+    let fit = |config: FitConfig| {
+        let t0 = Instant::now();
+        let mut fitter = Fitter::new(config, points.clone()).expect("fitter");
+        for (l, o) in lights.iter().zip(&obs) {
+            fitter.push_light(*l, o, &valid).expect("light");
+        }
+        let e = fitter.refit().expect("fit").clone();
+        (t0.elapsed().as_secs_f64(), e)
+    };
+    let (secs, e) = fit(FitConfig {
+        polish: true,
+        ..FitConfig::default()
+    });
     println!(
-        "points={} lights={} rust_seconds={secs:.3} objective={:.6e} alternations={} lm_steps={}",
+        "points={} lights={} polish=true rust_seconds={secs:.3} objective={:.7e} alternations={} lm_steps={}",
         points.len(),
         lights.len(),
         e.objective,
@@ -86,4 +96,9 @@ fn main() {
     for (m, w) in e.materials.iter().enumerate() {
         println!("material {m}: {w:?}");
     }
+    let (secs, e) = fit(FitConfig::default());
+    println!(
+        "default config (polish=false): seconds={secs:.3} objective={:.7e} alternations={} lm_steps={}",
+        e.objective, e.iterations, e.lm_iterations
+    );
 }

@@ -48,8 +48,8 @@
 //!   stride in the caller's order), then every point's weights are solved with those BRDFs
 //!   (step (b), σ̂²_rel from the subset) and the scale convention applies over all points.
 //!
-//! - **Polish** ([`FitConfig::polish`]): with K ≥ 2 and the support penalty on, each
-//!   update ends with variable projection on objective (1) itself (plain NNLS weights) from
+//! - **Polish** ([`FitConfig::polish`], off by default): with K ≥ 2 and the support
+//!   penalty on, each update ends with variable projection on objective (1) itself (plain NNLS weights) from
 //!   the alternation's estimate, kept if it lowers (1); the delivered weights are then plain
 //!   NNLS. It counts as one more alternation in [`Estimate::iterations`] and
 //!   [`Estimate::convergence`].
@@ -167,7 +167,9 @@ pub struct FitConfig {
     /// NNLS weights, no support penalty) from the alternation's estimate, kept if it lowers
     /// (1); the delivered weights are then plain NNLS (every point's, with the subset).
     /// The support penalty still steers the alternation (which materials a pixel uses
-    /// while the BRDFs move); the polish makes the answer the minimum of (1) near it.
+    /// while the BRDFs move); the polish makes the answer the minimum of (1) near it. Off
+    /// by default: on the marble replays it raised the weight RMSE to 1.4–1.7 × the
+    /// true-BRDF floor and the ρs error to 1–2 % (`docs/fit.md`, "The polish").
     pub polish: bool,
 }
 
@@ -191,7 +193,7 @@ impl Default for FitConfig {
             projected: true,
             brdf_points: 8192,
             select: Some(SelectOptions::DEFAULT),
-            polish: true,
+            polish: false,
         }
     }
 }
