@@ -9,7 +9,9 @@ scipy's least_squares (method 'trf', sparse finite-difference Jacobian via jac_s
 lsmr trust-region solver, same bounds). Prints both times, objectives and the ratio.
 
 Start point for scipy: truth perturbed (every parameter x 1.1), which favours scipy;
-spherefit starts from its own initialisation (k-means etc.), as in production.
+spherefit starts from its own initialisation (k-means etc.), as in production, and fits
+with FitConfig::polish (variable projection on objective (1) after the penalised
+alternation); the Rust bench also prints the default configuration's figures.
 Run: python3 benches/fit_vs_scipy.py   (from the repository root)
 """
 import os
