@@ -48,12 +48,27 @@
 //!   stride in the caller's order), then every point's weights are solved with those BRDFs
 //!   (step (b), σ̂²_rel from the subset) and the scale convention applies over all points.
 //!
+//! - **Polish** ([`FitConfig::polish`], off by default): with K ≥ 2 and the support
+//!   penalty on, each update ends with variable projection on objective (1) itself (plain NNLS weights) from
+//!   the alternation's estimate, kept if it lowers (1); the delivered weights are then plain
+//!   NNLS. It counts as one more alternation in [`Estimate::iterations`] and
+//!   [`Estimate::convergence`].
+//! - **K from the data** ([`Fitter::select_materials`], `select.rs`): held-out-light error
+//!   over folds of the stored lights, each fold fitted as the delivered fit, with an energy
+//!   bound on the materials; callers that fit in one batch at the end use it when
+//!   [`FitConfig::select`] is set.
+//! - **Blocks** (`crate::par`): the per-point passes (the LM's normal equations and cost in
+//!   closed form per point, the weight solves, the objective) run over fixed blocks of
+//!   points, on a thread pool with the `parallel` feature, and are summed in block order.
+//!
 //! Why these choices, with the measurements behind them (plain vs projected alternation,
 //! relative vs absolute noise in the penalty, the marble weight noise floor, the subset's
 //! cost): `docs/fit.md`.
 //!
 //! Guarantees:
-//! - Deterministic: same input ⇒ same bits (fixed seeds, fixed loop orders, no hashing).
+//! - Deterministic: same input ⇒ same bits (fixed seeds, fixed loop orders, no hashing),
+//!   with 1 or N threads and with or without the `parallel` feature (block boundaries depend
+//!   only on the number of points).
 //! - Memory: 12 + 1 bytes per stored sample (f32 RGB, a valid flag) plus O(points · K); no
 //!   per-sample Jacobian is ever stored (rows are produced pixel by pixel).
 //! - Bounds: ρd, ρs ≥ 0, β ∈ [[`FitConfig::beta_min`], [`FitConfig::beta_max`]], γ ≥ 0.
@@ -69,12 +84,16 @@
 
 mod brdf;
 mod init;
+mod select;
 mod weights;
+
+pub use select::{max_energy, MaterialScore, SelectOptions, Selection};
 
 pub use crate::geometry::{LightSource, SurfacePoint, LIT_COS_MIN};
 use crate::lm::LmOptions;
 
 use crate::linalg::dot;
+use crate::par;
 use crate::ward::{Geometry, Ward};
 use alloc::vec;
 use alloc::vec::Vec;
@@ -138,6 +157,20 @@ pub struct FitConfig {
     /// parameters fitted from `cap · lights · 3` samples, so a few thousand points constrain
     /// them as well as all of them would, at a fraction of the cost.
     pub brdf_points: usize,
+    /// K from the data: when set, a caller that fits in one batch at the end (`spherefit
+    /// fit`, the session pipeline's final update) first runs
+    /// [`Fitter::select_materials`] with these options and then fits the chosen K;
+    /// `materials` is then only the K of the incremental updates before that. The fitter
+    /// itself never reads it.
+    pub select: Option<SelectOptions>,
+    /// End every update with a polish: variable projection on objective (1) itself (plain
+    /// NNLS weights, no support penalty) from the alternation's estimate, kept if it lowers
+    /// (1); the delivered weights are then plain NNLS (every point's, with the subset).
+    /// The support penalty still steers the alternation (which materials a pixel uses
+    /// while the BRDFs move); the polish makes the answer the minimum of (1) near it. Off
+    /// by default: on the marble replays it raised the weight RMSE to 1.4–1.7 × the
+    /// true-BRDF floor and the ρs error to 1–2 % (`docs/fit.md`, "The polish").
+    pub polish: bool,
 }
 
 impl Default for FitConfig {
@@ -159,6 +192,8 @@ impl Default for FitConfig {
             support_penalty: 2.0,
             projected: true,
             brdf_points: 8192,
+            select: Some(SelectOptions::DEFAULT),
+            polish: false,
         }
     }
 }
@@ -528,7 +563,11 @@ impl Fitter {
         let mut weights = vec![0.0; n * k];
         // The support penalty's σ̂²_rel from the subset's own residuals (the full set's
         // weights are not known yet).
-        let penalty = sub.penalty_value(&materials, &se.weights);
+        let penalty = if self.polishes() {
+            0.0
+        } else {
+            sub.penalty_value(&materials, &se.weights)
+        };
         self.solve_weights_with(&materials, &mut weights, penalty);
         normalise_scale(&mut materials, &mut weights, &self.valid_points(), k);
         Ok(Estimate {
@@ -582,7 +621,7 @@ impl Fitter {
             let free: Vec<usize> = (0..k * self.params_per_material())
                 .map(|i| self.full_index(i))
                 .collect();
-            let r = self.fit_brdf(&materials, &weights, &free);
+            let r = self.fit_brdf(&materials, &weights, &free, None);
             lm_iterations += r.1;
             if r.2 <= objective {
                 materials = r.0;
@@ -597,6 +636,26 @@ impl Fitter {
                 break;
             }
         }
+        if self.polishes() {
+            // Polish: objective (1) itself, jointly over (α, γ) by variable projection with
+            // plain NNLS weights (no support penalty), from the alternation's estimate.
+            let free: Vec<usize> = (0..k * self.params_per_material())
+                .map(|i| self.full_index(i))
+                .collect();
+            let (m, it, _) = self.fit_brdf(&materials, &weights, &free, Some(0.0));
+            lm_iterations += it;
+            let mut w = weights.clone();
+            self.solve_weights_with(&m, &mut w, 0.0);
+            let q = self.objective(&m, &w);
+            // Plain weights with the alternation's BRDFs, for the comparison.
+            self.solve_weights_with(&materials, &mut weights, 0.0);
+            if q <= self.objective(&materials, &weights) {
+                (materials, weights) = (m, w);
+            }
+            // The polish counts as one more alternation (one value in `convergence`).
+            iterations += 1;
+            convergence.push(relative(self.objective(&materials, &weights)));
+        }
         normalise_scale(&mut materials, &mut weights, &valid_pts, k);
         Ok(Estimate {
             objective: self.objective(&materials, &weights),
@@ -609,19 +668,30 @@ impl Fitter {
         })
     }
 
-    /// Σ obs² over the usable samples.
-    fn sq_obs(&self) -> f64 {
-        let mut oo = 0.0;
-        self.for_usable(&mut |_, _, _, o| {
-            for &x in o {
-                oo += (x as f64) * (x as f64);
-            }
-        });
-        oo
+    /// Whether updates end with the polish ([`FitConfig::polish`]; only where the support
+    /// penalty made the weights differ from objective (1)'s).
+    fn polishes(&self) -> bool {
+        self.config.polish
+            && self.config.projected
+            && self.config.support_penalty > 0.0
+            && self.config.materials > 1
     }
 
-    /// Calls `f(point, light, geometry, irradiance, obs)` for every usable sample, light
-    /// outer, point inner (the storage order).
+    /// Σ obs² over the usable samples.
+    fn sq_obs(&self) -> f64 {
+        self.block_sums(&|range| {
+            let mut oo = 0.0;
+            self.for_usable_in(range, &mut |_, _, _, o| {
+                for &x in o {
+                    oo += (x as f64) * (x as f64);
+                }
+            });
+            [oo, 0.0]
+        })[0]
+    }
+
+    /// Calls `f(point, geometry, irradiance, obs)` for every usable sample, light outer,
+    /// point inner (the storage order).
     fn for_usable(&self, f: &mut SampleVisitor<'_>) {
         let n = self.points.len();
         for (l, light) in self.lights.iter().enumerate() {
@@ -636,22 +706,56 @@ impl Fitter {
         }
     }
 
+    /// Calls `f(point, geometry, irradiance, obs)` for every usable sample of the points in
+    /// `range`, point outer, light inner.
+    fn for_usable_in(&self, range: core::ops::Range<usize>, f: &mut SampleVisitor<'_>) {
+        let n = self.points.len();
+        for i in range {
+            let p = &self.points[i];
+            for (l, light) in self.lights.iter().enumerate() {
+                if !self.valid[l * n + i] {
+                    continue;
+                }
+                if let Some((g, irr)) = light.at(p) {
+                    f(i, &g, irr, &self.obs[l * n + i]);
+                }
+            }
+        }
+    }
+
+    /// Two sums over the points, computed per [`par`] block and added in block order
+    /// (the same bits on any number of threads).
+    fn block_sums(&self, f: &(dyn Fn(core::ops::Range<usize>) -> [f64; 2] + Sync)) -> [f64; 2] {
+        let n = self.points.len();
+        par::map(par::blocks(n), |b| f(par::block_range(b, n)))
+            .into_iter()
+            .fold([0.0; 2], |a, v| [a[0] + v[0], a[1] + v[1]])
+    }
+
     /// Objective (1).
     pub fn objective_of(&self, e: &Estimate) -> f64 {
         self.objective(&e.materials, &e.weights)
     }
 
     fn objective(&self, materials: &[Ward], weights: &[f64]) -> f64 {
+        self.residual_and_obs(materials, weights)[0]
+    }
+
+    /// [Σ residual², Σ obs²] over the usable samples.
+    fn residual_and_obs(&self, materials: &[Ward], weights: &[f64]) -> [f64; 2] {
         let k = materials.len();
-        let mut q = 0.0;
-        self.for_usable(&mut |i, g, irr, o| {
-            let pred = predict_with(materials, &weights[i * k..(i + 1) * k], g, irr);
-            for c in 0..3 {
-                let d = pred[c] - o[c] as f64;
-                q += d * d;
-            }
-        });
-        q
+        self.block_sums(&|range| {
+            let (mut q, mut oo) = (0.0, 0.0);
+            self.for_usable_in(range, &mut |i, g, irr, o| {
+                let pred = predict_with(materials, &weights[i * k..(i + 1) * k], g, irr);
+                for c in 0..3 {
+                    let d = pred[c] - o[c] as f64;
+                    q += d * d;
+                    oo += (o[c] as f64) * (o[c] as f64);
+                }
+            });
+            [q, oo]
+        })
     }
 
     /// `support_penalty · σ̂²_rel` (module doc): σ̂²_rel = Σ residual² / Σ obs², the
@@ -662,16 +766,7 @@ impl Fitter {
         if self.config.support_penalty <= 0.0 || k < 2 {
             return 0.0;
         }
-        let mut q = 0.0;
-        let mut oo = 0.0;
-        self.for_usable(&mut |i, g, irr, o| {
-            let pred = predict_with(materials, &weights[i * k..(i + 1) * k], g, irr);
-            for c in 0..3 {
-                let d = pred[c] - o[c] as f64;
-                q += d * d;
-                oo += (o[c] as f64) * (o[c] as f64);
-            }
-        });
+        let [q, oo] = self.residual_and_obs(materials, weights);
         if oo > 0.0 {
             self.config.support_penalty * q / oo
         } else {

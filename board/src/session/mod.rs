@@ -7,6 +7,7 @@
 //!           observer   State, Event, Observer, Control: what the session says, how it is
 //!                      steered (console, progress bar, signals)
 //!           scene      Layout: target, balls and gray card from the running maximum
+//!           select     how `--materials auto` reports its choice (materials-selection.json)
 //!           error      SessionError: why a session stopped
 //! ```
 //!
@@ -17,6 +18,7 @@ mod error;
 mod observer;
 mod pipeline;
 mod scene;
+mod select;
 
 pub use error::{FrameProblem, SessionError};
 pub use observer::{Control, Event, Observer, Quiet, State};
@@ -28,3 +30,4 @@ pub use scene::{
     camera_of, detect_layout, CardRegion, Layout, SceneError, BALLS, LAYOUT_TOLERANCE_PX,
     LIMB_MARGIN_PX,
 };
+pub use select::{describe_selection, selection_json};
