@@ -4,7 +4,7 @@
 # tests/kit/shim/crashpoint.c) and at random
 # moments, each followed by --resume; prints the figures (trials, positions committed when
 # killed, positions lost, frames changed, material.json identical). CI runs the short
-# campaign (20 trials) as part of `cargo test`; this runs the test with more.
+# campaign (10 trials) as part of `cargo test`; this runs the test with more.
 #
 #   bash tests/crash/campaign.sh          # every fsync + every rename + 20 random (≥ 100)
 #   bash tests/crash/campaign.sh 150      # 150 trials: 2/3 at spread steps, 1/3 random

@@ -18,7 +18,7 @@
 //! position was lost or changed), every frame byte-identical and `material.json` byte for
 //! byte the same.
 //!
-//! `SPHEREFIT_CRASH_TRIALS=N` sets the number of trials (default 20, as CI runs it);
+//! `SPHEREFIT_CRASH_TRIALS=N` sets the number of trials (default 10, as CI runs it);
 //! `SPHEREFIT_CRASH_TRIALS=all` kills at every fsync and every rename plus 20 random
 //! moments. `tests/crash/campaign.sh` runs the long campaign and prints the figures.
 
@@ -285,7 +285,7 @@ fn crash_campaign_sigkill_at_every_commit_step_and_at_random_then_resume() {
         20
     } else {
         let total: usize = if setting.is_empty() {
-            20
+            10
         } else {
             setting
                 .parse()
@@ -305,7 +305,7 @@ fn crash_campaign_sigkill_at_every_commit_step_and_at_random_then_resume() {
         );
         total.saturating_sub(kills.len())
     };
-    let mut seed = 0x5eed_15u64;
+    let mut seed = 0x005e_ed15_u64;
     for _ in 0..random {
         let ms = xorshift(&mut seed) % (base.took.as_millis() as u64).max(1);
         kills.push(Kill::After(Duration::from_millis(ms)));

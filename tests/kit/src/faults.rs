@@ -370,11 +370,8 @@ pub fn fill_disk(dir: &std::path::Path) -> std::io::Result<u64> {
         }
     }
     // The last partial page too.
-    loop {
-        match f.write(&[0u8]) {
-            Ok(1) => total += 1,
-            _ => break,
-        }
+    while let Ok(1) = f.write(&[0u8]) {
+        total += 1;
     }
     Ok(total)
 }
