@@ -16,8 +16,21 @@ use spherefit_board::session::Outcome;
 /// Exit status of a session that recorded everything but made no material.
 const EXIT_NO_MATERIAL: u8 = 3;
 
+/// The fit's worker threads (rayon's global pool): one core fewer than the board has, so
+/// the step-timing thread and the camera always find a free core while the fit runs during
+/// moves (with both cores fitting, the VM test's step timing under its CPU hog went from a
+/// median 2 µs to 495 µs off the nominal interval). The fit gives the same bits on any
+/// number of threads.
+fn fit_threads() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get().saturating_sub(1).max(1))
+}
+
 fn run() -> Result<ExitCode, RigError> {
     let args = RigArgs::parse();
+    // Only fails if a pool exists already, which nothing here builds before this line.
+    let _ = rayon::ThreadPoolBuilder::new()
+        .num_threads(fit_threads())
+        .build_global();
     let stop = Arc::new(AtomicBool::new(false));
     app::register_sigterm(&stop)?;
     let hooks = Hooks {
