@@ -303,26 +303,7 @@ impl ProjectedProblem<'_> {
                 }
             }
             dmat[..s * nf].iter_mut().for_each(|v| *v = 0.0);
-            if s > 0 {
-                let mut gs = [[0.0f64; MAX_MATERIALS]; MAX_MATERIALS];
-                for (a, &m) in act.iter().enumerate() {
-                    for (b, &q) in act.iter().enumerate() {
-                        gs[a][b] = gm[m][q];
-                    }
-                }
-                for j in 0..nf {
-                    let mut rhs = [0.0f64; MAX_MATERIALS];
-                    for a in 0..s {
-                        rhs[a] = cmat[a * nf + j];
-                    }
-                    let mut gcopy = gs;
-                    if let Some(sol) = solve_spd(&mut gcopy, &rhs, s) {
-                        for a in 0..s {
-                            dmat[a * nf + j] = sol[a];
-                        }
-                    }
-                }
-            }
+            solve_active(&gm, &act, &cmat, nf, &mut dmat);
             for j in 0..nf {
                 let mut v = btr[j];
                 for a in 0..s {
@@ -449,26 +430,7 @@ impl Residuals for ProjectedProblem<'_> {
                 }
             }
             let mut dmat = vec![0.0f64; s * nf];
-            if s > 0 {
-                let mut gs = [[0.0f64; MAX_MATERIALS]; MAX_MATERIALS];
-                for (a, &m) in act.iter().enumerate() {
-                    for (b, &q) in act.iter().enumerate() {
-                        gs[a][b] = gm[m][q];
-                    }
-                }
-                for j in 0..nf {
-                    let mut rhs = [0.0f64; MAX_MATERIALS];
-                    for a in 0..s {
-                        rhs[a] = cmat[a * nf + j];
-                    }
-                    let mut gcopy = gs;
-                    if let Some(sol) = solve_spd(&mut gcopy, &rhs, s) {
-                        for a in 0..s {
-                            dmat[a * nf + j] = sol[a];
-                        }
-                    }
-                }
-            }
+            solve_active(&gm, &act, &cmat, nf, &mut dmat);
             for (si, (_, _, o)) in samples.iter().enumerate() {
                 let r = &rgs[si];
                 for c in 0..3 {
@@ -531,6 +493,41 @@ impl Residuals for ProjectedProblem<'_> {
             }
         }
         Some(out)
+    }
+}
+
+/// D = G_S⁻¹ C for the active materials `act` of one point: `gm` the point's Gram matrix
+/// over all materials, `cmat` its s × nf rows C (s = `act.len()`); row a of `dmat` gets
+/// G_S⁻¹'s solve of column j, left untouched where G_S is singular. The closed-form normal
+/// equations and the row-by-row reference share it.
+fn solve_active(
+    gm: &[[f64; MAX_MATERIALS]; MAX_MATERIALS],
+    act: &[usize],
+    cmat: &[f64],
+    nf: usize,
+    dmat: &mut [f64],
+) {
+    let s = act.len();
+    if s == 0 {
+        return;
+    }
+    let mut gs = [[0.0f64; MAX_MATERIALS]; MAX_MATERIALS];
+    for (a, &m) in act.iter().enumerate() {
+        for (b, &q) in act.iter().enumerate() {
+            gs[a][b] = gm[m][q];
+        }
+    }
+    for j in 0..nf {
+        let mut rhs = [0.0f64; MAX_MATERIALS];
+        for a in 0..s {
+            rhs[a] = cmat[a * nf + j];
+        }
+        let mut gcopy = gs;
+        if let Some(sol) = solve_spd(&mut gcopy, &rhs, s) {
+            for a in 0..s {
+                dmat[a * nf + j] = sol[a];
+            }
+        }
     }
 }
 
