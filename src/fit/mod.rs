@@ -57,6 +57,10 @@
 //!   over folds of the stored lights, each fold fitted as the delivered fit, with an energy
 //!   bound on the materials; callers that fit in one batch at the end use it when
 //!   [`FitConfig::select`] is set.
+//! - **Uncertainty** ([`Fitter::covariance`], `covariance.rs`): the covariance of the 7K
+//!   BRDF parameters and every weight's σ at the current estimate, from the projected
+//!   normal equations, in the scale convention's gauge (its null direction removed, the
+//!   percentile's own noise added); computed on demand, never during an update.
 //! - **Blocks** (`crate::par`): the per-point passes (the LM's normal equations and cost in
 //!   closed form per point, the weight solves, the objective) run over fixed blocks of
 //!   points, on a thread pool with the `parallel` feature, and are summed in block order.
@@ -83,10 +87,12 @@
 #![allow(clippy::needless_range_loop)]
 
 mod brdf;
+mod covariance;
 mod init;
 mod select;
 mod weights;
 
+pub use covariance::{Covariance, MaterialSigma, NoiseModel};
 pub use select::{max_energy, MaterialScore, SelectOptions, Selection};
 
 pub use crate::geometry::{LightSource, SurfacePoint, LIT_COS_MIN};

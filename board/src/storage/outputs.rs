@@ -9,6 +9,14 @@
 //!   [r,g,b], "rho_s": [r,g,b], "beta": b}, ...], "objective": Q, "iterations": n}`;
 //! - `weights.exr`: f32 channels `m0`, `m1`, ... (the weights under the fit's scale
 //!   convention) and `valid` (1 where the pixel is a fitted point with a usable sample);
+//! - `material.json` also carries, beside each material's values, their standard
+//!   deviations `sigma_rho_d` ([r,g,b]), `sigma_rho_s` ([r,g,b]) and `sigma_beta`
+//!   ([`spherefit::fit::Fitter::covariance`] with [`NOISE_MODEL`], under the same scale
+//!   convention), or null where the covariance cannot be formed;
+//! - `weights-sigma.exr`: the standard deviation of every weight, channels as
+//!   `weights.exr` (`m0`, `m1`, ..., `valid`); 0 where the weight is 0 (outside the
+//!   pixel's support, where the linearisation says nothing); not written when the
+//!   covariance cannot be formed;
 //! - `weights.png`: the paper's Fig. 2c, 8-bit sRGB-free linear encoding R = γ of material
 //!   0, G = γ of material 1, B = 1 − R − G (each clamped to [0, 1]); pixels outside the
 //!   points are black;
@@ -38,7 +46,7 @@
 use super::imageio::{self, ImageIoError, LdrImage};
 use super::recording::light_dir;
 use serde_json::json;
-use spherefit::fit::{relight, Fitter, LightSource, Model, ResidualSums, SurfacePoint};
+use spherefit::fit::{relight, Fitter, LightSource, Model, NoiseModel, ResidualSums, SurfacePoint};
 use spherefit::geometry::{Camera, Sphere};
 use spherefit::response::Response;
 use spherefit::ward::Ward;
@@ -54,6 +62,10 @@ fn mismatch(dir: &Path, what: String) -> ImageIoError {
 fn create_dir(dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| ImageIoError::io(dir, "cannot create", e))
 }
+
+/// The noise model of the σ's in `material.json` and `weights-sigma.exr` (the
+/// calibration behind the choice: `docs/fit.md`, "Uncertainty").
+pub const NOISE_MODEL: NoiseModel = NoiseModel::PerSample;
 
 /// Unit direction of the light used for the reference spheres.
 pub const REFERENCE_LIGHT: [f64; 3] = [-0.381_0, 0.381_0, 0.842_4];
@@ -85,10 +97,11 @@ pub struct OutputLayout<'a> {
 
 /// The files a run writes into its output directory, by name (and `light-NN` / `material-M`
 /// pattern inside the sub-directories): what [`remove_stale_outputs`] removes.
-pub const OUTPUT_FILES: [&str; 9] = [
+pub const OUTPUT_FILES: [&str; 10] = [
     "material.json",
     "scene.json",
     "weights.exr",
+    "weights-sigma.exr",
     "weights.png",
     "residuals.json",
     "fit-history.json",
@@ -164,10 +177,24 @@ pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> 
         Model::Lambert => "lambert",
         _ => "ward-isotropic",
     };
+    // The uncertainty (`spherefit::fit::Fitter::covariance`); `None` when the information
+    // matrix cannot be inverted, and then the σ fields are null and no weights-sigma.exr.
+    let cov = fitter.covariance(NOISE_MODEL);
     let materials: Vec<_> = est
         .materials
         .iter()
-        .map(|m| json!({"rho_d": m.rho_d, "rho_s": m.rho_s, "beta": m.beta}))
+        .enumerate()
+        .map(|(i, m)| {
+            let s = cov.as_ref().and_then(|c| c.sigma(i));
+            json!({
+                "rho_d": m.rho_d,
+                "rho_s": m.rho_s,
+                "beta": m.beta,
+                "sigma_rho_d": s.map(|s| s.rho_d),
+                "sigma_rho_s": s.map(|s| s.rho_s),
+                "sigma_beta": s.map(|s| s.beta),
+            })
+        })
         .collect();
     let material = json!({
         "model": model,
@@ -189,6 +216,15 @@ pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> 
         k,
         &valid_pts,
     )?;
+    if let Some(c) = &cov {
+        write_weights_exr(
+            &dir.join("weights-sigma.exr"),
+            layout,
+            &c.weight_sigma,
+            k,
+            &valid_pts,
+        )?;
+    }
     write_weights_png(
         &dir.join("weights.png"),
         layout,
@@ -665,6 +701,40 @@ mod tests {
             .collect();
         assert_eq!(m0.len(), w * h);
         assert_eq!(m0[pix[3]], est.weights[3 * 2] as f32);
+
+        // The uncertainty: σ fields beside each material's values, weights-sigma.exr.
+        let cov = f
+            .covariance(NOISE_MODEL)
+            .expect("covariance of the tiny fit");
+        for i in 0..2 {
+            let s = cov.sigma(i).unwrap();
+            let got = &m["materials"][i];
+            assert_eq!(got["sigma_beta"].as_f64(), Some(s.beta));
+            for (key, want) in [("sigma_rho_d", s.rho_d), ("sigma_rho_s", s.rho_s)] {
+                let v: Vec<f64> = got[key]
+                    .as_array()
+                    .unwrap_or_else(|| panic!("material {i}: no {key}"))
+                    .iter()
+                    .map(|x| x.as_f64().unwrap())
+                    .collect();
+                assert_eq!(v, want, "material {i} {key}");
+            }
+        }
+        let (sw, sh, planes) =
+            imageio::read_exr_channels(&dir.path().join("weights-sigma.exr")).unwrap();
+        assert_eq!((sw as usize, sh as usize), (w, h));
+        let names: Vec<&str> = planes.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(names, ["m0", "m1", "valid"]);
+        let mut positive = 0;
+        for (i, &p) in pix.iter().enumerate() {
+            for m in 0..2 {
+                let got = planes[m].1[p];
+                assert_eq!(got, cov.weight_sigma[i * 2 + m] as f32);
+                assert!(got >= 0.0 && got.is_finite());
+                positive += usize::from(got > 0.0);
+            }
+        }
+        assert!(positive > 0, "every weight sigma is 0");
 
         assert_eq!(
             read_png(&dir.path().join("weights.png")),
