@@ -630,6 +630,130 @@ mod tests {
         (f, pix, w, h)
     }
 
+    /// As [`tiny`] but two materials (left and right half, a blend between) under six
+    /// lights, so the covariance can be formed.
+    fn tiny_two() -> (Fitter, Vec<usize>, usize, usize) {
+        let (w, h) = (16usize, 14usize);
+        let mats = [
+            Ward {
+                rho_d: [0.6, 0.3, 0.2],
+                rho_s: [0.2; 3],
+                beta: 0.15,
+            },
+            Ward {
+                rho_d: [0.2, 0.3, 0.6],
+                rho_s: [0.1; 3],
+                beta: 0.3,
+            },
+        ];
+        let mut pts = Vec::new();
+        let mut pix = Vec::new();
+        let mut gam = Vec::new();
+        for row in 0..h {
+            for col in 0..w {
+                let x = (col as f64 + 0.5 - 8.0) / 6.5;
+                let y = -(row as f64 + 0.5 - 7.0) / 6.5;
+                let r2 = x * x + y * y;
+                if r2 < 0.95 {
+                    pts.push(SurfacePoint {
+                        normal: [x, y, (1.0 - r2).sqrt()],
+                        view: [0.0, 0.0, 1.0],
+                        position: [0.0; 3],
+                    });
+                    pix.push(row * w + col);
+                    let t = (0.5 - 2.0 * x).clamp(0.0, 1.0);
+                    gam.push([t, 1.0 - t]);
+                }
+            }
+        }
+        let mut f = Fitter::new(FitConfig::default(), pts.clone()).unwrap();
+        for d in [
+            [0.0, 0.0, 1.0],
+            [0.5, 0.0, 0.866],
+            [0.0, 0.5, 0.866],
+            [-0.4, -0.3, 0.866],
+            [-0.5, 0.2, 0.843],
+            [0.3, -0.5, 0.812],
+        ] {
+            let l = LightSource::Directional {
+                direction: d,
+                irradiance: [1.0; 3],
+            };
+            let obs: Vec<[f32; 3]> = pts
+                .iter()
+                .zip(&gam)
+                .map(|(p, g)| match l.at(p) {
+                    Some((geo, irr)) => {
+                        let (a, b) = (mats[0].radiance(&geo, irr), mats[1].radiance(&geo, irr));
+                        std::array::from_fn(|c| (g[0] * a[c] + g[1] * b[c]) as f32)
+                    }
+                    None => [0.0; 3],
+                })
+                .collect();
+            f.push_light(l, &obs, &vec![true; pts.len()]).unwrap();
+        }
+        f.refit().unwrap();
+        (f, pix, w, h)
+    }
+
+    /// `material.json`'s σ fields and `weights-sigma.exr` carry the fit's covariance.
+    #[test]
+    fn uncertainty_is_written() {
+        let (f, pix, w, h) = tiny_two();
+        let dir = tempfile::tempdir().unwrap();
+        let layout = OutputLayout {
+            width: w,
+            height: h,
+            pixels: &pix,
+            holdout_relative_rmse: None,
+            camera: Camera::Orthographic,
+            target: Sphere {
+                center: [8.0, -7.0, 0.0],
+                radius: 6.5,
+            },
+            balls: &[],
+            card: None,
+        };
+        write_outputs(dir.path(), &f, &layout).unwrap();
+        let m: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.path().join("material.json")).unwrap(),
+        )
+        .unwrap();
+        // The uncertainty: σ fields beside each material's values, weights-sigma.exr.
+        let cov = f
+            .covariance(NOISE_MODEL)
+            .expect("covariance of the tiny fit");
+        for i in 0..2 {
+            let s = cov.sigma(i).unwrap();
+            let got = &m["materials"][i];
+            assert_eq!(got["sigma_beta"].as_f64(), Some(s.beta));
+            for (key, want) in [("sigma_rho_d", s.rho_d), ("sigma_rho_s", s.rho_s)] {
+                let v: Vec<f64> = got[key]
+                    .as_array()
+                    .unwrap_or_else(|| panic!("material {i}: no {key}"))
+                    .iter()
+                    .map(|x| x.as_f64().unwrap())
+                    .collect();
+                assert_eq!(v, want, "material {i} {key}");
+            }
+        }
+        let (sw, sh, planes) =
+            imageio::read_exr_channels(&dir.path().join("weights-sigma.exr")).unwrap();
+        assert_eq!((sw as usize, sh as usize), (w, h));
+        let names: Vec<&str> = planes.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(names, ["m0", "m1", "valid"]);
+        let mut positive = 0;
+        for (i, &p) in pix.iter().enumerate() {
+            for m in 0..2 {
+                let got = planes[m].1[p];
+                assert_eq!(got, cov.weight_sigma[i * 2 + m] as f32);
+                assert!(got >= 0.0 && got.is_finite());
+                positive += usize::from(got > 0.0);
+            }
+        }
+        assert!(positive > 0, "every weight sigma is 0");
+    }
+
     fn read_png(path: &Path) -> (u32, u32) {
         let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
         let mut r = dec.read_info().unwrap();
@@ -702,39 +826,11 @@ mod tests {
         assert_eq!(m0.len(), w * h);
         assert_eq!(m0[pix[3]], est.weights[3 * 2] as f32);
 
-        // The uncertainty: σ fields beside each material's values, weights-sigma.exr.
-        let cov = f
-            .covariance(NOISE_MODEL)
-            .expect("covariance of the tiny fit");
-        for i in 0..2 {
-            let s = cov.sigma(i).unwrap();
-            let got = &m["materials"][i];
-            assert_eq!(got["sigma_beta"].as_f64(), Some(s.beta));
-            for (key, want) in [("sigma_rho_d", s.rho_d), ("sigma_rho_s", s.rho_s)] {
-                let v: Vec<f64> = got[key]
-                    .as_array()
-                    .unwrap_or_else(|| panic!("material {i}: no {key}"))
-                    .iter()
-                    .map(|x| x.as_f64().unwrap())
-                    .collect();
-                assert_eq!(v, want, "material {i} {key}");
-            }
-        }
-        let (sw, sh, planes) =
-            imageio::read_exr_channels(&dir.path().join("weights-sigma.exr")).unwrap();
-        assert_eq!((sw as usize, sh as usize), (w, h));
-        let names: Vec<&str> = planes.iter().map(|(n, _)| n.as_str()).collect();
-        assert_eq!(names, ["m0", "m1", "valid"]);
-        let mut positive = 0;
-        for (i, &p) in pix.iter().enumerate() {
-            for m in 0..2 {
-                let got = planes[m].1[p];
-                assert_eq!(got, cov.weight_sigma[i * 2 + m] as f32);
-                assert!(got >= 0.0 && got.is_finite());
-                positive += usize::from(got > 0.0);
-            }
-        }
-        assert!(positive > 0, "every weight sigma is 0");
+        // One true material fitted with K = 2: the second has (nearly) no support, the
+        // information matrix cannot be inverted, and the σ's say so.
+        assert!(f.covariance(NOISE_MODEL).is_none());
+        assert!(m["materials"][0]["sigma_beta"].is_null());
+        assert!(!dir.path().join("weights-sigma.exr").exists());
 
         assert_eq!(
             read_png(&dir.path().join("weights.png")),
