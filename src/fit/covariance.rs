@@ -21,9 +21,10 @@
 //!   m's weights over the valid points. To first order `δ log s_m = u_m · δα + e_m`: `u_m`
 //!   the mean, over the points that may hold the percentile (|γ_{p,m} − s| ≤ 3 σ of their
 //!   own weight noise), of `∂ log γ_{p,m} / ∂α = −(G_S⁻¹ A_Sᵀ B_p)_m / γ_{p,m}`; `e_m` the
-//!   percentile's own sampling noise, variance `p(1 − p) / (N f²)` (`p = 0.005`, `N` valid
-//!   points, `f` the density of the weights at the percentile, a Gaussian kernel estimate
-//!   with each point's own weight σ as its bandwidth). The delivered parameters' covariance
+//!   percentile's own sampling noise, its variance the exact bootstrap variance of that
+//!   order statistic of the valid points' weights (Maritz–Jarrett: no resampling, no
+//!   bandwidth; where the top weights differ in truth, not only by noise, it
+//!   over-states). The delivered parameters' covariance
 //!   is `T C Tᵀ + Σ_m var(e_m) n_m n_mᵀ` with `T = I + Σ_m n_m u_mᵀ`; `T n_m = 0`, so the
 //!   result does not depend on which generalised inverse C was formed with.
 //! - **Weights.** Per point and active material, `var γ_{p,m} = (G_S⁻¹ A_Sᵀ Σ A_S G_S⁻¹)_mm`
@@ -78,6 +79,10 @@ pub struct Covariance {
     /// parameter `7m + j` with j = 0..3 ρd (r, g, b), 3..6 ρs, 6 β. Rows and columns of
     /// parameters the model does not fit ([`Model::Lambert`]'s ρs and β) are 0.
     pub brdf: Vec<f64>,
+    /// The Gauss–Newton information `Σ J_iᵀ J_i` of the projected rows over the BRDF points,
+    /// row-major 7K × 7K as [`Covariance::brdf`], unscaled by any noise (singular along each
+    /// material's scale direction): what a new light's rows would add to.
+    pub information: Vec<f64>,
     /// Standard deviation of every weight, `points × K` as [`Estimate::weights`]; 0 where
     /// the weight is 0 (outside the point's support) or the point has no usable sample.
     pub weight_sigma: Vec<f64>,
@@ -207,7 +212,7 @@ impl Fitter {
         };
         let info = self.information(mats, w, &pts, &slot, nf);
         let dof = info.rows - (nf as f64 + info.weights - k as f64);
-        if !(dof > 0.0) {
+        if dof.is_nan() || dof <= 0.0 {
             return None;
         }
         let sigma2 = info.sq_res / dof;
@@ -343,13 +348,15 @@ impl Fitter {
         let mut cstar = &t * &ctheta * t.transpose();
         for m in 0..k {
             let col = nraw.column(m);
-            cstar += &col * col.transpose() * scale_variance[m];
+            cstar += col * col.transpose() * scale_variance[m];
         }
         let full = 7 * k;
         let mut brdf = vec![0.0f64; full * full];
+        let mut information = vec![0.0f64; full * full];
         for a in 0..nf {
             for b in 0..nf {
                 brdf[free[a] * full + free[b]] = cstar[(a, b)];
+                information[free[a] * full + free[b]] = info.h[a * nf + b];
             }
         }
 
@@ -385,6 +392,7 @@ impl Fitter {
         Some(Covariance {
             materials: k,
             brdf,
+            information,
             weight_sigma,
             noise_variance: sigma2,
             dof,
@@ -682,4 +690,44 @@ fn order_statistic_bootstrap_variance(sorted: &[f64], r: usize) -> f64 {
         j -= 1;
     }
     (d2 - d1 * d1).max(0.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::XorShift64;
+
+    /// The exact bootstrap variance against resampling: 200 000 resamples of 40 values,
+    /// whose variance estimate has a relative sampling error near 1 % (measured 0.3 %
+    /// apart); 3 % bound.
+    const TOL_BOOTSTRAP_VAR_REL: f64 = 0.03;
+
+    #[test]
+    fn order_statistic_bootstrap_variance_matches_resampling() {
+        let n = 40;
+        let sorted: Vec<f64> = (0..n)
+            .map(|i| 1.0 + 0.01 * (i * i) as f64 / n as f64)
+            .collect();
+        for r in [n - 1, n - 3, n / 2] {
+            let exact = order_statistic_bootstrap_variance(&sorted, r);
+            let mut rng = XorShift64::new(7 + r as u64);
+            let (mut s1, mut s2) = (0.0, 0.0);
+            let trials = 200_000;
+            let mut buf = vec![0.0; n];
+            for _ in 0..trials {
+                for b in buf.iter_mut() {
+                    *b = sorted[rng.below(n as u64) as usize];
+                }
+                buf.sort_by(|a, b| a.total_cmp(b));
+                let x = buf[r - 1] - sorted[r - 1];
+                s1 += x;
+                s2 += x * x;
+            }
+            let mc = s2 / trials as f64 - (s1 / trials as f64).powi(2);
+            assert!(
+                (exact / mc - 1.0).abs() <= TOL_BOOTSTRAP_VAR_REL,
+                "r = {r}: exact {exact:e}, resampled {mc:e}"
+            );
+        }
+    }
 }

@@ -744,8 +744,8 @@ mod tests {
         assert_eq!(names, ["m0", "m1", "valid"]);
         let mut positive = 0;
         for (i, &p) in pix.iter().enumerate() {
-            for m in 0..2 {
-                let got = planes[m].1[p];
+            for (m, (_, plane)) in planes.iter().take(2).enumerate() {
+                let got = plane[p];
                 assert_eq!(got, cov.weight_sigma[i * 2 + m] as f32);
                 assert!(got >= 0.0 && got.is_finite());
                 positive += usize::from(got > 0.0);
