@@ -1,7 +1,10 @@
 #!/usr/bin/env python3
 """Compare `spherefit hdr` with OpenCV (CalibrateDebevec + MergeDebevec) in one run.
 
-Run through benches/opencv_compare.sh, which builds the release binary and makes the venv.
+Run through benches/opencv_compare.sh, which builds the release binary; this script makes
+or completes the shared venv benches/.venv itself (benchvenv.ensure: opencv-python-headless,
+numpy, openexr), so `python3 benches/opencv_compare.py bench` works too once the binary is
+built.
 
   memorial : both tools on ../shared/data/hdr-memorial (16 exposures); prints each one's
              log-luminance correlation with Debevec's own memorial.hdr over valid pixels
@@ -12,6 +15,8 @@ Run through benches/opencv_compare.sh, which builds the release binary and makes
                - OpenCV end to end (imread x5, CalibrateDebevec, MergeDebevec, imwrite .hdr:
                  this wheel has no EXR writer);
                - OpenCV CalibrateDebevec + MergeDebevec alone, frames already in memory.
+             With SPHEREFIT_BASELINE_BIN=/path/to/an/older/spherefit, that binary is timed
+             too, in the same run, and its output EXR compared byte for byte with this one's.
 """
 import os
 import subprocess
@@ -19,12 +24,18 @@ import sys
 import tempfile
 import time
 
+import benchvenv  # noqa: E402  (benches/, beside this script)
+
+# openexr reads spherefit's EXR (OpenCV's reader rejects the extra `valid` channel).
+benchvenv.ensure('cv2, numpy, OpenEXR', ['opencv-python-headless', 'numpy', 'openexr'])
+
 os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-BIN = os.path.join(ROOT, "target", "release", "spherefit")
+# SPHEREFIT_BIN: another build of the binary (default: this tree's release build).
+BIN = os.environ.get("SPHEREFIT_BIN", os.path.join(ROOT, "target", "release", "spherefit"))
 DATA = os.path.join(ROOT, "..", "shared", "data")
 
 
@@ -120,9 +131,18 @@ def bench():
         paths = [os.path.join(d, n) for n in names]
         out = os.path.join(d, "sf.exr")
 
-        def ours():
-            subprocess.run([BIN, "hdr", "--times", os.path.join(d, "times.txt"), "--out", out]
+        def run(binary, out):
+            subprocess.run([binary, "hdr", "--times", os.path.join(d, "times.txt"), "--out", out]
                            + paths, check=True, stdout=subprocess.DEVNULL)
+
+        def ours():
+            run(BIN, out)
+
+        base_bin = os.environ.get("SPHEREFIT_BASELINE_BIN")
+        base_out = os.path.join(d, "base.exr")
+
+        def baseline():
+            run(base_bin, base_out)
 
         def cv_full():
             imgs = [cv2.imread(p) for p in paths]
@@ -142,16 +162,28 @@ def bench():
         def cv_merge():
             cv2.createMergeDebevec().process(imgs, t, resp)
 
-        a = best(ours, runs)
-        b = best(cv_full, runs)
-        c = best(cv_core, runs)
-        m = best(cv_merge, runs)
-        print(f"1920x1080 x 5, 8-bit RGB, best of {runs}:")
+        # Round-robin, best of `runs` each: on a shared machine every tool meets the same
+        # load, rather than one tool a quiet minute and the next a busy one.
+        fns = [ours, cv_full, cv_core, cv_merge] + ([baseline] if base_bin else [])
+        ts = [[] for _ in fns]
+        for _ in range(runs):
+            for f, t_ in zip(fns, ts):
+                t_.append(best(f, 1))
+        a, b, c, m = (min(t_) for t_ in ts[:4])
+        z = min(ts[4]) if base_bin else None
+        spread = max(ts[0]) / a
+        print(f"1920x1080 x 5, 8-bit RGB, best of {runs} (round-robin):")
         print(f"  spherefit hdr (decode+calibrate+merge+write EXR+curve): {a * 1e3:8.1f} ms")
         print(f"  OpenCV (imread+Calibrate+Merge+imwrite HDR):             {b * 1e3:8.1f} ms")
         print(f"  OpenCV Calibrate+Merge, frames in memory:                {c * 1e3:8.1f} ms")
         print(f"  OpenCV MergeDebevec alone, frames in memory:             {m * 1e3:8.1f} ms")
-        print(f"  end-to-end ratio OpenCV / spherefit: {b / a:.2f}x")
+        if z is not None:
+            same = open(out, "rb").read() == open(base_out, "rb").read()
+            print(f"  baseline spherefit hdr ({base_bin}):  {z * 1e3:8.1f} ms"
+                  f"   (EXR bytes {'identical' if same else 'DIFFER'})")
+            print(f"  end-to-end ratio OpenCV / baseline spherefit: {b / z:.2f}x")
+        print(f"  end-to-end ratio OpenCV / spherefit: {b / a:.2f}x"
+              f"   (spherefit's slowest run {spread:.2f}x its best)")
 
 
 if __name__ == "__main__":
