@@ -64,6 +64,47 @@ fn hdr(linear: bool, times: &Path, out: &Path) -> util::Cmd {
     c
 }
 
+/// Issue 12 item 6: frames are decoded on one thread per pool thread, the held frames
+/// merged and the EXR's tiles compressed on rayon's pool; the three output files must be
+/// the same bytes with 1 thread as with 3 (the Memorial bracket, with its invalid border:
+/// the masked path of the merge).
+#[test]
+fn hdr_outputs_do_not_depend_on_thread_count() {
+    let dir = util::shared_data().join("hdr-memorial");
+    let tmp = Dir::new();
+    let mut images: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "png"))
+        .map(|p| p.display().to_string())
+        .collect();
+    images.sort();
+    let outs: Vec<_> = ["1", "3"]
+        .iter()
+        .map(|threads| {
+            let out = tmp.join(format!("t{threads}.exr"));
+            hdr(false, &dir.join("exposure_times_seconds.txt"), &out)
+                .env("RAYON_NUM_THREADS", threads)
+                .args(["--invalid-color", "0,0,255"])
+                .args(&images)
+                .ok();
+            out
+        })
+        .collect();
+    for suffix in [".exr", ".response.csv", ".response.png"] {
+        let read = |out: &Path| {
+            let p = out.with_extension("").display().to_string() + suffix;
+            std::fs::read(&p).unwrap_or_else(|e| panic!("{p}: {e}"))
+        };
+        let (one, three) = (read(&outs[0]), read(&outs[1]));
+        assert!(!one.is_empty());
+        assert!(
+            one == three,
+            "{suffix}: 1 thread and 3 threads wrote different bytes"
+        );
+    }
+}
+
 #[test]
 fn memorial_matches_debevec_merge_better_than_opencv() {
     let dir = util::shared_data().join("hdr-memorial");

@@ -62,6 +62,12 @@ impl Cmd {
         self
     }
 
+    /// Sets an environment variable for the run.
+    pub fn env(&mut self, key: impl AsRef<OsStr>, value: impl AsRef<OsStr>) -> &mut Cmd {
+        self.cmd.env(key, value);
+        self
+    }
+
     /// Appends arguments.
     pub fn args<I, S>(&mut self, args: I) -> &mut Cmd
     where

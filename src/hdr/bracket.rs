@@ -2,7 +2,8 @@
 //! camera response from the first bracket when it is not known beforehand.
 //!
 //! With a known response every frame folds straight into an [`HdrAccumulator`]. Without
-//! one, the first bracket's frames go to a [`ResponseSampler`] and are held (copied) until
+//! one, the first bracket's frames go to a [`ResponseSampler`] and are held (copied, or
+//! moved in by [`BracketMerger::push_owned`]) until
 //! [`BracketMerger::solve`] recovers the response from them (Debevec–Malik with the
 //! caller's sample count and λ); the held frames are then merged in the order they came
 //! and dropped, and every later frame folds straight in. This hold is the one place frames
@@ -137,6 +138,42 @@ impl BracketMerger {
     /// Adds one frame exposed for `exposure_s` seconds: merged when the response is known,
     /// else sampled and (within the hold limit) held. The frame is not kept otherwise.
     pub fn push(&mut self, frame: &FrameView, exposure_s: f64) -> Result<Pushed, HdrError> {
+        let pushed = self.take(frame, exposure_s)?;
+        if pushed == Pushed::Held {
+            let (w, h, c, b) = (
+                frame.width(),
+                frame.height(),
+                frame.channels(),
+                frame.bit_depth(),
+            );
+            self.hold(w, h, c, b, frame.samples().to_vec(), exposure_s);
+        }
+        Ok(pushed)
+    }
+
+    /// [`push`](Self::push) for a frame the caller gives away (`data`, `width`, `height`,
+    /// `channels`, `bit_depth` as for [`FrameView::new_checked`]): a frame that is held
+    /// keeps `data` as it is, without the copy `push` makes. The same merge.
+    pub fn push_owned(
+        &mut self,
+        data: Vec<u16>,
+        width: u32,
+        height: u32,
+        channels: u8,
+        bit_depth: u8,
+        exposure_s: f64,
+    ) -> Result<Pushed, HdrError> {
+        let view = FrameView::new_checked(&data, width, height, channels, bit_depth)?;
+        let pushed = self.take(&view, exposure_s)?;
+        if pushed == Pushed::Held {
+            self.hold(width, height, channels, bit_depth, data, exposure_s);
+        }
+        Ok(pushed)
+    }
+
+    /// Merges `frame`, or samples it and decides whether it is held (then its bytes are
+    /// counted, and the caller stores it with `hold`).
+    fn take(&mut self, frame: &FrameView, exposure_s: f64) -> Result<Pushed, HdrError> {
         let r = match &mut self.state {
             State::Known(response) => {
                 self.acc.push(frame, exposure_s, response)?;
@@ -149,18 +186,32 @@ impl BracketMerger {
         let bytes = core::mem::size_of_val(frame.samples());
         if r.held_bytes.saturating_add(bytes) <= self.hold_limit_bytes {
             r.held_bytes += bytes;
-            r.held.push(HeldFrame {
-                width: frame.width(),
-                height: frame.height(),
-                channels: frame.channels(),
-                bit_depth: frame.bit_depth(),
-                data: frame.samples().to_vec(),
-                exposure_s,
-            });
             Ok(Pushed::Held)
         } else {
             r.sampled_only += 1;
             Ok(Pushed::SampledOnly)
+        }
+    }
+
+    /// Stores a frame `take` decided to hold, with its samples `data`.
+    fn hold(
+        &mut self,
+        width: u32,
+        height: u32,
+        channels: u8,
+        bit_depth: u8,
+        data: Vec<u16>,
+        exposure_s: f64,
+    ) {
+        if let State::Recovering(r) = &mut self.state {
+            r.held.push(HeldFrame {
+                width,
+                height,
+                channels,
+                bit_depth,
+                data,
+                exposure_s,
+            });
         }
     }
 
@@ -173,10 +224,17 @@ impl BracketMerger {
             return Ok(());
         };
         let response = r.sampler.solve(r.lambda)?;
-        let merged = r.held.iter().try_for_each(|f| {
-            let view = FrameView::new_checked(&f.data, f.width, f.height, f.channels, f.bit_depth)?;
-            self.acc.push(&view, f.exposure_s, &response)
-        });
+        // All held frames in one pass over the accumulators (the same bits as one by one).
+        let merged = r
+            .held
+            .iter()
+            .map(|f| {
+                FrameView::new_checked(&f.data, f.width, f.height, f.channels, f.bit_depth)
+                    .map(|view| (view, f.exposure_s))
+            })
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(HdrError::from)
+            .and_then(|views| self.acc.push_frames(&views, &response));
         if let Err(e) = merged {
             self.acc.reset();
             return Err(e);

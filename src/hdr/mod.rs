@@ -14,6 +14,11 @@
 //! - [`HdrAccumulator::push`] validates the frame once, then runs a loop with no allocation
 //!   and no per-pixel transcendental: a per-code table of `w` and `w·(g − ln t)` for each
 //!   channel is built once per frame (the buffer is reused across frames).
+//! - The loop runs over fixed blocks of pixels (boundaries from the image size only), on
+//!   rayon's pool with the `parallel` feature; each pixel's sums take the frames in push
+//!   order either way, so the bits do not depend on the thread count. A
+//!   [`BracketMerger`] merges its held frames in one fused pass (each block takes every
+//!   held frame while its accumulators are in cache): the same bits as one push each.
 //!
 //! Units: exposure times in seconds; radiance in the response's relative units per second
 //! (for [`Response::Linear`], full-scale code per second).
@@ -134,100 +139,46 @@ impl HdrAccumulator {
         exposure_s: f64,
         response: &Response,
     ) -> Result<(), HdrError> {
-        self.format.check(
-            frame,
-            exposure_s,
-            (self.width, self.height),
-            Some(response.bit_depth()),
-        )?;
-        let (t, channels) = (exposure_s, frame.channels());
-        self.build_lut(frame.max_code(), t, response);
-
-        // Views of exactly LUT_LEN entries (`build_lut` keeps 3 × LUT_LEN): indexing them
-        // with a u16 code needs no bounds check.
-        let (l0, rest) = self.lut.split_at(LUT_LEN);
-        let (l1, l2) = rest.split_at(LUT_LEN);
-        let l2 = &l2[..LUT_LEN];
-        let samples = frame.samples();
-        match (channels, self.invalid_colour) {
-            (3, None) => {
-                for (px, a) in samples.chunks_exact(3).zip(self.acc.iter_mut()) {
-                    let r = l0[px[0] as usize];
-                    let g = l1[px[1] as usize];
-                    let b = l2[px[2] as usize];
-                    a[0] += r[0];
-                    a[1] += g[0];
-                    a[2] += b[0];
-                    a[3] += r[1];
-                    a[4] += g[1];
-                    a[5] += b[1];
-                }
-            }
-            (1, None) => {
-                for (&v, a) in samples.iter().zip(self.acc.iter_mut()) {
-                    let e = l0[v as usize];
-                    a[0] += e[0];
-                    a[1] += e[0];
-                    a[2] += e[0];
-                    a[3] += e[1];
-                    a[4] += e[1];
-                    a[5] += e[1];
-                }
-            }
-            (c, colour) => {
-                // Slower path: the invalid-colour test per pixel (or a future channel count).
-                let c = c as usize;
-                for ((px, a), m) in samples
-                    .chunks_exact(c)
-                    .zip(self.acc.iter_mut())
-                    .zip(self.masked.iter_mut())
-                {
-                    if let Some(colour) = colour {
-                        if is_invalid_colour(px, colour) {
-                            *m = true;
-                        }
-                    }
-                    if *m {
-                        continue;
-                    }
-                    let (r, g, b) = if c == 3 {
-                        (l0[px[0] as usize], l1[px[1] as usize], l2[px[2] as usize])
-                    } else {
-                        let e = l0[px[0] as usize];
-                        (e, e, e)
-                    };
-                    a[0] += r[0];
-                    a[1] += g[0];
-                    a[2] += b[0];
-                    a[3] += r[1];
-                    a[4] += g[1];
-                    a[5] += b[1];
-                }
-            }
-        }
-        self.frames += 1;
-        Ok(())
+        self.push_frames(&[(*frame, exposure_s)], response)
     }
 
-    /// Fills the per-code table for one frame: channel c's entry z is
-    /// [w(z), w(z)·(g_c(z) − ln t)], computed in f64 and stored as f32.
-    fn build_lut(&mut self, max: u16, t: f64, response: &Response) {
-        if self.lut.len() != 3 * LUT_LEN {
-            self.lut = vec![[0.0; 2]; 3 * LUT_LEN];
+    /// Folds several frames, in order, into the accumulators: the same bits as pushing them
+    /// one after another, but in one pass over the accumulators (each block of pixels takes
+    /// every frame while it is in cache). Every frame is checked before any is folded in;
+    /// on an error nothing is folded in, but the bracket's format may have been recorded
+    /// from the frames before the bad one (callers reset, as [`BracketMerger::solve`]
+    /// does).
+    pub(crate) fn push_frames(
+        &mut self,
+        frames: &[(FrameView, f64)],
+        response: &Response,
+    ) -> Result<(), HdrError> {
+        for (frame, exposure_s) in frames {
+            self.format.check(
+                frame,
+                *exposure_s,
+                (self.width, self.height),
+                Some(response.bit_depth()),
+            )?;
         }
-        let ln_t = libm::log(t);
-        for c in 0..3 {
-            let table = &mut self.lut[c * LUT_LEN..c * LUT_LEN + max as usize + 1];
-            for (z, e) in table.iter_mut().enumerate() {
-                let w = response.weight_in(c, z as u16);
-                let g = response.log_exposure(c, z as u16) as f64;
-                *e = if w > 0.0 {
-                    [w, (w as f64 * (g - ln_t)) as f32]
-                } else {
-                    [0.0, 0.0]
-                };
+        // One table per frame (the buffer is reused when there is one frame).
+        let need = frames.len() * 3 * LUT_LEN;
+        if self.lut.len() != need {
+            self.lut = vec![[0.0; 2]; need];
+        }
+        for ((frame, t), lut) in frames.iter().zip(self.lut.chunks_exact_mut(3 * LUT_LEN)) {
+            build_lut(lut, frame.max_code(), *t, response);
+        }
+        let (lut, colour) = (&self.lut[..], self.invalid_colour);
+        for_blocks(&mut self.acc, &mut self.masked, |start, acc, masked| {
+            for ((frame, _), lut) in frames.iter().zip(lut.chunks_exact(3 * LUT_LEN)) {
+                let c = frame.channels() as usize;
+                let samples = &frame.samples()[start * c..(start + acc.len()) * c];
+                fold(acc, masked, samples, frame.channels(), colour, lut);
             }
-        }
+        });
+        self.frames += frames.len();
+        Ok(())
     }
 
     /// Frames folded in since creation or the last [`reset`](Self::reset).
@@ -249,22 +200,25 @@ impl HdrAccumulator {
     /// positive weight and it never showed the invalid colour; invalid pixels are radiance 0.
     pub fn finish(&self) -> HdrImage {
         let mut out = HdrImage::new(self.width, self.height);
-        for ((a, m), (rgb, valid)) in self
-            .acc
-            .iter()
-            .zip(self.masked.iter())
-            .zip(out.rgb.iter_mut().zip(out.valid.iter_mut()))
-        {
-            if *m || !(a[0] > 0.0 && a[1] > 0.0 && a[2] > 0.0) {
-                continue;
+        let (acc, masked) = (&self.acc[..], &self.masked[..]);
+        for_blocks(&mut out.rgb, &mut out.valid, |start, rgb, valid| {
+            let end = start + rgb.len();
+            for ((a, m), (rgb, valid)) in acc[start..end]
+                .iter()
+                .zip(&masked[start..end])
+                .zip(rgb.iter_mut().zip(valid.iter_mut()))
+            {
+                if *m || !(a[0] > 0.0 && a[1] > 0.0 && a[2] > 0.0) {
+                    continue;
+                }
+                *rgb = [
+                    libm::expf(a[3] / a[0]),
+                    libm::expf(a[4] / a[1]),
+                    libm::expf(a[5] / a[2]),
+                ];
+                *valid = true;
             }
-            *rgb = [
-                libm::expf(a[3] / a[0]),
-                libm::expf(a[4] / a[1]),
-                libm::expf(a[5] / a[2]),
-            ];
-            *valid = true;
-        }
+        });
         out
     }
 
@@ -275,6 +229,132 @@ impl HdrAccumulator {
         self.masked.iter_mut().for_each(|m| *m = false);
         self.frames = 0;
         self.format.reset();
+    }
+}
+
+/// Pixels per block of the merge and of [`HdrAccumulator::finish`]: the accumulators of a
+/// block (384 KiB) stay in cache while every frame of a fused push folds in.
+const MERGE_BLOCK: usize = 1 << 14;
+
+/// `f(start, a, b)` for every [`MERGE_BLOCK`]-pixel block of two per-pixel slices (`start`:
+/// the block's first pixel), on rayon's pool with the `parallel` feature, else in order.
+/// Each pixel is computed by one call in the same order of operations either way, so the
+/// bits do not depend on the threads (as in [`crate::par`]).
+#[cfg(feature = "parallel")]
+fn for_blocks<A: Send, B: Send>(
+    a: &mut [A],
+    b: &mut [B],
+    f: impl Fn(usize, &mut [A], &mut [B]) + Sync + Send,
+) {
+    use rayon::prelude::*;
+    a.par_chunks_mut(MERGE_BLOCK)
+        .zip(b.par_chunks_mut(MERGE_BLOCK))
+        .enumerate()
+        .for_each(|(k, (a, b))| f(k * MERGE_BLOCK, a, b));
+}
+
+/// `f(start, a, b)` for every [`MERGE_BLOCK`]-pixel block of two per-pixel slices, in order.
+#[cfg(not(feature = "parallel"))]
+fn for_blocks<A: Send, B: Send>(
+    a: &mut [A],
+    b: &mut [B],
+    f: impl Fn(usize, &mut [A], &mut [B]) + Sync + Send,
+) {
+    a.chunks_mut(MERGE_BLOCK)
+        .zip(b.chunks_mut(MERGE_BLOCK))
+        .enumerate()
+        .for_each(|(k, (a, b))| f(k * MERGE_BLOCK, a, b));
+}
+
+/// Fills one frame's per-code table (`3 × LUT_LEN` entries): channel c's entry z is
+/// [w(z), w(z)·(g_c(z) − ln t)], computed in f64 and stored as f32; codes above `max` keep
+/// weight 0.
+fn build_lut(lut: &mut [[f32; 2]], max: u16, t: f64, response: &Response) {
+    let ln_t = libm::log(t);
+    for c in 0..3 {
+        let table = &mut lut[c * LUT_LEN..c * LUT_LEN + max as usize + 1];
+        for (z, e) in table.iter_mut().enumerate() {
+            let w = response.weight_in(c, z as u16);
+            let g = response.log_exposure(c, z as u16) as f64;
+            *e = if w > 0.0 {
+                [w, (w as f64 * (g - ln_t)) as f32]
+            } else {
+                [0.0, 0.0]
+            };
+        }
+    }
+}
+
+/// Folds one frame's `samples` of a run of pixels into their accumulators `acc` and
+/// invalid-colour flags `masked` (the same pixels), through its table `lut`.
+fn fold(
+    acc: &mut [[f32; 6]],
+    masked: &mut [bool],
+    samples: &[u16],
+    channels: u8,
+    colour: Option<[u16; 3]>,
+    lut: &[[f32; 2]],
+) {
+    // Views of exactly LUT_LEN entries (the table holds 3 × LUT_LEN): indexing them with a
+    // u16 code needs no bounds check.
+    let (l0, rest) = lut.split_at(LUT_LEN);
+    let (l1, l2) = rest.split_at(LUT_LEN);
+    let l2 = &l2[..LUT_LEN];
+    match (channels, colour) {
+        (3, None) => {
+            for (px, a) in samples.chunks_exact(3).zip(acc.iter_mut()) {
+                let r = l0[px[0] as usize];
+                let g = l1[px[1] as usize];
+                let b = l2[px[2] as usize];
+                a[0] += r[0];
+                a[1] += g[0];
+                a[2] += b[0];
+                a[3] += r[1];
+                a[4] += g[1];
+                a[5] += b[1];
+            }
+        }
+        (1, None) => {
+            for (&v, a) in samples.iter().zip(acc.iter_mut()) {
+                let e = l0[v as usize];
+                a[0] += e[0];
+                a[1] += e[0];
+                a[2] += e[0];
+                a[3] += e[1];
+                a[4] += e[1];
+                a[5] += e[1];
+            }
+        }
+        (c, colour) => {
+            // Slower path: the invalid-colour test per pixel (or a future channel count).
+            let c = c as usize;
+            for ((px, a), m) in samples
+                .chunks_exact(c)
+                .zip(acc.iter_mut())
+                .zip(masked.iter_mut())
+            {
+                if let Some(colour) = colour {
+                    if is_invalid_colour(px, colour) {
+                        *m = true;
+                    }
+                }
+                if *m {
+                    continue;
+                }
+                let (r, g, b) = if c == 3 {
+                    (l0[px[0] as usize], l1[px[1] as usize], l2[px[2] as usize])
+                } else {
+                    let e = l0[px[0] as usize];
+                    (e, e, e)
+                };
+                a[0] += r[0];
+                a[1] += g[0];
+                a[2] += b[0];
+                a[3] += r[1];
+                a[4] += g[1];
+                a[5] += b[1];
+            }
+        }
     }
 }
 
@@ -337,6 +417,47 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    /// The fused multi-frame push is the same bits as one push per frame, over several
+    /// merge blocks, on the fast (RGB, grey) and the invalid-colour paths.
+    #[test]
+    fn fused_push_equals_frame_by_frame() {
+        let (w, h) = (181u32, 100u32); // 18100 px: two merge blocks, the last one partial
+        let n = (w * h) as usize;
+        let mut rng = XorShift64::new(11);
+        let resp = Response::linear(8);
+        for (channels, colour) in [(3u8, None), (1, None), (3, Some([0, 0, 255]))] {
+            let frames: Vec<(Vec<u16>, f64)> = [0.01, 0.05, 0.2, 1.0]
+                .iter()
+                .map(|&t| {
+                    let d = (0..n * channels as usize)
+                        .map(|i| match colour {
+                            Some(c) if (i / 3) % 31 == 0 => c[i % 3],
+                            _ => rng.below(256) as u16,
+                        })
+                        .collect();
+                    (d, t)
+                })
+                .collect();
+            let views: Vec<(FrameView, f64)> = frames
+                .iter()
+                .map(|(d, t)| (FrameView::new_checked(d, w, h, channels, 8).unwrap(), *t))
+                .collect();
+            let mut one = HdrAccumulator::new(w, h);
+            let mut all = HdrAccumulator::new(w, h);
+            one.set_invalid_colour(colour);
+            all.set_invalid_colour(colour);
+            for (v, t) in &views {
+                one.push(v, *t, &resp).unwrap();
+            }
+            all.push_frames(&views, &resp).unwrap();
+            assert_eq!(all.frames(), views.len());
+            let (a, b) = (one.finish(), all.finish());
+            assert!(a.valid.iter().any(|v| *v));
+            assert_eq!(colour.is_some(), a.valid.iter().any(|v| !*v));
+            assert_eq!(a, b, "channels {channels}, colour {colour:?}");
         }
     }
 

@@ -211,12 +211,12 @@ pub fn decode_png(r: impl std::io::Read, path: &Path) -> Result<LdrImage, ImageI
         )
         .map_err(|what| ImageIoError::invalid(path, format!("PNG header: {what}"), None))?;
     }
-    let mut buf = vec![0u8; reader.output_buffer_size()];
-    let info = reader
-        .next_frame(&mut buf)
-        .map_err(|e| png_read_err(path, "PNG image data", e))?;
-    let (width, height) = (info.width, info.height);
-    let (src_ch, channels) = match info.color_type {
+    let (width, height, interlaced) = {
+        let h = reader.info();
+        (h.width, h.height, h.interlaced)
+    };
+    let (ct, depth) = reader.output_color_type();
+    let (src_ch, channels) = match ct {
         png::ColorType::Grayscale => (1usize, 1u8),
         png::ColorType::GrayscaleAlpha => (2, 1),
         png::ColorType::Rgb => (3, 3),
@@ -228,7 +228,7 @@ pub fn decode_png(r: impl std::io::Read, path: &Path) -> Result<LdrImage, ImageI
             ))
         }
     };
-    let bit_depth = match info.bit_depth {
+    let bit_depth = match depth {
         png::BitDepth::Sixteen => 16u8,
         png::BitDepth::Eight => 8,
         other => {
@@ -238,23 +238,62 @@ pub fn decode_png(r: impl std::io::Read, path: &Path) -> Result<LdrImage, ImageI
             ))
         }
     };
-    let n = width as usize * height as usize;
+    let n = width as usize * height as usize * channels as usize;
     let bytes = if bit_depth == 16 { 2 } else { 1 };
-    let line = info.line_size;
-    let mut data = Vec::with_capacity(n * channels as usize);
-    for y in 0..height as usize {
-        let row = &buf[y * line..y * line + width as usize * src_ch * bytes];
-        for x in 0..width as usize {
-            for c in 0..channels as usize {
-                let o = (x * src_ch + c) * bytes;
-                let v = if bytes == 2 {
-                    u16::from_be_bytes([row[o], row[o + 1]])
-                } else {
-                    row[o] as u16
-                };
-                data.push(v);
-            }
+    let row_bytes = width as usize * src_ch * bytes;
+    let mut data = Vec::with_capacity(n);
+    // Row by row into the samples (no whole-image byte buffer), the common layouts (every
+    // channel kept, 8 or 16 bits) as plain widening copies the compiler vectorises; alpha
+    // is dropped sample by sample. An interlaced image is decoded whole first (its rows
+    // come pass by pass).
+    let mut widen = |row: &[u8]| {
+        let Some(row) = row.get(..row_bytes) else {
+            return;
+        };
+        match (bytes, src_ch == channels as usize) {
+            (1, true) => data.extend(row.iter().map(|&v| u16::from(v))),
+            (2, true) => data.extend(
+                row.chunks_exact(2)
+                    .map(|b| u16::from_be_bytes([b[0], b[1]])),
+            ),
+            (1, false) => data.extend(
+                row.chunks_exact(src_ch)
+                    .flat_map(|px| px[..channels as usize].iter().map(|&v| u16::from(v))),
+            ),
+            _ => data.extend(row.chunks_exact(src_ch * 2).flat_map(|px| {
+                px[..channels as usize * 2]
+                    .chunks_exact(2)
+                    .map(|b| u16::from_be_bytes([b[0], b[1]]))
+            })),
         }
+    };
+    if interlaced {
+        let mut buf = vec![0u8; reader.output_buffer_size()];
+        let info = reader
+            .next_frame(&mut buf)
+            .map_err(|e| png_read_err(path, "PNG image data", e))?;
+        for row in buf.chunks(info.line_size.max(1)).take(height as usize) {
+            widen(row);
+        }
+    } else {
+        // Until the decoder says the frame is done: after the last row it reads past the
+        // rest of the image data, as `next_frame` does.
+        while let Some(row) = reader
+            .next_row()
+            .map_err(|e| png_read_err(path, "PNG image data", e))?
+        {
+            widen(row.data());
+        }
+    }
+    if data.len() != n {
+        return Err(ImageIoError::invalid(
+            path,
+            format!(
+                "PNG image data: {} samples decoded, the header needs {n}",
+                data.len()
+            ),
+            None,
+        ));
     }
     Ok(LdrImage {
         width,
@@ -350,7 +389,6 @@ pub fn write_exr_channels(
     height: u32,
     channels: &[(&str, &[f32])],
 ) -> Result<(), ImageIoError> {
-    use exr::prelude::*;
     let n = width as usize * height as usize;
     if n == 0 {
         return Err(ImageIoError::invalid(
@@ -368,18 +406,114 @@ pub fn write_exr_channels(
             ));
         }
     }
-    let list: SmallVec<[AnyChannel<FlatSamples>; 4]> = channels
+    let names: Vec<&str> = channels.iter().map(|(name, _)| *name).collect();
+    let w = width as usize;
+    write_exr_with(path, width, height, &names, |c, x, y, out| {
+        let start = y * w + x;
+        out.copy_from_slice(&channels[c].1[start..start + out.len()]);
+    })
+}
+
+/// Pixels per side of the EXR tiles ([`exr::prelude::Encoding::FAST_LOSSLESS`]: RLE).
+const EXR_TILE: usize = 64;
+
+/// Tiles compressed at a time: enough to keep every core busy, few enough that the
+/// compressed window stays small (64 tiles of at most 64 KiB).
+const EXR_TILES_PER_WINDOW: usize = 64;
+
+/// Writes an EXR of f32 `names` (the file lists them sorted, as EXR requires) with the
+/// encoding of [`exr::prelude::Encoding::FAST_LOSSLESS`], taking the samples straight
+/// from the caller: `line(channel, x, y, out)` fills `out` with channel `channel`'s
+/// (an index into `names`) samples `x..x + out.len()` of row `y`. No plane is copied: each
+/// tile is built from `line` and compressed on rayon's pool, a window of tiles at a time,
+/// and written in the file's tile order, so the bytes are the same with 1 or N threads
+/// and the same as the `exr` crate's own sequential writer.
+fn write_exr_with(
+    path: &Path,
+    width: u32,
+    height: u32,
+    names: &[&str],
+    line: impl Fn(usize, usize, usize, &mut [f32]) + Sync,
+) -> Result<(), ImageIoError> {
+    use exr::block::chunk::Chunk;
+    use exr::block::writer::ChunksWriter;
+    use exr::block::UncompressedBlock;
+    use exr::prelude::*;
+    use rayon::prelude::*;
+    if width == 0 || height == 0 {
+        return Err(ImageIoError::invalid(
+            path,
+            "image has zero width or height",
+            None,
+        ));
+    }
+    debug_assert_eq!(
+        Encoding::FAST_LOSSLESS.blocks,
+        Blocks::Tiles(Vec2(EXR_TILE, EXR_TILE))
+    );
+    // The header the crate's image writer infers for these channels, from a layer whose
+    // sample vectors are empty: it only describes the channels.
+    let list: SmallVec<[AnyChannel<FlatSamples>; 4]> = names
         .iter()
-        .map(|(name, data)| AnyChannel::new(*name, FlatSamples::F32(data.to_vec())))
+        .map(|name| AnyChannel::new(*name, FlatSamples::F32(Vec::new())))
         .collect();
-    let layer = Layer::new(
+    let headers = Image::from_layer(Layer::new(
         (width as usize, height as usize),
         LayerAttributes::default(),
         Encoding::FAST_LOSSLESS,
         AnyChannels::sort(list),
-    );
-    let image = Image::from_layer(layer);
-    write_atomically(path, |w| Ok(image.write().non_parallel().to_buffered(w)?))
+    ))
+    .write()
+    .infer_meta_data();
+    // The header lists the channels sorted; `order[k]` is the caller's index of the k-th.
+    let order: Vec<usize> = headers[0]
+        .channels
+        .list
+        .iter()
+        .map(|d| {
+            names
+                .iter()
+                .position(|n| d.name.eq(*n))
+                .expect("every header channel comes from `names`")
+        })
+        .collect();
+    let line = &line;
+    let order = &order;
+    write_atomically(path, |w| {
+        exr::block::write(w, headers, true, |meta, chunks| {
+            let blocks: Vec<_> = meta.enumerate_ordered_header_block_indices().collect();
+            let headers = &meta.headers;
+            for window in blocks.chunks(EXR_TILES_PER_WINDOW) {
+                let compressed: Vec<exr::error::Result<(usize, Chunk)>> = window
+                    .par_iter()
+                    .map(|&(index, block)| {
+                        let data = UncompressedBlock::collect_block_data_from_lines(
+                            &headers[0].channels,
+                            block,
+                            |l| {
+                                let mut row = [0f32; EXR_TILE];
+                                let row = &mut row[..l.location.sample_count];
+                                let (x, y) = (l.location.position.x(), l.location.position.y());
+                                line(order[l.location.channel], x, y, row);
+                                for (b, v) in l.value.chunks_exact_mut(4).zip(row.iter()) {
+                                    b.copy_from_slice(&v.to_ne_bytes());
+                                }
+                            },
+                        );
+                        let chunk =
+                            UncompressedBlock { index: block, data }.compress_to_chunk(headers)?;
+                        Ok((index, chunk))
+                    })
+                    .collect();
+                for c in compressed {
+                    let (index, chunk) = c?;
+                    chunks.write_chunk(index, chunk)?;
+                }
+            }
+            Ok(())
+        })?;
+        Ok(())
+    })
 }
 
 /// Width, height and named f32 planes of an EXR layer.
@@ -453,23 +587,37 @@ pub fn decode_exr_channels(
 /// `valid` (1.0 or 0.0).
 pub fn write_hdr_exr(path: &Path, img: &HdrImage) -> Result<(), ImageIoError> {
     let n = img.pixels();
-    let mut planes: Vec<Vec<f32>> = (0..3).map(|_| Vec::with_capacity(n)).collect();
-    for p in &img.rgb {
-        for c in 0..3 {
-            planes[c].push(p[c]);
-        }
+    if img.rgb.len() != n || img.valid.len() != n {
+        return Err(ImageIoError::invalid(
+            path,
+            format!(
+                "HDR image holds {} pixels and {} validity flags, size needs {n}",
+                img.rgb.len(),
+                img.valid.len()
+            ),
+            None,
+        ));
     }
-    let valid: Vec<f32> = img.valid.iter().map(|&v| v as u8 as f32).collect();
-    write_exr_channels(
+    // Straight from the interleaved pixels: no per-channel planes.
+    let w = img.width as usize;
+    write_exr_with(
         path,
         img.width,
         img.height,
-        &[
-            ("R", &planes[0]),
-            ("G", &planes[1]),
-            ("B", &planes[2]),
-            ("valid", &valid),
-        ],
+        &["R", "G", "B", "valid"],
+        |c, x, y, out| {
+            let start = y * w + x;
+            let end = start + out.len();
+            if c < 3 {
+                for (o, p) in out.iter_mut().zip(&img.rgb[start..end]) {
+                    *o = p[c];
+                }
+            } else {
+                for (o, &v) in out.iter_mut().zip(&img.valid[start..end]) {
+                    *o = v as u8 as f32;
+                }
+            }
+        },
     )
 }
 
@@ -592,6 +740,136 @@ mod tests {
         let p = dir.path().join("x.exr");
         write_hdr_exr(&p, &img).unwrap();
         assert_eq!(read_hdr_exr(&p).unwrap(), img);
+    }
+
+    /// Issue 12 item 6: the EXR writer builds tiles straight from the caller's buffers and
+    /// compresses them on rayon's pool; the file must be the bytes the `exr` crate's own
+    /// sequential writer makes of the same planes (what this module wrote before), with 1
+    /// thread and with 4. 130 × 70 px: partial tiles at the right and bottom edges.
+    #[test]
+    fn exr_bytes_match_the_crate_writer_with_any_thread_count() {
+        use exr::prelude::*;
+        let (w, h) = (130usize, 70usize);
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            // Runs of repeats too, so RLE has runs to find.
+            if state % 5 == 0 {
+                1.0
+            } else {
+                (state >> 40) as f32 / 1024.0
+            }
+        };
+        let planes: Vec<Vec<f32>> = (0..4)
+            .map(|_| (0..w * h).map(|_| next()).collect())
+            .collect();
+        let names = ["R", "G", "B", "valid"];
+        let list: SmallVec<[AnyChannel<FlatSamples>; 4]> = names
+            .iter()
+            .zip(&planes)
+            .map(|(n, p)| AnyChannel::new(*n, FlatSamples::F32(p.clone())))
+            .collect();
+        let reference = Image::from_layer(Layer::new(
+            (w, h),
+            LayerAttributes::default(),
+            Encoding::FAST_LOSSLESS,
+            AnyChannels::sort(list),
+        ));
+        let mut want = std::io::Cursor::new(Vec::new());
+        reference
+            .write()
+            .non_parallel()
+            .to_buffered(&mut want)
+            .unwrap();
+        let want = want.into_inner();
+
+        let dir = tempfile::tempdir().unwrap();
+        let chans: Vec<(&str, &[f32])> = names
+            .iter()
+            .zip(&planes)
+            .map(|(n, p)| (*n, &p[..]))
+            .collect();
+        for threads in [1, 4] {
+            let p = dir.path().join(format!("t{threads}.exr"));
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| write_exr_channels(&p, w as u32, h as u32, &chans))
+                .unwrap();
+            assert!(std::fs::read(&p).unwrap() == want, "{threads} thread(s)");
+        }
+        // And the HDR writer's interleaved source gives the same file as its planes.
+        let img = HdrImage::from_parts(
+            w as u32,
+            h as u32,
+            (0..w * h)
+                .map(|i| [planes[0][i], planes[1][i], planes[2][i]])
+                .collect(),
+            (0..w * h).map(|i| i % 3 != 0).collect(),
+        )
+        .unwrap();
+        let valid: Vec<f32> = img.valid.iter().map(|&v| v as u8 as f32).collect();
+        let (a, b) = (dir.path().join("hdr.exr"), dir.path().join("planes.exr"));
+        write_hdr_exr(&a, &img).unwrap();
+        write_exr_channels(
+            &b,
+            w as u32,
+            h as u32,
+            &[
+                ("R", &planes[0]),
+                ("G", &planes[1]),
+                ("B", &planes[2]),
+                ("valid", &valid),
+            ],
+        )
+        .unwrap();
+        assert!(std::fs::read(&a).unwrap() == std::fs::read(&b).unwrap());
+    }
+
+    /// PNG layouts the row decoder widens differently: alpha dropped (8 and 16 bit, grey
+    /// and RGB), read back against the samples written.
+    #[test]
+    fn png_alpha_is_dropped_row_by_row() {
+        let dir = tempfile::tempdir().unwrap();
+        let (w, h) = (7u32, 5u32);
+        for (ct, src, kept, depth) in [
+            (png::ColorType::Rgba, 4usize, 3u8, png::BitDepth::Eight),
+            (png::ColorType::Rgba, 4, 3, png::BitDepth::Sixteen),
+            (png::ColorType::GrayscaleAlpha, 2, 1, png::BitDepth::Eight),
+            (png::ColorType::GrayscaleAlpha, 2, 1, png::BitDepth::Sixteen),
+        ] {
+            let wide = depth == png::BitDepth::Sixteen;
+            let samples: Vec<u16> = (0..w * h * src as u32)
+                .map(|i| (i * 4099 % if wide { 65536 } else { 256 }) as u16)
+                .collect();
+            let bytes: Vec<u8> = if wide {
+                samples.iter().flat_map(|v| v.to_be_bytes()).collect()
+            } else {
+                samples.iter().map(|&v| v as u8).collect()
+            };
+            let p = dir.path().join(format!("a{src}{wide}.png"));
+            {
+                let f = File::create(&p).unwrap();
+                let mut enc = png::Encoder::new(BufWriter::new(f), w, h);
+                enc.set_color(ct);
+                enc.set_depth(depth);
+                let mut wr = enc.write_header().unwrap();
+                wr.write_image_data(&bytes).unwrap();
+            }
+            let want: Vec<u16> = samples
+                .chunks_exact(src)
+                .flat_map(|px| px[..kept as usize].to_vec())
+                .collect();
+            let got = read_png(&p).unwrap();
+            assert_eq!(
+                (got.channels, got.bit_depth),
+                (kept, if wide { 16 } else { 8 })
+            );
+            assert_eq!(got.data, want, "{ct:?} {depth:?}");
+        }
     }
 
     /// Issue 15: a "decompression bomb" is refused from its header, before any pixel memory

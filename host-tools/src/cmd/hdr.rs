@@ -7,8 +7,11 @@
 //! `--linear` it is merged at once; otherwise it is sampled for Debevec–Malik and held
 //! while the held frames fit in [`FRAME_CACHE_BYTES`], the response is solved and the held
 //! frames merged, and the frames beyond that bound are decoded again and merged, so memory
-//! stays bounded for any bracket. Decoding runs on a second thread, one frame ahead of the
-//! merge.
+//! stays bounded for any bracket. Frames are decoded on one thread per core (each frame
+//! on one thread, handed over in bracket order; [`for_each_decoded`]), the held frames are
+//! merged in one pass on rayon's pool, and the EXR is written straight from the merged
+//! pixels, its tiles compressed in parallel, while the response files are written on
+//! another thread. Output bytes do not depend on the thread count.
 //!
 //! Units: exposure times in seconds; the EXR holds relative radiance (Debevec's `g(mid) = 0`
 //! scale for a recovered response, full-scale code per second for `--linear`).
@@ -246,9 +249,16 @@ pub fn merge(args: &Args) -> Result<HdrSummary> {
             m.set_hold_limit(FRAME_CACHE_BYTES);
             m
         });
-        let view = img.view().with_context(|| format!("{}", path.display()))?;
+        // Given away: a held frame is kept as decoded, not copied.
         let pushed = m
-            .push(&view, *t)
+            .push_owned(
+                img.data,
+                img.width,
+                img.height,
+                img.channels,
+                img.bit_depth,
+                *t,
+            )
             .with_context(|| format!("{}", path.display()))?;
         if pushed == Pushed::SampledOnly {
             again.push(i);
@@ -277,9 +287,18 @@ pub fn merge(args: &Args) -> Result<HdrSummary> {
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    imageio::write_hdr_exr(&args.out, &image)?;
-    write_response_csv(&response_csv, &response)?;
-    write_response_plot(&response_png, &response)?;
+    // The response files on a second thread while the EXR is written: each write ends in
+    // an fsync, and the waits overlap.
+    let (exr, curve) = std::thread::scope(|scope| {
+        let curve = scope.spawn(|| {
+            write_response_csv(&response_csv, &response)?;
+            write_response_plot(&response_png, &response)
+        });
+        let exr = imageio::write_hdr_exr(&args.out, &image);
+        (exr, curve.join())
+    });
+    exr?;
+    curve.map_err(|_| anyhow!("{}: writing the response panicked", response_csv.display()))??;
     Ok(HdrSummary {
         image,
         response,
@@ -310,23 +329,43 @@ fn check_same(first: &mut Option<(u32, u32, u8, u8)>, path: &Path, img: &LdrImag
     Ok(())
 }
 
-/// Decodes the images on a second thread, one ahead, and hands each to `f` in order.
+/// Threads decoding frames at once: as many as rayon's pool has (one per core unless
+/// `RAYON_NUM_THREADS` says otherwise), at most one per frame.
+fn decode_threads(frames: usize) -> usize {
+    rayon::current_num_threads().clamp(1, frames.max(1))
+}
+
+/// Decodes the images on [`decode_threads`] threads, frame `i` on thread `i mod k`, and
+/// hands each to `f` in bracket order. A thread hands over one decoded frame at a time
+/// (a rendezvous channel) and decodes its next only once that one is taken, so at most `k`
+/// decoded frames wait besides the one `f` holds. The first failing frame in bracket order
+/// is the error (later frames may have been decoded; nothing of them is kept).
 fn for_each_decoded(
     bracket: &[(PathBuf, f64)],
     mut f: impl FnMut(usize, LdrImage) -> Result<()>,
 ) -> Result<()> {
+    let k = decode_threads(bracket.len());
     std::thread::scope(|scope| {
-        let (tx, rx) = std::sync::mpsc::sync_channel(1);
-        scope.spawn(move || {
-            for (path, _) in bracket {
-                let r = imageio::read_png(path);
-                let stop = r.is_err();
-                if tx.send(r).is_err() || stop {
-                    break;
-                }
-            }
-        });
-        for (i, r) in rx.iter().enumerate() {
+        let rxs: Vec<_> = (0..k)
+            .map(|j| {
+                let (tx, rx) = std::sync::mpsc::sync_channel(0);
+                scope.spawn(move || {
+                    for (path, _) in bracket.iter().skip(j).step_by(k) {
+                        let r = imageio::read_png(path);
+                        let stop = r.is_err();
+                        if tx.send(r).is_err() || stop {
+                            break;
+                        }
+                    }
+                });
+                rx
+            })
+            .collect();
+        for i in 0..bracket.len() {
+            // A thread only stops early after sending an error, which ends this loop first.
+            let r = rxs[i % k]
+                .recv()
+                .map_err(|_| anyhow!("{}: decoder thread ended", bracket[i].0.display()))?;
             f(i, r?)?;
         }
         Ok(())
