@@ -473,7 +473,7 @@ fn write_exr_with(
         .map(|d| {
             names
                 .iter()
-                .position(|n| d.name.eq(*n))
+                .position(|n| d.name.eq(n))
                 .expect("every header channel comes from `names`")
         })
         .collect();
