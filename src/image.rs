@@ -266,6 +266,39 @@ impl<'a> FrameView<'a> {
     }
 }
 
+/// Radiance looked up by pixel, in the coordinates of a whole frame: a whole
+/// [`HdrImage`], or the parts of one that a caller kept (the board keeps, per light, only the
+/// regions its calibration and fit read). The light and mask stages read pixels through
+/// this, so they give the same results on a part as on the whole frame wherever the part
+/// holds every pixel they read, and say so where it does not.
+pub trait HdrPixels {
+    /// The whole frame's width and height: the coordinates [`HdrPixels::get`] takes.
+    fn frame_size(&self) -> (u32, u32);
+    /// Radiance and validity of pixel (column `x`, row `y`); `None` outside the frame or
+    /// where the pixel is not held.
+    fn get(&self, x: u32, y: u32) -> Option<([f32; 3], bool)>;
+    /// The channel mean `(r + g + b) / 3` (f32, in that order) and validity; `None` as for
+    /// [`HdrPixels::get`]. A holder may keep only this for some regions.
+    fn mean(&self, x: u32, y: u32) -> Option<(f32, bool)> {
+        self.get(x, y).map(|(c, v)| (channel_mean(c), v))
+    }
+}
+
+/// `(r + g + b) / 3` in f32, the luminance the light and mask stages use.
+pub fn channel_mean(c: [f32; 3]) -> f32 {
+    (c[0] + c[1] + c[2]) / 3.0
+}
+
+impl HdrPixels for HdrImage {
+    fn frame_size(&self) -> (u32, u32) {
+        (self.width, self.height)
+    }
+    fn get(&self, x: u32, y: u32) -> Option<([f32; 3], bool)> {
+        let i = self.index(x, y)?;
+        Some((*self.rgb.get(i)?, *self.valid.get(i)?))
+    }
+}
+
 /// Linear radiance, f32 RGB, with a validity flag per pixel. Row-major.
 #[derive(Debug, Clone, PartialEq)]
 pub struct HdrImage {

@@ -30,7 +30,7 @@
 use core::fmt;
 
 use crate::geometry::{components, neighbours4, surface, Camera, Circle, LightSource, Sphere};
-use crate::image::HdrImage;
+use crate::image::HdrPixels;
 use crate::linalg::{add, cross, dot, normalize, scale, smallest_eigen_sym3, solve, sub};
 use alloc::vec;
 use alloc::vec::Vec;
@@ -95,6 +95,9 @@ pub enum LightError {
     CardGrazing,
     /// The card region holds no valid pixel.
     CardEmpty,
+    /// The image (a part of a frame, [`HdrPixels`]) does not hold a pixel of a ball's
+    /// disc or of the card's region.
+    NotHeld,
 }
 
 impl fmt::Display for LightError {
@@ -114,6 +117,11 @@ impl fmt::Display for LightError {
             LightError::LightBehind => write!(f, "reflected rays meet behind the balls"),
             LightError::CardGrazing => write!(f, "gray card lit at grazing incidence"),
             LightError::CardEmpty => write!(f, "gray card region has no valid pixel"),
+            LightError::NotHeld => write!(
+                f,
+                "the image does not hold every pixel of a ball's or the card's region \
+                 (a cropped frame whose crop the layout has moved out of)"
+            ),
         }
     }
 }
@@ -127,8 +135,8 @@ const MIN_CONTRAST: f32 = 2.0;
 
 /// Sub-pixel highlight peak on the ball imaged as `ball` (see the module doc). `ball` is
 /// the index reported in errors.
-pub fn highlight_peak_on(
-    hdr: &HdrImage,
+pub fn highlight_peak_on<P: HdrPixels + ?Sized>(
+    hdr: &P,
     ball: &Circle,
     index: usize,
 ) -> Result<[f64; 2], LightError> {
@@ -144,8 +152,13 @@ struct Blob {
     samples: Vec<[f64; 3]>,
 }
 
-fn highlight_blob(hdr: &HdrImage, ball: &Circle, index: usize) -> Result<Blob, LightError> {
-    let (w, h) = (hdr.width as i64, hdr.height as i64);
+fn highlight_blob<P: HdrPixels + ?Sized>(
+    hdr: &P,
+    ball: &Circle,
+    index: usize,
+) -> Result<Blob, LightError> {
+    let (w, h) = hdr.frame_size();
+    let (w, h) = (w as i64, h as i64);
     let x0 = (libm::floor(ball.cx - ball.r) as i64).clamp(0, w);
     let x1 = (libm::ceil(ball.cx + ball.r) as i64).clamp(0, w);
     let y0 = (libm::floor(ball.cy - ball.r) as i64).clamp(0, h);
@@ -168,10 +181,10 @@ fn highlight_blob(hdr: &HdrImage, ball: &Circle, index: usize) -> Result<Blob, L
             if libm::hypot(cxp - ball.cx, cyp - ball.cy) > r_in {
                 continue;
             }
-            let i = (py * w + px) as usize;
-            let v = if hdr.valid[i] {
-                let c = hdr.rgb[i];
-                let l = (c[0] + c[1] + c[2]) / 3.0;
+            let Some((l, valid)) = hdr.mean(px as u32, py as u32) else {
+                return Err(LightError::NotHeld);
+            };
+            let v = if valid {
                 if !l.is_finite() {
                     continue;
                 }
@@ -393,8 +406,8 @@ const LOBE_DIFF_STEP: f64 = 1e-7;
 /// a few tenths of a percent of the light distance. The fit in normals has no such bias.
 /// Too few unclipped pixels, a fit that is no lobe (`k ≤ 0`), or one whose mirror point
 /// moves more than `MAX_LOBE_SHIFT_PX` (1.5 px): the image-space peak.
-pub fn highlight_on_sphere(
-    hdr: &HdrImage,
+pub fn highlight_on_sphere<P: HdrPixels + ?Sized>(
+    hdr: &P,
     camera: &Camera,
     circle: &Circle,
     sphere: &Sphere,
@@ -569,7 +582,10 @@ fn mirror_point(camera: &Camera, sphere: &Sphere, l: [f64; 3]) -> Option<[f64; 3
 }
 
 /// [`highlight_peak_on`] for a single ball (index 0 in errors).
-pub fn highlight_peak(hdr: &HdrImage, ball: &Circle) -> Result<[f64; 2], LightError> {
+pub fn highlight_peak<P: HdrPixels + ?Sized>(
+    hdr: &P,
+    ball: &Circle,
+) -> Result<[f64; 2], LightError> {
     highlight_peak_on(hdr, ball, 0)
 }
 
@@ -655,15 +671,20 @@ pub fn light_from_balls(
 }
 
 /// Mean radiance of the valid pixels in the pixel rectangle `[x0, y0, x1, y1)` (clamped to
-/// the image): the gray card's measured radiance.
-pub fn card_radiance(hdr: &HdrImage, rect: [u32; 4]) -> Result<[f64; 3], LightError> {
+/// the image): the gray card's measured radiance. [`LightError::NotHeld`] if `hdr` does not
+/// hold every pixel of the rectangle.
+pub fn card_radiance<P: HdrPixels + ?Sized>(
+    hdr: &P,
+    rect: [u32; 4],
+) -> Result<[f64; 3], LightError> {
     let [x0, y0, x1, y1] = rect;
+    let (width, height) = hdr.frame_size();
     let (mut s, mut n) = ([0.0f64; 3], 0usize);
-    for y in y0..y1.min(hdr.height) {
-        for x in x0..x1.min(hdr.width) {
-            let i = y as usize * hdr.width as usize + x as usize;
-            if hdr.valid[i] {
-                for (acc, v) in s.iter_mut().zip(hdr.rgb[i]) {
+    for y in y0..y1.min(height) {
+        for x in x0..x1.min(width) {
+            let (rgb, valid) = hdr.get(x, y).ok_or(LightError::NotHeld)?;
+            if valid {
+                for (acc, v) in s.iter_mut().zip(rgb) {
                     *acc += v as f64;
                 }
                 n += 1;
@@ -715,6 +736,7 @@ pub fn light_intensity(
 mod tests {
     use super::*;
     use crate::geometry::sphere_from_circle;
+    use crate::image::HdrImage;
 
     /// Exact rays meet exactly: numerical noise only.
     const TOL_EXACT: f64 = 1e-8;

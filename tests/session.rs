@@ -32,6 +32,7 @@ use spherefit_board::clock::StdClock;
 use spherefit_board::device::{open_serial, Arm, GrblArm, StepperArm, DEFAULT_BAUD};
 use spherefit_board::session::{
     Control, Event, NoJournal, Observer, Outcome, Pipeline, Plan, Quiet, ResponsePlan,
+    CROP_MARGIN_PX, MASK_SHADOW_COS,
 };
 use spherefit_board::storage::{
     imageio, read_manifest, replay, ErrorKind, Header, RecordingError, RecordingWriter,
@@ -869,7 +870,11 @@ fn session_pipeline_replay_merges_each_position_and_rerecording_is_lossless() {
     assert_eq!(outcome, Outcome::NoMaterial);
     assert_eq!(p.processed(), 3);
     // Linear response in full-scale units: radiance = code / max / t.
-    for (k, img) in p.hdrs().iter().enumerate() {
+    for (k, frame) in p.frames().iter().enumerate() {
+        // No layout was ever found: every frame is kept whole (nothing says what to keep).
+        let img = frame
+            .as_whole()
+            .expect("without a layout the frames are kept whole");
         for (i, px) in img.rgb.iter().enumerate() {
             let want = truth[k][i] / 65535.0;
             let rel = (px[0] - want).abs() / want;
@@ -891,7 +896,7 @@ fn session_pipeline_replay_merges_each_position_and_rerecording_is_lossless() {
     p2.home(&mut arm, &mut Quiet).unwrap();
     p2.run(&mut cam, &mut arm, &mut writer, &mut Quiet).unwrap();
     drop(writer);
-    assert_eq!(p2.hdrs(), p.hdrs());
+    assert_eq!(p2.frames(), p.frames());
     // Lossless: rec2 holds the same positions and frames, byte for byte ...
     let (m1, m2) = (
         read_manifest(rec.path()).unwrap(),
@@ -925,7 +930,7 @@ fn session_pipeline_replay_merges_each_position_and_rerecording_is_lossless() {
         .unwrap();
     // A ramp shows no sphere: every position merged, no material (issue 11 item 7).
     assert_eq!(outcome, Outcome::NoMaterial);
-    assert_eq!(p3.hdrs(), p.hdrs());
+    assert_eq!(p3.frames(), p.frames());
     for k in 0..3 {
         let name = format!("hdr/light-{k:02}.exr");
         assert!(
@@ -933,6 +938,79 @@ fn session_pipeline_replay_merges_each_position_and_rerecording_is_lossless() {
                 == std::fs::read(out3.path().join(&name)).unwrap(),
             "{name}: replay of the re-recording differs"
         );
+    }
+}
+
+/// Issue 12 item 1: once the layout is found the pipeline keeps, per light, only the regions
+/// the layout reads (target, balls, card, grown by the margin), never the whole frame; and
+/// those parts read exactly as the whole frame (on disk, `hdr/light-NN.exr`) does: the same
+/// pixels, the same recalibrated light, the same masks, on the final layout.
+#[test]
+fn session_pipeline_keeps_per_light_only_the_regions_the_layout_reads() {
+    use spherefit::image::HdrPixels;
+    let rec = tempfile::tempdir().unwrap();
+    source_recording(rec.path());
+    let m = read_manifest(rec.path()).unwrap();
+    let (positions, exposures_s) = replay::plan_of(&m);
+    let plan = Plan {
+        positions,
+        exposures_s,
+        response: ResponsePlan::default_for(m.header.camera.bit_depth),
+        fit: FitConfig {
+            materials: 2,
+            select: None,
+            ..FitConfig::default()
+        },
+    };
+    let out = tempfile::tempdir().unwrap();
+    let (mut cam, mut arm, _) = replay::open(rec.path()).unwrap();
+    let mut p = Pipeline::new(m.header.clone(), plan, out.path()).unwrap();
+    p.home(&mut arm, &mut Quiet).unwrap();
+    let outcome = p
+        .run(&mut cam, &mut arm, &mut NoJournal, &mut Quiet)
+        .unwrap();
+    assert_eq!(outcome, Outcome::Completed);
+    let layout = p.layout().expect("the stripes scene has a layout").clone();
+    let (fitter, pixels) = p.fitter().unwrap();
+    assert_eq!(p.frames().len(), 7);
+    let whole_bytes = (W * H) as usize * 13;
+    for (k, frame) in p.frames().iter().enumerate() {
+        assert!(frame.as_whole().is_none(), "light {k} kept whole");
+        // The regions of this scene (target r ≈ 71 px, balls ≈ 36 px) are well under half
+        // the frame; a frame kept whole by mistake is 13 B per pixel.
+        assert!(
+            frame.bytes() < whole_bytes / 2,
+            "light {k}: {} B kept of a {whole_bytes} B frame",
+            frame.bytes()
+        );
+        let path = out.path().join(format!("hdr/light-{k:02}.exr"));
+        let disk = imageio::read_hdr_exr(&path).unwrap();
+        // The fit's samples, the calibrated light and the masks, from the parts and from
+        // the whole frame, on the final layout.
+        let (obs, valid) = frame.samples(pixels).expect("the target is kept");
+        assert_eq!(fitter.observations(k).0, &obs[..], "light {k} samples");
+        for (i, &px) in pixels.iter().enumerate() {
+            assert_eq!(valid[i], disk.valid[px as usize], "light {k} pixel {px}");
+            assert_eq!(obs[i], disk.rgb[px as usize], "light {k} pixel {px}");
+        }
+        assert_eq!(layout.light(frame), layout.light(&disk), "light {k}");
+        assert_eq!(layout.light(frame).unwrap(), p.lights()[k], "light {k}");
+        let source = p.lights()[k].source();
+        let masks = |img: &dyn HdrPixels| {
+            spherefit::geometry::masks(
+                img,
+                &layout.camera,
+                &layout.target,
+                &source,
+                MASK_SHADOW_COS,
+                0.0,
+            )
+        };
+        assert_eq!(masks(frame), masks(&disk), "light {k} masks");
+        // The margin: a pixel just inside the grown target box is kept, bit for bit.
+        let c = &layout.target_circle;
+        let (x, y) = ((c.cx + c.r + CROP_MARGIN_PX - 1.0) as u32, c.cy as u32);
+        assert_eq!(frame.get(x, y), disk.get(x, y), "light {k} margin pixel");
     }
 }
 
@@ -1002,7 +1080,7 @@ fn session_pipeline_abort_discards_the_position_in_flight_and_resume_completes()
     p3.home(&mut arm, &mut Quiet).unwrap();
     p3.run(&mut cam, &mut arm, &mut NoJournal, &mut Quiet)
         .unwrap();
-    assert_eq!(p2.hdrs(), p3.hdrs());
+    assert_eq!(p2.frames(), p3.frames());
 }
 
 /// Raises the stop flag (as the SIGTERM handler would) once `after` positions committed.

@@ -4,7 +4,7 @@ use alloc::vec;
 use alloc::vec::Vec;
 
 use super::{surface, Camera, LightSource, Sphere};
-use crate::image::HdrImage;
+use crate::image::HdrPixels;
 use crate::linalg::dot;
 
 /// Per-pixel reasons a pixel is left out of the fit, as bit flags.
@@ -33,17 +33,20 @@ impl PixelMask {
 /// Masks one HDR image of `sphere` lit by `light`: background (ray misses the sphere),
 /// attached shadow (n·l ≤ `shadow_eps`, l from [`LightSource::toward`]; only the light's
 /// direction or position matters), clipped (invalid pixel), dark (luminance below `dark`).
-/// Row-major, one [`PixelMask`] per pixel.
-pub fn masks(
-    image: &HdrImage,
+/// Row-major, one [`PixelMask`] per pixel of the frame. Only pixels whose ray hits the
+/// sphere are read, so `image` may be a part of the frame that holds the sphere
+/// ([`HdrPixels`]); `None` if it does not hold one of them.
+pub fn masks<P: HdrPixels + ?Sized>(
+    image: &P,
     camera: &Camera,
     sphere: &Sphere,
     light: &LightSource,
     shadow_eps: f64,
     dark: f32,
-) -> Vec<PixelMask> {
-    let w = image.width as usize;
-    let mut out = vec![PixelMask::default(); image.pixels()];
+) -> Option<Vec<PixelMask>> {
+    let (width, height) = image.frame_size();
+    let w = width as usize;
+    let mut out = vec![PixelMask::default(); w * height as usize];
     for (i, m) in out.iter_mut().enumerate() {
         let (x, y) = ((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
         let Some(hit) = surface(camera, sphere, x, y) else {
@@ -53,16 +56,14 @@ pub fn masks(
         if dot(hit.normal, light.toward(hit.point)) <= shadow_eps {
             m.0 |= PixelMask::SHADOW;
         }
-        if !image.valid[i] {
+        let (mean, valid) = image.mean((i % w) as u32, (i / w) as u32)?;
+        if !valid {
             m.0 |= PixelMask::CLIPPED;
-        } else {
-            let c = image.rgb[i];
-            if (c[0] + c[1] + c[2]) / 3.0 < dark {
-                m.0 |= PixelMask::DARK;
-            }
+        } else if mean < dark {
+            m.0 |= PixelMask::DARK;
         }
     }
-    out
+    Some(out)
 }
 
 /// Sub-pixel boundary points of a binary mask (row-major, `width × height`): the midpoint
@@ -133,6 +134,7 @@ pub(crate) fn neighbours4(i: usize, w: usize, h: usize) -> impl Iterator<Item = 
 mod tests {
     use super::*;
     use crate::geometry::{sphere_from_circle, Circle};
+    use crate::image::HdrImage;
 
     #[test]
     fn masks_flag_each_reason() {
@@ -162,7 +164,8 @@ mod tests {
             },
             0.05,
             0.01,
-        );
+        )
+        .expect("a whole image holds every pixel");
         assert!(m[at(0, 0)].has(PixelMask::BACKGROUND));
         assert!(m[at(10, 10)].has(PixelMask::CLIPPED));
         assert!(m[at(11, 10)].has(PixelMask::DARK) && !m[at(11, 10)].has(PixelMask::SHADOW));

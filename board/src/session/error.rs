@@ -65,6 +65,15 @@ pub enum SessionError {
         /// What the light stage found.
         source: LightError,
     },
+    /// What was kept of light `k`'s frame ([`crate::session::LightFrame`]) does not hold
+    /// pixels the current layout reads: the layout moved more than
+    /// [`crate::session::CROP_MARGIN_PX`] from the one the frame was cropped on.
+    NotKept {
+        /// Position index.
+        k: usize,
+        /// What needed the pixels ("the fit's samples", "the masks").
+        what: &'static str,
+    },
     /// The fit could not be set up or updated with light `k`.
     Fit {
         /// Position index.
@@ -146,6 +155,12 @@ impl fmt::Display for SessionError {
             SessionError::Hdr { k, .. } => write!(f, "position {k}: HDR"),
             SessionError::NoFrames { k } => write!(f, "position {k}: no frames were accepted"),
             SessionError::Light { k, .. } => write!(f, "position {k}: light calibration"),
+            SessionError::NotKept { k, what } => write!(
+                f,
+                "position {k}: {what} need pixels that were not kept: the layout moved more \
+                 than {} px from the one the frame was cropped on",
+                crate::session::CROP_MARGIN_PX
+            ),
             SessionError::Fit { k, .. } => write!(f, "position {k}: fit"),
             SessionError::BadFrame { k, problem } => {
                 write!(f, "position {k}: the camera delivered a bad frame: {problem}")
@@ -169,6 +184,7 @@ impl std::error::Error for SessionError {
             | SessionError::BracketTooShort { .. }
             | SessionError::NoFrames { .. }
             | SessionError::BadFrame { .. }
+            | SessionError::NotKept { .. }
             | SessionError::Internal(_) => None,
         }
     }

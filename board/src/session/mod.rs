@@ -7,6 +7,8 @@
 //!           observer   State, Event, Observer, Control: what the session says, how it is
 //!                      steered (console, progress bar, signals)
 //!           scene      Layout: target, balls and gray card from the running maximum
+//!           frames     LightFrame: what is kept of each light's HDR (whole until the
+//!                      layout is known, then the regions it reads)
 //!           select     how `--materials auto` reports its choice (materials-selection.json)
 //!           error      SessionError: why a session stopped
 //! ```
@@ -15,12 +17,14 @@
 //! journal and the output files); never [`crate::app`].
 
 mod error;
+mod frames;
 mod observer;
 mod pipeline;
 mod scene;
 mod select;
 
 pub use error::{FrameProblem, SessionError};
+pub use frames::{LightFrame, CROP_MARGIN_PX};
 pub use observer::{Control, Event, Observer, Quiet, State};
 pub use pipeline::{
     check_bracket, Journal, NoJournal, Outcome, Pipeline, Plan, ResponsePlan, DEFAULT_LAMBDA,

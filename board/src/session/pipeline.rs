@@ -19,6 +19,11 @@
 //! ([`ResponsePlan::Recover`]), the first position's bracket is held in memory until the
 //! response is solved from it, then merged and dropped. Every later frame folds straight
 //! into the accumulators and is not kept.
+//!
+//! Per light, the merged HDR is kept whole only until the layout is known; from then on
+//! only the regions the layout reads ([`LightFrame`]: target, balls, gray card, grown by
+//! [`crate::session::CROP_MARGIN_PX`]), which is what rebuilds (recalibration, refit) and
+//! the masks read. The whole frames are on disk (`OUT/hdr/`), never in memory.
 
 use std::path::{Path, PathBuf};
 
@@ -31,7 +36,7 @@ use spherefit::HdrImage;
 
 use crate::device::{is_interrupted, Arm, Camera, DeviceError, Frame, FrameData};
 use crate::session::{
-    detect_layout, Control, Event, FrameProblem, Layout, Observer, SessionError, State,
+    detect_layout, Control, Event, FrameProblem, Layout, LightFrame, Observer, SessionError, State,
 };
 use crate::storage::imageio;
 use crate::storage::{
@@ -227,8 +232,9 @@ pub struct Pipeline {
     merger: BracketMerger,
     /// A merged HDR delivered as such by the source, for the position in flight.
     pending_hdr: Option<HdrImage>,
-    /// Merged HDR per processed position.
-    hdrs: Vec<HdrImage>,
+    /// Merged HDR per processed position: whole until the layout is known, then only the
+    /// regions the layout reads ([`LightFrame`]).
+    frames: Vec<LightFrame>,
     /// Per-pixel maximum over the merged lights (valid pixels only), for the layout.
     max_image: Option<HdrImage>,
     /// The layout, once found; the fit below was built on it.
@@ -280,7 +286,7 @@ impl Pipeline {
             plan,
             out: out.to_path_buf(),
             pending_hdr: None,
-            hdrs: Vec::new(),
+            frames: Vec::new(),
             max_image: None,
             layout: None,
             lights: Vec::new(),
@@ -292,7 +298,7 @@ impl Pipeline {
 
     /// Positions processed so far.
     pub fn processed(&self) -> usize {
-        self.hdrs.len()
+        self.frames.len()
     }
 
     /// The response in use (once known).
@@ -300,9 +306,23 @@ impl Pipeline {
         self.merger.response()
     }
 
-    /// The merged HDR images so far, one per processed position.
-    pub fn hdrs(&self) -> &[HdrImage] {
-        &self.hdrs
+    /// What is kept of the merged HDR images so far, one per processed position: whole
+    /// frames until the layout is established, then only the regions it reads, grown by
+    /// [`crate::session::CROP_MARGIN_PX`] ([`LightFrame`]). The whole frames are on disk
+    /// (`OUT/hdr/light-NN.exr`).
+    pub fn frames(&self) -> &[LightFrame] {
+        &self.frames
+    }
+
+    /// Heap bytes held for the processed positions' pixels: the kept frames
+    /// ([`LightFrame::bytes`]) and the fit's observations (12 + 1 bytes per sample).
+    pub fn kept_bytes(&self) -> (usize, usize) {
+        let frames = self.frames.iter().map(LightFrame::bytes).sum();
+        let obs = self
+            .fitter
+            .as_ref()
+            .map_or(0, |(f, _)| f.points().len() * f.lights().len() * 13);
+        (frames, obs)
     }
 
     /// The session's first step: brings `arm` to its reference (`State(Homing)`). Every arm
@@ -404,7 +424,7 @@ impl Pipeline {
             let hdr = self.finish_position(k)?;
             let path = self.out.join("hdr").join(format!("{}.exr", light_dir(k)));
             imageio::write_hdr_exr(&path, &hdr)?;
-            self.hdrs.push(hdr);
+            self.frames.push(LightFrame::whole(hdr));
             self.update_fit(k, observer)?;
         }
         if self.processed() == n {
@@ -499,10 +519,23 @@ impl Pipeline {
     /// Lights and fit after position `k` was merged: re-establishes the layout from the
     /// running maximum; if it moved by more than [`crate::session::LAYOUT_TOLERANCE_PX`] (after
     /// the last position: at all), recalibrates every light and rebuilds the fit from the
-    /// merged images, otherwise adds light `k` to the fit incrementally.
+    /// merged images, otherwise adds light `k` to the fit incrementally. Then, once there is
+    /// a layout, every frame still kept whole is cropped to the regions it reads.
     fn update_fit(&mut self, k: usize, observer: &mut dyn Observer) -> Result<(), SessionError> {
+        let result = self.fit_light(k, observer);
+        if let Some(layout) = &self.layout {
+            for f in &mut self.frames {
+                f.crop(layout);
+            }
+        }
+        result
+    }
+
+    fn fit_light(&mut self, k: usize, observer: &mut dyn Observer) -> Result<(), SessionError> {
         let held_out = self.held_out(k);
-        let hdr = &self.hdrs[k];
+        let hdr = self.frames[k]
+            .as_whole()
+            .ok_or(SessionError::Internal("the newest frame is kept whole"))?;
         let m = self
             .max_image
             .get_or_insert_with(|| HdrImage::new(hdr.width, hdr.height));
@@ -629,10 +662,10 @@ impl Pipeline {
     fn held_out(&self, k: usize) -> Option<f64> {
         let (layout, (fitter, pixels)) = (self.layout.as_ref()?, self.fitter.as_ref()?);
         fitter.estimate()?;
-        let hdr = &self.hdrs[k];
-        let source = layout.light(hdr).ok()?.source();
-        let obs: Vec<[f32; 3]> = pixels.iter().map(|&p| hdr.rgb[p as usize]).collect();
-        let valid: Vec<bool> = pixels.iter().map(|&p| hdr.valid[p as usize]).collect();
+        let frame = &self.frames[k];
+        let source = layout.light(frame).ok()?.source();
+        // Frame `k` is still whole here (`update_fit` crops after the fit).
+        let (obs, valid) = frame.samples(pixels)?;
         fitter.residual_sums(&source, &obs, &valid).relative_rmse()
     }
 
@@ -647,9 +680,9 @@ impl Pipeline {
         let (Some(layout), Some((fitter, pixels))) = (&self.layout, &mut self.fitter) else {
             return Ok(());
         };
-        let hdr = &self.hdrs[j];
+        let frame = &self.frames[j];
         let light = layout
-            .light(hdr)
+            .light(frame)
             .map_err(|source| SessionError::Light { k: j, source })?;
         if light.intensity.is_none() && j == 0 {
             observer.event(&Event::Warning(
@@ -657,8 +690,10 @@ impl Pipeline {
             ));
         }
         let source = light.source();
-        let obs: Vec<[f32; 3]> = pixels.iter().map(|&p| hdr.rgb[p as usize]).collect();
-        let valid: Vec<bool> = pixels.iter().map(|&p| hdr.valid[p as usize]).collect();
+        let (obs, valid) = frame.samples(pixels).ok_or(SessionError::NotKept {
+            k: j,
+            what: "the fit's samples",
+        })?;
         let added = if update {
             fitter.add_light(source, &obs, &valid).map(|_| ())
         } else {
@@ -738,18 +773,22 @@ impl Pipeline {
             path: masks.clone(),
             source,
         })?;
-        for (k, (hdr, light)) in self.hdrs.iter().zip(&self.lights).enumerate() {
+        for (k, (frame, light)) in self.frames.iter().zip(&self.lights).enumerate() {
             let m = spherefit::geometry::masks(
-                hdr,
+                frame,
                 &layout.camera,
                 &layout.target,
                 &light.source(),
                 MASK_SHADOW_COS,
                 0.0,
-            );
+            )
+            .ok_or(SessionError::NotKept {
+                k,
+                what: "the masks",
+            })?;
             let img = crate::storage::imageio::LdrImage {
-                width: hdr.width,
-                height: hdr.height,
+                width: self.header.camera.width,
+                height: self.header.camera.height,
                 channels: 1,
                 bit_depth: 8,
                 data: m.iter().map(|b| (b.0 as u16) << 4).collect(),

@@ -18,6 +18,7 @@ use spherefit::geometry::{
     find_circles, sphere_from_circle, sphere_from_outline, surface, Camera, Circle, DetectParams,
     Intrinsics, Sphere,
 };
+use spherefit::image::HdrPixels;
 use spherefit::lights::{self, Light, LightError};
 use spherefit::HdrImage;
 
@@ -256,7 +257,9 @@ impl Layout {
 
     /// The light seen in `hdr`: position (or direction) from the balls' highlights,
     /// intensity from the gray card when there is one.
-    pub fn light(&self, hdr: &HdrImage) -> Result<Light, LightError> {
+    /// `hdr` may be the parts of a frame that hold the balls' and the card's regions
+    /// ([`crate::session::LightFrame`]).
+    pub fn light<P: HdrPixels + ?Sized>(&self, hdr: &P) -> Result<Light, LightError> {
         let highlights = self
             .ball_circles
             .iter()

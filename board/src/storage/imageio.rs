@@ -350,8 +350,25 @@ pub fn write_exr_channels(
     height: u32,
     channels: &[(&str, &[f32])],
 ) -> Result<(), ImageIoError> {
-    use exr::prelude::*;
     let n = width as usize * height as usize;
+    check_exr_channels(
+        path,
+        n,
+        channels.iter().map(|(name, data)| (*name, data.len())),
+    )?;
+    let owned = channels
+        .iter()
+        .map(|(name, data)| (*name, data.to_vec()))
+        .collect();
+    write_exr_planes(path, width, height, owned)
+}
+
+/// Refuses an empty size and channels whose lengths do not match it.
+fn check_exr_channels<'a>(
+    path: &Path,
+    n: usize,
+    mut lengths: impl Iterator<Item = (&'a str, usize)>,
+) -> Result<(), ImageIoError> {
     if n == 0 {
         return Err(ImageIoError::invalid(
             path,
@@ -359,18 +376,34 @@ pub fn write_exr_channels(
             None,
         ));
     }
-    for (name, data) in channels {
-        if data.len() != n {
-            return Err(ImageIoError::invalid(
-                path,
-                format!("channel {name} holds {} values, size needs {n}", data.len()),
-                None,
-            ));
-        }
+    match lengths.find(|(_, len)| *len != n) {
+        Some((name, len)) => Err(ImageIoError::invalid(
+            path,
+            format!("channel {name} holds {len} values, size needs {n}"),
+            None,
+        )),
+        None => Ok(()),
     }
+}
+
+/// [`write_exr_channels`] with planes it may keep: the encoder takes them as they are,
+/// with no copy (an HDR frame's planes are 20 MB at 1280×960; issue 12 item 1).
+fn write_exr_planes(
+    path: &Path,
+    width: u32,
+    height: u32,
+    channels: Vec<(&str, Vec<f32>)>,
+) -> Result<(), ImageIoError> {
+    use exr::prelude::*;
+    let n = width as usize * height as usize;
+    check_exr_channels(
+        path,
+        n,
+        channels.iter().map(|(name, data)| (*name, data.len())),
+    )?;
     let list: SmallVec<[AnyChannel<FlatSamples>; 4]> = channels
-        .iter()
-        .map(|(name, data)| AnyChannel::new(*name, FlatSamples::F32(data.to_vec())))
+        .into_iter()
+        .map(|(name, data)| AnyChannel::new(name, FlatSamples::F32(data)))
         .collect();
     let layer = Layer::new(
         (width as usize, height as usize),
@@ -453,23 +486,19 @@ pub fn decode_exr_channels(
 /// `valid` (1.0 or 0.0).
 pub fn write_hdr_exr(path: &Path, img: &HdrImage) -> Result<(), ImageIoError> {
     let n = img.pixels();
-    let mut planes: Vec<Vec<f32>> = (0..3).map(|_| Vec::with_capacity(n)).collect();
+    let mut planes: [Vec<f32>; 3] = std::array::from_fn(|_| Vec::with_capacity(n));
     for p in &img.rgb {
         for c in 0..3 {
             planes[c].push(p[c]);
         }
     }
     let valid: Vec<f32> = img.valid.iter().map(|&v| v as u8 as f32).collect();
-    write_exr_channels(
+    let [r, g, b] = planes;
+    write_exr_planes(
         path,
         img.width,
         img.height,
-        &[
-            ("R", &planes[0]),
-            ("G", &planes[1]),
-            ("B", &planes[2]),
-            ("valid", &valid),
-        ],
+        vec![("R", r), ("G", g), ("B", b), ("valid", valid)],
     )
 }
 

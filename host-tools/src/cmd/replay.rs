@@ -198,6 +198,13 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     if let Some(sel) = pipeline.selection() {
         print!("{}", spherefit_board::session::describe_selection(sel));
     }
+    let (kept, obs) = pipeline.kept_bytes();
+    let mib = |b: usize| b as f64 / (1024.0 * 1024.0);
+    println!(
+        "kept per light: observations {obs} B ({:.1} MiB, 13 B per sample), frames {kept} B ({:.1} MiB)",
+        mib(obs),
+        mib(kept)
+    );
     if !material {
         println!("no material was made: the layout (sphere, balls) was never found, so nothing was fitted");
     }
