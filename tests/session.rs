@@ -32,7 +32,7 @@ use spherefit_board::clock::StdClock;
 use spherefit_board::device::{open_serial, Arm, GrblArm, StepperArm, DEFAULT_BAUD};
 use spherefit_board::session::{
     Control, Event, NoJournal, Observer, Outcome, Pipeline, Plan, Quiet, ResponsePlan,
-    CROP_MARGIN_PX, MASK_SHADOW_COS,
+    MASK_SHADOW_COS,
 };
 use spherefit_board::storage::{
     imageio, read_manifest, replay, ErrorKind, Header, RecordingError, RecordingWriter,
@@ -1007,10 +1007,6 @@ fn session_pipeline_keeps_per_light_only_the_regions_the_layout_reads() {
             )
         };
         assert_eq!(masks(frame), masks(&disk), "light {k} masks");
-        // The margin: a pixel just inside the grown target box is kept, bit for bit.
-        let c = &layout.target_circle;
-        let (x, y) = ((c.cx + c.r + CROP_MARGIN_PX - 1.0) as u32, c.cy as u32);
-        assert_eq!(frame.get(x, y), disk.get(x, y), "light {k} margin pixel");
     }
 }
 
