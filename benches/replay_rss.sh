@@ -39,9 +39,9 @@ replay() {
     rss=$(awk -F': ' '/Maximum resident set size/ {print $2}' "$out.time")
     wall=$(awk -F': ' '/Elapsed \(wall clock\)/ {print $2}' "$out.time" |
         awk -F: '{ s = 0; for (i = 1; i <= NF; i++) s = s * 60 + $i; print s }')
-    # "kept per light: observations N B (...), frames M B (...)"; absent in older builds.
-    obs=$(sed -n 's/^kept per light: observations \([0-9]*\) B.*/\1/p' "$out.log")
-    frames=$(sed -n 's/^kept per light: .*frames \([0-9]*\) B.*/\1/p' "$out.log")
+    # "kept for the lights: observations N B (...), frames M B (...)"; absent in older builds.
+    obs=$(sed -n 's/^kept for the lights: observations \([0-9]*\) B.*/\1/p' "$out.log")
+    frames=$(sed -n 's/^kept for the lights: .*frames \([0-9]*\) B.*/\1/p' "$out.log")
     echo "$rss $wall ${obs:-?} ${frames:-?}"
 }
 

@@ -201,7 +201,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let (kept, obs) = pipeline.kept_bytes();
     let mib = |b: usize| b as f64 / (1024.0 * 1024.0);
     println!(
-        "kept per light: observations {obs} B ({:.1} MiB, 13 B per sample), frames {kept} B ({:.1} MiB)",
+        "kept for the lights: observations {obs} B ({:.1} MiB, 13 B per sample), frames {kept} B ({:.1} MiB)",
         mib(obs),
         mib(kept)
     );
