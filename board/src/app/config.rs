@@ -404,8 +404,68 @@ pub struct SessionConfig {
     /// Wait after each move before the bracket (arm vibration), milliseconds.
     #[serde(default)]
     pub settle_ms: u64,
+    /// Number of materials K: `"auto"` (the default: K in 1..=4 chosen from the data after
+    /// the last position, as `spherefit replay --materials auto`) or a number in
+    /// 1..=[`spherefit::fit::MAX_MATERIALS`]. `spherefit replay --materials N` reproduces a
+    /// session run with `materials = N`.
+    #[serde(default)]
+    pub materials: Materials,
     /// Recording and output directory.
     pub out: PathBuf,
+}
+
+/// `[session] materials`: `"auto"` or a fixed K.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Materials {
+    /// `"auto"`: K chosen from the data ([`spherefit::fit::FitConfig::select`]).
+    #[default]
+    Auto,
+    /// This K.
+    Fixed(usize),
+}
+
+impl<'de> Deserialize<'de> for Materials {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = Materials;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("\"auto\" or a number of materials")
+            }
+            fn visit_str<E: serde::de::Error>(self, s: &str) -> Result<Materials, E> {
+                if s == "auto" {
+                    Ok(Materials::Auto)
+                } else {
+                    Err(E::invalid_value(serde::de::Unexpected::Str(s), &self))
+                }
+            }
+            fn visit_i64<E: serde::de::Error>(self, k: i64) -> Result<Materials, E> {
+                usize::try_from(k)
+                    .map(Materials::Fixed)
+                    .map_err(|_| E::invalid_value(serde::de::Unexpected::Signed(k), &self))
+            }
+            fn visit_u64<E: serde::de::Error>(self, k: u64) -> Result<Materials, E> {
+                usize::try_from(k)
+                    .map(Materials::Fixed)
+                    .map_err(|_| E::invalid_value(serde::de::Unexpected::Unsigned(k), &self))
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+impl Materials {
+    /// The fit settings this choice stands for.
+    pub fn fit_config(self) -> spherefit::fit::FitConfig {
+        match self {
+            Materials::Auto => spherefit::fit::FitConfig::default(),
+            Materials::Fixed(k) => spherefit::fit::FitConfig {
+                materials: k,
+                select: None,
+                ..spherefit::fit::FitConfig::default()
+            },
+        }
+    }
 }
 
 /// Device overrides from the command line (see [`Config::apply_overrides`]).
@@ -725,6 +785,14 @@ impl Config {
         if s.exposures_s.is_empty() {
             return Err(("session.exposures_s", "at least one exposure"));
         }
+        if let Materials::Fixed(k) = self.session.materials {
+            if !(1..=spherefit::fit::MAX_MATERIALS).contains(&k) {
+                return Err((
+                    "session.materials",
+                    "`auto` or a number of materials from 1 to 8",
+                ));
+            }
+        }
         if s.exposures_s.iter().any(|e| {
             !(e.is_finite()
                 && (crate::storage::MIN_EXPOSURE_S..=crate::storage::MAX_EXPOSURE_S).contains(e))
@@ -814,6 +882,45 @@ out = "out"
         assert_eq!((*line, *column), (5, 1), "{e}");
         assert!(message.contains("grbll"), "{message}");
         assert!(e.to_string().starts_with("test.toml:5:1: "), "{e}");
+    }
+
+    #[test]
+    fn materials_is_auto_by_default_or_a_number_of_materials() {
+        assert_eq!(parse(MINIMAL).unwrap().session.materials, Materials::Auto);
+        let with = |v: &str| {
+            MINIMAL.replace(
+                "exposures_s = [0.01]",
+                &format!("exposures_s = [0.01]\nmaterials = {v}"),
+            )
+        };
+        assert_eq!(
+            parse(&with("\"auto\"")).unwrap().session.materials,
+            Materials::Auto
+        );
+        let two = parse(&with("2")).unwrap().session.materials;
+        assert_eq!(two, Materials::Fixed(2));
+        assert_eq!(two.fit_config().materials, 2);
+        assert!(two.fit_config().select.is_none());
+        assert!(Materials::Auto.fit_config().select.is_some());
+        for bad in ["0", "9"] {
+            let e = parse(&with(bad)).unwrap_err();
+            assert_eq!(
+                e.to_string(),
+                "test.toml: session.materials: `auto` or a number of materials from 1 to 8",
+                "{bad}"
+            );
+        }
+        for bad in ["\"three\"", "-1", "2.5"] {
+            let e = parse(&with(bad)).unwrap_err();
+            assert!(
+                matches!(e, ConfigError::Syntax { line: 9, .. }),
+                "{bad}: {e}"
+            );
+            assert!(
+                e.to_string().contains("\"auto\" or a number of materials"),
+                "{bad}: {e}"
+            );
+        }
     }
 
     #[test]

@@ -19,7 +19,7 @@ mod rig;
 
 pub use config::{
     ArmConfig, ArmSource, CameraConfig, CameraSource, Config, ConfigError, ConsoleSection,
-    GpioArmConfig, Overrides, SessionConfig, Units,
+    GpioArmConfig, Materials, Overrides, SessionConfig, Units,
 };
 #[cfg(feature = "serial")]
 pub use console::open_tty;

@@ -267,7 +267,7 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
         positions: positions.clone(),
         exposures_s,
         response,
-        fit: spherefit::fit::FitConfig::default(),
+        fit: cfg.session.materials.fit_config(),
     };
     let mut pipeline = Pipeline::new(header.clone(), plan, &out)?;
 

@@ -72,14 +72,19 @@ fn config(dir: &Path) -> PathBuf {
         }
         if line.starts_with("settle_ms") {
             text.push_str("settle_ms = 20\n");
+        } else if line.starts_with("materials") {
+            // K fixed: these tests are about the commit protocol and the devices, and the
+            // K = 1..4 selection would triple the fit's cost in every run (the crash
+            // campaign runs the session ~1.5 times per trial).
+            text.push_str("materials = 2\n");
         } else {
             text.push_str(line);
             text.push('\n');
         }
     }
     assert!(
-        text.contains("settle_ms = 20"),
-        "rig-pi.toml has no settle_ms"
+        text.contains("settle_ms = 20") && text.contains("materials = 2"),
+        "rig-pi.toml has no settle_ms or no materials"
     );
     let path = dir.join("rig.toml");
     std::fs::write(&path, text).unwrap();

@@ -43,7 +43,7 @@ pub struct Args {
     /// than 5%, and, when the gray card gives the light intensities, keep rho_d + rho_s <= 1
     /// per channel; the sweep stops at the first K that does not), then fitted once more
     /// from scratch on every light. The scores are printed and written to
-    /// materials-selection.json. The rig always uses `auto`.
+    /// materials-selection.json. The rig uses `[session] materials` (default `auto`).
     #[arg(long, default_value_t = crate::cmd::fit::MaterialsArg::Auto)]
     pub materials: crate::cmd::fit::MaterialsArg,
 }
