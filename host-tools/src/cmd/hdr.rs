@@ -8,7 +8,7 @@
 //! while the held frames fit in [`FRAME_CACHE_BYTES`], the response is solved and the held
 //! frames merged, and the frames beyond that bound are decoded again and merged, so memory
 //! stays bounded for any bracket. Frames are decoded on one thread per core (each frame
-//! on one thread, handed over in bracket order; [`for_each_decoded`]), the held frames are
+//! on one thread, handed over in bracket order; `for_each_decoded`), the held frames are
 //! merged in one pass on rayon's pool, and the EXR is written straight from the merged
 //! pixels, its tiles compressed in parallel, while the response files are written on
 //! another thread. Output bytes do not depend on the thread count.
