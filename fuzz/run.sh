@@ -30,11 +30,13 @@ trap 'rm -rf "$logs"' EXIT
 run_one() {
   local t=$1 scratch="$logs/$1.new"
   mkdir -p "$scratch" "corpus/$t"
-  local status=0
+  local status=0 t0
+  t0=$(date +%s)
   cargo +nightly fuzz run "${flags[@]}" "$t" "$scratch" "corpus/$t" -- \
     -max_total_time="$seconds" -timeout=10 -rss_limit_mb=2048 -max_len=65536 \
     -print_final_stats=1 >"$logs/$t.log" 2>&1 || status=$?
   echo "$status" >"$logs/$t.status"
+  echo $(($(date +%s) - t0)) >"$logs/$t.seconds"
   if [ "${KEEP:-0}" = 1 ] && [ "$status" = 0 ]; then
     cargo +nightly fuzz run "${flags[@]}" "$t" "corpus/$t" "$scratch" -- -merge=1 \
       >"$logs/$t.merge" 2>&1 || true
@@ -55,7 +57,7 @@ printf '%-14s %8s %12s %10s %8s  %s\n' target seconds executions exec/s kept res
 for t in $targets; do
   log="$logs/$t.log"
   runs=$(grep -o 'stat::number_of_executed_units: *[0-9]*' "$log" | grep -o '[0-9]*$' || echo 0)
-  secs=$(grep -o 'Done [0-9]* runs in [0-9]* second' "$log" | grep -o 'in [0-9]*' | grep -o '[0-9]*' || echo "$seconds")
+  secs=$(cat "$logs/$t.seconds")
   kept=$(find "corpus/$t" -type f | wc -l)
   status=$(cat "$logs/$t.status")
   if [ "$status" = 0 ]; then

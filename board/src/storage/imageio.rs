@@ -554,6 +554,35 @@ pub fn decode_exr_channels(
                 .map_err(|what| ImageIoError::invalid(path, format!("EXR header: {what}"), None))?;
         }
     }
+    // Every tile must be of the one resolution level read below. The exr crate trusts a
+    // tile's level index (found by fuzz/run.sh, target exr_hdr: a tile of level (0, 16)
+    // fails the crate's debug assertion, and without debug assertions its samples are
+    // read as level 0's). Nothing spherefit or a camera writes is mip- or rip-mapped.
+    file.seek(SeekFrom::Start(0))
+        .map_err(|e| ImageIoError::io(path, "cannot read", e))?;
+    {
+        let chunks = exr::block::read(&mut file, false)
+            .and_then(|r| r.all_chunks(false))
+            .map_err(exr_err)?;
+        for chunk in chunks {
+            if let exr::block::chunk::CompressedBlock::Tile(t) =
+                chunk.map_err(exr_err)?.compressed_block
+            {
+                let level = t.coordinates.level_index;
+                if level != exr::math::Vec2(0, 0) {
+                    return Err(ImageIoError::new(
+                        ErrorKind::Unsupported,
+                        path,
+                        format!(
+                            "EXR tile of resolution level ({}, {}): one level only",
+                            level.0, level.1
+                        ),
+                        None,
+                    ));
+                }
+            }
+        }
+    }
     file.seek(SeekFrom::Start(0))
         .map_err(|e| ImageIoError::io(path, "cannot read", e))?;
     let image = read()
@@ -704,6 +733,18 @@ fn hdr_from_channels(path: &Path, (w, h, channels): ExrChannels) -> Result<HdrIm
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Found by `fuzz/run.sh` (target exr_hdr): a tiled EXR with a tile of another
+    /// resolution level than the image has. Kept in the fuzz corpus; refused, no panic.
+    #[test]
+    fn an_exr_tile_of_another_resolution_level_is_refused() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../fuzz/corpus/exr_hdr/tile-level-0-16.exr");
+        let bytes = std::fs::read(&path).unwrap();
+        let e = decode_hdr_exr(std::io::Cursor::new(bytes), &path).unwrap_err();
+        assert_eq!(e.kind(), ErrorKind::Unsupported, "{e}");
+        assert!(e.to_string().contains("resolution level (0, 16)"), "{e}");
+    }
 
     #[test]
     fn png_round_trips_8_and_16_bit() {
