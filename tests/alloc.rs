@@ -84,6 +84,16 @@ fn table_response() -> Response {
 #[test]
 fn hdr_push_allocates_once_per_accumulator_and_never_per_frame_or_pixel() {
     let times = [0.001, 0.004, 0.016, 0.064, 0.256];
+    // With the core's `parallel` feature (on in this workspace) the first parallel pass of
+    // the process builds rayon's global pool and its threads (35 allocations measured): a
+    // one-time cost of the process, not of an accumulator, a frame or a pixel. Paid here.
+    {
+        let data = frame(640, 480, 8, 0);
+        let view = FrameView::new_checked(&data, 640, 480, 3, 8).unwrap();
+        let mut warm = HdrAccumulator::new(640, 480);
+        warm.push(&view, times[0], &table_response()).unwrap();
+        let _ = warm.finish();
+    }
     let mut first_push = Vec::new();
     for (w, h) in [(64, 48), (640, 480)] {
         for (bits, response) in [(8u8, table_response()), (16, Response::linear(16))] {
