@@ -578,20 +578,21 @@ mod tests {
     use super::*;
     use spherefit::fit::FitConfig;
 
-    /// A 12×10 image with a small orthographic sphere, one Ward material, 4 lights.
-    fn tiny() -> (Fitter, Vec<usize>, usize, usize) {
-        let (w, h) = (12usize, 10usize);
-        let truth = Ward {
-            rho_d: [0.5, 0.4, 0.3],
-            rho_s: [0.2; 3],
-            beta: 0.2,
-        };
+    /// The points of an orthographic unit sphere of radius `r` px centred at (`cx`, `cy`) in
+    /// a `w`×`h` image (pixel centres with r² < 0.95), and their row-major pixel indices.
+    fn sphere_grid(
+        w: usize,
+        h: usize,
+        cx: f64,
+        cy: f64,
+        r: f64,
+    ) -> (Vec<SurfacePoint>, Vec<usize>) {
         let mut pts = Vec::new();
         let mut pix = Vec::new();
         for row in 0..h {
             for col in 0..w {
-                let x = (col as f64 + 0.5 - 6.0) / 4.5;
-                let y = -(row as f64 + 0.5 - 5.0) / 4.5;
+                let x = (col as f64 + 0.5 - cx) / r;
+                let y = -(row as f64 + 0.5 - cy) / r;
                 let r2 = x * x + y * y;
                 if r2 < 0.95 {
                     pts.push(SurfacePoint {
@@ -603,6 +604,18 @@ mod tests {
                 }
             }
         }
+        (pts, pix)
+    }
+
+    /// A 12×10 image with a small orthographic sphere, one Ward material, 4 lights.
+    fn tiny() -> (Fitter, Vec<usize>, usize, usize) {
+        let (w, h) = (12usize, 10usize);
+        let truth = Ward {
+            rho_d: [0.5, 0.4, 0.3],
+            rho_s: [0.2; 3],
+            beta: 0.2,
+        };
+        let (pts, pix) = sphere_grid(w, h, 6.0, 5.0, 4.5);
         let cfg = FitConfig {
             materials: 2,
             ..FitConfig::default()
@@ -646,26 +659,14 @@ mod tests {
                 beta: 0.3,
             },
         ];
-        let mut pts = Vec::new();
-        let mut pix = Vec::new();
-        let mut gam = Vec::new();
-        for row in 0..h {
-            for col in 0..w {
-                let x = (col as f64 + 0.5 - 8.0) / 6.5;
-                let y = -(row as f64 + 0.5 - 7.0) / 6.5;
-                let r2 = x * x + y * y;
-                if r2 < 0.95 {
-                    pts.push(SurfacePoint {
-                        normal: [x, y, (1.0 - r2).sqrt()],
-                        view: [0.0, 0.0, 1.0],
-                        position: [0.0; 3],
-                    });
-                    pix.push(row * w + col);
-                    let t = (0.5 - 2.0 * x).clamp(0.0, 1.0);
-                    gam.push([t, 1.0 - t]);
-                }
-            }
-        }
+        let (pts, pix) = sphere_grid(w, h, 8.0, 7.0, 6.5);
+        let gam: Vec<[f64; 2]> = pts
+            .iter()
+            .map(|p| {
+                let t = (0.5 - 2.0 * p.normal[0]).clamp(0.0, 1.0);
+                [t, 1.0 - t]
+            })
+            .collect();
         let mut f = Fitter::new(FitConfig::default(), pts.clone()).unwrap();
         for d in [
             [0.0, 0.0, 1.0],
