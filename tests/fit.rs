@@ -649,3 +649,113 @@ fn diligent_ball_cli_default_options_holdout_odd() {
         assert!(out.join(f).is_file(), "no {f}");
     }
 }
+
+/// [`Fitter::design`]'s prediction, against what adding each light does: the relative σ it
+/// predicts for a candidate light and the one the covariance reports after the light was
+/// added and the fit updated, per parameter, as a ratio predicted / after (per-sample
+/// noise, as `material.json` reports). Measured on this scene (4 lights fitted, 8
+/// candidates, 14 parameters; print with `cargo test -p spherefit-host --test tests
+/// design_predicts -- --nocapture`): per parameter 0.52–1.46 (the after-the-fact σ is
+/// itself an estimate from each sample's own residual), the largest relative σ (what the
+/// plan decides by) within 12%. The bounds: per parameter 0.5–2, the largest ±25%.
+const TOL_DESIGN_RATIO: (f64, f64) = (0.5, 2.0);
+/// Predicted / after for the largest relative σ of each candidate.
+const TOL_DESIGN_WORST: f64 = 0.25;
+/// The candidate predicted best must be among the best after the fact: its worst relative σ
+/// after adding it at most this factor above the best candidate's.
+const TOL_DESIGN_CHOICE: f64 = 1.25;
+
+#[test]
+fn design_predicts_the_uncertainty_a_light_adds() {
+    use spherefit::fit::{worst, SampleRange};
+    let sc = scene(12, 24, 5);
+    let valid = vec![true; sc.points.len()];
+    let mut f = Fitter::new(FitConfig::default(), sc.points.clone()).unwrap();
+    for l in 0..4 {
+        f.push_light(sc.lights[l], &sc.obs[l], &valid).unwrap();
+    }
+    f.refit().unwrap();
+    let cov = f.covariance(NoiseModel::PerSample).unwrap();
+    let cands: Vec<LightSource> = sc.lights[4..].to_vec();
+    let design = f.design(&cov, &cands, SampleRange::ALL).unwrap();
+    // With no light added the prediction is the covariance itself.
+    let e = f.estimate().unwrap().clone();
+    for m in 0..2 {
+        let s = cov.sigma(m).unwrap();
+        let vals = [
+            e.materials[m].rho_d,
+            e.materials[m].rho_s,
+            [e.materials[m].beta; 3],
+        ];
+        let sig = [s.rho_d, s.rho_s, [s.beta; 3]];
+        for j in 0..7 {
+            let (g, c) = (j / 3, j % 3);
+            let want = sig[g.min(2)][if j == 6 { 0 } else { c }]
+                / vals[g.min(2)][if j == 6 { 0 } else { c }].abs();
+            let got = design.now[7 * m + j];
+            assert!(
+                (got / want - 1.0).abs() < 1e-9,
+                "material {m} parameter {j}: now {got} vs covariance {want}"
+            );
+        }
+    }
+    println!("candidate: samples, predicted worst rel sigma, after, ratio range over parameters");
+    let mut after_worst = Vec::new();
+    for (ci, d) in design.candidates.iter().enumerate() {
+        let mut g = f.clone();
+        g.add_light(cands[ci], &sc.obs[4 + ci], &valid).unwrap();
+        let c2 = g.covariance(NoiseModel::PerSample).unwrap();
+        let e2 = g.estimate().unwrap();
+        let mut rel = vec![0.0; 14];
+        for m in 0..2 {
+            let s = c2.sigma(m).unwrap();
+            let mt = &e2.materials[m];
+            for c in 0..3 {
+                rel[7 * m + c] = s.rho_d[c] / mt.rho_d[c].abs();
+                rel[7 * m + 3 + c] = s.rho_s[c] / mt.rho_s[c].abs();
+            }
+            rel[7 * m + 6] = s.beta / mt.beta.abs();
+        }
+        // Materials may come back in the other order after the update.
+        let swapped = (e2.materials[0].rho_d[0] - e.materials[1].rho_d[0]).abs()
+            < (e2.materials[0].rho_d[0] - e.materials[0].rho_d[0]).abs();
+        if swapped {
+            rel.rotate_left(7);
+        }
+        let ratios: Vec<f64> = (0..14).map(|j| d.rel_sigma[j] / rel[j]).collect();
+        let (lo, hi) = ratios
+            .iter()
+            .fold((f64::INFINITY, 0.0f64), |(a, b), &r| (a.min(r), b.max(r)));
+        println!(
+            "{ci}: {} samples, predicted {:.4}, after {:.4}, ratios {lo:.3}..{hi:.3}",
+            d.samples,
+            d.worst().0,
+            worst(&rel).0
+        );
+        assert!(
+            lo >= TOL_DESIGN_RATIO.0 && hi <= TOL_DESIGN_RATIO.1,
+            "candidate {ci}: predicted/after ratios {lo}..{hi}"
+        );
+        assert!(
+            (d.worst().0 / worst(&rel).0 - 1.0).abs() <= TOL_DESIGN_WORST,
+            "candidate {ci}: largest relative sigma predicted {} after {}",
+            d.worst().0,
+            worst(&rel).0
+        );
+        after_worst.push(worst(&rel).0);
+    }
+    let chosen = (0..cands.len())
+        .min_by(|&a, &b| {
+            design.candidates[a]
+                .worst()
+                .0
+                .total_cmp(&design.candidates[b].worst().0)
+        })
+        .unwrap();
+    let best = after_worst.iter().cloned().fold(f64::INFINITY, f64::min);
+    println!(
+        "chosen {chosen}: after {:.4}, best after {best:.4}",
+        after_worst[chosen]
+    );
+    assert!(after_worst[chosen] <= TOL_DESIGN_CHOICE * best);
+}

@@ -55,7 +55,7 @@ use alloc::vec::Vec;
 use nalgebra::DMatrix;
 
 /// Largest number of BRDF parameters.
-const NF_MAX: usize = 7 * MAX_MATERIALS;
+pub(super) const NF_MAX: usize = 7 * MAX_MATERIALS;
 
 /// The upper tail of the scale convention's percentile (99.5th).
 const SCALE_TAIL: f64 = 0.005;
@@ -95,6 +95,15 @@ pub struct Covariance {
     pub scale_variance: Vec<f64>,
     /// The noise model used.
     pub noise: NoiseModel,
+    /// The gauge's first-order term `u` (K × nf, free parameters), for predictions
+    /// ([`Fitter::design`]).
+    pub(super) gauge: Vec<f64>,
+    /// The sandwich's meat over the BRDF points (nf × nf, free parameters).
+    pub(super) meat: Vec<f64>,
+    /// The samples' noise variance as a function of the predicted radiance `p`,
+    /// `a + b p²` (least squares on each sample's `r² / (1 − h)`; both ≥ 0), for
+    /// predictions.
+    pub(super) noise_curve: [f64; 2],
 }
 
 /// Standard deviations of one material's parameters.
@@ -126,14 +135,18 @@ impl Covariance {
 }
 
 /// One point's linearisation at the estimate.
-struct PixelLin {
-    act: heapless::Vec<usize, MAX_MATERIALS>,
+pub(super) struct PixelLin {
+    pub(super) act: heapless::Vec<usize, MAX_MATERIALS>,
     /// G_S⁻¹ (s × s).
-    ginv: [[f64; MAX_MATERIALS]; MAX_MATERIALS],
+    pub(super) ginv: [[f64; MAX_MATERIALS]; MAX_MATERIALS],
     /// D = G_S⁻¹ A_Sᵀ B (s × nf) = −∂γ_S/∂α.
-    d: [[f64; NF_MAX]; MAX_MATERIALS],
+    pub(super) d: [[f64; NF_MAX]; MAX_MATERIALS],
     /// A_Sᵀ diag(r² / (1 − h)) A_S (s × s).
     meat: [[f64; MAX_MATERIALS]; MAX_MATERIALS],
+    /// G_S = A_Sᵀ A_S (s × s): what a new light's rows add to (`design.rs`).
+    pub(super) g: [[f64; MAX_MATERIALS]; MAX_MATERIALS],
+    /// C = A_Sᵀ B (s × nf).
+    pub(super) c: [[f64; NF_MAX]; MAX_MATERIALS],
 }
 
 impl PixelLin {
@@ -167,6 +180,9 @@ impl PixelLin {
     }
 }
 
+/// What [`Fitter::linearise`] calls per usable sample channel: `(J_i, r_i, h_i, p_i)`.
+pub(super) type SampleRow<'a> = dyn FnMut(&[f64], f64, f64, f64) + 'a;
+
 /// Sums of the pass over the BRDF points.
 struct Information {
     h: Vec<f64>,
@@ -174,6 +190,8 @@ struct Information {
     sq_res: f64,
     rows: f64,
     weights: f64,
+    /// Sums for the noise model `r²/(1 − h) ≈ a + b p²`: n, Σx, Σx², Σy, Σxy (x = p²).
+    noise: [f64; 5],
 }
 
 impl Fitter {
@@ -224,7 +242,8 @@ impl Fitter {
             let start = range.start;
             let mut buf = Buffers::default();
             for i in range {
-                if let Some(px) = self.linearise(i, mats, w, &slot, nf, &mut buf, &mut |_, _, _| {})
+                if let Some(px) =
+                    self.linearise(i, mats, w, &slot, nf, &mut buf, &mut |_, _, _, _| {})
                 {
                     let cov = px.noise_cov(noise, sigma2);
                     for (a, &m) in px.act.iter().enumerate() {
@@ -271,7 +290,8 @@ impl Fitter {
                 if !(0..k).any(|m| near(i, m)) {
                     continue;
                 }
-                if let Some(px) = self.linearise(i, mats, w, &slot, nf, &mut buf, &mut |_, _, _| {})
+                if let Some(px) =
+                    self.linearise(i, mats, w, &slot, nf, &mut buf, &mut |_, _, _, _| {})
                 {
                     for (a, &m) in px.act.iter().enumerate() {
                         if near(i, m) {
@@ -306,50 +326,13 @@ impl Fitter {
 
         // 4. The parameter covariance: a generalised inverse off the scale directions, the
         // noise model, then the gauge.
-        let mut nraw = DMatrix::<f64>::zeros(nf, k);
-        for m in 0..k {
-            for c in 0..3 {
-                let jd = slot[7 * m + c];
-                if jd != usize::MAX {
-                    nraw[(jd, m)] = mats[m].rho_d[c];
-                }
-                let js = slot[7 * m + 3 + c];
-                if js != usize::MAX {
-                    nraw[(js, m)] = mats[m].rho_s[c];
-                }
-            }
-        }
-        let mut nh = nraw.clone();
-        for m in 0..k {
-            let norm = nh.column(m).norm();
-            if norm > 0.0 {
-                nh.column_mut(m).scale_mut(1.0 / norm);
-            }
-        }
+        let nraw = scale_directions(mats, &slot, nf);
         let h = DMatrix::from_row_slice(nf, nf, &info.h);
-        let proj = DMatrix::<f64>::identity(nf, nf) - &nh * nh.transpose();
-        let php = &proj * &h * &proj;
-        let c0 = (0..nf).map(|j| h[(j, j)]).sum::<f64>() / nf as f64;
-        if !(c0 > 0.0 && c0.is_finite()) {
-            return None;
-        }
-        let reg = &php + &nh * nh.transpose() * c0;
-        let hinv = reg.cholesky()?.inverse();
-        let hg = &proj * hinv * &proj;
-        let ctheta = match noise {
-            NoiseModel::Uniform => &hg * sigma2,
-            NoiseModel::PerSample => {
-                let m = DMatrix::from_row_slice(nf, nf, &info.meat);
-                &hg * (&proj * m * &proj) * &hg
-            }
+        let spread = match noise {
+            NoiseModel::Uniform => Spread::Uniform(sigma2),
+            NoiseModel::PerSample => Spread::Sandwich(DMatrix::from_row_slice(nf, nf, &info.meat)),
         };
-        let umat = DMatrix::from_row_slice(k, nf, &u);
-        let t = DMatrix::<f64>::identity(nf, nf) + &nraw * &umat;
-        let mut cstar = &t * &ctheta * t.transpose();
-        for m in 0..k {
-            let col = nraw.column(m);
-            cstar += col * col.transpose() * scale_variance[m];
-        }
+        let (ctheta, cstar) = gauge_covariance(&h, &nraw, &u, &scale_variance, &spread)?;
         let full = 7 * k;
         let mut brdf = vec![0.0f64; full * full];
         let mut information = vec![0.0f64; full * full];
@@ -367,7 +350,8 @@ impl Fitter {
             let mut buf = Buffers::default();
             let mut g = [0.0f64; NF_MAX];
             for i in range {
-                let Some(px) = self.linearise(i, mats, w, &slot, nf, &mut buf, &mut |_, _, _| {})
+                let Some(px) =
+                    self.linearise(i, mats, w, &slot, nf, &mut buf, &mut |_, _, _, _| {})
                 else {
                     continue;
                 };
@@ -398,6 +382,9 @@ impl Fitter {
             dof,
             scale_variance,
             noise,
+            gauge: u,
+            meat: info.meat,
+            noise_curve: noise_curve(&info.noise, sigma2),
         })
     }
 
@@ -417,15 +404,21 @@ impl Fitter {
                 sq_res: 0.0,
                 rows: 0.0,
                 weights: 0.0,
+                noise: [0.0; 5],
             };
             let mut buf = Buffers::default();
             for &i in &pts[par::block_range(b, pts.len())] {
                 let (h, meat, sq, rows) =
                     (&mut out.h, &mut out.meat, &mut out.sq_res, &mut out.rows);
-                let px = self.linearise(i, mats, w, slot, nf, &mut buf, &mut |j, r, lev| {
+                let noise = &mut out.noise;
+                let px = self.linearise(i, mats, w, slot, nf, &mut buf, &mut |j, r, lev, p| {
                     *sq += r * r;
                     *rows += 1.0;
                     let wr = r * r / (1.0 - lev).max(1e-3);
+                    let x = p * p;
+                    for (s, v) in noise.iter_mut().zip([1.0, x, x * x, wr, wr * x]) {
+                        *s += v;
+                    }
                     for a in 0..nf {
                         if j[a] == 0.0 {
                             continue;
@@ -448,6 +441,7 @@ impl Fitter {
             sq_res: 0.0,
             rows: 0.0,
             weights: 0.0,
+            noise: [0.0; 5],
         };
         for p in parts {
             for (o, v) in out.h.iter_mut().zip(&p.h) {
@@ -459,17 +453,20 @@ impl Fitter {
             out.sq_res += p.sq_res;
             out.rows += p.rows;
             out.weights += p.weights;
+            for (o, v) in out.noise.iter_mut().zip(&p.noise) {
+                *o += v;
+            }
         }
         out
     }
 
     /// Point `i`'s linearisation at (mats, w), its support from `w`; calls
-    /// `row(J_i, r_i, h_i)` for each of its usable sample channels (projected row, residual,
-    /// leverage in the weight solve). `None` for a point without usable samples, without
+    /// `row(J_i, r_i, h_i, p_i)` for each of its usable sample channels (projected row,
+    /// residual, leverage in the weight solve, predicted radiance). `None` for a point without usable samples, without
     /// support, or whose support's Gram matrix is singular (its rows are still visited,
     /// unprojected: with an empty support they are 0).
     #[allow(clippy::too_many_arguments)]
-    fn linearise(
+    pub(super) fn linearise(
         &self,
         i: usize,
         mats: &[Ward],
@@ -477,7 +474,7 @@ impl Fitter {
         slot: &[usize; NF_MAX],
         nf: usize,
         buf: &mut Buffers,
-        row: &mut dyn FnMut(&[f64], f64, f64),
+        row: &mut SampleRow<'_>,
     ) -> Option<PixelLin> {
         let k = mats.len();
         let n = self.points.len();
@@ -590,17 +587,109 @@ impl Fitter {
                         meat[a][b] += av[a] * av[b] * wr;
                     }
                 }
-                row(&jrow[..nf], res, lev);
+                row(&jrow[..nf], res, lev, pred);
             }
         }
         if s == 0 {
             return None;
         }
-        Some(PixelLin { act, ginv, d, meat })
+        Some(PixelLin {
+            act,
+            ginv,
+            d,
+            meat,
+            g: gs,
+            c: cm,
+        })
     }
 }
 
-const ZERO_GRAD: RadianceGrad = RadianceGrad {
+/// `a + b p²` fitted by least squares to the sums `[n, Σx, Σx², Σy, Σxy]` (x = p²), both
+/// clamped at 0; the uniform `sigma2` when the fit is degenerate.
+fn noise_curve(s: &[f64; 5], sigma2: f64) -> [f64; 2] {
+    let [n, sx, sxx, sy, sxy] = *s;
+    let det = n * sxx - sx * sx;
+    if !(n > 2.0 && det > 0.0 && det.is_finite()) {
+        return [sigma2, 0.0];
+    }
+    let b = ((n * sxy - sx * sy) / det).max(0.0);
+    let a = ((sy - b * sx) / n).max(0.0);
+    if a == 0.0 && b == 0.0 {
+        return [sigma2, 0.0];
+    }
+    [a, b]
+}
+
+/// How the samples' noise enters the parameter covariance.
+pub(super) enum Spread {
+    /// One variance for every sample channel.
+    Uniform(f64),
+    /// The sandwich's meat `Σ J_iᵀ J_i r_i² / (1 − h_i)` (nf × nf).
+    Sandwich(DMatrix<f64>),
+}
+
+/// Each material's scale direction `n_m = (ρd_m, ρs_m, 0)` in the free parameters (nf × K).
+pub(super) fn scale_directions(mats: &[Ward], slot: &[usize; NF_MAX], nf: usize) -> DMatrix<f64> {
+    let k = mats.len();
+    let mut nraw = DMatrix::<f64>::zeros(nf, k);
+    for m in 0..k {
+        for c in 0..3 {
+            let jd = slot[7 * m + c];
+            if jd != usize::MAX {
+                nraw[(jd, m)] = mats[m].rho_d[c];
+            }
+            let js = slot[7 * m + 3 + c];
+            if js != usize::MAX {
+                nraw[(js, m)] = mats[m].rho_s[c];
+            }
+        }
+    }
+    nraw
+}
+
+/// From the information `h` (nf × nf, singular along the scale directions `nraw`): the
+/// covariance `C` of the free parameters (a generalised inverse off the scale directions,
+/// the noise as `spread`) and the delivered parameters' `T C Tᵀ + Σ_m var(e_m) n_m n_mᵀ`
+/// (module doc); `None` when `h` cannot be inverted off the scale directions.
+pub(super) fn gauge_covariance(
+    h: &DMatrix<f64>,
+    nraw: &DMatrix<f64>,
+    u: &[f64],
+    scale_variance: &[f64],
+    spread: &Spread,
+) -> Option<(DMatrix<f64>, DMatrix<f64>)> {
+    let (nf, k) = (nraw.nrows(), nraw.ncols());
+    let mut nh = nraw.clone();
+    for m in 0..k {
+        let norm = nh.column(m).norm();
+        if norm > 0.0 {
+            nh.column_mut(m).scale_mut(1.0 / norm);
+        }
+    }
+    let proj = DMatrix::<f64>::identity(nf, nf) - &nh * nh.transpose();
+    let php = &proj * h * &proj;
+    let c0 = (0..nf).map(|j| h[(j, j)]).sum::<f64>() / nf as f64;
+    if !(c0 > 0.0 && c0.is_finite()) {
+        return None;
+    }
+    let reg = &php + &nh * nh.transpose() * c0;
+    let hinv = reg.cholesky()?.inverse();
+    let hg = &proj * hinv * &proj;
+    let ctheta = match spread {
+        Spread::Uniform(sigma2) => &hg * *sigma2,
+        Spread::Sandwich(m) => &hg * (&proj * m * &proj) * &hg,
+    };
+    let umat = DMatrix::from_row_slice(k, nf, u);
+    let t = DMatrix::<f64>::identity(nf, nf) + nraw * &umat;
+    let mut cstar = &t * &ctheta * t.transpose();
+    for m in 0..k {
+        let col = nraw.column(m);
+        cstar += col * col.transpose() * scale_variance[m];
+    }
+    Some((ctheta, cstar))
+}
+
+pub(super) const ZERO_GRAD: RadianceGrad = RadianceGrad {
     value: [0.0; 3],
     d_rho_d: [0.0; 3],
     d_rho_s: [0.0; 3],
@@ -609,13 +698,13 @@ const ZERO_GRAD: RadianceGrad = RadianceGrad {
 
 /// Per-point scratch, reused across the points of a block.
 #[derive(Default)]
-struct Buffers {
+pub(super) struct Buffers {
     samples: Vec<(Geometry, [f64; 3], [f32; 3])>,
     rgs: Vec<[RadianceGrad; MAX_MATERIALS]>,
 }
 
 /// The fixed-γ Jacobian row of channel `c` of one sample (free-parameter slots).
-fn fixed_row(
+pub(super) fn fixed_row(
     out: &mut [f64],
     r: &[RadianceGrad; MAX_MATERIALS],
     gamma: &[f64],

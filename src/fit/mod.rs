@@ -61,6 +61,9 @@
 //!   BRDF parameters and every weight's σ at the current estimate, from the projected
 //!   normal equations, in the scale convention's gauge (its null direction removed, the
 //!   percentile's own noise added); computed on demand, never during an update.
+//! - **Design** ([`Fitter::design`], `design.rs`): the same uncertainty predicted for each of
+//!   a set of candidate lights, from the rows the estimate predicts at each (highlights where
+//!   the estimate puts them, clipped and dark samples left out): where to put the next light.
 //! - **Blocks** (`crate::par`): the per-point passes (the LM's normal equations and cost in
 //!   closed form per point, the weight solves, the objective) run over fixed blocks of
 //!   points, on a thread pool with the `parallel` feature, and are summed in block order.
@@ -88,11 +91,13 @@
 
 mod brdf;
 mod covariance;
+mod design;
 mod init;
 mod select;
 mod weights;
 
 pub use covariance::{Covariance, MaterialSigma, NoiseModel};
+pub use design::{worst, Design, LightDesign, SampleRange};
 pub use select::{max_energy, MaterialScore, SelectOptions, Selection};
 
 pub use crate::geometry::{LightSource, SurfacePoint, LIT_COS_MIN};

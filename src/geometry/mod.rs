@@ -7,6 +7,8 @@
 //! - [`find_circles`] (`detect.rs`): bright discs in an HDR image.
 //! - [`PixelMask`], [`masks`], [`components`], [`mask_edge_points`] (`mask.rs`).
 //! - [`LightSource`], [`SurfacePoint`] (`light.rs`): a light and a fitted point.
+//! - [`LightPath`] (`path.rs`): where the light goes as the arm moves, fitted from the
+//!   calibrated positions.
 //!
 //! Frames and units:
 //! - Pixel coordinates are (column, row), origin at the top-left corner of the top-left
@@ -30,6 +32,7 @@ mod circle;
 mod detect;
 mod light;
 mod mask;
+mod path;
 mod sphere;
 
 pub use camera::{Camera, Intrinsics};
@@ -38,4 +41,5 @@ pub use detect::{find_circles, luminance, DetectParams, DetectedCircle, DIM_LIMB
 pub use light::{LightSource, SurfacePoint, LIT_COS_MIN};
 pub(crate) use mask::neighbours4;
 pub use mask::{components, mask_edge_points, masks, PixelMask};
+pub use path::{LightPath, PATH_MIN_POINTS};
 pub use sphere::{sphere_from_circle, sphere_from_outline, surface, Sphere, SurfaceHit};
