@@ -74,6 +74,7 @@ fn args(config: &str, src: &Path, arm: Option<&str>, out: &Path, resume: bool) -
         console: None,
         out: Some(out.to_path_buf()),
         resume,
+        plan: None,
     }
 }
 
@@ -592,6 +593,7 @@ fn session_example_configs_parse_and_take_the_overrides() {
             console: Some("/dev/ttyS9".into()),
             out: Some("/tmp/x".into()),
             resume: false,
+            plan: None,
         };
         let cfg = app::load_config(&a).unwrap();
         assert_eq!(
@@ -619,6 +621,7 @@ fn session_example_configs_parse_and_take_the_overrides() {
             console: None,
             out: None,
             resume: false,
+            plan: None,
         };
         app::load_config(&plain).unwrap();
     }
@@ -847,6 +850,7 @@ fn ramp_plan(dir: &Path) -> (Header, Plan) {
         m.header.clone(),
         Plan {
             positions,
+            adaptive: None,
             exposures_s,
             response: ResponsePlan::Linear,
             fit: FitConfig::default(),
@@ -954,6 +958,7 @@ fn session_pipeline_keeps_per_light_only_the_regions_the_layout_reads() {
     let (positions, exposures_s) = replay::plan_of(&m);
     let plan = Plan {
         positions,
+        adaptive: None,
         exposures_s,
         response: ResponsePlan::default_for(m.header.camera.bit_depth),
         fit: FitConfig {

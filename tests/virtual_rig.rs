@@ -41,6 +41,7 @@ fn args(config: &Path, camera: &str, out: &Path) -> RigArgs {
         console: None,
         out: Some(out.to_path_buf()),
         resume: false,
+        plan: None,
     }
 }
 
@@ -252,4 +253,107 @@ fn virtual_rig_abort_then_resume_gives_the_same_frames_and_material() {
         &out,
         "the resumed virtual rig against synth's replay",
     );
+}
+
+/// `board/rig-virtual-adaptive.toml` with K = 2 (the selection would triple the fit's time)
+/// and the given target and most positions, written into `dir`.
+fn adaptive_config(dir: &util::Dir, target: f64, max: usize) -> PathBuf {
+    let text = std::fs::read_to_string(board_file("rig-virtual-adaptive.toml")).unwrap();
+    let text = text
+        .replace(
+            "target_rel_sigma = 0.01",
+            &format!("target_rel_sigma = {target:?}"),
+        )
+        .replace("max_positions = 12", &format!("max_positions = {max}"))
+        .replace("materials = \"auto\"", "materials = 2");
+    assert!(text.contains(&format!("max_positions = {max}")), "{text}");
+    dir.write(format!("adaptive-{max}.toml"), &text)
+}
+
+/// The adaptive plan (issue 14 item 3) on the virtual rig: the opening positions, then each
+/// one chosen by the predicted uncertainty among the candidates, noted in the recording and
+/// in `plan.json`, shown on the console; `spherefit replay` of the recording makes the same
+/// choices (its replay devices refuse any other position) and gives the same outputs byte
+/// for byte, whether the plan ran to `max_positions` or stopped at its target.
+#[test]
+fn virtual_rig_adaptive_plan_chooses_notes_and_replays_the_same() {
+    let tmp = util::Dir::new();
+    let scene = tmp.write("scene.toml", SCENE);
+    let camera = format!("synth:{}", scene.display());
+    let mut outputs = FIT_OUTPUTS.to_vec();
+    outputs.push("plan.json");
+    // (target, most positions, positions expected): a target no σ reaches runs to the
+    // cap; one every σ is under already stops after the opening positions.
+    for (target, max, expect) in [(1e-6, 5, 5), (0.5, 6, 3)] {
+        let cfg = adaptive_config(&tmp, target, max);
+        let out = tmp.path().join(format!("rig-{max}"));
+        let (h, transcript) = hooks();
+        let report = app::run_with(&args(&cfg, &camera, &out), h)
+            .unwrap_or_else(|e| panic!("{}\n{}", OneLine(&e), transcript.text()));
+        let t = transcript.text();
+        assert_eq!(report.outcome, Outcome::Completed, "{t}");
+        assert_eq!((report.committed, report.planned), (expect, max), "{t}");
+
+        let m = read_manifest(&out.join("recording")).unwrap();
+        let plan = m.header.plan.clone().expect("header.plan in the recording");
+        assert_eq!(plan.opening, vec![-60.0, 0.0, 60.0]);
+        assert_eq!((plan.max_positions, plan.target_rel_sigma), (max, target));
+        for (k, p) in m.positions.iter().enumerate() {
+            let chosen = p.chosen.as_ref().expect("positions[k].chosen");
+            if k < 3 {
+                assert_eq!(
+                    (chosen.reason.as_str(), p.commanded),
+                    ("opening", plan.opening[k])
+                );
+            } else {
+                assert_eq!(chosen.reason, "predicted", "position {k}: {chosen:?}");
+                assert!(plan.candidates.contains(&p.commanded), "{}", p.commanded);
+                let (now, after) = (
+                    chosen.worst_rel_sigma.unwrap(),
+                    chosen.predicted_rel_sigma.unwrap(),
+                );
+                assert!(
+                    after < now,
+                    "position {k}: predicted {after} not below {now}"
+                );
+            }
+        }
+        let pj = util::read_json(&out.join("plan.json"));
+        let decisions = pj["positions"].as_array().unwrap();
+        assert_eq!(decisions.len(), expect);
+        if expect > 3 {
+            // Every decision after the opening scored the candidates left, and chose the
+            // best predicted one.
+            let d = &decisions[3];
+            let scored = d["candidates"].as_array().unwrap();
+            assert!(scored.len() > 10, "{d}");
+            let best = scored
+                .iter()
+                .filter(|c| c["samples"].as_u64().unwrap() > 0)
+                .map(|c| c["predicted_rel_sigma"].as_f64().unwrap())
+                .fold(f64::INFINITY, f64::min);
+            assert_eq!(d["predicted_rel_sigma"].as_f64().unwrap(), best);
+            assert!(t.contains("event=plan") && t.contains("predicted"), "{t}");
+            assert!(
+                pj["stopped"].as_str().unwrap().contains("max_positions"),
+                "{pj}"
+            );
+        } else {
+            assert!(
+                pj["stopped"].as_str().unwrap().contains("target reached"),
+                "{pj}"
+            );
+            assert!(t.contains("stop: target reached"), "{t}");
+        }
+
+        let replayed = tmp.path().join(format!("replay-{max}"));
+        util::replay(&out.join("recording"), &replayed, &["--materials", "2"]);
+        for name in &outputs {
+            let read = |d: &Path| std::fs::read(d.join(name)).unwrap();
+            assert!(
+                read(&out) == read(&replayed),
+                "max {max}: {name} differs between the rig and its replay"
+            );
+        }
+    }
 }

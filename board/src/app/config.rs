@@ -410,8 +410,86 @@ pub struct SessionConfig {
     /// session run with `materials = N`.
     #[serde(default)]
     pub materials: Materials,
+    /// `"fixed"` (the default: `positions` is the plan) or `"adaptive"`: `positions` are
+    /// the opening ones (at least 3), then each next position is the candidate the fit
+    /// predicts to lower the largest relative σ of the ρ's and β's most, until every one
+    /// is at most `target_rel_sigma` or `max_positions` were taken.
+    #[serde(default)]
+    pub plan: PlanKind,
+    /// Adaptive plan: the candidates' span `[from, to]`, arm units (default: the span of
+    /// `positions`).
+    #[serde(default)]
+    pub candidates: Option<[f64; 2]>,
+    /// Adaptive plan: the candidates' spacing in arm units (default 2.5).
+    #[serde(default = "default_candidate_step")]
+    pub candidate_step: f64,
+    /// Adaptive plan: stop once every ρ and β has relative σ at most this (default 0.01).
+    #[serde(default = "default_target_rel_sigma")]
+    pub target_rel_sigma: f64,
+    /// Adaptive plan: most positions, the opening ones included (default 12).
+    #[serde(default = "default_max_positions")]
+    pub max_positions: usize,
     /// Recording and output directory.
     pub out: PathBuf,
+}
+
+fn default_candidate_step() -> f64 {
+    2.5
+}
+fn default_target_rel_sigma() -> f64 {
+    0.01
+}
+fn default_max_positions() -> usize {
+    12
+}
+
+/// `[session] plan`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PlanKind {
+    /// `positions` is the plan.
+    #[default]
+    Fixed,
+    /// Opening `positions`, then chosen by the predicted uncertainty.
+    Adaptive,
+}
+
+impl SessionConfig {
+    /// The adaptive plan this section describes, `None` for a fixed plan: the candidates
+    /// every `candidate_step` from `candidates[0]` to `candidates[1]` (both ends included
+    /// when the step divides the span).
+    pub fn adaptive(&self) -> Option<crate::storage::AdaptivePlan> {
+        if self.plan != PlanKind::Adaptive {
+            return None;
+        }
+        let lo = self.positions.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = self
+            .positions
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max);
+        let [from, to] = self.candidates.unwrap_or([lo, hi]);
+        let (from, to) = (from.min(to), from.max(to));
+        let count = ((to - from) / self.candidate_step + 1e-9).floor() as usize + 1;
+        let candidates = (0..count)
+            .map(|i| from + i as f64 * self.candidate_step)
+            .collect();
+        Some(crate::storage::AdaptivePlan {
+            opening: self.positions.clone(),
+            candidates,
+            target_rel_sigma: self.target_rel_sigma,
+            max_positions: self.max_positions,
+        })
+    }
+
+    /// Every position the session may visit: the fixed list, or an adaptive plan's opening
+    /// positions and candidates (what the arm's travel must hold).
+    pub fn reachable(&self) -> Vec<f64> {
+        match self.adaptive() {
+            None => self.positions.clone(),
+            Some(a) => a.opening.iter().chain(&a.candidates).copied().collect(),
+        }
+    }
 }
 
 /// `[session] materials`: `"auto"` or a fixed K.
@@ -479,6 +557,8 @@ pub struct Overrides {
     pub console: Option<String>,
     /// `--out DIR`.
     pub out: Option<PathBuf>,
+    /// `--plan fixed|adaptive`.
+    pub plan: Option<PlanKind>,
 }
 
 /// Why a configuration could not be used. Edge error: it carries the file and the position
@@ -693,6 +773,9 @@ impl Config {
         if let Some(out) = &o.out {
             self.session.out = out.clone();
         }
+        if let Some(p) = o.plan {
+            self.session.plan = p;
+        }
         self.validate()
             .map_err(|(field, reason)| invalid(field, reason))
     }
@@ -811,6 +894,45 @@ impl Config {
                 "session.positions",
                 "a position is listed twice (each light position is recorded once)",
             ));
+        }
+        if s.plan == PlanKind::Adaptive {
+            if s.positions.len() < crate::storage::MIN_OPENING {
+                return Err((
+                    "session.positions",
+                    "an adaptive plan opens with at least 3 positions (the light's path along the arm is fitted from them)",
+                ));
+            }
+            if !(s.candidate_step.is_finite() && s.candidate_step > 0.0) {
+                return Err((
+                    "session.candidate_step",
+                    "must be a positive number of arm units",
+                ));
+            }
+            if let Some(c) = s.candidates {
+                if c.iter().any(|v| !v.is_finite()) {
+                    return Err(("session.candidates", "[from, to]: both finite"));
+                }
+                if (c[1] - c[0]).abs() / s.candidate_step > 100_000.0 {
+                    return Err((
+                        "session.candidates",
+                        "more than 100000 candidates: widen candidate_step",
+                    ));
+                }
+            }
+            if !(s.target_rel_sigma > 0.0 && s.target_rel_sigma < 1.0) {
+                return Err((
+                    "session.target_rel_sigma",
+                    "a relative standard deviation: 0 < target < 1 (0.01 = 1%)",
+                ));
+            }
+            if s.max_positions < s.positions.len()
+                || s.max_positions > crate::storage::MAX_PLAN_POSITIONS
+            {
+                return Err((
+                    "session.max_positions",
+                    "from the number of opening positions to 1000",
+                ));
+            }
         }
         Ok(())
     }
@@ -1003,6 +1125,7 @@ out = "out"
             arm: Some("grbl:/dev/pts/7".into()),
             console: Some("/dev/ttyGS0".into()),
             out: Some("/tmp/out".into()),
+            plan: Some(PlanKind::Adaptive),
         })
         .unwrap();
         assert_eq!(
@@ -1013,6 +1136,7 @@ out = "out"
         let con = c.console.as_ref().unwrap();
         assert_eq!((con.tty.as_str(), con.autostart), ("/dev/ttyGS0", true));
         assert_eq!(c.session.out, Path::new("/tmp/out"));
+        assert_eq!(c.session.plan, PlanKind::Adaptive);
         c.apply_overrides(&Overrides {
             camera: Some("/dev/video2".into()),
             ..Overrides::default()
@@ -1032,6 +1156,47 @@ out = "out"
             e.to_string(),
             "<command line>: --arm: expected grbl:TTY (e.g. grbl:/dev/ttyUSB0) or virtual"
         );
+    }
+
+    #[test]
+    fn the_adaptive_example_gives_its_plan_and_bad_plans_name_the_field() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let a = Config::load(&dir.join("rig-virtual-adaptive.toml")).unwrap();
+        let plan = a.session.adaptive().expect("an adaptive plan");
+        assert_eq!(plan.opening, vec![-60.0, 0.0, 60.0]);
+        assert_eq!(plan.candidates.len(), 69, "-85 to 85 every 2.5");
+        assert_eq!((plan.candidates[0], plan.candidates[68]), (-85.0, 85.0));
+        assert_eq!((plan.target_rel_sigma, plan.max_positions), (0.01, 12));
+        assert!(plan.check().is_ok());
+        assert_eq!(a.session.reachable().len(), 3 + 69);
+        // The fixed example has no plan; --plan adaptive makes its positions the opening.
+        let mut v = Config::load(&dir.join("rig-virtual.toml")).unwrap();
+        assert_eq!(v.session.adaptive(), None);
+        v.apply_overrides(&Overrides {
+            plan: Some(PlanKind::Adaptive),
+            ..Overrides::default()
+        })
+        .unwrap();
+        let p = v.session.adaptive().unwrap();
+        assert_eq!(p.opening.len(), 7);
+        assert_eq!(p.candidates.first(), Some(&-60.0));
+        assert_eq!(p.candidates.last(), Some(&60.0));
+        let bad = |edit: &str, field: &str| {
+            let text = std::fs::read_to_string(dir.join("rig-virtual-adaptive.toml")).unwrap();
+            let (key, _) = edit.split_once(" = ").unwrap();
+            let line = text
+                .lines()
+                .find(|l| l.starts_with(&format!("{key} =")))
+                .unwrap_or_else(|| panic!("no {key} in the example"));
+            let e = parse(&text.replace(line, edit)).unwrap_err().to_string();
+            assert!(e.contains(field), "{edit}: {e}");
+        };
+        bad("positions = [-60.0, 60.0]", "session.positions");
+        bad("target_rel_sigma = 0.0", "session.target_rel_sigma");
+        bad("target_rel_sigma = 1.5", "session.target_rel_sigma");
+        bad("max_positions = 2", "session.max_positions");
+        bad("candidate_step = -1.0", "session.candidate_step");
+        bad("plan = \"sometimes\"", "expected `fixed` or `adaptive`");
     }
 
     #[test]

@@ -399,6 +399,7 @@ impl<C: Clock> Observer for Console<C> {
                     s.objective = Some(objective);
                     ("fit", format!("iterations={iterations}"))
                 }
+                Event::Plan(m) => ("plan", format!("message={}", quote(&echo_all(m)))),
                 Event::Warning(m) => ("warning", format!("message={}", quote(&echo_all(m)))),
                 Event::Failed(reason) => {
                     s.state = State::Failed;

@@ -86,6 +86,8 @@ pub enum RigError {
 pub enum Mismatch {
     /// Another camera (format, size) or bracket.
     CameraOrBracket,
+    /// Another plan (fixed against adaptive, or other adaptive settings).
+    Plan,
     /// More positions than the plan has.
     TooManyPositions {
         /// In the recording.
@@ -129,6 +131,9 @@ impl fmt::Display for RigError {
                     Mismatch::CameraOrBracket => {
                         f.write_str("recorded with another camera or bracket than this config's")
                     }
+                    Mismatch::Plan => f.write_str(
+                        "recorded with another plan than this config's ([session] plan, positions, candidates, target_rel_sigma, max_positions)",
+                    ),
                     Mismatch::TooManyPositions { recorded, planned } => {
                         write!(f, "holds {recorded} positions, the plan only {planned}")
                     }

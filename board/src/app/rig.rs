@@ -84,9 +84,24 @@ pub struct RigArgs {
     /// Output directory override (recording in OUT/recording, results in OUT).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// Plan override: fixed (the config's positions) or adaptive (the positions open the
+    /// session, then each next one is chosen by the fit's predicted uncertainty among the
+    /// config's candidates, until every rho and beta has relative sigma <= target_rel_sigma
+    /// or max_positions; board/README.md, "Adaptive capture").
+    #[arg(long, value_name = "fixed|adaptive", value_parser = parse_plan)]
+    pub plan: Option<crate::app::config::PlanKind>,
     /// Continue the interrupted recording in OUT/recording from its last committed position.
     #[arg(long)]
     pub resume: bool,
+}
+
+fn parse_plan(s: &str) -> Result<crate::app::config::PlanKind, String> {
+    use crate::app::config::PlanKind;
+    match s {
+        "fixed" => Ok(PlanKind::Fixed),
+        "adaptive" => Ok(PlanKind::Adaptive),
+        _ => Err(format!("{s:?}: fixed or adaptive")),
+    }
 }
 
 impl RigArgs {
@@ -97,6 +112,7 @@ impl RigArgs {
             arm: self.arm.clone(),
             console: self.console.clone(),
             out: self.out.clone(),
+            plan: self.plan,
         }
     }
 }
@@ -213,6 +229,11 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
     // homing, a move and a capture).
     let response = ResponsePlan::default_for(header.camera.bit_depth);
     check_bracket(&response, &exposures_s, header.camera.bit_depth)?;
+    // Every position the plan may visit, which the arm's travel must hold.
+    let reachable: Vec<f64> = match &header.plan {
+        Some(a) => a.opening.iter().chain(&a.candidates).copied().collect(),
+        None => positions.clone(),
+    };
     // Fail early on the recording directory, before any device is touched. An empty
     // recording (a run that failed or stopped before its first commit) counts as absent.
     // `--resume` reopens a recording with a committed position; every other state a crash
@@ -228,7 +249,10 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
     let report = |outcome, committed, resumed_from| Report {
         outcome,
         committed,
-        planned: positions.len(),
+        planned: header
+            .plan
+            .as_ref()
+            .map_or(positions.len(), |a| a.max_positions),
         resumed_from,
         recording: rec_dir.clone(),
         out: out.clone(),
@@ -243,7 +267,7 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
     let mut owned_arm: Option<Box<dyn Arm>> = None;
     let live_arm: &mut dyn Arm = match hooks.arm {
         Some(a) => a,
-        None => match open_arm(&cfg, &positions, &track, &stop) {
+        None => match open_arm(&cfg, &reachable, &track, &stop) {
             Ok(a) => owned_arm.insert(a).as_mut(),
             // SIGTERM during bring-up: nothing moved, nothing recorded.
             Err(_) if stop_raised() => return Ok(stopped(0)),
@@ -265,6 +289,7 @@ pub fn run_with(args: &RigArgs, hooks: Hooks<'_>) -> Result<Report, RigError> {
     let notifier = Notifier::from_env();
     let plan = Plan {
         positions: positions.clone(),
+        adaptive: header.plan.clone(),
         exposures_s,
         response,
         fit: cfg.session.materials.fit_config(),
@@ -465,6 +490,20 @@ fn check_resumable(
     if m.header.camera != header.camera || m.header.exposures_s != header.exposures_s {
         return Err(mismatch(Mismatch::CameraOrBracket));
     }
+    if m.header.plan != header.plan {
+        return Err(mismatch(Mismatch::Plan));
+    }
+    if let Some(plan) = &header.plan {
+        // The plan chose every position after the opening ones; replaying the prefix
+        // through the same plan checks each choice against the recording.
+        if m.positions.len() > plan.max_positions {
+            return Err(mismatch(Mismatch::TooManyPositions {
+                recorded: m.positions.len(),
+                planned: plan.max_positions,
+            }));
+        }
+        return Ok(());
+    }
     if m.positions.len() > positions.len() {
         return Err(mismatch(Mismatch::TooManyPositions {
             recorded: m.positions.len(),
@@ -506,8 +545,10 @@ fn open_camera(cfg: &Config, track: &LightTrack) -> Result<OpenedCamera, RigErro
             let cam = SynthCamera::new(scene, track.clone(), StdClock::new())
                 .map_err(|e| device(what(), e))?;
             let exposures_s = cfg.session.exposures_s.clone();
+            let mut header = recording_header(cam.scene(), exposures_s.clone());
+            header.plan = cfg.session.adaptive();
             Ok(OpenedCamera {
-                header: recording_header(cam.scene(), exposures_s.clone()),
+                header,
                 camera: Box::new(cam),
                 positions: cfg.session.positions.clone(),
                 exposures_s,
@@ -520,7 +561,11 @@ fn open_camera(cfg: &Config, track: &LightTrack) -> Result<OpenedCamera, RigErro
                     dir: dir.to_path_buf(),
                 });
             }
-            let (positions, exposures_s) = replay::plan_of(&manifest);
+            let (mut positions, exposures_s) = replay::plan_of(&manifest);
+            if let Some(a) = &manifest.header.plan {
+                // An adaptive recording: the same plan chooses the rest again.
+                positions = a.opening.clone();
+            }
             if positions != cfg.session.positions || exposures_s != cfg.session.exposures_s {
                 eprintln!(
                     "spherefit-rig: note: the replay camera serves the recording's positions {positions:?} and bracket {exposures_s:?} s (the config's [session] lists others)"
@@ -555,6 +600,7 @@ fn open_camera(cfg: &Config, track: &LightTrack) -> Result<OpenedCamera, RigErro
                     geometry: cfg.geometry.clone(),
                     exposures_s: cfg.session.exposures_s.clone(),
                     arm_units: cfg.arm.units.name().into(),
+                    plan: cfg.session.adaptive(),
                 },
                 camera: Box::new(cam),
                 positions: cfg.session.positions.clone(),

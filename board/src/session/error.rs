@@ -20,6 +20,13 @@ pub enum SessionError {
     /// The plan cannot run: it lists no light positions, or no exposures (the field says
     /// which).
     EmptyPlan(&'static str),
+    /// An adaptive plan that cannot run (the field of `[session]` / `header.plan` named).
+    BadPlan {
+        /// The plan's field.
+        field: String,
+        /// What is wrong with it.
+        why: String,
+    },
     /// The bracket cannot give a response: recovery (≤ 10-bit codes) needs at least two
     /// different exposures.
     BracketTooShort {
@@ -139,6 +146,7 @@ impl fmt::Display for SessionError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             SessionError::EmptyPlan(what) => write!(f, "the plan has no {what}"),
+            SessionError::BadPlan { field, why } => write!(f, "adaptive plan: {field}: {why}"),
             SessionError::BracketTooShort {
                 exposures,
                 bit_depth,
@@ -181,6 +189,7 @@ impl std::error::Error for SessionError {
             SessionError::Light { source, .. } => Some(source),
             SessionError::Fit { source, .. } => Some(source),
             SessionError::EmptyPlan(_)
+            | SessionError::BadPlan { .. }
             | SessionError::BracketTooShort { .. }
             | SessionError::NoFrames { .. }
             | SessionError::BadFrame { .. }

@@ -27,8 +27,8 @@ pub use error::{FrameProblem, SessionError};
 pub use frames::{LightFrame, CROP_MARGIN_PX};
 pub use observer::{Control, Event, Observer, Quiet, State};
 pub use pipeline::{
-    check_bracket, Journal, NoJournal, Outcome, Pipeline, Plan, ResponsePlan, DEFAULT_LAMBDA,
-    DEFAULT_SAMPLES, MASK_SHADOW_COS,
+    check_bracket, Decision, Journal, NoJournal, Outcome, Pipeline, Plan, ResponsePlan, Scored,
+    DEFAULT_LAMBDA, DEFAULT_SAMPLES, MASK_SHADOW_COS,
 };
 pub use scene::{
     camera_of, detect_layout, CardRegion, Layout, SceneError, BALLS, LAYOUT_TOLERANCE_PX,

@@ -108,6 +108,8 @@ pub enum Event<'a> {
         /// Alternation iterations so far.
         iterations: u32,
     },
+    /// Why an adaptive plan chose the next position, or why it stopped (one line).
+    Plan(&'a str),
     /// Something the user should know that does not stop the session.
     Warning(&'a str),
     /// The session stopped on an error (`State::Failed`); the reason, on one line.

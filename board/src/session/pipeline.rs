@@ -40,9 +40,12 @@ use crate::session::{
 };
 use crate::storage::imageio;
 use crate::storage::{
-    light_dir, write_fit_history, write_response_csv, FitUpdate, FitUpdateKind, Header,
-    RecordingWriter,
+    light_dir, write_fit_history, write_response_csv, AdaptivePlan, Choice, FitUpdate,
+    FitUpdateKind, Header, RecordingWriter,
 };
+
+mod adaptive;
+pub use adaptive::{Decision, Scored};
 
 /// How the camera response is obtained.
 #[derive(Debug, Clone, PartialEq)]
@@ -91,8 +94,13 @@ pub const DEFAULT_SAMPLES: usize = 1000;
 /// What to capture and how.
 #[derive(Debug, Clone)]
 pub struct Plan {
-    /// Arm positions, in capture order.
+    /// Arm positions, in capture order; with [`Plan::adaptive`], the opening positions
+    /// (the same list as its `opening`).
     pub positions: Vec<f64>,
+    /// Each position after the opening ones chosen by the fit's predicted uncertainty
+    /// (`[session] plan = "adaptive"`), up to `max_positions`; `None`: `positions` is the
+    /// whole plan.
+    pub adaptive: Option<AdaptivePlan>,
     /// The bracket at every position, seconds.
     pub exposures_s: Vec<f64>,
     /// Camera response.
@@ -112,7 +120,28 @@ impl Plan {
         if self.exposures_s.is_empty() {
             return Err(SessionError::EmptyPlan("exposures"));
         }
+        if let Some(a) = &self.adaptive {
+            a.check()
+                .map_err(|(field, why)| SessionError::BadPlan { field, why })?;
+            if a.opening != self.positions {
+                return Err(SessionError::BadPlan {
+                    field: "opening".into(),
+                    why: format!(
+                        "{:?} differs from the plan's positions {:?}",
+                        a.opening, self.positions
+                    ),
+                });
+            }
+        }
         check_bracket(&self.response, &self.exposures_s, bit_depth)
+    }
+
+    /// The most positions the plan visits: all of a fixed plan's, an adaptive plan's
+    /// `max_positions`.
+    pub fn planned(&self) -> usize {
+        self.adaptive
+            .as_ref()
+            .map_or(self.positions.len(), |a| a.max_positions)
     }
 }
 
@@ -142,6 +171,11 @@ pub fn check_bracket(
 pub trait Journal {
     /// A new position begins.
     fn begin_position(&mut self, commanded: f64) -> Result<(), SessionError>;
+    /// Why an adaptive plan chose the position in flight (kept with it).
+    fn note_choice(&mut self, choice: &Choice) -> Result<(), SessionError> {
+        let _ = choice;
+        Ok(())
+    }
     /// A frame of the position in flight.
     fn write_frame(&mut self, frame: &Frame<'_>, requested_s: f64) -> Result<(), SessionError>;
     /// The position is complete: make it durable.
@@ -154,6 +188,9 @@ impl Journal for RecordingWriter {
     fn begin_position(&mut self, commanded: f64) -> Result<(), SessionError> {
         RecordingWriter::begin_position(self, commanded)?;
         Ok(())
+    }
+    fn note_choice(&mut self, choice: &Choice) -> Result<(), SessionError> {
+        Ok(RecordingWriter::note_choice(self, choice.clone())?)
     }
     fn write_frame(&mut self, frame: &Frame<'_>, requested_s: f64) -> Result<(), SessionError> {
         Ok(RecordingWriter::write_frame(self, frame, requested_s)?)
@@ -247,6 +284,18 @@ pub struct Pipeline {
     history: Vec<FitUpdate>,
     /// `--materials auto`'s choice after the last position (`materials-selection.json`).
     selection: Option<Selection>,
+    /// The arm position commanded for each processed position.
+    commanded: Vec<f64>,
+    /// An adaptive plan's choices, one per processed position (`plan.json`).
+    decisions: Vec<Decision>,
+    /// Why an adaptive plan stopped, once it has.
+    stopped: Option<String>,
+    /// The source delivers merged HDR images (no bracket, no clipping known).
+    merged_source: bool,
+    /// The largest relative σ per parameter group at the last decision, for its message.
+    sigmas: Option<String>,
+    /// The outputs are written: the session is over.
+    finished: bool,
 }
 
 impl Pipeline {
@@ -293,6 +342,12 @@ impl Pipeline {
             fitter: None,
             history: Vec::new(),
             selection: None,
+            commanded: Vec::new(),
+            decisions: Vec::new(),
+            stopped: None,
+            merged_source: false,
+            sigmas: None,
+            finished: false,
         })
     }
 
@@ -337,8 +392,9 @@ impl Pipeline {
         arm.home().map_err(|e| dev("homing the arm", e))
     }
 
-    /// Runs positions `self.processed()..plan.positions.len()` on the given devices (the
-    /// arm homed by [`Pipeline::home`]).
+    /// Runs positions `self.processed()..` to the end of the plan on the given devices (the
+    /// arm homed by [`Pipeline::home`]): every position of a fixed plan; an adaptive one's
+    /// until it stops.
     pub fn run(
         &mut self,
         camera: &mut dyn Camera,
@@ -346,7 +402,7 @@ impl Pipeline {
         journal: &mut dyn Journal,
         observer: &mut dyn Observer,
     ) -> Result<Outcome, SessionError> {
-        let n = self.plan.positions.len();
+        let n = self.plan.planned();
         self.run_to(n, camera, arm, journal, observer)
     }
 
@@ -364,9 +420,9 @@ impl Pipeline {
         journal: &mut dyn Journal,
         observer: &mut dyn Observer,
     ) -> Result<Outcome, SessionError> {
-        let n = self.plan.positions.len();
+        let n = self.plan.planned();
         let end = end.min(n);
-        if self.processed() >= end {
+        if self.processed() >= end || self.stopped.is_some() {
             return Ok(Outcome::Completed);
         }
         while self.processed() < end {
@@ -374,7 +430,9 @@ impl Pipeline {
             if let Some(outcome) = self.checkpoint(k, arm, journal, observer)? {
                 return Ok(outcome);
             }
-            let commanded = self.plan.positions[k];
+            let Some((commanded, choice)) = self.next_position(k, observer)? else {
+                break;
+            };
             observer.event(&Event::State(State::Moving));
             observer.event(&Event::Position { k, n, commanded });
             let reported = match arm.move_to(commanded) {
@@ -390,6 +448,9 @@ impl Pipeline {
                 .begin_position(k, commanded, arm.settled_at())
                 .map_err(|e| dev(&format!("position {k}: camera at {commanded}"), e))?;
             journal.begin_position(commanded)?;
+            if let Some(c) = &choice {
+                journal.note_choice(c)?;
+            }
             observer.event(&Event::State(State::Capturing));
             let count = self.plan.exposures_s.len();
             for index in 0..count {
@@ -425,17 +486,39 @@ impl Pipeline {
             let path = self.out.join("hdr").join(format!("{}.exr", light_dir(k)));
             imageio::write_hdr_exr(&path, &hdr)?;
             self.frames.push(LightFrame::whole(hdr));
+            self.commanded.push(commanded);
             self.update_fit(k, observer)?;
         }
-        if self.processed() == n {
-            self.write_outputs(observer)?;
-            if self.fitter.is_none() {
-                observer.event(&Event::State(State::NoMaterial));
-                return Ok(Outcome::NoMaterial);
-            }
-            observer.event(&Event::State(State::Done));
+        if self.processed() == n || self.stopped.is_some() {
+            return self.finish(observer);
         }
         Ok(Outcome::Completed)
+    }
+
+    /// The end of the session: an adaptive plan that stopped early gets for its last
+    /// position what a fixed plan's last gets; the outputs.
+    fn finish(&mut self, observer: &mut dyn Observer) -> Result<Outcome, SessionError> {
+        if self.stopped.is_some() && self.processed() < self.plan.planned() {
+            self.finish_early(observer)?;
+        }
+        self.write_outputs(observer)?;
+        self.finished = true;
+        if self.fitter.is_none() {
+            observer.event(&Event::State(State::NoMaterial));
+            return Ok(Outcome::NoMaterial);
+        }
+        observer.event(&Event::State(State::Done));
+        Ok(Outcome::Completed)
+    }
+
+    /// Whether the session is over (its outputs written).
+    pub fn finished(&self) -> bool {
+        self.finished
+    }
+
+    /// An adaptive plan's choices so far (`plan.json`); empty for a fixed plan.
+    pub fn decisions(&self) -> &[Decision] {
+        &self.decisions
     }
 
     /// At a checkpoint: on abort, stop the arm and drop the position in flight.
@@ -474,6 +557,7 @@ impl Pipeline {
         match frame.data {
             FrameData::Hdr(img) => {
                 // A recording that carries merged HDR: nothing to merge.
+                self.merged_source = true;
                 self.pending_hdr = Some(img.clone());
                 Ok(())
             }
@@ -566,11 +650,12 @@ impl Pipeline {
                 return Ok(());
             }
         };
-        let n = self.plan.positions.len();
+        let n = self.plan.planned();
         // After the last position, any change at all rebuilds: the final estimate then has
         // every light calibrated on the final layout (the incremental updates used the
-        // layout of their time, which may differ by up to the tolerance each time).
-        let tol = if k + 1 == n {
+        // layout of their time, which may differ by up to the tolerance each time). An
+        // adaptive plan may stop after any position, so it rebuilds on any change always.
+        let tol = if k + 1 == n || self.plan.adaptive.is_some() {
             0.0
         } else {
             crate::session::LAYOUT_TOLERANCE_PX
@@ -743,7 +828,7 @@ impl Pipeline {
         let lights: Vec<serde_json::Value> = self
             .lights
             .iter()
-            .zip(&self.plan.positions)
+            .zip(&self.commanded)
             .map(|(l, p)| {
                 serde_json::json!({
                     "direction": l.direction,
@@ -811,6 +896,9 @@ impl Pipeline {
             },
         )?;
         write_fit_history(&self.out.join("fit-history.json"), &self.history)?;
+        if self.plan.adaptive.is_some() {
+            crate::storage::write_json(&self.out.join("plan.json"), &self.plan_json())?;
+        }
         if let Some(sel) = &self.selection {
             crate::storage::write_json(
                 &self.out.join("materials-selection.json"),

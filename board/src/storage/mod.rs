@@ -27,7 +27,8 @@ pub use outputs::{
     FitUpdate, FitUpdateKind, OutputLayout, OUTPUT_FILES, REFERENCE_LIGHT, REFERENCE_SIZE,
 };
 pub use recording::{
-    is_empty_recording, light_dir, parse_manifest, read_frame, read_hdr, read_manifest, CardHint,
-    CircleHint, FrameRecord, GeometryHints, Header, Intrinsics, Manifest, PositionRecord,
-    RecordingError, RecordingWriter, FORMAT, MANIFEST, MAX_EXPOSURE_S, MIN_EXPOSURE_S, VERSION,
+    is_empty_recording, light_dir, parse_manifest, read_frame, read_hdr, read_manifest,
+    AdaptivePlan, CardHint, Choice, CircleHint, FrameRecord, GeometryHints, Header, Intrinsics,
+    Manifest, PositionRecord, RecordingError, RecordingWriter, FORMAT, MANIFEST, MAX_EXPOSURE_S,
+    MAX_PLAN_POSITIONS, MIN_EXPOSURE_S, MIN_OPENING, VERSION,
 };

@@ -97,8 +97,9 @@ pub struct OutputLayout<'a> {
 
 /// The files a run writes into its output directory, by name (and `light-NN` / `material-M`
 /// pattern inside the sub-directories): what [`remove_stale_outputs`] removes.
-pub const OUTPUT_FILES: [&str; 10] = [
+pub const OUTPUT_FILES: [&str; 11] = [
     "material.json",
+    "plan.json",
     "scene.json",
     "weights.exr",
     "weights-sigma.exr",

@@ -124,6 +124,104 @@ pub struct Header {
     /// Units of arm positions (`deg` or `mm`).
     #[serde(default = "default_units")]
     pub arm_units: String,
+    /// How the positions are chosen when they are not a fixed list (`[session] plan =
+    /// "adaptive"`); absent for a fixed plan.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plan: Option<AdaptivePlan>,
+}
+
+/// `header.plan`: an adaptive plan, which chooses each position after the opening ones from
+/// the fit's own uncertainty (`docs/recording.md`, `session::Pipeline`). Replay runs the same
+/// plan over the recording and so makes the same choices.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AdaptivePlan {
+    /// The positions captured first, in order, before anything is chosen (at least
+    /// [`MIN_OPENING`]: the light's path along the arm is fitted from them).
+    pub opening: Vec<f64>,
+    /// The positions chosen among, arm units (a fine grid over the arm's travel).
+    pub candidates: Vec<f64>,
+    /// Stop once every ρ and β has relative σ at most this (0.01 = 1%).
+    pub target_rel_sigma: f64,
+    /// Stop after this many positions whatever the σ's.
+    pub max_positions: usize,
+}
+
+/// Fewest opening positions of an [`AdaptivePlan`]: a circle through the light positions
+/// needs three.
+pub const MIN_OPENING: usize = 3;
+/// Most positions an [`AdaptivePlan`] may allow.
+pub const MAX_PLAN_POSITIONS: usize = 1000;
+
+impl AdaptivePlan {
+    /// Whether the plan can run: `Err((field, why))`, the field relative to the plan.
+    pub fn check(&self) -> Result<(), (String, String)> {
+        if self.opening.len() < MIN_OPENING {
+            return Err((
+                "opening".into(),
+                format!(
+                    "{} position(s): an adaptive plan opens with at least {MIN_OPENING} (the light's path is fitted from them)",
+                    self.opening.len()
+                ),
+            ));
+        }
+        for (field, list) in [("opening", &self.opening), ("candidates", &self.candidates)] {
+            if let Some((i, v)) = list.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+                return Err((
+                    format!("{field}[{i}]"),
+                    format!("{v} is not a finite number"),
+                ));
+            }
+        }
+        if let Some(k) =
+            (1..self.opening.len()).find(|&k| self.opening[..k].contains(&self.opening[k]))
+        {
+            return Err((
+                format!("opening[{k}]"),
+                format!("{} appears twice", self.opening[k]),
+            ));
+        }
+        if self.candidates.is_empty() {
+            return Err(("candidates".into(), "no candidate position".into()));
+        }
+        if !(self.target_rel_sigma > 0.0 && self.target_rel_sigma < 1.0) {
+            return Err((
+                "target_rel_sigma".into(),
+                format!("{} (a relative σ: 0 < target < 1)", self.target_rel_sigma),
+            ));
+        }
+        if self.max_positions < self.opening.len() || self.max_positions > MAX_PLAN_POSITIONS {
+            return Err((
+                "max_positions".into(),
+                format!(
+                    "{} (from the {} opening positions to {MAX_PLAN_POSITIONS})",
+                    self.max_positions,
+                    self.opening.len()
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// `positions[k].chosen`: why an adaptive plan went to position `k`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Choice {
+    /// `opening` (one of the plan's first positions), `predicted` (the candidate predicted
+    /// to lower the largest relative σ most) or `farthest` (no prediction was possible:
+    /// the candidate farthest from every position so far).
+    pub reason: String,
+    /// Before the move: the largest relative σ over every ρ and β (per-sample noise, as
+    /// `material.json` reports it), if known.
+    #[serde(default)]
+    pub worst_rel_sigma: Option<f64>,
+    /// Which parameter that was (`material 1 rho_s g`).
+    #[serde(default)]
+    pub worst_parameter: Option<String>,
+    /// The largest relative σ predicted after this position (uniform noise).
+    #[serde(default)]
+    pub predicted_rel_sigma: Option<f64>,
 }
 
 fn default_units() -> String {
@@ -160,6 +258,9 @@ pub struct PositionRecord {
     /// A merged HDR image instead of a bracket, relative path.
     #[serde(default)]
     pub hdr: Option<String>,
+    /// Why an adaptive plan came here (absent for a fixed plan).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub chosen: Option<Choice>,
 }
 
 /// The whole manifest.
@@ -487,6 +588,10 @@ fn validate_header(h: &Header) -> Result<(), Problem> {
             format!("{:?} (only \"deg\" or \"mm\")", h.arm_units),
         ));
     }
+    if let Some(plan) = &h.plan {
+        plan.check()
+            .map_err(|(field, what)| Problem::invalid(format!("plan.{field}"), what))?;
+    }
     Ok(())
 }
 
@@ -772,8 +877,23 @@ impl RecordingWriter {
             reported: f64::NAN,
             frames: Vec::new(),
             hdr: None,
+            chosen: None,
         });
         Ok(k)
+    }
+
+    /// Notes why the position in flight was chosen (an adaptive plan); written with it at
+    /// the commit.
+    pub fn note_choice(&mut self, choice: Choice) -> Result<(), RecordingError> {
+        let pending = self.pending.as_mut().ok_or_else(|| {
+            RecordingError::new(
+                ErrorKind::Invalid,
+                &self.dir,
+                "note_choice before begin_position",
+            )
+        })?;
+        pending.chosen = Some(choice);
+        Ok(())
     }
 
     /// Writes one frame of the position in flight (fsynced before this returns).
@@ -913,6 +1033,7 @@ mod tests {
             geometry: GeometryHints::default(),
             exposures_s: vec![0.01, 0.04],
             arm_units: "deg".into(),
+            plan: None,
         }
     }
 

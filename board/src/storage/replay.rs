@@ -280,6 +280,7 @@ mod tests {
             geometry: GeometryHints::default(),
             exposures_s: vec![0.01, 0.02],
             arm_units: "deg".into(),
+            plan: None,
         };
         let mut w = RecordingWriter::create(dir.path(), header).unwrap();
         for (p, base) in [(5.0, 10u16), (15.0, 100)] {

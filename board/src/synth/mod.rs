@@ -137,6 +137,7 @@ pub fn recording_header(scene: &Scene, exposures_s: Vec<f64>) -> Header {
         },
         exposures_s,
         arm_units: "deg".into(),
+        plan: None,
     }
 }
 

@@ -315,6 +315,7 @@ fn run_case(fault: Fault, src: &Path, cfg: &Path, out: &Path, disk: Option<&Path
         console: None,
         out: Some(out.to_path_buf()),
         resume,
+        plan: None,
     };
     let console = || {
         let (keys, _tx) = Keys::new();

@@ -98,6 +98,7 @@ impl Observer for Reporter {
                 "light={}/{n} objective={objective:.6e} iterations={iterations}",
                 k + 1
             )),
+            Event::Plan(p) => self.line(format!("plan={p:?}")),
             Event::Warning(w) => self.line(format!("warning={w:?}")),
             _ => {}
         }
@@ -160,8 +161,16 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             dist: k.dist,
         });
     }
-    let (positions, exposures_s) = replay::plan_of(&manifest);
+    // A fixed plan replays the recorded positions; an adaptive one (`header.plan`) opens
+    // with its opening positions and chooses the rest again, which the replay devices
+    // check against the recording position by position.
+    let (mut positions, exposures_s) = replay::plan_of(&manifest);
+    let recorded = positions.len();
+    if let Some(a) = &manifest.header.plan {
+        positions = a.opening.clone();
+    }
     let plan = Plan {
+        adaptive: manifest.header.plan.clone(),
         response: response_plan(
             &args.response,
             args.lambda,
@@ -178,12 +187,23 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             },
         },
     };
-    let frames = (plan.positions.len() * plan.exposures_s.len()) as u64;
+    let frames = (recorded * plan.exposures_s.len()) as u64;
     let mut pipeline = Pipeline::new(header, plan, &args.out)
         .with_context(|| format!("output directory {}", args.out.display()))?;
     let mut reporter = Reporter::new(frames);
     pipeline.home(&mut arm, &mut reporter)?;
-    let material = match pipeline.run(&mut camera, &mut arm, &mut NoJournal, &mut reporter)? {
+    let ran = pipeline.run_to(
+        recorded,
+        &mut camera,
+        &mut arm,
+        &mut NoJournal,
+        &mut reporter,
+    )?;
+    let ran = match ran {
+        Outcome::Completed => pipeline.close("the recording ends", &mut reporter)?,
+        other => other,
+    };
+    let material = match ran {
         Outcome::Completed => true,
         Outcome::NoMaterial => false,
         Outcome::Aborted { next } => anyhow::bail!("replay stopped at position {next}"),
@@ -207,6 +227,13 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     );
     if !material {
         println!("no material was made: the layout (sphere, balls) was never found, so nothing was fitted");
+    }
+    if pipeline.processed() < recorded {
+        anyhow::bail!(
+            "the adaptive plan stopped after {} of the recording's {recorded} positions: its choices differ from the recording's (outputs written for the {} positions replayed)",
+            pipeline.processed(),
+            pipeline.processed()
+        );
     }
     Ok(())
 }

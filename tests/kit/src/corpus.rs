@@ -171,6 +171,7 @@ fn header(w: u32, h: u32, channels: u8, bit_depth: u8) -> Header {
         geometry: GeometryHints::default(),
         exposures_s: vec![0.25, 1.0, 4.0],
         arm_units: "deg".into(),
+        plan: None,
     }
 }
 

@@ -27,6 +27,7 @@ pub fn ramp_header(w: u32, h: u32) -> Header {
         geometry: GeometryHints::default(),
         exposures_s: vec![0.001, 0.004, 0.016],
         arm_units: "deg".into(),
+        plan: None,
     }
 }
 
