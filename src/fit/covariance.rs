@@ -212,22 +212,12 @@ impl Fitter {
         if e.materials.len() != k || e.weights.len() != n * k {
             return None;
         }
-        let nf = k * self.params_per_material();
-        let free: Vec<usize> = (0..nf).map(|i| self.full_index(i)).collect();
-        let mut slot = [usize::MAX; NF_MAX];
-        for (j, &i) in free.iter().enumerate() {
-            slot[i] = j;
-        }
+        let (nf, free, slot) = self.free_parameters();
         let mats = &e.materials;
         let w = &e.weights;
 
         // 1. The information over the BRDF points.
-        let cap = self.config.brdf_points;
-        let pts: Vec<usize> = if cap == 0 || n <= cap {
-            (0..n).collect()
-        } else {
-            (0..n).step_by(n.div_ceil(cap)).collect()
-        };
+        let pts = self.brdf_subset();
         let info = self.information(mats, w, &pts, &slot, nf);
         let dof = info.rows - (nf as f64 + info.weights - k as f64);
         if dof.is_nan() || dof <= 0.0 {
@@ -386,6 +376,29 @@ impl Fitter {
             meat: info.meat,
             noise_curve: noise_curve(&info.noise, sigma2),
         })
+    }
+
+    /// The number of free BRDF parameters nf, each one's index in the 7K, and each of the
+    /// 7K's slot among the free ones (`usize::MAX`: not fitted).
+    pub(super) fn free_parameters(&self) -> (usize, Vec<usize>, [usize; NF_MAX]) {
+        let nf = self.config.materials * self.params_per_material();
+        let free: Vec<usize> = (0..nf).map(|i| self.full_index(i)).collect();
+        let mut slot = [usize::MAX; NF_MAX];
+        for (j, &i) in free.iter().enumerate() {
+            slot[i] = j;
+        }
+        (nf, free, slot)
+    }
+
+    /// The BRDF points the information is summed over: every ⌈n / cap⌉-th point when there
+    /// are more than [`super::FitConfig::brdf_points`], as the fit's subset.
+    pub(super) fn brdf_subset(&self) -> Vec<usize> {
+        let (n, cap) = (self.points.len(), self.config.brdf_points);
+        if cap == 0 || n <= cap {
+            (0..n).collect()
+        } else {
+            (0..n).step_by(n.div_ceil(cap)).collect()
+        }
     }
 
     /// `H = Σ JᵀJ`, the HC2 meat, Σ r², the row count and Σ |S_p| over `pts`.

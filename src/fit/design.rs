@@ -125,24 +125,14 @@ impl Fitter {
         if cov.materials != k || e.materials.len() != k || e.weights.len() != n * k {
             return None;
         }
-        let nf = k * self.params_per_material();
-        let free: Vec<usize> = (0..nf).map(|i| self.full_index(i)).collect();
-        let mut slot = [usize::MAX; NF_MAX];
-        for (j, &i) in free.iter().enumerate() {
-            slot[i] = j;
-        }
+        let (nf, free, slot) = self.free_parameters();
         let full = 7 * k;
         let mats = &e.materials;
         let w = &e.weights;
         let lambert = self.config.model == Model::Lambert;
 
         // The same BRDF points as the covariance's information.
-        let cap = self.config.brdf_points;
-        let pts: Vec<usize> = if cap == 0 || n <= cap {
-            (0..n).collect()
-        } else {
-            (0..n).step_by(n.div_ceil(cap)).collect()
-        };
+        let pts = self.brdf_subset();
         let nc = candidates.len();
         // Per candidate: ΔH (nf²), ΔM (nf²), samples, out of range.
         let stride = 2 * nf * nf + 2;

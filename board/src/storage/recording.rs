@@ -1129,7 +1129,7 @@ mod tests {
         let good: serde_json::Value =
             serde_json::from_str(&fs::read_to_string(&path).unwrap()).unwrap();
         type Edit = fn(&mut serde_json::Value);
-        let edits: [(&str, Edit); 7] = [
+        let edits: [(&str, Edit); 11] = [
             ("positions[1].commanded", |v| {
                 v["positions"][1]["commanded"] = 0.0.into()
             }),
@@ -1157,6 +1157,24 @@ mod tests {
             ("positions[0].hdr", |v| {
                 v["positions"][0]["frames"] = serde_json::json!([]);
                 v["positions"][0]["hdr"] = "hdr/light-01.exr".into();
+            }),
+            // An adaptive plan that cannot run: too few opening positions, one twice, a
+            // target that is no relative σ, a cap below the opening count.
+            ("plan.opening", |v| {
+                v["header"]["plan"] = serde_json::json!({"opening": [0.0, 1.0],
+                    "candidates": [0.0], "target_rel_sigma": 0.01, "max_positions": 4})
+            }),
+            ("plan.opening[2]", |v| {
+                v["header"]["plan"] = serde_json::json!({"opening": [0.0, 1.0, 0.0],
+                    "candidates": [0.0], "target_rel_sigma": 0.01, "max_positions": 4})
+            }),
+            ("plan.target_rel_sigma", |v| {
+                v["header"]["plan"] = serde_json::json!({"opening": [0.0, 1.0, 2.0],
+                    "candidates": [0.0], "target_rel_sigma": 0.0, "max_positions": 4})
+            }),
+            ("plan.max_positions", |v| {
+                v["header"]["plan"] = serde_json::json!({"opening": [0.0, 1.0, 2.0],
+                    "candidates": [0.0], "target_rel_sigma": 0.01, "max_positions": 2})
             }),
         ];
         for (field, edit) in edits {
