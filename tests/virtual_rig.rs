@@ -355,5 +355,40 @@ fn virtual_rig_adaptive_plan_chooses_notes_and_replays_the_same() {
                 "max {max}: {name} differs between the rig and its replay"
             );
         }
+        if expect > 4 {
+            // A recording cut short (its last position dropped from the manifest): replay
+            // makes the same choices as far as it goes and ends where the recording does,
+            // saying where the plan would have gone.
+            let cut = tmp.path().join("cut");
+            copy_dir(&out.join("recording"), &cut);
+            let mut v = util::read_json(&cut.join("manifest.json"));
+            let gone = v["positions"].as_array_mut().unwrap().pop().unwrap();
+            std::fs::write(cut.join("manifest.json"), v.to_string()).unwrap();
+            let r = tmp.path().join("replay-cut");
+            util::replay(&cut, &r, &["--materials", "2"]);
+            let pj = util::read_json(&r.join("plan.json"));
+            let stopped = pj["stopped"].as_str().unwrap();
+            assert!(
+                stopped.contains("the recording ends after 4 positions")
+                    && stopped
+                        .contains(&format!("go on at {}", gone["commanded"].as_f64().unwrap())),
+                "{stopped}"
+            );
+            assert_eq!(pj["positions"].as_array().unwrap().len(), 4);
+        }
+    }
+}
+
+/// Copies the regular files of `from` into `to`, recursively.
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let dest = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &dest);
+        } else {
+            std::fs::copy(e.path(), &dest).unwrap();
+        }
     }
 }
