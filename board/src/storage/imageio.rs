@@ -558,11 +558,15 @@ pub fn decode_exr_channels(
     // tile's level index (found by fuzz/run.sh, target exr_hdr: a tile of level (0, 16)
     // fails the crate's debug assertion, and without debug assertions its samples are
     // read as level 0's). Nothing spherefit or a camera writes is mip- or rip-mapped.
+    // The chunks checked are the ones the offset tables point at, as the decoder below
+    // reads them (it keeps a subset of the same entries), not the chunks in file order:
+    // a table entry may point at bytes that the in-order scan does not read as a chunk
+    // (found by fuzz/run.sh after 3.6 M runs: a tile of level (0, 4) reached that way).
     file.seek(SeekFrom::Start(0))
         .map_err(|e| ImageIoError::io(path, "cannot read", e))?;
     {
         let chunks = exr::block::read(&mut file, false)
-            .and_then(|r| r.all_chunks(false))
+            .and_then(|r| r.filter_chunks(false, |_, _, _| true))
             .map_err(exr_err)?;
         for chunk in chunks {
             if let exr::block::chunk::CompressedBlock::Tile(t) =
@@ -744,6 +748,19 @@ mod tests {
         let e = decode_hdr_exr(std::io::Cursor::new(bytes), &path).unwrap_err();
         assert_eq!(e.kind(), ErrorKind::Unsupported, "{e}");
         assert!(e.to_string().contains("resolution level (0, 16)"), "{e}");
+    }
+
+    /// Found by `fuzz/run.sh` (target exr_hdr) after the test above was fixed: the tile of
+    /// another level is where an offset table entry points, not where the chunks lie in
+    /// file order. Kept in the fuzz corpus; refused, no panic.
+    #[test]
+    fn an_exr_tile_of_another_level_behind_the_offset_table_is_refused() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../fuzz/corpus/exr_hdr/offset-table-tile-level-0-4.exr");
+        let bytes = std::fs::read(&path).unwrap();
+        let e = decode_hdr_exr(std::io::Cursor::new(bytes), &path).unwrap_err();
+        assert_eq!(e.kind(), ErrorKind::Unsupported, "{e}");
+        assert!(e.to_string().contains("resolution level (0, 4)"), "{e}");
     }
 
     #[test]
