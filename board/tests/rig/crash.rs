@@ -18,7 +18,8 @@
 //! position was lost or changed), every frame byte-identical and `material.json` byte for
 //! byte the same.
 //!
-//! `SPHEREFIT_CRASH_TRIALS=N` sets the number of trials (default 10, as CI runs it);
+//! `SPHEREFIT_CRASH_TRIALS=N` sets the number of trials (default 20, as CI runs it: the
+//! issue's short campaign: 158 s here, 10 trials 84 s);
 //! `SPHEREFIT_CRASH_TRIALS=all` kills at every fsync and every rename plus 20 random
 //! moments. `tests/crash/campaign.sh` runs the long campaign and prints the figures.
 
@@ -285,7 +286,7 @@ fn crash_campaign_sigkill_at_every_commit_step_and_at_random_then_resume() {
         20
     } else {
         let total: usize = if setting.is_empty() {
-            10
+            20
         } else {
             setting
                 .parse()
