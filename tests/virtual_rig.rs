@@ -360,7 +360,7 @@ fn virtual_rig_adaptive_plan_chooses_notes_and_replays_the_same() {
             // makes the same choices as far as it goes and ends where the recording does,
             // saying where the plan would have gone.
             let cut = tmp.path().join("cut");
-            copy_dir(&out.join("recording"), &cut);
+            spherefit_testkit::recording::copy_tree(&out.join("recording"), &cut);
             let mut v = util::read_json(&cut.join("manifest.json"));
             let gone = v["positions"].as_array_mut().unwrap().pop().unwrap();
             std::fs::write(cut.join("manifest.json"), v.to_string()).unwrap();
@@ -375,20 +375,6 @@ fn virtual_rig_adaptive_plan_chooses_notes_and_replays_the_same() {
                 "{stopped}"
             );
             assert_eq!(pj["positions"].as_array().unwrap().len(), 4);
-        }
-    }
-}
-
-/// Copies the regular files of `from` into `to`, recursively.
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap() {
-        let e = e.unwrap();
-        let dest = to.join(e.file_name());
-        if e.file_type().unwrap().is_dir() {
-            copy_dir(&e.path(), &dest);
-        } else {
-            std::fs::copy(e.path(), &dest).unwrap();
         }
     }
 }

@@ -12,6 +12,8 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::recording::copy_tree;
+
 use spherefit::{FrameView, HdrImage};
 use spherefit_board::device::{CameraInfo, Frame, FrameData};
 use spherefit_board::storage::imageio::{self, LdrImage};
@@ -136,19 +138,6 @@ fn mkfifo(path: &Path) {
         .status()
         .expect("run mkfifo");
     assert!(st.success(), "mkfifo {}", path.display());
-}
-
-fn copy_tree(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap() {
-        let e = e.unwrap();
-        let t = to.join(e.file_name());
-        if e.file_type().unwrap().is_dir() {
-            copy_tree(&e.path(), &t);
-        } else {
-            std::fs::copy(e.path(), &t).unwrap();
-        }
-    }
 }
 
 /// A deterministic scene: sample of pixel `i`, channel `c` under light `k` at exposure `t`.

@@ -66,3 +66,17 @@ pub fn ramp(dir: &Path, lights: usize) -> Vec<Vec<f32>> {
     }
     truth
 }
+
+/// Copies the regular files of `from` into `to`, recursively (a recording to damage or cut).
+pub fn copy_tree(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let t = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_tree(&e.path(), &t);
+        } else {
+            std::fs::copy(e.path(), &t).unwrap();
+        }
+    }
+}
