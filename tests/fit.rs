@@ -343,8 +343,9 @@ fn sigma_matches_the_spread_over_seeds() {
                 v[6] = sg.beta;
                 s[mi][7 * m..7 * m + 7].copy_from_slice(&v);
             }
+            let weight_sigma = f.weight_sigma(&cov).expect("weight sigmas");
             ws[mi] = (0..sc.points.len())
-                .map(|i| [0, 1].map(|m| cov.weight_sigma[i * 2 + order[m]]))
+                .map(|i| [0, 1].map(|m| weight_sigma[i * 2 + order[m]]))
                 .collect();
         }
         sigmas.push(s);
@@ -464,9 +465,10 @@ const DILIGENT_STRIDE: usize = 8;
 /// (`benches/diligent_holdout.py`), relative: the held-out error (measured 1.1e-5 apart for
 /// Ward, 2.1e-6 for Lambert) ...
 const TOL_DILIGENT_HOLDOUT_VS_SCIPY: f64 = 2.5e-5;
-/// ... and the objective (measured 6e-12 and 7e-15 apart), bounded by the core LM's own
-/// stopping rule (`LmOptions::ftol` = 1e-10): the same minimum.
-const TOL_DILIGENT_OBJECTIVE_VS_SCIPY: f64 = 1e-10;
+/// ... and the objective, bounded by the core LM's own stopping rule (the fit's
+/// `LmOptions::ftol`, 1e-7 since the inner LM stopped solving each alternation's step to
+/// 1e-10; measured 5.9e-9 apart for Ward, and 6e-12 with ftol 1e-10): the same minimum.
+const TOL_DILIGENT_OBJECTIVE_VS_SCIPY: f64 = 1e-7;
 
 #[test]
 fn diligent_ball_holdout_odd_true_normals() {

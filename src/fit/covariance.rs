@@ -1,6 +1,7 @@
 //! Uncertainty of the current estimate ([`Fitter::covariance`]): the covariance of the 7K
-//! BRDF parameters and a standard deviation for every weight, from the linearisation of
-//! the variable-projection problem at the solution.
+//! BRDF parameters and, from it, a standard deviation for every weight
+//! ([`Fitter::weight_sigma`]), from the linearisation of the variable-projection problem
+//! at the solution.
 //!
 //! What is computed, at the estimate (α, γ) under the scale convention:
 //! - **BRDF information.** `H = Σ J_iᵀ J_i` over the BRDF points (the subset when capped),
@@ -83,9 +84,6 @@ pub struct Covariance {
     /// row-major 7K × 7K as [`Covariance::brdf`], unscaled by any noise (singular along each
     /// material's scale direction): what a new light's rows would add to.
     pub information: Vec<f64>,
-    /// Standard deviation of every weight, `points × K` as [`Estimate::weights`]; 0 where
-    /// the weight is 0 (outside the point's support) or the point has no usable sample.
-    pub weight_sigma: Vec<f64>,
     /// The uniform noise variance estimate `Σ r² / (n − p)` (reported with either model).
     pub noise_variance: f64,
     /// Its degrees of freedom `n − p`.
@@ -100,6 +98,9 @@ pub struct Covariance {
     pub(super) gauge: Vec<f64>,
     /// The sandwich's meat over the BRDF points (nf × nf, free parameters).
     pub(super) meat: Vec<f64>,
+    /// The covariance of the free parameters before the gauge (nf × nf, row-major), which
+    /// every weight's σ needs ([`Fitter::weight_sigma`]).
+    pub(super) ctheta: Vec<f64>,
     /// The samples' noise variance as a function of the predicted radiance `p`,
     /// `a + b p²` (least squares on each sample's `r² / (1 − h)`; both ≥ 0), for
     /// predictions.
@@ -333,7 +334,52 @@ impl Fitter {
             }
         }
 
-        // 5. Every weight's σ: its own noise, the BRDFs' (in the gauge), the percentile's.
+        Some(Covariance {
+            materials: k,
+            brdf,
+            information,
+            noise_variance: sigma2,
+            dof,
+            scale_variance,
+            noise,
+            gauge: u,
+            meat: info.meat,
+            ctheta: (0..nf)
+                .flat_map(|x| (0..nf).map(move |y| (x, y)))
+                .map(|(x, y)| ctheta[(x, y)])
+                .collect(),
+            noise_curve: noise_curve(&info.noise, sigma2),
+        })
+    }
+
+    /// The standard deviation of every weight of the current estimate, `points × K` as
+    /// [`Estimate::weights`]; 0 where the weight is 0 (outside the point's support) or the
+    /// point has no usable sample. `cov` is this estimate's [`Fitter::covariance`]. A pass
+    /// over every point of its own, apart from the covariance, so a caller that needs the
+    /// BRDFs' σ's first (`material.json`) has them without waiting for this. `None` without
+    /// an estimate, or when `cov` is another model's.
+    pub fn weight_sigma(&self, cov: &Covariance) -> Option<Vec<f64>> {
+        self.weight_sigma_of(self.estimate.as_ref()?, cov)
+    }
+
+    /// [`Fitter::weight_sigma`] of a given estimate, `cov` its [`Fitter::covariance_of`].
+    pub fn weight_sigma_of(&self, e: &Estimate, cov: &Covariance) -> Option<Vec<f64>> {
+        let k = self.config.materials;
+        let n = self.points.len();
+        let (nf, _, slot) = self.free_parameters();
+        if e.materials.len() != k
+            || e.weights.len() != n * k
+            || cov.materials != k
+            || cov.ctheta.len() != nf * nf
+            || cov.gauge.len() != k * nf
+            || cov.scale_variance.len() != k
+        {
+            return None;
+        }
+        let (mats, w) = (&e.materials, &e.weights);
+        let (noise, sigma2) = (cov.noise, cov.noise_variance);
+        let (u, ctheta, scale_variance) = (&cov.gauge, &cov.ctheta, &cov.scale_variance);
+        // Every weight's σ: its own noise, the BRDFs' (in the gauge), the percentile's.
         let mut weight_sigma = vec![0.0f64; n * k];
         par::fill(&mut weight_sigma, k, n, |range, out| {
             let start = range.start;
@@ -355,7 +401,7 @@ impl Fitter {
                     for x in 0..nf {
                         let mut row = 0.0;
                         for y in 0..nf {
-                            row += ctheta[(x, y)] * g[y];
+                            row += ctheta[x * nf + y] * g[y];
                         }
                         v += g[x] * row;
                     }
@@ -363,19 +409,7 @@ impl Fitter {
                 }
             }
         });
-        Some(Covariance {
-            materials: k,
-            brdf,
-            information,
-            weight_sigma,
-            noise_variance: sigma2,
-            dof,
-            scale_variance,
-            noise,
-            gauge: u,
-            meat: info.meat,
-            noise_curve: noise_curve(&info.noise, sigma2),
-        })
+        Some(weight_sigma)
     }
 
     /// The number of free BRDF parameters nf, each one's index in the 7K, and each of the

@@ -191,8 +191,13 @@ impl Default for FitConfig {
             model: Model::Ward,
             max_alternations: 30,
             tolerance: 1e-4,
+            // Step (a) is one step of an alternation that stops at `tolerance` (1e-4) on Q:
+            // solving it to 1e-10 took 20–28 LM steps per alternation for nothing the
+            // result shows (docs/fit.md, "Cost per light and latency").
             lm: LmOptions {
                 max_iterations: 50,
+                ftol: 1e-7,
+                xtol: 1e-7,
                 ..LmOptions::default()
             },
             seed: 0x05EE_DF17,
@@ -310,6 +315,9 @@ pub struct Fitter {
     obs: Vec<[f32; 3]>,
     valid: Vec<bool>,
     estimate: Option<Estimate>,
+    /// BRDFs the next update starts from instead of the estimate's or the initialisation
+    /// ([`Fitter::warm_start`]); cleared by the update.
+    start: Option<Vec<Ward>>,
 }
 
 fn finite3(v: [f64; 3]) -> bool {
@@ -348,6 +356,7 @@ impl Fitter {
             obs: Vec::new(),
             valid: Vec::new(),
             estimate: None,
+            start: None,
         })
     }
 
@@ -390,6 +399,7 @@ impl Fitter {
         match self.update() {
             Ok(e) => {
                 self.estimate = Some(e);
+                self.start = None;
                 Ok(self.estimate.as_ref().expect("just set"))
             }
             Err(e) => {
@@ -407,7 +417,35 @@ impl Fitter {
     pub fn refit(&mut self) -> Result<&Estimate, FitError> {
         let e = self.update()?;
         self.estimate = Some(e);
+        self.start = None;
         Ok(self.estimate.as_ref().expect("just set"))
+    }
+
+    /// Makes the next update ([`refit`](Fitter::refit) or [`add_light`](Fitter::add_light))
+    /// start from these BRDFs, every weight solved for them, as an update after a light
+    /// starts from the previous estimate: for a fitter rebuilt on a slightly moved layout
+    /// (new points, the same lights recalibrated), whose earlier estimate is close to the
+    /// answer, so the rebuild costs a few alternations instead of an initialisation and a
+    /// fit from scratch. Like the estimate's own warm start, it applies once more than
+    /// [`FitConfig::reinit_lights`] lights are stored (fewer are initialised from scratch).
+    /// Errors with [`FitError::BadConfig`] unless there are [`FitConfig::materials`] of
+    /// them with finite, non-negative ρ's and β within the config's bounds; nothing changes
+    /// then.
+    pub fn warm_start(&mut self, materials: &[Ward]) -> Result<(), FitError> {
+        let ok = materials.len() == self.config.materials
+            && materials.iter().all(|m| {
+                m.rho_d
+                    .iter()
+                    .chain(&m.rho_s)
+                    .all(|x| x.is_finite() && *x >= 0.0)
+                    && m.beta >= self.config.beta_min
+                    && m.beta <= self.config.beta_max
+            });
+        if !ok {
+            return Err(FitError::BadConfig);
+        }
+        self.start = Some(materials.to_vec());
+        Ok(())
     }
 
     /// Stores one light's observations (validated as in [`add_light`](Fitter::add_light))
@@ -568,6 +606,7 @@ impl Fitter {
                     .collect(),
                 ..e.clone()
             }),
+            start: self.start.clone(),
         };
         let se = sub.update_all()?;
         let mut materials = se.materials;
@@ -598,18 +637,23 @@ impl Fitter {
         if !valid_pts.iter().any(|&v| v) {
             return Err(FitError::NoUsableSamples);
         }
-        let warm = match &self.estimate {
-            Some(e) if self.lights.len() > self.config.reinit_lights => Some(e.clone()),
-            _ => None,
-        };
+        let warm = self.lights.len() > self.config.reinit_lights;
         let mut lm_iterations = 0;
-        let (mut materials, mut weights) = match warm {
-            Some(e) => {
-                let mut w = e.weights;
-                self.solve_weights(&e.materials, &mut w);
-                (e.materials, w)
+        let (mut materials, mut weights) = match (&self.start, &self.estimate) {
+            (Some(m), _) if warm => {
+                // BRDFs only (`warm_start`): the support penalty's σ̂²_rel from their plain
+                // NNLS weights, then the weights with it.
+                let mut w = vec![0.0; self.points.len() * k];
+                self.solve_weights_with(m, &mut w, 0.0);
+                self.solve_weights(m, &mut w);
+                (m.clone(), w)
             }
-            None => {
+            (_, Some(e)) if warm => {
+                let mut w = e.weights.clone();
+                self.solve_weights(&e.materials, &mut w);
+                (e.materials.clone(), w)
+            }
+            _ => {
                 let (m, w, it) = self.initialise(&valid_pts);
                 lm_iterations += it;
                 (m, w)

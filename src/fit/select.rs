@@ -131,6 +131,7 @@ impl Fitter {
             obs: Vec::new(),
             valid: Vec::new(),
             estimate: None,
+            start: None,
         };
         for (l, light) in self.lights.iter().enumerate() {
             if keep(l) {

@@ -217,11 +217,11 @@ pub fn write_outputs(dir: &Path, fitter: &Fitter, layout: &OutputLayout<'_>) -> 
         k,
         &valid_pts,
     )?;
-    if let Some(c) = &cov {
+    if let Some(sigma) = cov.as_ref().and_then(|c| fitter.weight_sigma(c)) {
         write_weights_exr(
             &dir.join("weights-sigma.exr"),
             layout,
-            &c.weight_sigma,
+            &sigma,
             k,
             &valid_pts,
         )?;
@@ -644,6 +644,41 @@ mod tests {
         (f, pix, w, h)
     }
 
+    /// K = 2 on the 5 points of [`tiny`]'s sphere nearest its centre under one light: 15
+    /// sample channels for 14 BRDF parameters plus the weights, so no covariance can be
+    /// formed. Returns the fitter and the points' pixels.
+    fn underdetermined(w: usize, h: usize) -> (Fitter, Vec<usize>) {
+        let (pts, pix) = sphere_grid(w, h, 6.0, 5.0, 4.5);
+        let mut near: Vec<usize> = (0..pts.len()).collect();
+        near.sort_by(|&a, &b| pts[b].normal[2].total_cmp(&pts[a].normal[2]));
+        near.truncate(5);
+        near.sort();
+        let cfg = FitConfig {
+            materials: 2,
+            ..FitConfig::default()
+        };
+        let mut f = Fitter::new(cfg, near.iter().map(|&i| pts[i]).collect()).unwrap();
+        let truth = Ward {
+            rho_d: [0.5, 0.4, 0.3],
+            rho_s: [0.2; 3],
+            beta: 0.2,
+        };
+        let l = LightSource::Directional {
+            direction: [0.3, 0.2, 0.93],
+            irradiance: [1.0; 3],
+        };
+        let obs: Vec<[f32; 3]> = f
+            .points()
+            .iter()
+            .map(|p| match l.at(p) {
+                Some((g, irr)) => truth.radiance(&g, irr).map(|x| x as f32),
+                None => [0.0; 3],
+            })
+            .collect();
+        f.add_light(l, &obs, &[true; 5]).unwrap();
+        (f, near.iter().map(|&i| pix[i]).collect())
+    }
+
     /// As [`tiny`] but two materials (left and right half, a blend between) under six
     /// lights, so the covariance can be formed.
     fn tiny_two() -> (Fitter, Vec<usize>, usize, usize) {
@@ -744,11 +779,12 @@ mod tests {
         assert_eq!((sw as usize, sh as usize), (w, h));
         let names: Vec<&str> = planes.iter().map(|(n, _)| n.as_str()).collect();
         assert_eq!(names, ["m0", "m1", "valid"]);
+        let weight_sigma = f.weight_sigma(&cov).expect("the estimate's weight sigmas");
         let mut positive = 0;
         for (i, &p) in pix.iter().enumerate() {
             for (m, (_, plane)) in planes.iter().take(2).enumerate() {
                 let got = plane[p];
-                assert_eq!(got, cov.weight_sigma[i * 2 + m] as f32);
+                assert_eq!(got, weight_sigma[i * 2 + m] as f32);
                 assert!(got >= 0.0 && got.is_finite());
                 positive += usize::from(got > 0.0);
             }
@@ -828,11 +864,28 @@ mod tests {
         assert_eq!(m0.len(), w * h);
         assert_eq!(m0[pix[3]], est.weights[3 * 2] as f32);
 
-        // One true material fitted with K = 2: the second has (nearly) no support, the
-        // information matrix cannot be inverted, and the σ's say so.
-        assert!(f.covariance(NOISE_MODEL).is_none());
-        assert!(m["materials"][0]["sigma_beta"].is_null());
-        assert!(!dir.path().join("weights-sigma.exr").exists());
+        // A fit no covariance can be formed for: the σ's are null and there is no
+        // weights-sigma.exr.
+        let (fu, pixu) = underdetermined(w, h);
+        assert!(fu.covariance(NOISE_MODEL).is_none());
+        let dir_u = tempfile::tempdir().unwrap();
+        write_outputs(
+            dir_u.path(),
+            &fu,
+            &OutputLayout {
+                pixels: &pixu,
+                ..layout
+            },
+        )
+        .unwrap();
+        let mu: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir_u.path().join("material.json")).unwrap(),
+        )
+        .unwrap();
+        for key in ["sigma_rho_d", "sigma_rho_s", "sigma_beta"] {
+            assert!(mu["materials"][0][key].is_null(), "{key}");
+        }
+        assert!(!dir_u.path().join("weights-sigma.exr").exists());
 
         assert_eq!(
             read_png(&dir.path().join("weights.png")),
