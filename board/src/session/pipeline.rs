@@ -82,6 +82,11 @@ impl ResponsePlan {
 /// the fit uses the same 0.05 (`spherefit::fit`).
 pub const MASK_SHADOW_COS: f64 = 0.05;
 
+/// A rebuild (the layout moved) on a layout within this many pixels of the last one (every
+/// circle's centre and radius) starts the fit from the last estimate's BRDFs
+/// ([`Fitter::warm_start`]); one that moved further starts from the initialisation.
+pub const WARM_REBUILD_PX: f64 = 1.0;
+
 /// Default Debevec–Malik smoothness (see [`spherefit::response::DEFAULT_LAMBDA`]).
 pub const DEFAULT_LAMBDA: f64 = spherefit::response::DEFAULT_LAMBDA;
 /// Default samples per channel for response recovery. Measured on the synthetic `stripes`
@@ -664,8 +669,18 @@ impl Pipeline {
         if rebuild {
             let (w, h) = (self.header.camera.width, self.header.camera.height);
             let (pixels, points) = layout.surface_points(w, h);
-            let fitter = Fitter::new(self.plan.fit, points)
+            let mut fitter = Fitter::new(self.plan.fit, points)
                 .map_err(|source| SessionError::Fit { k, source })?;
+            // A layout that moved by a fraction of a pixel leaves the estimate close to the
+            // answer: the rebuild starts from its BRDFs (a few alternations), not from the
+            // initialisation. A layout that moved further (a first detection corrected)
+            // starts afresh.
+            let near = matches!(&self.layout, Some(old) if old.within(&layout, WARM_REBUILD_PX));
+            if let (true, Some(e)) = (near, self.estimate()) {
+                fitter
+                    .warm_start(&e.materials)
+                    .map_err(|source| SessionError::Fit { k, source })?;
+            }
             self.lights.clear();
             self.fitter = Some((fitter, pixels));
             self.layout = Some(layout);
@@ -820,10 +835,12 @@ impl Pipeline {
         self.layout.as_ref()
     }
 
-    /// Writes the final outputs: `lights.json`, `masks/light-NN.png`, the fit's files
-    /// (`material.json`, `weights.exr`, `weights.png`, `reference-spheres/`, `restored/`,
-    /// `residuals.json`; see [`crate::storage::write_outputs`]) and `fit-history.json`
-    /// ([`crate::storage::write_fit_history`]).
+    /// Writes the final outputs: `lights.json`, the fit's files (`material.json` first,
+    /// then `weights.exr`, `weights.png`, `reference-spheres/`, `restored/`,
+    /// `residuals.json`; see [`crate::storage::write_outputs`]), `layout-max.exr`,
+    /// `masks/light-NN.png` and `fit-history.json` ([`crate::storage::write_fit_history`]). `material.json` comes
+    /// before everything that only pictures the result, so the material is there as soon
+    /// as it is known.
     pub fn write_outputs(&self, observer: &mut dyn Observer) -> Result<(), SessionError> {
         let lights: Vec<serde_json::Value> = self
             .lights
@@ -843,16 +860,29 @@ impl Pipeline {
             &self.out.join("lights.json"),
             &serde_json::json!({ "lights": lights }),
         )?;
-        if let Some(m) = &self.max_image {
-            // What sphere detection saw: the maximum over the lights (clipped = invalid).
-            imageio::write_hdr_exr(&self.out.join("layout-max.exr"), m)?;
-        }
         let (Some(layout), Some((fitter, pixels))) = (&self.layout, &self.fitter) else {
+            self.write_layout_max()?;
             observer.event(&Event::Warning(
                 "the layout was never established: no fit outputs written",
             ));
             return Ok(());
         };
+        let px: Vec<usize> = pixels.iter().map(|&p| p as usize).collect();
+        crate::storage::write_outputs(
+            &self.out,
+            fitter,
+            &crate::storage::OutputLayout {
+                width: self.header.camera.width as usize,
+                height: self.header.camera.height as usize,
+                pixels: &px,
+                holdout_relative_rmse: None,
+                camera: layout.camera,
+                target: layout.target,
+                balls: &layout.balls,
+                card: layout.card.map(|c| (c.center, c.normal)),
+            },
+        )?;
+        self.write_layout_max()?;
         let masks = self.out.join("masks");
         std::fs::create_dir_all(&masks).map_err(|source| SessionError::CreateDir {
             path: masks.clone(),
@@ -880,21 +910,6 @@ impl Pipeline {
             };
             imageio::write_png(&masks.join(format!("{}.png", light_dir(k))), &img)?;
         }
-        let px: Vec<usize> = pixels.iter().map(|&p| p as usize).collect();
-        crate::storage::write_outputs(
-            &self.out,
-            fitter,
-            &crate::storage::OutputLayout {
-                width: self.header.camera.width as usize,
-                height: self.header.camera.height as usize,
-                pixels: &px,
-                holdout_relative_rmse: None,
-                camera: layout.camera,
-                target: layout.target,
-                balls: &layout.balls,
-                card: layout.card.map(|c| (c.center, c.normal)),
-            },
-        )?;
         write_fit_history(&self.out.join("fit-history.json"), &self.history)?;
         if self.plan.adaptive.is_some() {
             crate::storage::write_json(&self.out.join("plan.json"), &self.plan_json())?;
@@ -904,6 +919,15 @@ impl Pipeline {
                 &self.out.join("materials-selection.json"),
                 &selection_json(sel),
             )?;
+        }
+        Ok(())
+    }
+
+    /// `layout-max.exr`: what sphere detection saw, the maximum over the lights (clipped =
+    /// invalid).
+    fn write_layout_max(&self) -> Result<(), SessionError> {
+        if let Some(m) = &self.max_image {
+            imageio::write_hdr_exr(&self.out.join("layout-max.exr"), m)?;
         }
         Ok(())
     }
