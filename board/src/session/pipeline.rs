@@ -82,9 +82,13 @@ impl ResponsePlan {
 /// the fit uses the same 0.05 (`spherefit::fit`).
 pub const MASK_SHADOW_COS: f64 = 0.05;
 
-/// A rebuild (the layout moved) on a layout within this many pixels of the last one (every
-/// circle's centre and radius) starts the fit from the last estimate's BRDFs
-/// ([`Fitter::warm_start`]); one that moved further starts from the initialisation.
+/// The rebuild after a fixed plan's last position (the layout moved at all) starts the fit
+/// from the last estimate's BRDFs ([`Fitter::warm_start`]), as an incremental update would,
+/// when the layout moved by less than this many pixels (every circle's centre and radius);
+/// every other rebuild starts from the initialisation. Warm-starting every rebuild was
+/// measured to lock in a poor early estimate: on the 640×480 marble, noise seed 2, a rebuild
+/// at the fourth light started from the estimate of two lights and the material came out
+/// wrong (ρd error 4.5 against 0.006 from the initialisation).
 pub const WARM_REBUILD_PX: f64 = 1.0;
 
 /// Default Debevec–Malik smoothness (see [`spherefit::response::DEFAULT_LAMBDA`]).
@@ -671,12 +675,13 @@ impl Pipeline {
             let (pixels, points) = layout.surface_points(w, h);
             let mut fitter = Fitter::new(self.plan.fit, points)
                 .map_err(|source| SessionError::Fit { k, source })?;
-            // A layout that moved by a fraction of a pixel leaves the estimate close to the
-            // answer: the rebuild starts from its BRDFs (a few alternations), not from the
-            // initialisation. A layout that moved further (a first detection corrected)
-            // starts afresh.
+            // After the last position a layout that moved by a fraction of a pixel leaves the
+            // estimate of every light but the last close to the answer: the final rebuild
+            // starts from its BRDFs (a few alternations), as the incremental update it
+            // replaces would. Earlier rebuilds start afresh (WARM_REBUILD_PX).
+            let last = k + 1 == n && self.plan.adaptive.is_none();
             let near = matches!(&self.layout, Some(old) if old.within(&layout, WARM_REBUILD_PX));
-            if let (true, Some(e)) = (near, self.estimate()) {
+            if let (true, true, Some(e)) = (last, near, self.estimate()) {
                 fitter
                     .warm_start(&e.materials)
                     .map_err(|source| SessionError::Fit { k, source })?;
