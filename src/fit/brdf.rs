@@ -582,7 +582,7 @@ fn unpack(x: &[f64]) -> Vec<Ward> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::fit::{FitConfig, LightSource, SurfacePoint};
+    use crate::fit::{FitConfig, FitError, LightSource, SurfacePoint};
     use crate::geometry::{surface, Camera, Sphere};
 
     /// Worst |FD − J| over a column, relative to the column's largest entry. Central
@@ -660,6 +660,52 @@ mod tests {
         let mut out = Vec::new();
         p.for_each(x, &mut |r, g| out.push((r, g.to_vec())));
         out
+    }
+
+    /// `Fitter::warm_start`: a batch refit started from the truth (noise-free data, in
+    /// either order) stays there, up to the scale convention, in the order given; a start
+    /// that is not K materials inside the bounds is refused and changes nothing.
+    #[test]
+    fn warm_start_from_the_truth_stays_there_and_bad_starts_are_refused() {
+        /// Relative error of β, and spread of the ρ's ratio to the truth's (one scale per
+        /// material under the scale convention).
+        const TOL_AT_THE_TRUTH: f64 = 1e-6;
+        let (fitter, truth) = problem();
+        let mut cold = fitter.with_materials(2).unwrap();
+        let cold_e = cold.refit().unwrap().clone();
+        for start in [[truth[0], truth[1]], [truth[1], truth[0]]] {
+            let mut warm = fitter.with_materials(2).unwrap();
+            warm.warm_start(&start).unwrap();
+            let e = warm.refit().unwrap();
+            for (w, t) in e.materials.iter().zip(&start) {
+                assert!(
+                    (w.beta - t.beta).abs() <= TOL_AT_THE_TRUTH * t.beta,
+                    "{w:?} vs {t:?}"
+                );
+                let ratios: Vec<f64> = (0..3)
+                    .flat_map(|c| [w.rho_d[c] / t.rho_d[c], w.rho_s[c] / t.rho_s[c]])
+                    .collect();
+                let (lo, hi) = ratios
+                    .iter()
+                    .fold((f64::INFINITY, 0.0f64), |(a, b), &r| (a.min(r), b.max(r)));
+                assert!(
+                    hi - lo <= TOL_AT_THE_TRUTH * hi,
+                    "{w:?} vs {t:?}: {ratios:?}"
+                );
+            }
+        }
+        let mut f = fitter.with_materials(2).unwrap();
+        let mut bad_beta = truth.clone();
+        bad_beta[1].beta = 2.0;
+        let mut negative = truth.clone();
+        negative[0].rho_s[2] = -0.1;
+        let mut nan = truth.clone();
+        nan[0].rho_d[0] = f64::NAN;
+        for bad in [&truth[..1], &bad_beta[..], &negative[..], &nan[..]] {
+            assert_eq!(f.warm_start(bad), Err(FitError::BadConfig), "{bad:?}");
+        }
+        // Nothing was set: the refit is the cold one, bit for bit.
+        assert_eq!(f.refit().unwrap(), &cold_e);
     }
 
     /// The closed-form per-point normal equations against the row-by-row sums of
